@@ -3,6 +3,7 @@ add_library(shearcell_core
   src/neighbor_list.cc
   src/simulation.cc
   src/checkpoint.cc
+  src/contact_measurement.cc
 )
 add_library(shearcell::core ALIAS shearcell_core)
 target_include_directories(shearcell_core PUBLIC include)

@@ -1,3 +1,17 @@
-add_executable(shearcell main.cc simulate.cc output_writers.cc)
+# Cairo draws `shearcell render`'s pictures; Debian ships no CMake config for it, hence
+# pkg-config. GLOBAL: the render tests read the pictures back with Cairo too.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(CAIRO REQUIRED IMPORTED_TARGET GLOBAL cairo)
+
+# The files the client writes and reads (snapshots, series, pictures), a library of their
+# own so that tests link them without the command line.
+add_library(shearcell_client_files STATIC output_writers.cc snapshot_reader.cc render.cc)
+target_include_directories(shearcell_client_files PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(shearcell_client_files
+  PUBLIC shearcell::core nlohmann_json::nlohmann_json
+  PRIVATE PkgConfig::CAIRO)
+
+add_executable(shearcell main.cc simulate.cc)
 target_include_directories(shearcell PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(shearcell PRIVATE shearcell::core shearcell::proto CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_link_libraries(shearcell PRIVATE shearcell_client_files shearcell::core shearcell::proto
+  CLI11::CLI11 nlohmann_json::nlohmann_json)

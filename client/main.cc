@@ -4,6 +4,7 @@
 
 #include <cstdio>
 
+#include "render.h"
 #include "shearcell/proto/scene.h"
 #include "simulate.h"
 
@@ -28,9 +29,31 @@ int main(int argc, char** argv) {
       app.add_subcommand("scene", "Validate a scene and print it with every default filled in");
   scene_cmd->add_option("scene", scene_path, "Scene file")->required()->check(CLI::ExistingFile);
 
+  // The snapshot's existence and the option values are checked by run_render, so that
+  // every bad input gets exit code 2 and a message naming the file.
+  shearcell::client::RenderCommand render;
+  CLI::App* render_cmd = app.add_subcommand(
+      "render", "Draw a snapshot as the paper's Fig. 1: grains, black walls, force network");
+  render_cmd->add_option("snapshot", render.snapshot_path, "Snapshot (snapshot.vtk of a run)")
+      ->required();
+  render_cmd->add_option("--out,-o", render.out_path, "Picture, FILE.png or FILE.svg")->required();
+  render_cmd->add_option("--color", render.color,
+                         "Flowing grains: none (grey) or velocity (v_x from 0 to the wall's V)")
+      ->capture_default_str();
+  render_cmd->add_flag("--no-forces", render.no_forces, "Leave out the contact force network");
+  render_cmd->add_option("--width", render.width_pixels, "Picture width in pixels")
+      ->capture_default_str();
+  render_cmd->add_option("--force-scale", render.force_scale,
+                         "Normal force drawn at --max-line-width (0: the snapshot's largest)")
+      ->capture_default_str();
+  render_cmd->add_option("--max-line-width", render.max_line_width,
+                         "Width of the largest force segment, in mean grain diameters")
+      ->capture_default_str();
+
   CLI11_PARSE(app, argc, argv);
 
   if (*simulate_cmd) return shearcell::client::run_simulate(simulate);
+  if (*render_cmd) return shearcell::client::run_render(render);
   if (*scene_cmd) {
     try {
       std::printf("%s\n",

@@ -2,7 +2,10 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
+#include <ctime>
+#include <optional>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -13,6 +16,9 @@
 
 #include "output_writers.h"
 #include "shearcell/core/checkpoint.h"
+#include "shearcell/core/observables.h"
+#include "shearcell/core/steady_state.h"
+#include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/scene.h"
 
 namespace shearcell::client {
@@ -26,34 +32,10 @@ double seconds_since(Clock::time_point start) {
   return std::chrono::duration<double>(Clock::now() - start).count();
 }
 
-// Mean and standard error of a series, the error from 10 consecutive block means so that
-// time correlations do not make it look smaller than it is.
-nlohmann::json mean_with_error(const std::vector<double>& values) {
-  const std::size_t n = values.size();
-  if (n == 0) return nullptr;
-  double mean = 0;
-  for (double v : values) mean += v;
-  mean /= static_cast<double>(n);
-  const std::size_t blocks = std::min<std::size_t>(10, n);
-  if (blocks < 2) return {{"mean", mean}, {"error", nullptr}};
-  std::vector<double> block_means(blocks, 0.0);
-  const std::size_t per_block = n / blocks;
-  for (std::size_t b = 0; b < blocks; ++b) {
-    for (std::size_t k = 0; k < per_block; ++k) block_means[b] += values[b * per_block + k];
-    block_means[b] /= static_cast<double>(per_block);
-  }
-  double block_mean = 0, variance = 0;
-  for (double m : block_means) block_mean += m;
-  block_mean /= static_cast<double>(blocks);
-  for (double m : block_means) variance += (m - block_mean) * (m - block_mean);
-  variance /= static_cast<double>(blocks - 1);
-  return {{"mean", mean}, {"error", std::sqrt(variance / static_cast<double>(blocks))}};
-}
-
 class Progress {
  public:
   explicit Progress(bool quiet) : quiet_(quiet), tty_(::isatty(STDERR_FILENO) != 0) {}
-  void update(const Simulation& sim, double target_strain, double elapsed) {
+  void update(const Simulation& sim, double target_strain, double elapsed, const char* verdict) {
     if (quiet_ || elapsed - last_ < 1.0) return;
     last_ = elapsed;
     char line[256];
@@ -66,9 +48,9 @@ class Progress {
       const double rate = strain / std::max(1e-9, elapsed - std::max(0.0, shear_started_at_));
       const double eta = rate > 0 ? (target_strain - strain) / rate : 0;
       std::snprintf(line, sizeof line,
-                    "shearing: strain %.2f / %.2f (%3.0f%%)  H = %.2f d  nu = %.3f  ETA %.0f s",
+                    "shearing: strain %.2f / %.2f (%3.0f%%)  H = %.2f d  nu = %.3f  %s  ETA %.0f s",
                     strain, target_strain, 100 * strain / target_strain, sim.walls().height,
-                    sim.solid_fraction(), eta);
+                    sim.solid_fraction(), verdict, eta);
     }
     std::fprintf(stderr, tty_ ? "\r%-90s" : "%s\n", line);
   }
@@ -85,6 +67,49 @@ std::string read_file(const fs::path& path) {
   std::ifstream in(path, std::ios::binary);
   return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
 }
+
+const char* verdict_name(SteadyVerdict v) {
+  switch (v) {
+    case SteadyVerdict::steady: return "steady";
+    case SteadyVerdict::transient: return "transient";
+    default: return "unknown";
+  }
+}
+
+// The monitor watches H, mu* and nu of the central layer and E_c (Sec. IV.A: "constant
+// time-averaged quantities of the flowing layer, like kinetic energy and solid fraction").
+SteadyStateConfig monitor_config(const proto::SteadyStateDef& def) {
+  SteadyStateConfig c;
+  for (const char* name : {"height", "friction", "solid_fraction", "kinetic_energy"})
+    c.series.push_back({name, def.relative_tolerance});
+  c.block_strain = def.block_strain;
+  c.window_strain = def.window_strain;
+  c.z = def.z;
+  return c;
+}
+
+nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strain) {
+  nlohmann::json drift = nlohmann::json::object();
+  const auto& tests = monitor.drift();
+  for (std::size_t k = 0; k < tests.size(); ++k)
+    drift[monitor.config().series[k].name] = {{"mean", tests[k].mean},
+                                              {"trend", tests[k].trend},
+                                              {"trend_threshold", tests[k].trend_threshold},
+                                              {"shift", tests[k].shift},
+                                              {"shift_threshold", tests[k].shift_threshold},
+                                              {"stationary", tests[k].stationary}};
+  const auto since = monitor.steady_since();
+  return {{"verdict", verdict_name(monitor.verdict())},
+          {"steady_since", since ? nlohmann::json(*since) : nlohmann::json()},
+          {"steady_strain", since ? nlohmann::json(strain - *since) : nlohmann::json()},
+          {"drifting", monitor.drifting_series()},
+          {"drift", drift}};
+}
+
+// Runner state that a resumed run needs besides the simulation: the observables' sums, the
+// monitor, and where the next sample falls. Stored after the simulation in checkpoint.bin,
+// so one atomic rename keeps the three consistent.
+constexpr char kRunnerMagic[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'E', 'R'};
 
 }  // namespace
 
@@ -109,6 +134,9 @@ int run_simulate(const SimulateOptions& options) {
 
   std::unique_ptr<Simulation> sim;
   std::string series;
+  ObservablesRecorder recorder(scene.observables);
+  SteadyStateMonitor monitor(monitor_config(scene.steady_state));
+  std::optional<double> resumed_next_sample;
   try {
     if (options.resume) {
       std::ifstream in(checkpoint_path, std::ios::binary);
@@ -117,6 +145,14 @@ int run_simulate(const SimulateOptions& options) {
         return 2;
       }
       sim = Simulation::load(in);
+      char magic[8];
+      if (in.read(magic, sizeof magic) && std::equal(magic, magic + 8, kRunnerMagic)) {
+        double next = 0;
+        in.read(reinterpret_cast<char*>(&next), sizeof next);
+        resumed_next_sample = next;
+        recorder = ObservablesRecorder::load(in);
+        monitor = SteadyStateMonitor::load(in);
+      }
       series = read_file(series_path);
     } else {
       sim = std::make_unique<Simulation>(scene.simulation);
@@ -135,15 +171,21 @@ int run_simulate(const SimulateOptions& options) {
   const auto start = Clock::now();
   const std::uint64_t first_step = sim->step_index();
   Progress progress(options.quiet);
-  std::vector<Sample> shear_samples;
-  double next_time_sample = sim->time(), next_strain_sample = sim->shear_strain();
+  double next_time_sample = sim->time();
+  double next_strain_sample = resumed_next_sample.value_or(sim->shear_strain());
   double last_checkpoint = 0;
   std::string failure;
-  bool budget_exhausted = false;
+  bool budget_exhausted = false, reached_steady_strain = false;
+  const double start_cpu = static_cast<double>(std::clock()) / CLOCKS_PER_SEC;
+  if (!resumed_next_sample) monitor.reset(0.0);  // block grid of the recorder's, from strain 0
 
   auto save_checkpoint = [&] {
     std::ostringstream bytes;
     sim->save(bytes);
+    bytes.write(kRunnerMagic, sizeof kRunnerMagic);
+    bytes.write(reinterpret_cast<const char*>(&next_strain_sample), sizeof next_strain_sample);
+    recorder.save(bytes);
+    monitor.save(bytes);
     write_file_atomically(checkpoint_path, bytes.str());
     write_file_atomically(series_path, series);
   };
@@ -157,14 +199,28 @@ int run_simulate(const SimulateOptions& options) {
         const double inertial_time = 1.0 / std::sqrt(sim->setpoints().pressure);  // m = 1
         next_time_sample = sim->time() + run.sample_every_time * inertial_time;
       } else if (shearing && sim->shear_strain() >= next_strain_sample) {
-        const Sample s = take_sample(*sim);
+        Sample s = take_sample(*sim);
+        const InstantObservables now = recorder.record(*sim);
+        const double values[] = {now.height, now.friction, now.solid_fraction, now.kinetic_energy};
+        monitor.add(now.strain, values);
+        if (scene.observables.profiles)
+          s.bulk_solid_fraction = now.solid_fraction, s.bulk_friction = now.friction;
+        if (scene.observables.network) s.coordination = now.coordination;
+        s.steady = verdict_name(monitor.verdict());
         series += time_series_row(s);
-        shear_samples.push_back(s);
-        next_strain_sample = sim->shear_strain() + run.sample_every_strain;
+        // Sample times stay on the grid k * interval, so samples are evenly spread.
+        next_strain_sample += run.sample_every_strain *
+                              std::max(1.0, std::ceil((sim->shear_strain() - next_strain_sample) /
+                                                      run.sample_every_strain));
+        const auto since = monitor.steady_since();
+        if (run.steady_strain > 0 && since && sim->shear_strain() - *since >= run.steady_strain) {
+          reached_steady_strain = true;
+          break;
+        }
       }
       if ((sim->step_index() & 1023) == 0) {
         const double elapsed = seconds_since(start);
-        progress.update(*sim, run.shear_strain, elapsed);
+        progress.update(*sim, run.shear_strain, elapsed, verdict_name(monitor.verdict()));
         if (elapsed - last_checkpoint > 60) {  // a long run survives a crash of the machine
           save_checkpoint();
           last_checkpoint = elapsed;
@@ -182,37 +238,24 @@ int run_simulate(const SimulateOptions& options) {
   const double wall_seconds = seconds_since(start);
   const std::uint64_t steps = sim->step_index() - first_step;
 
-  // Averages over the second half of the sheared samples (the first half is left to the
-  // transient; issue #3 replaces this with a steady-state monitor).
-  nlohmann::json averages = nullptr;
-  if (shear_samples.size() >= 4) {
-    const std::size_t begin = shear_samples.size() / 2;
-    std::vector<double> pressure, shear, height, fraction, energy;
-    for (std::size_t k = begin; k < shear_samples.size(); ++k) {
-      pressure.push_back(shear_samples[k].wall_pressure);
-      shear.push_back(shear_samples[k].wall_shear_stress);
-      height.push_back(shear_samples[k].height);
-      fraction.push_back(shear_samples[k].solid_fraction);
-      energy.push_back(shear_samples[k].kinetic_energy);
-    }
-    const nlohmann::json p = mean_with_error(pressure), s = mean_with_error(shear);
-    averages = {{"strain_from", shear_samples[begin].strain},
-                {"strain_to", shear_samples.back().strain},
-                {"samples", shear_samples.size() - begin},
-                {"wall_pressure", p},
-                {"wall_shear_stress", s},
-                {"wall_friction", p["mean"].get<double>() != 0
-                                      ? nlohmann::json(s["mean"].get<double>() / p["mean"].get<double>())
-                                      : nlohmann::json(nullptr)},
-                {"height", mean_with_error(height)},
-                {"solid_fraction", mean_with_error(fraction)},
-                {"kinetic_energy", mean_with_error(energy)}};
-  }
+  // Only the steady part is averaged. A run that never became steady is averaged over its
+  // last window (the monitor's best guess), and says so.
+  const double strain = sim->shear_strain();
+  const auto since = monitor.steady_since();
+  const double average_from = since ? *since : std::max(0.0, strain - scene.steady_state.window_strain);
+  const Observables observed = recorder.derive(average_from);
+  nlohmann::json observables = proto::observables_to_json(observed);
+  observables["averaged_over"] = since ? "steady" : "last_window";
   const std::size_t grains = sim->grains().flowing;
   const char* status = !failure.empty() ? "failed" : budget_exhausted ? "stopped" : "completed";
+  const char* stop_reason = !failure.empty()        ? "failed"
+                            : budget_exhausted      ? "max_wall_seconds"
+                            : reached_steady_strain ? "steady_strain"
+                                                    : "shear_strain";
   nlohmann::json summary = {
-      {"schema", "shearcell/summary/v1"},
+      {"schema", "shearcell/summary/v2"},
       {"status", status},
+      {"stop_reason", stop_reason},
       {"scene", proto::scene_to_json(scene)},
       {"steps", sim->step_index()},
       {"time", sim->time()},
@@ -220,6 +263,7 @@ int run_simulate(const SimulateOptions& options) {
       {"collision_time", sim->collision_time()},
       {"shear_strain", sim->shear_strain()},
       {"wall_seconds", wall_seconds},
+      {"cpu_seconds", static_cast<double>(std::clock()) / CLOCKS_PER_SEC - start_cpu},
       {"particle_steps_per_second",
        wall_seconds > 0 ? static_cast<double>(steps) * static_cast<double>(grains) / wall_seconds : 0.0},
       {"preparation",
@@ -232,7 +276,8 @@ int run_simulate(const SimulateOptions& options) {
         {"wall_shear_stress", sim->wall_shear_stress()},
         {"wall_velocity", sim->walls().velocity},
         {"contacts", sim->contact_count()}}},
-      {"averages", averages},
+      {"steady_state", steady_state_json(monitor, strain)},
+      {"observables", observables},
   };
   if (!failure.empty()) summary["error"] = failure;
 
@@ -243,6 +288,8 @@ int run_simulate(const SimulateOptions& options) {
     else
       write_file_atomically(series_path, series);
     write_json(out / "summary.json", summary);
+    if (observed.has_bulk) write_file_atomically(out / "profiles.csv", proto::profiles_csv(observed));
+    if (observed.has_network) write_file_atomically(out / "angular.csv", proto::angular_csv(observed));
     write_file_atomically(out / "snapshot.vtk", vtk_snapshot(*sim));
   } catch (const std::exception& e) {
     std::fprintf(stderr, "error: %s\n", e.what());
@@ -256,14 +303,24 @@ int run_simulate(const SimulateOptions& options) {
   std::printf("%s: %s after %llu steps, shear strain %.3f, %.1f s (%.3g particle-steps/s)\n",
               scene.name.c_str(), status, static_cast<unsigned long long>(sim->step_index()),
               sim->shear_strain(), wall_seconds, summary["particle_steps_per_second"].get<double>());
-  if (!averages.is_null())
-    std::printf("  over strain %.2f-%.2f: H = %.3f d, nu = %.4f, P_w = %.4f, S/P_w = %.4f\n",
-                averages["strain_from"].get<double>(), averages["strain_to"].get<double>(),
-                averages["height"]["mean"].get<double>(),
-                averages["solid_fraction"]["mean"].get<double>(),
-                averages["wall_pressure"]["mean"].get<double>(),
-                averages["wall_friction"].is_null() ? NAN : averages["wall_friction"].get<double>());
-  std::printf("  wrote %s/{summary.json,timeseries.csv,snapshot.vtk,checkpoint.bin}\n", out.c_str());
+  std::printf("  steady state: %s%s\n", verdict_name(monitor.verdict()),
+              since ? (" since strain " + std::to_string(*since)).c_str() : "");
+  if (observed.samples > 0) {
+    std::printf("  over strain %.2f-%.2f (%llu samples): H = %.3f d, P_w = %.4f, mu*_w = %.4f\n",
+                observed.from_strain, observed.to_strain,
+                static_cast<unsigned long long>(observed.samples), observed.height.value,
+                observed.wall_pressure.value, observed.wall_friction.value);
+    if (observed.has_bulk)
+      std::printf("  bulk: I = %.4f +- %.4f, mu* = %.4f +- %.4f, nu = %.4f +- %.4f\n",
+                  observed.inertial_number.value, observed.inertial_number.error,
+                  observed.friction.value, observed.friction.error, observed.solid_fraction.value,
+                  observed.solid_fraction.error);
+    if (observed.has_network)
+      std::printf("  network: Z = %.3f, M = %.3f, fabric mu* = %.4f\n", observed.coordination.value,
+                  observed.mobilization.value, observed.fabric_friction.value);
+  }
+  std::printf("  wrote %s/{summary.json,timeseries.csv,profiles.csv,angular.csv,snapshot.vtk,"
+              "checkpoint.bin}\n", out.c_str());
   return budget_exhausted ? 5 : 0;
 }
 

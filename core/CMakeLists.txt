@@ -4,6 +4,9 @@ add_library(shearcell_core
   src/simulation.cc
   src/checkpoint.cc
   src/contact_measurement.cc
+  src/steady_state.cc
+  src/observables_record.cc
+  src/observables_derive.cc
 )
 add_library(shearcell::core ALIAS shearcell_core)
 target_include_directories(shearcell_core PUBLIC include)

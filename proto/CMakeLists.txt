@@ -1,5 +1,6 @@
 add_library(shearcell_proto
   src/scene.cc
+  src/observables_output.cc
 )
 add_library(shearcell::proto ALIAS shearcell_proto)
 target_include_directories(shearcell_proto PUBLIC include)

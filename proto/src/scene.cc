@@ -336,9 +336,25 @@ void read_numerics(const Reader& r, NumericsDef& n) {
 
 void read_run(const Reader& r, RunDef& run) {
   r.number("shear_strain", run.shear_strain, Range::above(0));
+  r.number("steady_strain", run.steady_strain, Range::at_least(0));
   r.number("sample_every_strain", run.sample_every_strain, Range::above(0));
   r.number("sample_every_time", run.sample_every_time, Range::above(0));
   r.number("max_wall_seconds", run.max_wall_seconds, Range::at_least(0));
+}
+
+void read_observables(const Reader& r, ObservablesDef& o) {
+  r.boolean("profiles", o.profiles);
+  r.boolean("network", o.network);
+  r.number("bin_width", o.bin_width, Range::open_closed(0, 5));
+  r.number("wall_exclusion", o.wall_exclusion, Range::at_least(0));
+  r.integer("angle_bins", o.angle_bins, Range::closed(4, 3600));
+}
+
+void read_steady_state(const Reader& r, SteadyStateDef& s) {
+  r.number("block_strain", s.block_strain, Range::above(0));
+  r.number("window_strain", s.window_strain, Range::above(0));
+  r.number("z", s.z, Range::open_closed(0, 20));
+  r.number("relative_tolerance", s.relative_tolerance, Range::closed(0, 1));
 }
 
 void read_schema(const Reader& r, std::string& schema) {
@@ -362,6 +378,13 @@ void check_consistency(const Scene& s) {
                          ") for cell.length " + l + ": need at least " + l +
                          " so the layer is at least one grain thick",
                      "grains.count");
+  }
+  const SteadyStateDef& steady = s.steady_state;
+  if (steady.window_strain < 3 * steady.block_strain * (1 - 1e-12)) {
+    throw SceneError("steady_state.window_strain: too few blocks: the window (" +
+                         format_number(steady.window_strain) + ") must hold at least 3 blocks of " +
+                         "steady_state.block_strain (" + format_number(steady.block_strain) + ")",
+                     "steady_state.window_strain");
   }
 }
 
@@ -391,6 +414,11 @@ bool same(const NumericsDef& a, const NumericsDef& b) {
   return a.integrator == b.integrator && a.time_step == b.time_step && a.skin == b.skin &&
          a.pressure_damping == b.pressure_damping && a.max_overlap == b.max_overlap;
 }
+bool same(const ObservablesDef& a, const ObservablesDef& b) {
+  return a.profiles == b.profiles && a.network == b.network && a.bin_width == b.bin_width &&
+         a.wall_exclusion == b.wall_exclusion && a.angle_bins == b.angle_bins &&
+         a.block_strain == b.block_strain;
+}
 bool same(const SimulationDef& a, const SimulationDef& b) {
   return a.seed == b.seed && same(a.grains, b.grains) && same(a.cell, b.cell) &&
          same(a.material, b.material) && same(a.control, b.control) &&
@@ -401,7 +429,7 @@ bool same(const SimulationDef& a, const SimulationDef& b) {
 
 bool operator==(const Scene& a, const Scene& b) {
   return a.schema == b.schema && a.name == b.name && same(a.simulation, b.simulation) &&
-         a.run == b.run;
+         a.run == b.run && same(a.observables, b.observables) && a.steady_state == b.steady_state;
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -409,7 +437,7 @@ bool operator==(const Scene& a, const Scene& b) {
 Scene parse_scene(const json& j) {
   const Reader root(j, "",
                     {"schema", "name", "seed", "grains", "cell", "material", "control",
-                     "preparation", "numerics", "run"});
+                     "preparation", "numerics", "run", "observables", "steady_state"});
   Scene s;
   SimulationDef& sim = s.simulation;
 
@@ -430,9 +458,16 @@ Scene parse_scene(const json& j) {
   read_numerics(root.section("numerics", {"integrator", "time_step", "skin", "pressure_damping",
                                           "max_overlap"}),
                 sim.numerics);
-  read_run(root.section("run", {"shear_strain", "sample_every_strain", "sample_every_time",
-                                "max_wall_seconds"}),
+  read_run(root.section("run", {"shear_strain", "steady_strain", "sample_every_strain",
+                                "sample_every_time", "max_wall_seconds"}),
            s.run);
+  read_observables(root.section("observables", {"profiles", "network", "bin_width",
+                                                "wall_exclusion", "angle_bins"}),
+                   s.observables);
+  read_steady_state(root.section("steady_state", {"block_strain", "window_strain", "z",
+                                                  "relative_tolerance"}),
+                    s.steady_state);
+  s.observables.block_strain = s.steady_state.block_strain;
 
   check_consistency(s);
   return s;
@@ -513,9 +548,25 @@ json scene_to_json(const Scene& s) {
       {"run",
        {
            {"shear_strain", s.run.shear_strain},
+           {"steady_strain", s.run.steady_strain},
            {"sample_every_strain", s.run.sample_every_strain},
            {"sample_every_time", s.run.sample_every_time},
            {"max_wall_seconds", s.run.max_wall_seconds},
+       }},
+      {"observables",
+       {
+           {"profiles", s.observables.profiles},
+           {"network", s.observables.network},
+           {"bin_width", s.observables.bin_width},
+           {"wall_exclusion", s.observables.wall_exclusion},
+           {"angle_bins", s.observables.angle_bins},
+       }},
+      {"steady_state",
+       {
+           {"block_strain", s.steady_state.block_strain},
+           {"window_strain", s.steady_state.window_strain},
+           {"z", s.steady_state.z},
+           {"relative_tolerance", s.steady_state.relative_tolerance},
        }},
   };
 }

@@ -13,31 +13,16 @@
 
 #include <nlohmann/json.hpp>
 
+#include "cli_process.h"
+
 namespace {
 
 namespace fs = std::filesystem;
 
-struct Result {
-  int exit_code;
-  std::string output;
-};
-
-Result run(const std::string& arguments) {
-  const std::string command = std::string(SHEARCELL_CLI) + " " + arguments + " 2>&1";
-  FILE* pipe = popen(command.c_str(), "r");
-  std::string output;
-  char buffer[4096];
-  while (std::size_t n = fread(buffer, 1, sizeof buffer, pipe)) output.append(buffer, n);
-  const int status = pclose(pipe);
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, output};
-}
-
+using Result = shearcell::testing::CliResult;
+Result run(const std::string& arguments) { return shearcell::testing::run_cli(arguments); }
 fs::path scratch(const std::string& name) {
-  const fs::path dir = fs::temp_directory_path() / ("shearcell_test_" + name + "_" +
-                                                    std::to_string(::getpid()));
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir;
+  return shearcell::testing::scratch_directory("" + name);
 }
 
 fs::path write_scene(const fs::path& dir, const nlohmann::json& scene) {
@@ -67,17 +52,38 @@ TEST(Simulate, RunsSceneAndWritesAllOutputs) {
                        (dir / "out").string() + " --quiet");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const nlohmann::json summary = read_json(dir / "out" / "summary.json");
+  std::string header, line;
   EXPECT_EQ(summary["status"], "completed");
   EXPECT_GE(summary["shear_strain"].get<double>(), 1.0);
   EXPECT_EQ(summary["scene"]["grains"]["count"], 200);
   EXPECT_TRUE(summary["preparation"]["converged"].get<bool>());
-  const double pressure = summary["averages"]["wall_pressure"]["mean"].get<double>();
+  const nlohmann::json& observed = summary["observables"];
+  const double pressure = observed["wall"]["pressure"]["value"].get<double>();
   EXPECT_GT(pressure, 0.5);  // the layer is confined at about P = 1
   EXPECT_LT(pressure, 1.5);
+  EXPECT_EQ(observed["format"], "shearcell/observables/v1");
+  const double friction = observed["bulk"]["friction"]["value"].get<double>();
+  EXPECT_GT(friction, 0.1);
+  EXPECT_LT(friction, 0.7);
+  EXPECT_TRUE(observed["bulk"]["friction"]["error"].is_number());
+  EXPECT_TRUE(observed["network"]["coordination"]["value"].is_number());
+  EXPECT_TRUE(summary["steady_state"]["verdict"].is_string());
+  EXPECT_EQ(summary["stop_reason"], "shear_strain");
+
+  std::ifstream profiles(dir / "out" / "profiles.csv");
+  std::getline(profiles, header);
+  EXPECT_EQ(header.rfind("y[d],solid_fraction,velocity_x[d/T]", 0), 0u) << header;
+  int profile_rows = 0;
+  while (std::getline(profiles, line)) ++profile_rows;
+  const double height = summary["final"]["height"].get<double>();
+  EXPECT_NEAR(profile_rows, height / 0.2, 3);  // one row per bin of 0.2 d up to H
+  std::ifstream angular(dir / "out" / "angular.csv");
+  int angular_rows = -1;
+  while (std::getline(angular, line)) ++angular_rows;
+  EXPECT_EQ(angular_rows, 36);
   EXPECT_GT(summary["final"]["solid_fraction"].get<double>(), 0.7);
 
   std::ifstream series(dir / "out" / "timeseries.csv");
-  std::string header, line;
   std::getline(series, header);
   EXPECT_EQ(header.rfind("time[tau],phase,shear_strain,height[d]", 0), 0u) << header;
   int shear_rows = 0;
@@ -97,13 +103,43 @@ TEST(Simulate, ResumeContinuesToHigherStrain) {
   ASSERT_EQ(run("simulate " + write_scene(dir, small_scene(0.5)).string() + " -q --out " + out.string())
                 .exit_code,
             0);
-  const auto steps_first = read_json(out / "summary.json")["steps"].get<std::uint64_t>();
+  const nlohmann::json first = read_json(out / "summary.json");
+  const auto steps_first = first["steps"].get<std::uint64_t>();
   const Result r = run("simulate " + write_scene(dir, small_scene(1.0)).string() + " -q --resume --out " +
                        out.string());
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const nlohmann::json summary = read_json(out / "summary.json");
   EXPECT_GE(summary["shear_strain"].get<double>(), 1.0);
   EXPECT_GT(summary["steps"].get<std::uint64_t>(), steps_first);
+  // The observables' sums survive the resume: samples of both parts are averaged (the run is
+  // shorter than one steady-state window, so everything is in the last window).
+  EXPECT_EQ(summary["observables"]["averaged_over"], "last_window");
+  EXPECT_GE(summary["observables"]["samples"].get<int>(),
+            first["observables"]["samples"].get<int>() + 9);
+  fs::remove_all(dir);
+}
+
+TEST(Simulate, StopsOnceSteadyForTheRequestedStrain) {
+  const fs::path dir = scratch("steady");
+  nlohmann::json scene = small_scene(30.0);
+  scene["run"]["steady_strain"] = 1.0;
+  scene["steady_state"] = {{"block_strain", 0.25}, {"window_strain", 1.0}};
+  scene["observables"] = {{"profiles", false}, {"network", false}};
+  const Result r = run("simulate " + write_scene(dir, scene).string() + " -q --out " +
+                       (dir / "out").string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json summary = read_json(dir / "out" / "summary.json");
+  EXPECT_EQ(summary["stop_reason"], "steady_strain");
+  EXPECT_EQ(summary["steady_state"]["verdict"], "steady");
+  EXPECT_LT(summary["shear_strain"].get<double>(), 30.0);
+  EXPECT_GE(summary["steady_state"]["steady_strain"].get<double>(), 1.0);
+  EXPECT_EQ(summary["observables"]["averaged_over"], "steady");
+  EXPECT_GE(summary["observables"]["from_strain"].get<double>(),
+            summary["steady_state"]["steady_since"].get<double>());
+  // Diagnostics that were not asked for are not computed, nor written.
+  EXPECT_TRUE(summary["observables"]["bulk"].is_null());
+  EXPECT_TRUE(summary["observables"]["network"].is_null());
+  EXPECT_FALSE(fs::exists(dir / "out" / "profiles.csv"));
   fs::remove_all(dir);
 }
 

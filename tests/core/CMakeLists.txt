@@ -9,6 +9,8 @@ set(SHEARCELL_CORE_TESTS
   test_checkpoint
   test_blow_up_guard
   test_preparation
+  test_steady_state
+  test_observables
 )
 foreach(name IN LISTS SHEARCELL_CORE_TESTS)
   add_executable(${name} ${name}.cc)

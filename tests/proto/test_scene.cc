@@ -125,9 +125,17 @@ TEST(SceneDefaults, EmptyObjectGivesDefinitionDefaults) {
   EXPECT_EQ(s.simulation.grains.count, 1000);
   EXPECT_EQ(s.simulation.material.kappa, 1e4);
   EXPECT_EQ(s.run.shear_strain, 10.0);
-  EXPECT_EQ(s.run.sample_every_strain, 0.02);
+  EXPECT_EQ(s.run.sample_every_strain, 0.05);
+  EXPECT_EQ(s.run.steady_strain, 0.0);
   EXPECT_EQ(s.run.sample_every_time, 0.5);
   EXPECT_EQ(s.run.max_wall_seconds, 0.0);
+}
+
+TEST(SceneErrors, SteadyWindowMustHoldThreeBlocks) {
+  expect_error({{"steady_state", {{"block_strain", 1}, {"window_strain", 2}}}},
+               "steady_state.window_strain",
+               "steady_state.window_strain: too few blocks: the window (2) must hold at least 3 "
+               "blocks of steady_state.block_strain (1)");
 }
 
 TEST(SceneDefaults, DefaultConstructedSceneEqualsParsedEmptyObject) {
@@ -266,7 +274,7 @@ TEST(SceneRoundTrip, EqualityNoticesEachSection) {
 TEST(SceneErrors, UnknownTopLevelKey) {
   expect_error({{"frobnicate", 1}}, "frobnicate",
                "frobnicate: unknown key; known keys: schema, name, seed, grains, cell, material, "
-               "control, preparation, numerics, run");
+               "control, preparation, numerics, run, observables, steady_state");
 }
 
 TEST(SceneErrors, UnknownNestedKey) {
@@ -547,7 +555,7 @@ TEST(SceneSchema, DefaultsMatchDefaultScene) {
     EXPECT_EQ(prop.at("default"), emitted.at(pointer(p)));
     ++compared;
   });
-  EXPECT_EQ(compared, 30);
+  EXPECT_EQ(compared, 40);
 }
 
 TEST(SceneSchema, ClosedAndDocumentedEverywhere) {
@@ -581,7 +589,9 @@ bool out_of_range(const Path& path, const json& value) {
   } catch (const SceneError& e) {
     const std::string what = e.what();
     if (e.key_path() == dotted(path) && what.find(": must be ") != std::string::npos) return true;
-    EXPECT_NE(what.find("too few grains"), std::string::npos) << "unexpected error: " << what;
+    EXPECT_TRUE(what.find("too few grains") != std::string::npos ||
+                what.find("too few blocks") != std::string::npos)
+        << "unexpected error: " << what;
   }
   return false;
 }

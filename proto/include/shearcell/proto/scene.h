@@ -14,6 +14,7 @@
 #include <nlohmann/json.hpp>
 
 #include "shearcell/core/definition.h"
+#include "shearcell/core/observables.h"
 
 namespace shearcell::proto {
 
@@ -27,11 +28,25 @@ inline constexpr double kDefaultInertialNumber = 0.1;
 /// How long to run, and how often to sample.
 struct RunDef {
   double shear_strain = 10.0;         ///< stop when the shear strain since shearing began reaches this
-  double sample_every_strain = 0.02;  ///< time-series sampling interval while shearing, in shear strain
+  /// > 0: stop earlier, once the run has been steady over this much shear strain.
+  double steady_strain = 0.0;
+  /// Sampling interval while shearing, in shear strain (time series, observables, monitor):
+  /// 200 samples over the paper's steady period of strain 10 (Sec. IV.A).
+  double sample_every_strain = 0.05;
   double sample_every_time = 0.5;     ///< sampling interval during preparation, in sqrt(m/P)
   double max_wall_seconds = 0;        ///< wall-clock budget in seconds; 0 = no limit
 
   bool operator==(const RunDef&) const = default;
+};
+
+/// The steady-state monitor's settings (core/steady_state.h). It watches H, mu*, nu and E_c.
+struct SteadyStateDef {
+  double block_strain = 0.5;         ///< block of the monitor and of the time error bars
+  double window_strain = 4.0;        ///< tested window
+  double z = 3.0;                    ///< drift allowed, in standard errors
+  double relative_tolerance = 0.005; ///< drifts below this fraction of the mean always pass
+
+  bool operator==(const SteadyStateDef&) const = default;
 };
 
 /// The SimulationDef of a scene that gives no keys: the definition.h defaults, with
@@ -49,6 +64,8 @@ struct Scene {
   std::string name = "unnamed";
   SimulationDef simulation = default_scene_simulation();
   RunDef run;
+  ObservablesDef observables;  ///< block_strain is steady_state.block_strain
+  SteadyStateDef steady_state;
 
   /// Field-by-field equality (the core structs define no comparison of their own).
   friend bool operator==(const Scene& a, const Scene& b);

@@ -1,0 +1,334 @@
+// Sampling side of the recorder: one instantaneous state into the sums of its time block.
+#include <algorithm>
+#include <cmath>
+#include <istream>
+#include <numbers>
+#include <ostream>
+#include <stdexcept>
+
+#include "shearcell/core/checkpoint.h"
+#include "shearcell/core/observables.h"
+
+namespace shearcell {
+
+namespace {
+
+constexpr std::size_t kMaxBlocks = 64;  // then pairs merge: memory stays bounded
+
+// Area of a disk of radius r centred at 0 below the line y = u r (u clipped to [-1, 1]).
+double disk_area_below(double y, double r) {
+  const double u = std::clamp(y / r, -1.0, 1.0);
+  return r * r * (u * std::sqrt(1.0 - u * u) + std::asin(u) + 0.5 * std::numbers::pi);
+}
+
+double fold_angle(double nx, double ny) {  // direction of n in [0, pi)
+  double phi = std::atan2(ny, nx);
+  if (phi < 0) phi += std::numbers::pi;
+  if (phi >= std::numbers::pi) phi -= std::numbers::pi;
+  return phi;
+}
+
+}  // namespace
+
+void ObservablesRecorder::Block::add(const Block& other) {
+  samples += other.samples;
+  length = other.length;
+  gravity = other.gravity;
+  wall_velocity = other.wall_velocity;
+  height += other.height, height2 += other.height2;
+  energy += other.energy, energy2 += other.energy2;
+  top_fx += other.top_fx, top_fy += other.top_fy;
+  bottom_fx += other.bottom_fx, bottom_fy += other.bottom_fy;
+  auto add_columns = [](std::vector<double>& to, const std::vector<double>& from) {
+    if (to.size() < from.size()) to.resize(from.size(), 0.0);
+    for (std::size_t k = 0; k < from.size(); ++k) to[k] += from[k];
+  };
+  add_columns(bins, other.bins);
+  grains += other.grains, contact_ends += other.contact_ends, sliding_ends += other.sliding_ends;
+  normal_sum += other.normal_sum, normal_sin2 += other.normal_sin2;
+  tangential_sum += other.tangential_sum, tangential_cos2 += other.tangential_cos2;
+  add_columns(angle_count, other.angle_count);
+  add_columns(angle_normal, other.angle_normal);
+  add_columns(angle_tangential, other.angle_tangential);
+}
+
+ObservablesRecorder::ObservablesRecorder(const ObservablesDef& def) : def_(def) {
+  if (!(def.bin_width > 0 && def.bin_width <= 5))
+    throw std::invalid_argument("observables.bin_width must be in (0, 5] d");
+  if (!(def.wall_exclusion >= 0))
+    throw std::invalid_argument("observables.wall_exclusion must be >= 0");
+  if (def.angle_bins < 4 || def.angle_bins > 3600)
+    throw std::invalid_argument("observables.angle_bins must be in [4, 3600]");
+  if (!(def.block_strain > 0))
+    throw std::invalid_argument("observables.block_strain must be > 0");
+  block_strain_ = def.block_strain;
+}
+
+std::uint64_t ObservablesRecorder::samples() const {
+  std::uint64_t n = 0;
+  for (const Block& b : blocks_) n += b.samples;
+  return n;
+}
+
+void ObservablesRecorder::reset(double strain) {
+  blocks_.clear();
+  origin_ = strain;
+  block_strain_ = def_.block_strain;
+}
+
+void ObservablesRecorder::merge_blocks() {
+  std::vector<Block> merged((blocks_.size() + 1) / 2);
+  for (std::size_t k = 0; k < blocks_.size(); ++k) {
+    Block& into = merged[k / 2];
+    if (k % 2 == 0) into.start = blocks_[k].start;
+    if (into.samples == 0) into.first_strain = blocks_[k].first_strain;
+    into.add(blocks_[k]);
+  }
+  blocks_ = std::move(merged);
+  block_strain_ *= 2;
+}
+
+ObservablesRecorder::Block& ObservablesRecorder::block_for(double strain) {
+  if (!blocks_.empty() && strain < blocks_.back().start)
+    throw std::invalid_argument("observables: samples must come in increasing shear strain");
+  auto index = [&] {
+    return static_cast<std::size_t>(std::max(0.0, std::floor((strain - origin_) / block_strain_)));
+  };
+  while (index() >= kMaxBlocks) merge_blocks();
+  while (blocks_.size() <= index()) {
+    Block b;
+    b.start = origin_ + static_cast<double>(blocks_.size()) * block_strain_;
+    blocks_.push_back(std::move(b));
+  }
+  return blocks_[index()];
+}
+
+InstantObservables ObservablesRecorder::record(const Simulation& sim) {
+  const GrainState& g = sim.grains();
+  const WallState& w = sim.walls();
+  const double length = sim.length(), height = w.height;
+  InstantObservables now;
+  now.strain = sim.shear_strain();
+  now.height = height;
+  now.kinetic_energy = sim.kinetic_energy();
+
+  Block& b = block_for(now.strain);
+  if (b.samples == 0) b.first_strain = now.strain;
+  b.samples += 1;
+  b.length = length;
+  b.gravity = sim.setpoints().gravity;
+  b.wall_velocity = w.velocity;
+  b.height += height, b.height2 += height * height;
+  b.energy += now.kinetic_energy, b.energy2 += now.kinetic_energy * now.kinetic_energy;
+  b.top_fx += w.top_force_x, b.top_fy += w.top_force_y;
+  b.bottom_fx += w.bottom_force_x, b.bottom_fy += w.bottom_force_y;
+
+  if (def_.profiles || def_.network) measure_contacts(sim, contacts_);
+  const double central_from = def_.wall_exclusion, central_to = height - def_.wall_exclusion;
+
+  if (def_.profiles) {
+    const double dy = def_.bin_width;
+    const std::size_t bin_count = static_cast<std::size_t>(std::ceil(height / dy)) + 1;
+    sample_bins_.assign(bin_count * kBinColumns, 0.0);  // this sample alone, then added
+    double* bins = sample_bins_.data();
+    for (std::size_t k = 0; k < bin_count; ++k) {
+      const double lo = static_cast<double>(k) * dy, hi = std::min(lo + dy, height);
+      if (hi > lo) bins[k * kBinColumns + kExtent] += length * (hi - lo);
+    }
+    // Each disk's area (and, for flowing grains, its mass) over the bins it spans, inside
+    // [0, H]: wall grains contribute their inner half.
+    for (std::size_t i = 0; i < g.size(); ++i) {
+      const double r = g.radius[i], yc = g.y[i];
+      const double lo = std::max(0.0, yc - r), hi = std::min(height, yc + r);
+      if (hi <= lo) continue;
+      const bool flowing = i < g.flowing;
+      const double mass_per_area = flowing ? g.mass[i] / (std::numbers::pi * r * r) : 0.0;
+      const std::size_t k0 = static_cast<std::size_t>(lo / dy);
+      const std::size_t k1 = std::min(bin_count - 1, static_cast<std::size_t>(hi / dy));
+      double below = disk_area_below(static_cast<double>(k0) * dy - yc, r);
+      for (std::size_t k = k0; k <= k1; ++k) {
+        const double top = std::min(static_cast<double>(k + 1) * dy, height);
+        const double below_top = disk_area_below(top - yc, r);
+        const double area = below_top - below;
+        below = below_top;
+        if (area <= 0) continue;
+        double* bin = bins + k * kBinColumns;
+        bin[kArea] += area;
+        if (!flowing) continue;
+        const double wt = mass_per_area * area;
+        const double vx = g.vx[i], vy = g.vy[i], om = g.omega[i];
+        bin[kMass] += wt;
+        bin[kMomentumX] += wt * vx, bin[kMomentumY] += wt * vy, bin[kSpin] += wt * om;
+        bin[kVxVx] += wt * vx * vx, bin[kVyVy] += wt * vy * vy, bin[kVxVy] += wt * vx * vy;
+        bin[kSpinSpin] += wt * om * om;
+      }
+    }
+    // Each contact's F (x) r over the bins crossed by its branch vector, by length.
+    for (const MeasuredContact& c : contacts_) {
+      const double fx = c.normal * c.nx - c.tangential * c.ny;
+      const double fy = c.normal * c.ny + c.tangential * c.nx;
+      const double rx = c.branch_x, ry = c.branch_y;
+      const double ya = g.y[c.first], yb = ya + ry;
+      const double lo = std::clamp(std::min(ya, yb), 0.0, height);
+      const double hi = std::clamp(std::max(ya, yb), 0.0, height);
+      const std::size_t k0 = std::min(bin_count - 1, static_cast<std::size_t>(lo / dy));
+      const std::size_t k1 = std::min(bin_count - 1, static_cast<std::size_t>(hi / dy));
+      for (std::size_t k = k0; k <= k1; ++k) {
+        double share = 1.0;
+        if (k1 > k0) {
+          const double s0 = std::max(lo, static_cast<double>(k) * dy);
+          const double s1 = std::min(hi, static_cast<double>(k + 1) * dy);
+          share = (s1 - s0) / (hi - lo);
+        }
+        double* bin = bins + k * kBinColumns;
+        bin[kContactXX] += share * fx * rx, bin[kContactXY] += share * fx * ry;
+        bin[kContactYX] += share * fy * rx, bin[kContactYY] += share * fy * ry;
+      }
+    }
+    // This sample's central layer, for the live stream and the monitor.
+    double area = 0, extent = 0, sxx = 0, syy = 0, sxy = 0;
+    for (std::size_t k = 0; k < bin_count; ++k) {
+      const double lo = static_cast<double>(k) * dy;
+      if (lo < central_from || lo + dy > central_to) continue;
+      const double* bin = bins + k * kBinColumns;
+      area += bin[kArea], extent += bin[kExtent];
+      sxx += bin[kContactXX], syy += bin[kContactYY], sxy += bin[kContactXY];
+    }
+    if (extent > 0) now.solid_fraction = area / extent;
+    if (sxx + syy > 0) now.friction = -2 * sxy / (sxx + syy);
+    if (b.bins.size() < sample_bins_.size()) b.bins.resize(sample_bins_.size(), 0.0);
+    for (std::size_t k = 0; k < sample_bins_.size(); ++k) b.bins[k] += sample_bins_[k];
+  } else {
+    now.solid_fraction = sim.solid_fraction();
+    now.friction = w.top_force_y != 0 ? -w.top_force_x / w.top_force_y : 0.0;
+  }
+
+  if (def_.network) {
+    const std::size_t bins = static_cast<std::size_t>(def_.angle_bins);
+    if (b.angle_count.size() != bins) {
+      b.angle_count.assign(bins, 0.0);
+      b.angle_normal.assign(bins, 0.0);
+      b.angle_tangential.assign(bins, 0.0);
+    }
+    const double bin_angle = std::numbers::pi / static_cast<double>(bins);
+    double grains = 0, ends = 0;
+    for (std::size_t i = 0; i < g.flowing; ++i)
+      if (g.y[i] >= central_from && g.y[i] <= central_to) grains += 1;
+    auto central = [&](std::uint32_t i) {
+      return i < g.flowing && g.y[i] >= central_from && g.y[i] <= central_to;
+    };
+    for (const MeasuredContact& c : contacts_) {
+      const int at_ends = static_cast<int>(central(c.first)) + static_cast<int>(central(c.second));
+      ends += at_ends;
+      if (c.sliding) b.sliding_ends += at_ends;
+      const double ym = g.y[c.first] + 0.5 * c.branch_y;
+      if (ym < central_from || ym > central_to) continue;
+      const double phi = fold_angle(c.nx, c.ny);
+      const std::size_t k = std::min(bins - 1, static_cast<std::size_t>(phi / bin_angle));
+      b.angle_count[k] += 1;
+      b.angle_normal[k] += c.normal;
+      b.angle_tangential[k] += c.tangential;
+      b.normal_sum += c.normal;
+      b.tangential_sum += c.tangential;
+      b.normal_sin2 += c.normal * std::sin(2 * phi);
+      b.tangential_cos2 += c.tangential * std::cos(2 * phi);
+    }
+    b.grains += grains;
+    b.contact_ends += ends;
+    now.coordination = grains > 0 ? ends / grains : 0.0;
+  }
+  return now;
+}
+
+// --- checkpoint -------------------------------------------------------------------------
+
+namespace {
+
+constexpr char kRecorderMagic[8] = {'S', 'C', 'O', 'B', 'S', 'R', 'E', 'C'};
+constexpr std::uint32_t kRecorderVersion = 1;
+
+template <typename T>
+void put(std::ostream& out, const T& v) {
+  out.write(reinterpret_cast<const char*>(&v), sizeof v);
+}
+void put_vector(std::ostream& out, const std::vector<double>& v) {
+  put(out, static_cast<std::uint64_t>(v.size()));
+  out.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size() * 8));
+}
+template <typename T>
+void get(std::istream& in, T& v) {
+  if (!in.read(reinterpret_cast<char*>(&v), sizeof v))
+    throw CheckpointError("observables checkpoint is truncated");
+}
+void get_vector(std::istream& in, std::vector<double>& v) {
+  std::uint64_t n;
+  get(in, n);
+  if (n > (std::uint64_t{1} << 28)) throw CheckpointError("observables checkpoint is corrupt");
+  v.resize(n);
+  if (!in.read(reinterpret_cast<char*>(v.data()), static_cast<std::streamsize>(n * 8)))
+    throw CheckpointError("observables checkpoint is truncated");
+}
+
+}  // namespace
+
+void ObservablesRecorder::save(std::ostream& out) const {
+  out.write(kRecorderMagic, sizeof kRecorderMagic);
+  put(out, kRecorderVersion);
+  put(out, static_cast<std::uint8_t>(def_.profiles));
+  put(out, static_cast<std::uint8_t>(def_.network));
+  put(out, def_.bin_width), put(out, def_.wall_exclusion);
+  put(out, static_cast<std::int32_t>(def_.angle_bins)), put(out, def_.block_strain);
+  put(out, origin_), put(out, block_strain_);
+  put(out, static_cast<std::uint64_t>(blocks_.size()));
+  for (const Block& b : blocks_) {
+    for (double v : {b.start, b.first_strain, b.length, b.gravity, b.wall_velocity, b.height, b.height2, b.energy,
+                     b.energy2, b.top_fx, b.top_fy, b.bottom_fx, b.bottom_fy, b.grains,
+                     b.contact_ends, b.sliding_ends, b.normal_sum, b.normal_sin2,
+                     b.tangential_sum, b.tangential_cos2})
+      put(out, v);
+    put(out, b.samples);
+    put_vector(out, b.bins);
+    put_vector(out, b.angle_count);
+    put_vector(out, b.angle_normal);
+    put_vector(out, b.angle_tangential);
+  }
+}
+
+ObservablesRecorder ObservablesRecorder::load(std::istream& in) {
+  char magic[8];
+  if (!in.read(magic, sizeof magic) || !std::equal(magic, magic + 8, kRecorderMagic))
+    throw CheckpointError("not an observables checkpoint");
+  std::uint32_t version;
+  get(in, version);
+  if (version != kRecorderVersion)
+    throw CheckpointError("observables checkpoint version " + std::to_string(version) +
+                          " is not supported (expected " + std::to_string(kRecorderVersion) + ")");
+  ObservablesRecorder r;
+  std::uint8_t profiles, network;
+  std::int32_t angle_bins;
+  get(in, profiles), get(in, network);
+  r.def_.profiles = profiles != 0, r.def_.network = network != 0;
+  get(in, r.def_.bin_width), get(in, r.def_.wall_exclusion);
+  get(in, angle_bins), get(in, r.def_.block_strain);
+  r.def_.angle_bins = angle_bins;
+  get(in, r.origin_), get(in, r.block_strain_);
+  std::uint64_t count;
+  get(in, count);
+  if (count > kMaxBlocks) throw CheckpointError("observables checkpoint is corrupt");
+  r.blocks_.resize(count);
+  for (Block& b : r.blocks_) {
+    for (double* v : {&b.start, &b.first_strain, &b.length, &b.gravity, &b.wall_velocity, &b.height, &b.height2,
+                      &b.energy, &b.energy2, &b.top_fx, &b.top_fy, &b.bottom_fx, &b.bottom_fy,
+                      &b.grains, &b.contact_ends, &b.sliding_ends, &b.normal_sum,
+                      &b.normal_sin2, &b.tangential_sum, &b.tangential_cos2})
+      get(in, *v);
+    get(in, b.samples);
+    get_vector(in, b.bins);
+    get_vector(in, b.angle_count);
+    get_vector(in, b.angle_normal);
+    get_vector(in, b.angle_tangential);
+  }
+  return r;
+}
+
+}  // namespace shearcell

@@ -44,14 +44,13 @@ BinRange bins_inside(double y0, double y1, double dy, std::size_t bin_count) {
 }
 
 // Mass-weighted least-squares slope of v_x against y over bins [begin, end).
-double velocity_slope(const std::vector<double>& bins, std::size_t begin, std::size_t end,
-                      double dy) {
+double velocity_slope(const std::vector<double>& bins, std::size_t begin, std::size_t end) {
   double w = 0, wy = 0, wv = 0, wyy = 0, wyv = 0;
   for (std::size_t k = begin; k < end; ++k) {
     const double* bin = bins.data() + k * kBinColumns;
     const double m = bin[kMass];
     if (m <= 0) continue;
-    const double y = (static_cast<double>(k) + 0.5) * dy, v = bin[kMomentumX] / m;
+    const double y = bin[kMassY] / m, v = bin[kMomentumX] / m;
     w += m, wy += m * y, wv += m * v, wyy += m * y * y, wyv += m * y * v;
   }
   const double denominator = w * wyy - wy * wy;
@@ -103,7 +102,7 @@ Scalars compute(const Block& b, double y0, double y1, double dy, const Observabl
       s[kFriction] = ratio(-sxy, s[kPressure]);
       s[kKineticPressure] = 0.5 * (kinetic_xx + kinetic_yy) / extent;
       s[kNormalRatio] = ratio(sxx, syy);
-      const double rate = velocity_slope(b.bins, range.begin, range.end, dy);
+      const double rate = velocity_slope(b.bins, range.begin, range.end);
       s[kShearRate] = rate;
       // I = gammadot d sqrt(m / P), eq. (defI), with d = m = 1.
       s[kInertial] = s[kPressure] > 0 ? rate / std::sqrt(s[kPressure]) : kNaN;
@@ -120,7 +119,7 @@ Scalars compute(const Block& b, double y0, double y1, double dy, const Observabl
         if (bin[kMass] <= 0) continue;
         const double v = bin[kMomentumX] / bin[kMass];
         if (v < 0.02 * b.wall_velocity) continue;
-        const double y = (static_cast<double>(k) + 0.5) * dy, l = std::log(v);
+        const double y = bin[kMassY] / bin[kMass], l = std::log(v);
         const double m = bin[kMass];
         w += m, wy += m * y, wl += m * l, wyy += m * y * y, wyl += m * y * l;
       }
@@ -268,7 +267,7 @@ Observables ObservablesRecorder::derive(double from_strain) const {
             std::sqrt(std::max(0.0, bin[kSpinSpin] / m - row.rotation * row.rotation));
         const std::size_t lo = k >= static_cast<std::size_t>(half_window) ? k - half_window : 0;
         const std::size_t hi = std::min(bin_count, k + half_window + 1);
-        row.shear_rate = velocity_slope(total.bins, lo, hi, dy);
+        row.shear_rate = velocity_slope(total.bins, lo, hi);
       }
       row.sigma_xx = row.contact_xx + row.kinetic_xx;
       row.sigma_yy = row.contact_yy + row.kinetic_yy;

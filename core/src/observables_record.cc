@@ -161,6 +161,7 @@ InstantObservables ObservablesRecorder::record(const Simulation& sim) {
         bin[kMomentumX] += wt * vx, bin[kMomentumY] += wt * vy, bin[kSpin] += wt * om;
         bin[kVxVx] += wt * vx * vx, bin[kVyVy] += wt * vy * vy, bin[kVxVy] += wt * vx * vy;
         bin[kSpinSpin] += wt * om * om;
+        bin[kMassY] += wt * yc;
       }
     }
     // Each contact's F (x) r over the bins crossed by its branch vector, by length.

@@ -205,3 +205,67 @@ TEST(Recorder, RefusesBadDefinitions) {
 
 }  // namespace
 }  // namespace shearcell
+
+namespace shearcell {
+namespace {
+
+// Grains on a square lattice between two walls, moving with a prescribed v_x(y) and no
+// contacts (spacing 1.2 d): the recorder must read back the profile it was given.
+SystemSetup lattice_with_profile(double height, double wall_velocity, double gravity,
+                                 double (*profile)(double y, double height, double velocity)) {
+  SystemSetup setup;
+  setup.length = 24;
+  setup.areal_density = 4 / std::numbers::pi;
+  setup.pressure_control = false;
+  setup.wall_velocity = wall_velocity;
+  setup.gravity = gravity;
+  setup.top_wall_height = height;
+  for (double x = 0.5; x < setup.length; x += 1.0) {
+    setup.bottom_wall.push_back({x, 1.0});
+    setup.top_wall.push_back({x, 1.0});
+  }
+  for (double y = 1.2; y < height - 1.1; y += 1.2)
+    for (double x = 0.6; x < setup.length; x += 1.2) {
+      GrainSpec g;
+      g.x = x, g.y = y, g.vx = profile(y, height, wall_velocity), g.diameter = 1.0;
+      setup.grains.push_back(g);
+    }
+  return setup;
+}
+
+TEST(GravityObservables, ShearLayerWidthOfAnExponentialProfile) {
+  // Sec. X.B: v_x(y) ~ V exp(-(H - y) / lambda); a profile with lambda = 4 d is read back.
+  auto exponential = +[](double y, double height, double velocity) {
+    return velocity * std::exp(-(height - y) / 4.0);
+  };
+  const Simulation sim(lattice_with_profile(30, 2.0, 1.0, exponential));
+  ObservablesRecorder recorder(ObservablesDef{});
+  recorder.record(sim);
+  const Observables o = recorder.derive(0.0);
+  ASSERT_TRUE(o.shear_layer_width.has_value());
+  EXPECT_NEAR(o.shear_layer_width->value, 4.0, 0.2);
+  // Without gravity the width is not a measured quantity of the scene.
+  const Simulation flat(lattice_with_profile(30, 2.0, 0.0, exponential));
+  ObservablesRecorder no_gravity(ObservablesDef{});
+  no_gravity.record(flat);
+  EXPECT_FALSE(no_gravity.derive(0.0).shear_layer_width.has_value());
+}
+
+TEST(KineticStress, UniformShearOfAFrozenLatticeHasNoReynoldsStress) {
+  // Eq. (sigma): Sigma^f sums m dv (x) dv about the mean profile; a lattice moving exactly
+  // with a linear profile has no fluctuation beyond the mean flow inside one bin,
+  // (gammadot dy)^2 / 12 per unit mass.
+  auto linear = +[](double y, double height, double velocity) { return velocity * y / height; };
+  const double height = 30, velocity = 3.0;
+  const Simulation sim(lattice_with_profile(height, velocity, 0.0, linear));
+  ObservablesRecorder recorder(ObservablesDef{});
+  recorder.record(sim);
+  const Observables o = recorder.derive(0.0);
+  const double rate = velocity / height, dy = recorder.def().bin_width;
+  EXPECT_NEAR(o.shear_rate.value, rate, 1e-9);
+  EXPECT_LE(o.kinetic_pressure.value, o.solid_fraction.value * std::pow(rate * dy, 2) / 12 * 1.01);
+  EXPECT_NEAR(o.rotation_ratio.value, 0.0, 1e-12);  // the lattice does not spin
+}
+
+}  // namespace
+}  // namespace shearcell

@@ -181,6 +181,7 @@ enum BinColumn : int {
   kMass, kMomentumX, kMomentumY, kSpin,  // flowing grains: sum w, w v_x, w v_y, w omega
   kVxVx, kVyVy, kVxVy, kSpinSpin,        // sum w v_x^2, w v_y^2, w v_x v_y, w omega^2
   kContactXX, kContactXY, kContactYX, kContactYY,  // sum F_a r_b over the bin's share
+  kMassY,   // sum w y_centre: the velocity fits regress on where the grains' centres are
   kBinColumns
 };
 

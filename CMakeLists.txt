@@ -23,7 +23,6 @@ add_compile_options(-Wall -Wextra -Wpedantic)
 add_subdirectory(core)
 add_subdirectory(proto)
 add_subdirectory(client)
-add_subdirectory(validation)
 
 if(SHEARCELL_BUILD_TESTS)
   enable_testing()

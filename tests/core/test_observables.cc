@@ -164,6 +164,21 @@ TEST(ContactNetwork, FrictionlessFabricPredictsTheMeasuredFriction) {
   EXPECT_NEAR(o.fabric_friction.value, o.friction.value, 0.05 * o.friction.value);
 }
 
+TEST(ContactNetwork, FrictionalFabricPredictionAgreesAndTangentialForcesResistShear) {
+  // Eq. (prediction-mu*) follows from eq. (sigma) for equal branch lengths, whatever mu: it
+  // must match S/P up to the kinetic stress (~1 % of P at I = 0.1) and the spread of branch
+  // lengths. The tangential part is positive: between layers (phi ~ pi/2) friction holds the
+  // faster upper grain back, which is a shear stress of the same sign as S. (The paper's
+  // Sec. IX.B states a negative mu*_T and a 15 % disagreement for frictional grains; a sign
+  // flip of the tangential term produces both, see docs/validation.md.)
+  const Observables& o = frictional().observed;
+  EXPECT_NEAR(o.fabric_friction.value, o.friction.value, 0.03 * o.friction.value);
+  EXPECT_GT(o.fabric_friction_tangential.value, 0.0);
+  EXPECT_LT(o.tangential_anisotropy.value, 0.0);  // zeta_T = f_T zeta_N cos 2phi, f_T < 0
+  const std::size_t bins = o.angular.phi.size();
+  EXPECT_GT(o.angular.zeta_t[bins / 2], 0.0);  // phi = pi/2
+}
+
 TEST(Recorder, SaveAndLoadGiveTheSameObservables) {
   const ObservablesRecorder& recorder = frictional().recorder;
   std::stringstream bytes;

@@ -1,2 +1,0 @@
-add_executable(probe_bulk_stress probe_bulk_stress.cc)
-target_link_libraries(probe_bulk_stress PRIVATE shearcell::core)

@@ -1,0 +1,143 @@
+#!/usr/bin/env python3
+"""Runs the paper's sweep of plane-shear states with `shearcell simulate` (da Cruz et al. 2005,
+Secs. V-IX): mu = 0.4, e = 0.1, kappa = 1e4 over I_g from 0.005 to 0.3, plus mu = 0 and e = 0.9
+at a few I_g. Each point runs until it has been steady over `steady_strain` (or reaches the
+strain limit), in parallel on the machine's cores. Writes OUT/<point>/ (the runner's files) and
+OUT/results.json, which validation/analyze.py turns into docs/validation.md and figures.
+
+  validation/sweep.py [--quick] [--jobs N] [--out DIR] [--cli PATH]
+
+The full sweep: 1000 grains, L = 40 d (H ~ 26 d), 17 main points, plus a thicker layer
+(4000 grains, H ~ 100 d) at two I_g and a halved time step at one, as checks of size and dt.
+--quick: 400 grains, L = 20 d (H ~ 16 d), steady strain 4 instead of 10, 11 points.
+Standard library only."""
+import argparse
+import concurrent.futures
+import json
+import os
+import subprocess
+import sys
+import time
+
+FULL = {
+    "grains": 1000, "length": 40, "steady_strain": 10, "max_strain": 40,
+    "series": [
+        {"friction": 0.4, "restitution": 0.1,
+         "inertial_numbers": [0.005, 0.01, 0.02, 0.04, 0.07, 0.1, 0.15, 0.2, 0.3]},
+        {"friction": 0.0, "restitution": 0.1, "inertial_numbers": [0.01, 0.05, 0.1, 0.2]},
+        {"friction": 0.4, "restitution": 0.9, "inertial_numbers": [0.01, 0.05, 0.1, 0.2]},
+        # Checks of the main series: a 4x thicker layer (H ~ 100 d) and a halved time step.
+        {"friction": 0.4, "restitution": 0.1, "inertial_numbers": [0.02, 0.1], "grains": 4000},
+        {"friction": 0.4, "restitution": 0.1, "inertial_numbers": [0.1], "time_step": 0.005},
+    ],
+}
+QUICK = {
+    "grains": 400, "length": 20, "steady_strain": 4, "max_strain": 14,
+    "series": [
+        {"friction": 0.4, "restitution": 0.1,
+         "inertial_numbers": [0.01, 0.02, 0.04, 0.07, 0.1, 0.2, 0.3]},
+        {"friction": 0.0, "restitution": 0.1, "inertial_numbers": [0.02, 0.1]},
+        {"friction": 0.4, "restitution": 0.9, "inertial_numbers": [0.02, 0.1]},
+    ],
+}
+
+
+def scene(plan, series, inertial_number, seed):
+    """One point. A series may override the plan's grains, length and time_step (dt/tau_c);
+    points that differ from the plan's defaults say so in their name."""
+    friction, restitution = series["friction"], series["restitution"]
+    grains = series.get("grains", plan["grains"])
+    length = series.get("length", plan["length"])
+    time_step = series.get("time_step", 0.01)
+    name = f"mu{friction:g}_e{restitution:g}_I{inertial_number:g}"
+    if grains != plan["grains"]:
+        name += f"_n{grains}"
+    if length != plan["length"]:
+        name += f"_L{length:g}"
+    if time_step != 0.01:
+        name += f"_dt{time_step:g}"
+    return {
+        "schema": "shearcell/scene/v1",
+        "name": name,
+        "seed": seed,
+        "grains": {"count": grains, "polydispersity": 0.2},
+        "cell": {"length": length},
+        "material": {"friction": friction, "restitution": restitution, "kappa": 1e4},
+        "control": {"pressure": 1, "inertial_number": inertial_number},
+        "preparation": {"kind": "loose"},
+        "numerics": {"integrator": "gear3", "time_step": time_step},
+        "run": {"shear_strain": plan["max_strain"], "steady_strain": plan["steady_strain"],
+                "sample_every_strain": 0.05},
+    }
+
+
+def run_point(cli, out, point):
+    directory = os.path.join(out, point["name"])
+    os.makedirs(directory, exist_ok=True)
+    scene_path = os.path.join(directory, "scene.json")
+    with open(scene_path, "w") as f:
+        json.dump(point, f, indent=2)
+    started = time.time()
+    done = subprocess.run([cli, "simulate", scene_path, "--out", directory, "-q"],
+                          capture_output=True, text=True)
+    if done.returncode not in (0, 5):
+        return point["name"], None, done.stdout + done.stderr
+    with open(os.path.join(directory, "summary.json")) as f:
+        summary = json.load(f)
+    angular = None
+    angular_path = os.path.join(directory, "angular.csv")
+    if os.path.exists(angular_path):
+        with open(angular_path) as f:
+            rows = [line.strip().split(",") for line in f][1:]
+        angular = {"phi": [float(r[0]) for r in rows], "rho": [float(r[1]) for r in rows],
+                   "zeta_n": [float(r[2]) for r in rows], "zeta_t": [float(r[3]) for r in rows]}
+    return point["name"], {"scene": point, "summary": summary, "angular": angular,
+                           "elapsed_seconds": time.time() - started}, done.stdout
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="reduced sweep (minutes)")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--out", default=None)
+    parser.add_argument("--cli", default="build/client/shearcell")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+    plan = QUICK if args.quick else FULL
+    out = args.out or ("validation/out/quick" if args.quick else "validation/out/full")
+    os.makedirs(out, exist_ok=True)
+    if not os.access(args.cli, os.X_OK):
+        sys.exit(f"error: {args.cli} is not an executable; build first (make build)")
+    points = [scene(plan, s, i, args.seed) for s in plan["series"] for i in s["inertial_numbers"]]
+    # Costly points (many grains, small I) first, so the pool stays busy to the end.
+    points.sort(key=lambda p: -p["grains"]["count"] / p["control"]["inertial_number"]
+                / p["numerics"]["time_step"])
+    results, failures = {}, []
+    started = time.time()
+    with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        futures = [pool.submit(run_point, args.cli, out, p) for p in points]
+        for future in concurrent.futures.as_completed(futures):
+            name, result, log = future.result()
+            if result is None:
+                failures.append(name)
+                print(f"FAILED {name}:\n{log}", file=sys.stderr)
+                continue
+            results[name] = result
+            s = result["summary"]
+            bulk = (s["observables"].get("bulk") or {})
+            print(f"{name:>22}: {s['steady_state']['verdict']:>9} strain {s['shear_strain']:6.2f}"
+                  f"  I = {bulk.get('inertial_number', {}).get('value', float('nan')):.4f}"
+                  f"  mu* = {bulk.get('friction', {}).get('value', float('nan')):.4f}"
+                  f"  nu = {bulk.get('solid_fraction', {}).get('value', float('nan')):.4f}"
+                  f"  {s['cpu_seconds']:.0f} s CPU", flush=True)
+    document = {"plan": "quick" if args.quick else "full", "settings": plan,
+                "wall_seconds": time.time() - started, "points": results, "failed": failures}
+    with open(os.path.join(out, "results.json"), "w") as f:
+        json.dump(document, f, indent=1)
+    print(f"wrote {out}/results.json ({len(results)} points, {len(failures)} failed, "
+          f"{document['wall_seconds']:.0f} s)")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

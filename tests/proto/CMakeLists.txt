@@ -6,3 +6,7 @@ target_link_libraries(test_proto_scene PRIVATE shearcell::proto GTest::gtest_mai
 target_compile_definitions(test_proto_scene PRIVATE
   SHEARCELL_EXAMPLES_DIR="${CMAKE_CURRENT_SOURCE_DIR}/../../examples")
 gtest_discover_tests(test_proto_scene)
+
+add_executable(test_proto_observables test_observables_output.cc)
+target_link_libraries(test_proto_observables PRIVATE shearcell::proto GTest::gtest_main)
+gtest_discover_tests(test_proto_observables)

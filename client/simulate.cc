@@ -85,6 +85,7 @@ SteadyStateConfig monitor_config(const proto::SteadyStateDef& def) {
   c.block_strain = def.block_strain;
   c.window_strain = def.window_strain;
   c.z = def.z;
+  c.burn_in_strain = def.burn_in_strain;
   return c;
 }
 

@@ -9,7 +9,7 @@ OUT/results.json, which validation/analyze.py turns into docs/validation.md and 
 
 The full sweep: 1000 grains, L = 40 d (H ~ 26 d), 17 main points, plus a thicker layer
 (4000 grains, H ~ 100 d) at two I_g and a halved time step at one, as checks of size and dt.
---quick: 400 grains, L = 20 d (H ~ 16 d), steady strain 4 instead of 10, 11 points.
+--quick: 400 grains, L = 20 d (H ~ 21 d), steady strain 4 instead of 10, 11 points.
 Standard library only."""
 import argparse
 import concurrent.futures

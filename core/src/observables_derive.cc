@@ -111,14 +111,17 @@ Scalars compute(const Block& b, double y0, double y1, double dy, const Observabl
       s[kRotationFluctuationRatio] =
           ratio(std::sqrt(std::max(0.0, variance_w / sum[kMass])), rate);
     }
-    // Sec. X: fit ln v_x = y / lambda + c where the profile is resolved (v_x > 2 % of V).
+    // Sec. X: fit ln v_x = y / lambda + c in the upper part, where v_x is resolved (between
+    // 2 % and 90 % of V), over the whole layer but its walls' first diameter: a localised
+    // flow lives next to the moving wall, outside the central layer.
     if (b.gravity > 0 && b.wall_velocity > 0) {
+      const BinRange layer = bins_inside(1.0, s[kHeight] - 1.0, dy, bin_count);
       double w = 0, wy = 0, wl = 0, wyy = 0, wyl = 0;
-      for (std::size_t k = range.begin; k < range.end; ++k) {
+      for (std::size_t k = layer.begin; k < layer.end; ++k) {
         const double* bin = b.bins.data() + k * kBinColumns;
         if (bin[kMass] <= 0) continue;
         const double v = bin[kMomentumX] / bin[kMass];
-        if (v < 0.02 * b.wall_velocity) continue;
+        if (v < 0.02 * b.wall_velocity || v > 0.9 * b.wall_velocity) continue;
         const double y = bin[kMassY] / bin[kMass], l = std::log(v);
         const double m = bin[kMass];
         w += m, wy += m * y, wl += m * l, wyy += m * y * y, wyl += m * y * l;
@@ -189,7 +192,7 @@ Observables ObservablesRecorder::derive(double from_strain) const {
   for (const Block* b : used) total.add(*b);
   o.samples = total.samples;
   o.blocks = used.size();
-  o.to_strain = used.back()->start + block_strain_;
+  o.to_strain = total.last_strain;
   const double dy = def_.bin_width;
   const double mean_height = total.height / static_cast<double>(total.samples);
   o.central_from = def_.wall_exclusion;

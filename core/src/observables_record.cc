@@ -31,6 +31,7 @@ double fold_angle(double nx, double ny) {  // direction of n in [0, pi)
 }  // namespace
 
 void ObservablesRecorder::Block::add(const Block& other) {
+  if (other.samples > 0) last_strain = std::max(last_strain, other.last_strain);
   samples += other.samples;
   length = other.length;
   gravity = other.gravity;
@@ -114,6 +115,7 @@ InstantObservables ObservablesRecorder::record(const Simulation& sim) {
 
   Block& b = block_for(now.strain);
   if (b.samples == 0) b.first_strain = now.strain;
+  b.last_strain = now.strain;
   b.samples += 1;
   b.length = length;
   b.gravity = sim.setpoints().gravity;
@@ -282,7 +284,7 @@ void ObservablesRecorder::save(std::ostream& out) const {
   put(out, origin_), put(out, block_strain_);
   put(out, static_cast<std::uint64_t>(blocks_.size()));
   for (const Block& b : blocks_) {
-    for (double v : {b.start, b.first_strain, b.length, b.gravity, b.wall_velocity, b.height, b.height2, b.energy,
+    for (double v : {b.start, b.first_strain, b.last_strain, b.length, b.gravity, b.wall_velocity, b.height, b.height2, b.energy,
                      b.energy2, b.top_fx, b.top_fy, b.bottom_fx, b.bottom_fy, b.grains,
                      b.contact_ends, b.sliding_ends, b.normal_sum, b.normal_sin2,
                      b.tangential_sum, b.tangential_cos2})
@@ -318,7 +320,7 @@ ObservablesRecorder ObservablesRecorder::load(std::istream& in) {
   if (count > kMaxBlocks) throw CheckpointError("observables checkpoint is corrupt");
   r.blocks_.resize(count);
   for (Block& b : r.blocks_) {
-    for (double* v : {&b.start, &b.first_strain, &b.length, &b.gravity, &b.wall_velocity, &b.height, &b.height2,
+    for (double* v : {&b.start, &b.first_strain, &b.last_strain, &b.length, &b.gravity, &b.wall_velocity, &b.height, &b.height2,
                       &b.energy, &b.energy2, &b.top_fx, &b.top_fy, &b.bottom_fx, &b.bottom_fy,
                       &b.grains, &b.contact_ends, &b.sliding_ends, &b.normal_sum,
                       &b.normal_sin2, &b.tangential_sum, &b.tangential_cos2})

@@ -350,9 +350,11 @@ void Simulation::start_shear() {
   walls_.velocity = setpoints_.wall_velocity;
   if (prep_.def.affine_start && walls_.has_top && walls_.height > 0) {
     const double rate_change = (walls_.velocity - previous) / walls_.height;
+    // Frictionless grains exert no torque: a spin given now would stay forever.
+    const double spin_change = material_.friction > 0 ? -0.5 * rate_change : 0.0;
     for (std::size_t i = 0; i < grains_.flowing; ++i) {
       grains_.vx[i] += rate_change * grains_.y[i];
-      grains_.omega[i] -= 0.5 * rate_change;
+      grains_.omega[i] += spin_change;
     }
   }
 }

@@ -19,7 +19,7 @@ namespace shearcell {
 namespace {
 
 constexpr char kMagic[8] = {'S', 'H', 'S', 'T', 'E', 'A', 'D', 'Y'};
-constexpr std::uint32_t kFormatVersion = 1;
+constexpr std::uint32_t kFormatVersion = 2;  // 2: burn_in_strain
 constexpr std::size_t kMaxWindowBlocks = 100000;  // bounds memory and the checkpoint size
 constexpr std::uint64_t kMaxPayload = std::uint64_t{1} << 32;
 // A drift below this fraction of the series' magnitude is rounding: a constant series whose
@@ -215,6 +215,8 @@ SteadyStateMonitor::SteadyStateMonitor(SteadyStateConfig config) : config_(std::
         "window_strain",
         "must be a whole number of block_strain (got " + std::to_string(blocks) + " blocks)"));
   if (!(c.z > 0 && c.z <= 20)) throw std::invalid_argument(config_error("z", "must be in (0, 20]"));
+  if (!(c.burn_in_strain >= 0 && std::isfinite(c.burn_in_strain)))
+    throw std::invalid_argument(config_error("burn_in_strain", "must be finite and >= 0"));
 
   series_count_ = c.series.size();
   window_blocks_ = static_cast<std::size_t>(whole);
@@ -244,6 +246,12 @@ void SteadyStateMonitor::add(double strain, std::span<const double> values) {
                                 " goes backwards (last strain " + std::to_string(last_strain_) +
                                 ")");
   const double origin = started_ ? origin_ : strain;
+  if (strain < origin + config_.burn_in_strain) {  // the relaxation after a start or reset
+    started_ = true;
+    origin_ = origin;
+    last_strain_ = strain;
+    return;
+  }
   const double index = std::floor((strain - origin) / config_.block_strain);
   if (index > 0x1p62) throw std::invalid_argument("sample strain is too far from the block origin");
   started_ = true;
@@ -459,6 +467,7 @@ void SteadyStateMonitor::fields(Monitor& m, Io&& io) {
 void SteadyStateMonitor::save(std::ostream& out) const {
   ByteWriter payload;
   payload(config_.block_strain), payload(config_.window_strain), payload(config_.z);
+  payload(config_.burn_in_strain);
   payload.unsigned_le(config_.series.size(), 8);
   for (const SteadySeriesDef& s : config_.series) payload(s.name), payload(s.relative_tolerance);
   fields(*this, payload);
@@ -499,6 +508,7 @@ SteadyStateMonitor SteadyStateMonitor::load(std::istream& in) {
   ByteReader r(payload);
   SteadyStateConfig config;
   r(config.block_strain), r(config.window_strain), r(config.z);
+  r(config.burn_in_strain);
   const std::uint64_t series = r.unsigned_le(8);
   if (series > payload.size()) throw CheckpointError("steady-state checkpoint is truncated");
   config.series.resize(series);

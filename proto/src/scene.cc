@@ -355,6 +355,7 @@ void read_steady_state(const Reader& r, SteadyStateDef& s) {
   r.number("window_strain", s.window_strain, Range::above(0));
   r.number("z", s.z, Range::open_closed(0, 20));
   r.number("relative_tolerance", s.relative_tolerance, Range::closed(0, 1));
+  r.number("burn_in_strain", s.burn_in_strain, Range::at_least(0));
 }
 
 void read_schema(const Reader& r, std::string& schema) {
@@ -465,7 +466,7 @@ Scene parse_scene(const json& j) {
                                                 "wall_exclusion", "angle_bins"}),
                    s.observables);
   read_steady_state(root.section("steady_state", {"block_strain", "window_strain", "z",
-                                                  "relative_tolerance"}),
+                                                  "relative_tolerance", "burn_in_strain"}),
                     s.steady_state);
   s.observables.block_strain = s.steady_state.block_strain;
 
@@ -567,6 +568,7 @@ json scene_to_json(const Scene& s) {
            {"window_strain", s.steady_state.window_strain},
            {"z", s.steady_state.z},
            {"relative_tolerance", s.steady_state.relative_tolerance},
+           {"burn_in_strain", s.steady_state.burn_in_strain},
        }},
   };
 }

@@ -399,7 +399,7 @@ TEST(SteadyState, DamagedCheckpointsAreRefused) {
   flipped[bytes.size() / 2] ^= 0x10;
   EXPECT_THROW(load(flipped), CheckpointError);
   std::string other_version = bytes;
-  other_version[8] = 2;
+  other_version[8] = 1;
   EXPECT_THROW(load(other_version), CheckpointError);
   EXPECT_THROW(load("SHEARCKP" + bytes.substr(8)), CheckpointError);
   EXPECT_NO_THROW(load(bytes));
@@ -445,6 +445,37 @@ TEST(SteadyState, BadConfigurationsAndSamplesAreRejectedNamingTheField) {
   EXPECT_THROW(monitor.add(0.5, std::array<double, 2>{1, 2}), std::invalid_argument);
   EXPECT_EQ(saved(monitor), before);
   monitor.add(1.0, std::array<double, 2>{1, 2});  // equal strain is allowed
+}
+
+}  // namespace
+}  // namespace shearcell
+
+namespace shearcell {
+namespace {
+
+TEST(SteadyStateBurnIn, TheRelaxationAfterAStartIsIgnoredSoTheDriftAfterItIsSeen) {
+  // A sharp dip right after the start (the affine start's relaxation) followed by a slow
+  // recovery, as nu does in a sheared layer. The dip's scatter hides the recovery from a
+  // window that contains it; the burn-in leaves the dip out and the recovery is transient.
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> normal;
+  auto value = [&](double g) {
+    const double dip = g < 0.5 ? -20.0 * (g / 0.5) : -20.0 * std::exp(-(g - 0.5) / 0.1);
+    return std::array{normal(rng) + dip + 2.0 * std::min(g, 4.0) / 4.0};
+  };
+  SteadyStateConfig config = config_for({"nu"});
+  SteadyStateMonitor without(config);
+  feed(without, 0.0, 4.01, value);
+  EXPECT_EQ(without.verdict(), SteadyVerdict::steady);  // the dip hides the ramp
+  config.burn_in_strain = 1.0;
+  SteadyStateMonitor monitor(config);
+  feed(monitor, 0.0, 5.01, value);
+  EXPECT_EQ(monitor.verdict(), SteadyVerdict::transient);  // the ramp of 2 over [1, 5]
+  feed(monitor, 5.01, 12.0, value);
+  ASSERT_TRUE(monitor.steady());
+  EXPECT_GE(*monitor.steady_since(), 1.0);
+  config.burn_in_strain = -1;
+  EXPECT_THROW(SteadyStateMonitor{config}, std::invalid_argument);
 }
 
 }  // namespace

@@ -555,7 +555,7 @@ TEST(SceneSchema, DefaultsMatchDefaultScene) {
     EXPECT_EQ(prop.at("default"), emitted.at(pointer(p)));
     ++compared;
   });
-  EXPECT_EQ(compared, 40);
+  EXPECT_EQ(compared, 41);
 }
 
 TEST(SceneSchema, ClosedAndDocumentedEverywhere) {

@@ -47,7 +47,8 @@ struct PreparationDef {
   double max_time = 2000.0;              ///< give up compressing after this time, in sqrt(m/P)
   /// When shearing starts, give the flowing grains the steady profile's mean motion,
   /// v_x = V y / H and omega = -V / (2H) (Sec. IV.B: omega = -gammadot/2), on top of their
-  /// fluctuations. Without it the profile must diffuse in from the moving wall, a transient
+  /// fluctuations (frictionless grains get no spin: no torque could ever change it). Without
+  /// it the profile must diffuse in from the moving wall, a transient
   /// of order H^2 / (S / rho gammadot), tens of strain units for H = 25 d.
   bool affine_start = true;
 };

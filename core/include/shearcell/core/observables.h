@@ -149,6 +149,7 @@ class ObservablesRecorder {
   struct Block {
     double start = 0;  ///< strain at which the block starts
     double first_strain = 0;  ///< strain of its first sample
+    double last_strain = 0;   ///< strain of its last sample
     std::uint64_t samples = 0;
     double length = 0;  // L, constant, kept for the derivation
     double gravity = 0, wall_velocity = 0;

@@ -56,6 +56,10 @@ struct SteadyStateConfig {
   double block_strain = 0.5;            ///< strain per block; longer than the correlation strain
   double window_strain = 4.0;           ///< tested window: a whole number M >= 3 of blocks
   double z = 3.0;  ///< drift allowed, in Gaussian standard errors (0 < z <= 20); see file header
+  /// Samples less than this strain after the first sample (or a reset) are ignored: the
+  /// sharp relaxation right after shear starts or a setpoint changes would otherwise inflate
+  /// the first window's scatter enough to hide the slower drift that follows it.
+  double burn_in_strain = 0.0;
 };
 
 enum class SteadyVerdict : std::uint8_t {

@@ -45,6 +45,7 @@ struct SteadyStateDef {
   double window_strain = 4.0;        ///< tested window
   double z = 3.0;                    ///< drift allowed, in standard errors
   double relative_tolerance = 0.005; ///< drifts below this fraction of the mean always pass
+  double burn_in_strain = 1.0;       ///< strain after shear start never tested (relaxation)
 
   bool operator==(const SteadyStateDef&) const = default;
 };

@@ -77,33 +77,4 @@ std::string vtk_snapshot(const Simulation& sim) {
   return out.str();
 }
 
-std::string time_series_header() {
-  // Units: d (mean diameter), m (mean mass), tau (the scene's time unit).
-  return "time[tau],phase,shear_strain,height[d],wall_pressure[m/tau^2],"
-         "wall_shear_stress[m/tau^2],kinetic_energy[m*d^2/tau^2],solid_fraction,contacts,"
-         "bulk_solid_fraction,bulk_friction,coordination,steady\n";
-}
-
-std::string time_series_row(const Sample& s) {
-  char line[512];
-  std::snprintf(line, sizeof line,
-                "%.10g,%s,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%zu,%.8g,%.8g,%.8g,%s\n", s.time,
-                s.phase == 0 ? "compression" : "shear", s.strain, s.height, s.wall_pressure,
-                s.wall_shear_stress, s.kinetic_energy, s.solid_fraction, s.contacts,
-                s.bulk_solid_fraction, s.bulk_friction, s.coordination, s.steady);
-  return line;
-}
-
-Sample take_sample(const Simulation& sim) {
-  return {sim.time(),
-          sim.shear_strain(),
-          sim.walls().height,
-          sim.wall_pressure(),
-          sim.wall_shear_stress(),
-          sim.kinetic_energy(),
-          sim.solid_fraction(),
-          sim.contact_count(),
-          static_cast<int>(sim.phase())};
-}
-
 }  // namespace shearcell::client

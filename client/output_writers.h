@@ -28,20 +28,4 @@ void write_json(const std::filesystem::path& path, const nlohmann::json& documen
 /// "t=... strain=... H=... L=..." (H: y of the top wall's centres, L: periodic length).
 std::string vtk_snapshot(const Simulation& sim);
 
-/// One row of the time series. The central-layer values come from the observables recorder
-/// (NaN during preparation or when not measured); steady is the monitor's verdict then.
-struct Sample {
-  double time, strain, height, wall_pressure, wall_shear_stress, kinetic_energy, solid_fraction;
-  std::size_t contacts;
-  int phase;
-  double bulk_solid_fraction = NAN, bulk_friction = NAN, coordination = NAN;
-  const char* steady = "unknown";
-};
-
-/// The time-series columns with their units, in CSV header form.
-std::string time_series_header();
-std::string time_series_row(const Sample& s);
-
-Sample take_sample(const Simulation& sim);
-
 }  // namespace shearcell::client

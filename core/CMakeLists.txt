@@ -7,6 +7,7 @@ add_library(shearcell_core
   src/steady_state.cc
   src/observables_record.cc
   src/observables_derive.cc
+  src/shear_run.cc
 )
 add_library(shearcell::core ALIAS shearcell_core)
 target_include_directories(shearcell_core PUBLIC include)

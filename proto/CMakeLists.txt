@@ -1,6 +1,8 @@
 add_library(shearcell_proto
   src/scene.cc
   src/observables_output.cc
+  src/run.cc
+  src/run_outputs.cc
 )
 add_library(shearcell::proto ALIAS shearcell_proto)
 target_include_directories(shearcell_proto PUBLIC include)

@@ -190,6 +190,7 @@ Observables ObservablesRecorder::derive(double from_strain) const {
   if (used.empty()) return o;
   Block total;
   for (const Block* b : used) total.add(*b);
+  o.from_strain = used.front()->first_strain;  // what was averaged, not what was asked
   o.samples = total.samples;
   o.blocks = used.size();
   o.to_strain = total.last_strain;

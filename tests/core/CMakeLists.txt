@@ -11,6 +11,7 @@ set(SHEARCELL_CORE_TESTS
   test_preparation
   test_steady_state
   test_observables
+  test_shear_run
 )
 foreach(name IN LISTS SHEARCELL_CORE_TESTS)
   add_executable(${name} ${name}.cc)

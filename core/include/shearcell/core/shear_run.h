@@ -1,0 +1,100 @@
+// A plane-shear run as a scene's "run" block asks for it: the simulation, sampled at a fixed
+// cadence (time during preparation, shear strain while shearing), its observables recorder
+// and steady-state monitor fed at each shear sample, and the stop criteria (strain reached,
+// or steady over enough strain). The offline runner and the daemon's workers both drive one
+// in chunks of steps and do their own I/O with what each sample reports.
+#pragma once
+
+#include <cstdint>
+#include <iosfwd>
+#include <memory>
+#include <optional>
+
+#include "shearcell/core/observables.h"
+#include "shearcell/core/simulation.h"
+#include "shearcell/core/steady_state.h"
+
+namespace shearcell {
+
+struct ShearRunDef {
+  SimulationDef simulation;
+  ObservablesDef observables;
+  SteadyStateConfig monitor;          ///< series: height, friction, solid_fraction, kinetic_energy
+  double shear_strain = 10;           ///< stop at this strain
+  double steady_strain = 0;           ///< > 0: stop once steady over this strain
+  double sample_every_strain = 0.05;  ///< while shearing
+  double sample_every_time = 0.5;     ///< during preparation, in sqrt(m/P)
+};
+
+/// The monitor's four series, in the order ShearRun feeds them.
+SteadyStateConfig shear_monitor_config(double block_strain, double window_strain, double z,
+                                       double relative_tolerance, double burn_in_strain);
+
+/// What one sample saw. `instant` and `verdict` are set while shearing.
+struct RunSample {
+  Phase phase = Phase::compression;
+  double time = 0, strain = 0, height = 0;
+  double wall_pressure = 0, wall_shear_stress = 0, kinetic_energy = 0, solid_fraction = 0;
+  std::size_t contacts = 0;
+  std::optional<InstantObservables> instant;
+  SteadyVerdict verdict = SteadyVerdict::unknown;
+};
+
+enum class StopReason : std::uint8_t { none, shear_strain, steady_strain };
+
+class ShearRun {
+ public:
+  /// Builds the plane-shear simulation of `def` (random deposit, preparation).
+  explicit ShearRun(const ShearRunDef& def);
+
+  /// Advances at most `max_steps` steps, calling on_sample(const RunSample&) at every
+  /// sample; stops early when the run is done and returns why (none: not done yet).
+  /// SimulationError from the blow-up guard propagates.
+  template <typename OnSample>
+  StopReason advance(std::uint64_t max_steps, OnSample&& on_sample);
+
+  StopReason stop_reason() const;
+  /// After a setpoint change: the statistics restart (the monitor's burn-in included), so
+  /// averages belong to one set of setpoints.
+  void restart_statistics();
+  /// The observables averaged over the steady part, or over the last window when the run is
+  /// not (yet) steady; `steady` tells which.
+  Observables observables(bool* steady = nullptr) const;
+
+  Simulation& simulation() { return *sim_; }
+  const Simulation& simulation() const { return *sim_; }
+  const ObservablesRecorder& recorder() const { return recorder_; }
+  const SteadyStateMonitor& monitor() const { return monitor_; }
+  const ShearRunDef& def() const { return def_; }
+  /// The stop criteria may change between advances (a resumed run takes the new scene's).
+  void set_targets(double shear_strain, double steady_strain);
+
+  /// Simulation checkpoint, then the runner's part: next sample times, recorder, monitor.
+  void save(std::ostream& out) const;
+  /// A checkpoint of an older runner (simulation only) gets fresh statistics.
+  static std::unique_ptr<ShearRun> load(const ShearRunDef& def, std::istream& in);
+
+ private:
+  ShearRun(const ShearRunDef& def, std::unique_ptr<Simulation> sim);
+  RunSample take_sample();
+
+  ShearRunDef def_;
+  std::unique_ptr<Simulation> sim_;
+  ObservablesRecorder recorder_;
+  SteadyStateMonitor monitor_;
+  double next_time_sample_ = 0, next_strain_sample_ = 0;
+};
+
+template <typename OnSample>
+StopReason ShearRun::advance(std::uint64_t max_steps, OnSample&& on_sample) {
+  for (std::uint64_t s = 0; s < max_steps; ++s) {
+    if (const StopReason reason = stop_reason(); reason != StopReason::none) return reason;
+    sim_->step();
+    const bool shearing = sim_->phase() == Phase::shear;
+    if (shearing ? sim_->shear_strain() >= next_strain_sample_ : sim_->time() >= next_time_sample_)
+      on_sample(take_sample());
+  }
+  return stop_reason();
+}
+
+}  // namespace shearcell

@@ -1,0 +1,717 @@
+// The run resource (shearcell/run/v1), its control block and the error codes of the daemon
+// protocol. Readers are strict: unknown keys are refused at every level and every message
+// begins with the dotted key path of the offending value, as the scene reader's do
+// ("spec.control.pressure: must be > 0, got -1"). The small object reader below mirrors the
+// one of scene.cc instead of sharing it, because that one throws SceneError and this one
+// ProtoError; the wording of the messages is the same.
+#include "shearcell/proto/run.h"
+
+#include <algorithm>
+#include <array>
+#include <cctype>
+#include <charconv>
+#include <cmath>
+#include <initializer_list>
+#include <limits>
+#include <set>
+#include <utility>
+
+namespace shearcell::proto {
+
+using nlohmann::json;
+
+namespace {
+
+// ---------------------------------------------------------------------------------------------
+// Formatting
+
+/// Shortest text that reads back as `x`; integral values without an exponent (as scene.cc).
+std::string format_number(double x) {
+  if (std::isnan(x)) return "nan";
+  if (std::isinf(x)) return x > 0 ? "inf" : "-inf";
+  std::array<char, 64> buf{};
+  const auto fmt = (x == std::floor(x) && std::fabs(x) < 1e16) ? std::chars_format::fixed
+                                                               : std::chars_format::general;
+  const auto res = std::to_chars(buf.data(), buf.data() + buf.size(), x, fmt);
+  return std::string(buf.data(), res.ptr);
+}
+
+std::string json_quoted(std::string_view s) { return json(std::string(s)).dump(); }
+
+std::string type_description(const json& v) {
+  if (v.is_number_float()) return format_number(v.get<double>());
+  if (v.is_number()) return "integer " + v.dump();
+  return v.type_name();
+}
+
+[[noreturn]] void fail(const std::string& where, const std::string& problem) {
+  throw ProtoError(ErrorCode::invalid_argument, where + ": " + problem);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Ranges (the same wording as the scene reader: "must be in (0, 10], got 11")
+
+struct Range {
+  double lo = -std::numeric_limits<double>::infinity();
+  bool lo_open = false;
+  double hi = std::numeric_limits<double>::infinity();
+  bool hi_open = false;
+
+  static Range any() { return {}; }
+  static Range at_least(double lo) { return {lo, false}; }
+  static Range above(double lo) { return {lo, true}; }
+  static Range open_closed(double lo, double hi) { return {lo, true, hi, false}; }
+
+  bool contains(double x) const {
+    return (lo_open ? x > lo : x >= lo) && (hi_open ? x < hi : x <= hi);
+  }
+  std::string describe() const {
+    const bool has_lo = std::isfinite(lo);
+    const bool has_hi = std::isfinite(hi);
+    if (has_lo && has_hi) {
+      return std::string("in ") + (lo_open ? "(" : "[") + format_number(lo) + ", " +
+             format_number(hi) + (hi_open ? ")" : "]");
+    }
+    if (has_lo) return std::string(lo_open ? "> " : ">= ") + format_number(lo);
+    if (has_hi) return std::string(hi_open ? "< " : "<= ") + format_number(hi);
+    return "a finite number";
+  }
+};
+
+// Ranges of the control keys, as in scene.cc's read_control and proto/control.schema.json.
+const Range kPressureRange = Range::above(0);
+const Range kWallVelocityRange = Range::any();
+const Range kInertialNumberRange = Range::open_closed(0, 10);
+const Range kGravityRange = Range::at_least(0);
+
+// ---------------------------------------------------------------------------------------------
+// Object: one JSON object of a document, the path that leads to it, and its known keys.
+
+class Object {
+ public:
+  Object(const json& node, std::string path, std::initializer_list<std::string_view> keys)
+      : node_(node), path_(std::move(path)), keys_(keys) {
+    if (!node_.is_object()) {
+      fail(path_.empty() ? std::string("document") : path_,
+           "expected an object, got " + type_description(node_));
+    }
+    for (const auto& item : node_.items()) {
+      if (std::find(keys_.begin(), keys_.end(), item.key()) == keys_.end()) {
+        std::string known;
+        for (const auto k : keys_) known += (known.empty() ? "" : ", ") + std::string(k);
+        fail(path_of(item.key()), "unknown key; known keys: " + known);
+      }
+    }
+  }
+
+  std::string path_of(std::string_view key) const {
+    return path_.empty() ? std::string(key) : path_ + "." + std::string(key);
+  }
+
+  /// The value at `key`, or nullptr when absent or null.
+  const json* find(std::string_view key) const {
+    const auto it = node_.find(std::string(key));
+    return (it == node_.end() || it->is_null()) ? nullptr : &*it;
+  }
+
+  const json& required(std::string_view key) const {
+    const json* v = find(key);
+    if (!v) fail(path_of(key), "required key missing");
+    return *v;
+  }
+
+  double number(std::string_view key, const json& v, Range range) const {
+    if (!v.is_number()) fail(path_of(key), "expected a number, got " + type_description(v));
+    const double x = v.get<double>();
+    if (!std::isfinite(x)) fail(path_of(key), "must be a finite number, got " + format_number(x));
+    if (!range.contains(x)) {
+      fail(path_of(key), "must be " + range.describe() + ", got " + format_number(x));
+    }
+    return x;
+  }
+  double number(std::string_view key, Range range) const {
+    return number(key, required(key), range);
+  }
+  std::optional<double> optional_number(std::string_view key, Range range) const {
+    const json* v = find(key);
+    return v ? std::optional(number(key, *v, range)) : std::nullopt;
+  }
+
+  /// A JSON integer >= min (a number with a fraction, or a float literal, is refused).
+  std::uint64_t count(std::string_view key, std::uint64_t min = 0) const {
+    const json& v = required(key);
+    if (!v.is_number_integer()) {
+      fail(path_of(key), "expected a non-negative integer, got " + type_description(v));
+    }
+    if (!v.is_number_unsigned() && v.get<std::int64_t>() < 0) {
+      fail(path_of(key), "must be >= " + std::to_string(min) + ", got " + v.dump());
+    }
+    const auto n = v.get<std::uint64_t>();
+    if (n < min) fail(path_of(key), "must be >= " + std::to_string(min) + ", got " + v.dump());
+    return n;
+  }
+
+  std::string string(std::string_view key, const json& v) const {
+    if (!v.is_string()) fail(path_of(key), "expected a string, got " + type_description(v));
+    return v.get<std::string>();
+  }
+  std::string string(std::string_view key) const { return string(key, required(key)); }
+  /// Empty when absent or null.
+  std::string optional_string(std::string_view key) const {
+    const json* v = find(key);
+    return v ? string(key, *v) : std::string();
+  }
+
+ private:
+  const json& node_;
+  std::string path_;
+  std::vector<std::string_view> keys_;
+};
+
+// ---------------------------------------------------------------------------------------------
+// Field formats
+
+bool is_lower_hex(char c) { return (c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'); }
+bool is_digit(char c) { return c >= '0' && c <= '9'; }
+
+/// "r-" followed by 12 lowercase hexadecimal digits.
+bool is_run_id(std::string_view s) {
+  return s.size() == 14 && s.starts_with("r-") &&
+         std::all_of(s.begin() + 2, s.end(), is_lower_hex);
+}
+
+/// RFC 3339 in UTC: YYYY-MM-DDTHH:MM:SS[.fraction]Z (the shape only, not the calendar).
+bool is_utc_timestamp(std::string_view s) {
+  static constexpr std::string_view kShape = "dddd-dd-ddTdd:dd:dd";
+  if (s.size() < kShape.size() + 1 || s.back() != 'Z') return false;
+  for (std::size_t i = 0; i < kShape.size(); ++i) {
+    if (kShape[i] == 'd' ? !is_digit(s[i]) : s[i] != kShape[i]) return false;
+  }
+  const std::string_view rest = s.substr(kShape.size(), s.size() - kShape.size() - 1);
+  if (rest.empty()) return true;
+  return rest.size() >= 2 && rest.size() <= 10 && rest[0] == '.' &&
+         std::all_of(rest.begin() + 1, rest.end(), is_digit);
+}
+
+std::string timestamp(const Object& o, std::string_view key, bool required) {
+  const std::string s = required ? o.string(key) : o.optional_string(key);
+  if (!s.empty() && !is_utc_timestamp(s)) {
+    fail(o.path_of(key), "expected an RFC 3339 UTC time such as \"2025-01-31T12:00:00Z\", got " +
+                             json_quoted(s));
+  }
+  if (required && s.empty()) fail(o.path_of(key), "must not be empty");
+  return s;
+}
+
+bool is_request_id(std::string_view s) {
+  return !s.empty() && s.size() <= 128 && std::all_of(s.begin(), s.end(), [](char c) {
+    return std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '.' || c == ':' ||
+           c == '-';
+  });
+}
+
+std::string request_id(const Object& o, std::string_view key) {
+  const std::string s = o.optional_string(key);
+  if (!s.empty() && !is_request_id(s)) {
+    fail(o.path_of(key), "must be 1 to 128 characters of [A-Za-z0-9_.:-], got " + json_quoted(s));
+  }
+  return s;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Labels
+
+constexpr std::size_t kMaxLabels = 32;
+constexpr std::size_t kMaxLabelLength = 63;
+
+bool is_key_end(char c) { return (c >= 'a' && c <= 'z') || is_digit(c); }
+bool is_key_char(char c) { return is_key_end(c) || c == '_' || c == '.' || c == '-' || c == '/'; }
+bool is_value_char(char c) {
+  return std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '.' || c == '-';
+}
+
+/// Why key=value is not a valid label, or empty when it is.
+std::string label_problem(std::string_view key, std::string_view value) {
+  const bool key_ok = !key.empty() && key.size() <= kMaxLabelLength && is_key_end(key.front()) &&
+                      is_key_end(key.back()) && std::all_of(key.begin(), key.end(), is_key_char);
+  if (!key_ok) {
+    return "key " + json_quoted(key) +
+           " must be 1 to 63 characters of [a-z0-9_.-/] that begin and end with [a-z0-9]";
+  }
+  if (value.size() > kMaxLabelLength || !std::all_of(value.begin(), value.end(), is_value_char)) {
+    return "value must be at most 63 characters of [A-Za-z0-9_.-], got " + json_quoted(value);
+  }
+  return {};
+}
+
+/// check_labels with the labels object at `path` ("labels", "metadata.labels").
+void check_labels_at(const std::map<std::string, std::string>& labels, const std::string& path) {
+  if (labels.size() > kMaxLabels) {
+    fail(path, "at most " + std::to_string(kMaxLabels) + " labels, got " +
+                   std::to_string(labels.size()));
+  }
+  for (const auto& [key, value] : labels) {
+    const std::string problem = label_problem(key, value);
+    if (!problem.empty()) fail(key.empty() ? path : path + "." + key, problem);
+  }
+}
+
+std::map<std::string, std::string> read_labels(const Object& parent, std::string_view key) {
+  std::map<std::string, std::string> labels;
+  const json* v = parent.find(key);
+  if (!v) return labels;
+  if (!v->is_object()) {
+    fail(parent.path_of(key), "expected an object of strings, got " + type_description(*v));
+  }
+  for (const auto& [k, value] : v->items()) {
+    if (!value.is_string()) {
+      fail(parent.path_of(key) + "." + k, "expected a string, got " + type_description(value));
+    }
+    labels.emplace(k, value.get<std::string>());
+  }
+  check_labels_at(labels, parent.path_of(key));
+  return labels;
+}
+
+/// parse_scene, its SceneError as a ProtoError whose key path starts with `path` (a SceneError's
+/// message begins with its own key path when it has one).
+Scene read_scene(const json& j, const std::string& path) {
+  try {
+    return parse_scene(j);
+  } catch (const SceneError& e) {
+    const std::string what = e.what();
+    if (path.empty()) throw ProtoError(ErrorCode::invalid_argument, what);
+    throw ProtoError(ErrorCode::invalid_argument,
+                     e.key_path().empty() ? path + ": " + what : path + "." + what);
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Control
+
+Control read_control(const json& j, const std::string& path) {
+  const Object o(j, path, {"pressure", "wall_velocity", "inertial_number", "gravity"});
+  Control c;
+  c.pressure = o.number("pressure", kPressureRange);
+  c.gravity = o.number("gravity", kGravityRange);
+  c.wall_velocity = o.optional_number("wall_velocity", kWallVelocityRange);
+  c.inertial_number = o.optional_number("inertial_number", kInertialNumberRange);
+  if (c.wall_velocity && c.inertial_number) {
+    fail(o.path_of("wall_velocity") + " and " + o.path_of("inertial_number"),
+         "mutually exclusive: give one or the other");
+  }
+  if (!c.wall_velocity && !c.inertial_number) {
+    fail(path, "needs one of " + o.path_of("wall_velocity") + " and " +
+                   o.path_of("inertial_number"));
+  }
+  return c;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Status
+
+constexpr std::array<std::pair<std::string_view, RunState>, 6> kStates = {{
+    {"PENDING", RunState::pending},
+    {"RUNNING", RunState::running},
+    {"PAUSED", RunState::paused},
+    {"SUCCEEDED", RunState::succeeded},
+    {"FAILED", RunState::failed},
+    {"CANCELLED", RunState::cancelled},
+}};
+
+constexpr std::array<std::string_view, 2> kPhases = {"compression", "shear"};
+constexpr std::array<std::string_view, 3> kConditionStatuses = {"True", "False", "Unknown"};
+
+template <std::size_t N>
+std::string one_of(const Object& o, std::string_view key,
+                   const std::array<std::string_view, N>& choices) {
+  const std::string s = o.string(key);
+  if (std::find(choices.begin(), choices.end(), s) != choices.end()) return s;
+  std::string list;
+  for (const auto c : choices) list += (list.empty() ? "" : ", ") + json_quoted(c);
+  fail(o.path_of(key), "expected one of " + list + ", got " + json_quoted(s));
+}
+
+json condition_to_json(const Condition& c) {
+  json j = {{"type", c.type}, {"status", c.status}};
+  if (c.since_strain) j["since_strain"] = *c.since_strain;
+  if (!c.reason.empty()) j["reason"] = c.reason;
+  if (!c.message.empty()) j["message"] = c.message;
+  if (!c.last_transition_time.empty()) j["last_transition_time"] = c.last_transition_time;
+  return j;
+}
+
+Condition read_condition(const json& j, const std::string& path) {
+  const Object o(j, path,
+                 {"type", "status", "since_strain", "reason", "message", "last_transition_time"});
+  Condition c;
+  c.type = o.string("type");
+  if (c.type.empty() || !std::isupper(static_cast<unsigned char>(c.type.front())) ||
+      !std::all_of(c.type.begin(), c.type.end(),
+                   [](char ch) { return std::isalnum(static_cast<unsigned char>(ch)); })) {
+    fail(o.path_of("type"), "expected a CamelCase word such as \"SteadyState\", got " +
+                                json_quoted(c.type));
+  }
+  c.status = one_of(o, "status", kConditionStatuses);
+  c.since_strain = o.optional_number("since_strain", Range::any());
+  c.reason = o.optional_string("reason");
+  c.message = o.optional_string("message");
+  c.last_transition_time = timestamp(o, "last_transition_time", false);
+  return c;
+}
+
+RunStatus read_status(const json& j, const std::string& path) {
+  const Object o(j, path,
+                 {"state", "phase", "step", "time", "strain", "observed_generation",
+                  "steps_per_second", "conditions", "observables", "error", "start_time",
+                  "end_time"});
+  RunStatus s;
+  {
+    const std::string name = o.string("state");
+    std::string list;
+    bool found = false;
+    for (const auto& [n, state] : kStates) {
+      list += (list.empty() ? "" : ", ") + json_quoted(n);
+      if (n == name) {
+        s.state = state;
+        found = true;
+      }
+    }
+    if (!found) fail(o.path_of("state"), "expected one of " + list + ", got " + json_quoted(name));
+  }
+  s.phase = one_of(o, "phase", kPhases);
+  s.step = o.count("step");
+  s.time = o.number("time", Range::at_least(0));
+  s.strain = o.number("strain", Range::any());
+  s.observed_generation = o.count("observed_generation");
+  s.steps_per_second = o.number("steps_per_second", Range::at_least(0));
+  if (const json* conditions = o.find("conditions")) {
+    if (!conditions->is_array()) {
+      fail(o.path_of("conditions"), "expected an array, got " + type_description(*conditions));
+    }
+    std::set<std::string> types;
+    for (std::size_t i = 0; i < conditions->size(); ++i) {
+      const std::string where = o.path_of("conditions") + "[" + std::to_string(i) + "]";
+      Condition c = read_condition((*conditions)[i], where);
+      if (!types.insert(c.type).second) {
+        fail(where + ".type", "condition " + json_quoted(c.type) + " given twice");
+      }
+      s.conditions.push_back(std::move(c));
+    }
+  }
+  if (const json* obs = o.find("observables")) {
+    if (!obs->is_object()) {
+      fail(o.path_of("observables"), "expected an object or null, got " + type_description(*obs));
+    }
+    s.observables = *obs;
+  }
+  s.error = o.optional_string("error");
+  s.start_time = timestamp(o, "start_time", false);
+  s.end_time = timestamp(o, "end_time", false);
+  return s;
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// States
+
+std::string_view state_name(RunState s) {
+  for (const auto& [name, state] : kStates) {
+    if (state == s) return name;
+  }
+  return "UNKNOWN";
+}
+
+std::optional<RunState> parse_state(std::string_view name) {
+  for (const auto& [n, state] : kStates) {
+    if (n.size() == name.size() &&
+        std::equal(n.begin(), n.end(), name.begin(), [](char a, char b) {
+          return std::toupper(static_cast<unsigned char>(a)) ==
+                 std::toupper(static_cast<unsigned char>(b));
+        })) {
+      return state;
+    }
+  }
+  return std::nullopt;
+}
+
+bool is_terminal(RunState s) {
+  return s == RunState::succeeded || s == RunState::failed || s == RunState::cancelled;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Control
+
+json control_to_json(const Control& c) {
+  json j = {{"pressure", c.pressure}, {"gravity", c.gravity}};
+  if (c.wall_velocity) j["wall_velocity"] = *c.wall_velocity;
+  if (c.inertial_number) j["inertial_number"] = *c.inertial_number;
+  return j;
+}
+
+Control control_from_json(const json& j) { return read_control(j, "control"); }
+
+Control merge_control(const Control& current, const json& patch) {
+  if (!patch.is_object()) {
+    fail("control", "a merge patch must be a JSON object, got " + type_description(patch));
+  }
+  const Object o(patch, "control", {"pressure", "wall_velocity", "inertial_number", "gravity"});
+  Control c = current;
+  // pressure and gravity have no default to fall back to, so RFC 7396's "null removes" has no
+  // meaning for them.
+  for (const char* key : {"pressure", "gravity"}) {
+    if (patch.contains(key) && patch.at(key).is_null()) {
+      fail(o.path_of(key), "cannot be removed (null); give a number " +
+                               (std::string_view(key) == "pressure" ? kPressureRange
+                                                                    : kGravityRange)
+                                   .describe());
+    }
+  }
+  if (const json* v = o.find("pressure")) c.pressure = o.number("pressure", *v, kPressureRange);
+  if (const json* v = o.find("gravity")) c.gravity = o.number("gravity", *v, kGravityRange);
+
+  const json* velocity = o.find("wall_velocity");
+  const json* inertial = o.find("inertial_number");
+  if (velocity && inertial) {
+    fail(o.path_of("wall_velocity") + " and " + o.path_of("inertial_number"),
+         "mutually exclusive: give one or the other");
+  }
+  if (patch.contains("wall_velocity") && patch.at("wall_velocity").is_null()) {
+    c.wall_velocity.reset();
+  }
+  if (patch.contains("inertial_number") && patch.at("inertial_number").is_null()) {
+    c.inertial_number.reset();
+  }
+  if (velocity) {
+    c.wall_velocity = o.number("wall_velocity", *velocity, kWallVelocityRange);
+    c.inertial_number.reset();
+  }
+  if (inertial) {
+    c.inertial_number = o.number("inertial_number", *inertial, kInertialNumberRange);
+    c.wall_velocity.reset();
+  }
+  if (!c.wall_velocity && !c.inertial_number) {
+    const char* removed = current.wall_velocity ? "wall_velocity" : "inertial_number";
+    const char* other = current.wall_velocity ? "inertial_number" : "wall_velocity";
+    fail(o.path_of(removed), std::string("cannot be removed without setting ") +
+                                 o.path_of(other) + " (a run needs one of them)");
+  }
+  return c;
+}
+
+Control control_of(const Scene& scene) {
+  const ControlDef& def = scene.simulation.control;
+  Control c;
+  c.pressure = def.pressure;
+  c.wall_velocity = def.wall_velocity;
+  c.inertial_number = def.inertial_number;
+  c.gravity = def.gravity;
+  return c;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Labels
+
+void check_labels(const std::map<std::string, std::string>& labels) {
+  check_labels_at(labels, "labels");
+}
+
+std::map<std::string, std::string> parse_label_selector(std::string_view selector) {
+  const auto trim = [](std::string_view s) {
+    while (!s.empty() && s.front() == ' ') s.remove_prefix(1);
+    while (!s.empty() && s.back() == ' ') s.remove_suffix(1);
+    return s;
+  };
+  std::map<std::string, std::string> out;
+  if (trim(selector).empty()) return out;
+  std::size_t start = 0;
+  while (start <= selector.size()) {
+    const std::size_t comma = std::min(selector.find(',', start), selector.size());
+    const std::string_view term = trim(selector.substr(start, comma - start));
+    const std::size_t eq = term.find('=');
+    if (term.empty() || eq == std::string_view::npos) {
+      fail("label_selector", "expected key=value terms separated by commas, got " +
+                                 json_quoted(term) + " in " + json_quoted(selector));
+    }
+    const std::string key(trim(term.substr(0, eq)));
+    const std::string value(trim(term.substr(eq + 1)));
+    const std::string problem = label_problem(key, value);
+    if (!problem.empty()) fail("label_selector", json_quoted(term) + ": " + problem);
+    if (!out.emplace(key, value).second) {
+      fail("label_selector", "key " + json_quoted(key) + " given twice");
+    }
+    start = comma + 1;
+  }
+  if (out.size() > kMaxLabels) {
+    fail("label_selector", "at most " + std::to_string(kMaxLabels) + " terms, got " +
+                               std::to_string(out.size()));
+  }
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Run
+
+json status_to_json(const RunStatus& s) {
+  json conditions = json::array();
+  for (const Condition& c : s.conditions) conditions.push_back(condition_to_json(c));
+  json j = {
+      {"state", state_name(s.state)},
+      {"phase", s.phase},
+      {"step", s.step},
+      {"time", s.time},
+      {"strain", s.strain},
+      {"observed_generation", s.observed_generation},
+      {"steps_per_second", s.steps_per_second},
+      {"conditions", std::move(conditions)},
+      {"observables", s.observables.is_object() ? s.observables : json(nullptr)},
+  };
+  if (!s.error.empty()) j["error"] = s.error;
+  if (!s.start_time.empty()) j["start_time"] = s.start_time;
+  if (!s.end_time.empty()) j["end_time"] = s.end_time;
+  return j;
+}
+
+RunStatus status_from_json(const json& j) { return read_status(j, "status"); }
+
+json run_to_json(const Run& run) {
+  const RunMetadata& m = run.metadata;
+  json metadata = {
+      {"id", m.id},
+      {"labels", json(m.labels)},
+      {"create_time", m.create_time},
+      {"generation", m.generation},
+  };
+  if (!m.request_id.empty()) metadata["request_id"] = m.request_id;
+  return {
+      {"format", kRunFormat},
+      {"metadata", std::move(metadata)},
+      {"spec", {{"scene", scene_to_json(run.spec.scene)}, {"control", control_to_json(run.spec.control)}}},
+      {"status", status_to_json(run.status)},
+  };
+}
+
+Run run_from_json(const json& j) {
+  const Object root(j, "", {"format", "metadata", "spec", "status"});
+  {
+    const std::string format = root.string("format");
+    if (format != kRunFormat) {
+      fail("format", std::string(format.starts_with("shearcell/run/")
+                                     ? "unsupported run format version "
+                                     : "unknown format ") +
+                         json_quoted(format) + "; this build reads " + json_quoted(kRunFormat) + " only");
+    }
+  }
+  Run run;
+  {
+    const Object m(root.required("metadata"), "metadata",
+                   {"id", "labels", "create_time", "generation", "request_id"});
+    run.metadata.id = m.string("id");
+    if (!is_run_id(run.metadata.id)) {
+      fail("metadata.id", "expected \"r-\" and 12 lowercase hexadecimal digits, got " +
+                              json_quoted(run.metadata.id));
+    }
+    run.metadata.labels = read_labels(m, "labels");
+    run.metadata.create_time = timestamp(m, "create_time", true);
+    run.metadata.generation = m.count("generation", 1);
+    run.metadata.request_id = request_id(m, "request_id");
+  }
+  {
+    const Object spec(root.required("spec"), "spec", {"scene", "control"});
+    run.spec.scene = read_scene(spec.required("scene"), "spec.scene");
+    run.spec.control = read_control(spec.required("control"), "spec.control");
+  }
+  run.status = read_status(root.required("status"), "status");
+  if (run.status.observed_generation > run.metadata.generation) {
+    fail("status.observed_generation",
+         "must be <= metadata.generation (" + std::to_string(run.metadata.generation) +
+             "), got " + std::to_string(run.status.observed_generation));
+  }
+  return run;
+}
+
+CreateRequest parse_create_request(const json& body) {
+  if (!body.is_object()) {
+    fail("request", "the body must be a JSON object (a scene, or {\"scene\", \"labels\", "
+                    "\"request_id\"}), got " + type_description(body));
+  }
+  CreateRequest req;
+  const bool wrapped = body.contains("scene");
+  const json* scene = &body;
+  std::string prefix;
+  if (wrapped) {
+    const Object o(body, "", {"scene", "labels", "request_id"});
+    scene = &o.required("scene");
+    prefix = "scene";
+    req.labels = read_labels(o, "labels");
+    req.request_id = request_id(o, "request_id");
+  } else if (body.contains("labels") || body.contains("request_id")) {
+    fail("scene", "required key missing: a body with labels or request_id gives the scene "
+                  "under \"scene\"");
+  }
+  req.scene = read_scene(*scene, prefix);
+  return req;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Errors
+
+namespace {
+
+struct CodeInfo {
+  ErrorCode code;
+  std::string_view name;
+  int http;
+  std::string_view title;
+};
+
+constexpr std::array<CodeInfo, 9> kCodes = {{
+    {ErrorCode::invalid_argument, "INVALID_ARGUMENT", 400, "Invalid argument"},
+    {ErrorCode::unauthenticated, "UNAUTHENTICATED", 401, "Unauthenticated"},
+    {ErrorCode::not_found, "NOT_FOUND", 404, "Not found"},
+    {ErrorCode::conflict, "CONFLICT", 409, "Conflict with the run's state"},
+    {ErrorCode::precondition_failed, "PRECONDITION_FAILED", 412, "Generation mismatch"},
+    {ErrorCode::payload_too_large, "PAYLOAD_TOO_LARGE", 413, "Payload too large"},
+    {ErrorCode::unsupported_version, "UNSUPPORTED_VERSION", 400, "Unsupported protocol version"},
+    {ErrorCode::unavailable, "UNAVAILABLE", 503, "Service unavailable"},
+    {ErrorCode::internal, "INTERNAL", 500, "Internal error"},
+}};
+
+const CodeInfo& info(ErrorCode c) {
+  for (const CodeInfo& i : kCodes) {
+    if (i.code == c) return i;
+  }
+  return kCodes.back();  // internal
+}
+
+}  // namespace
+
+std::string_view code_name(ErrorCode c) { return info(c).name; }
+
+std::optional<ErrorCode> parse_code(std::string_view name) {
+  for (const CodeInfo& i : kCodes) {
+    if (i.name == name) return i.code;
+  }
+  return std::nullopt;
+}
+
+int http_status(ErrorCode c) { return info(c).http; }
+
+json problem_json(ErrorCode code, const std::string& detail, const std::string& instance) {
+  const CodeInfo& i = info(code);
+  std::string lower(i.name);
+  std::transform(lower.begin(), lower.end(), lower.begin(),
+                 [](unsigned char ch) { return static_cast<char>(std::tolower(ch)); });
+  json j = {
+      {"type", "https://shearcell.dev/problems/" + lower},
+      {"title", i.title},
+      {"status", i.http},
+      {"detail", detail},
+      {"code", i.name},
+  };
+  if (!instance.empty()) j["instance"] = instance;
+  return j;
+}
+
+}  // namespace shearcell::proto

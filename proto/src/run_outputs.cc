@@ -1,0 +1,116 @@
+#include "shearcell/proto/run_outputs.h"
+
+#include <cmath>
+#include <cstdio>
+
+#include "shearcell/proto/observables_output.h"
+
+namespace shearcell::proto {
+
+ShearRunDef shear_run_def(const Scene& scene) {
+  ShearRunDef def;
+  def.simulation = scene.simulation;
+  def.observables = scene.observables;
+  const SteadyStateDef& s = scene.steady_state;
+  def.monitor = shear_monitor_config(s.block_strain, s.window_strain, s.z, s.relative_tolerance,
+                                     s.burn_in_strain);
+  def.shear_strain = scene.run.shear_strain;
+  def.steady_strain = scene.run.steady_strain;
+  def.sample_every_strain = scene.run.sample_every_strain;
+  def.sample_every_time = scene.run.sample_every_time;
+  return def;
+}
+
+const char* verdict_name(SteadyVerdict v) {
+  switch (v) {
+    case SteadyVerdict::steady: return "steady";
+    case SteadyVerdict::transient: return "transient";
+    default: return "unknown";
+  }
+}
+
+const char* stop_reason_name(StopReason r) {
+  switch (r) {
+    case StopReason::shear_strain: return "shear_strain";
+    case StopReason::steady_strain: return "steady_strain";
+    default: return "none";
+  }
+}
+
+nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strain) {
+  nlohmann::json drift = nlohmann::json::object();
+  const auto& tests = monitor.drift();
+  for (std::size_t k = 0; k < tests.size(); ++k)
+    drift[monitor.config().series[k].name] = {{"mean", tests[k].mean},
+                                              {"trend", tests[k].trend},
+                                              {"trend_threshold", tests[k].trend_threshold},
+                                              {"shift", tests[k].shift},
+                                              {"shift_threshold", tests[k].shift_threshold},
+                                              {"stationary", tests[k].stationary}};
+  const auto since = monitor.steady_since();
+  return {{"verdict", verdict_name(monitor.verdict())},
+          {"steady_since", since ? nlohmann::json(*since) : nlohmann::json()},
+          {"steady_strain", since ? nlohmann::json(strain - *since) : nlohmann::json()},
+          {"drifting", monitor.drifting_series()},
+          {"drift", drift}};
+}
+
+std::string time_series_header() {
+  // Units: d (mean diameter), m (mean mass), tau (the scene's time unit).
+  return "time[tau],phase,shear_strain,height[d],wall_pressure[m/tau^2],"
+         "wall_shear_stress[m/tau^2],kinetic_energy[m*d^2/tau^2],solid_fraction,contacts,"
+         "bulk_solid_fraction,bulk_friction,coordination,steady\n";
+}
+
+std::string time_series_row(const RunSample& s) {
+  const bool shearing = s.phase == Phase::shear;
+  const double nan = std::nan("");
+  const double bulk_nu = shearing && s.instant ? s.instant->solid_fraction : nan;
+  const double bulk_mu = shearing && s.instant ? s.instant->friction : nan;
+  const double z = shearing && s.instant ? s.instant->coordination : nan;
+  char line[512];
+  std::snprintf(line, sizeof line,
+                "%.10g,%s,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%zu,%.8g,%.8g,%.8g,%s\n", s.time,
+                shearing ? "shear" : "compression", s.strain, s.height, s.wall_pressure,
+                s.wall_shear_stress, s.kinetic_energy, s.solid_fraction, s.contacts, bulk_nu,
+                bulk_mu, z, shearing ? verdict_name(s.verdict) : "unknown");
+  return line;
+}
+
+nlohmann::json summary_json(const Scene& scene, const ShearRun& run, const RunOutcome& outcome) {
+  const Simulation& sim = run.simulation();
+  bool steady = false;
+  const Observables observed = run.observables(&steady);
+  nlohmann::json observables = observables_to_json(observed);
+  observables["averaged_over"] = steady ? "steady" : "last_window";
+  nlohmann::json summary = {
+      {"schema", kSummaryFormat},
+      {"status", outcome.status},
+      {"stop_reason", outcome.stop_reason},
+      {"scene", scene_to_json(scene)},
+      {"steps", sim.step_index()},
+      {"time", sim.time()},
+      {"time_step", sim.time_step()},
+      {"collision_time", sim.collision_time()},
+      {"shear_strain", sim.shear_strain()},
+      {"wall_seconds", outcome.wall_seconds},
+      {"cpu_seconds", outcome.cpu_seconds},
+      {"particle_steps_per_second", outcome.particle_steps_per_second},
+      {"preparation",
+       {{"converged", sim.preparation().converged},
+        {"shear_start_time", sim.preparation().shear_start_time}}},
+      {"final",
+       {{"height", sim.walls().height},
+        {"solid_fraction", sim.solid_fraction()},
+        {"wall_pressure", sim.wall_pressure()},
+        {"wall_shear_stress", sim.wall_shear_stress()},
+        {"wall_velocity", sim.walls().velocity},
+        {"contacts", sim.contact_count()}}},
+      {"steady_state", steady_state_json(run.monitor(), sim.shear_strain())},
+      {"observables", observables},
+  };
+  if (!outcome.error.empty()) summary["error"] = outcome.error;
+  return summary;
+}
+
+}  // namespace shearcell::proto

@@ -1,0 +1,148 @@
+// Durable runs: a data root with one directory per run, indexed by an embedded SQLite
+// database. Nothing is lost when the daemon stops or is killed: every document is written
+// to a temporary file, fsync'ed and renamed (then the directory is fsync'ed), and the index
+// is updated in a transaction after the files it points to exist. The files are the truth
+// and the index a cache of them: opening a store reconciles the two (rebuild_index_locked),
+// so a crash between a file and its row, or a lost or corrupt index.sqlite, loses nothing.
+//
+//   <root>/LOCK                         flock'ed while a store is open (one daemon per root)
+//   <root>/index.sqlite                 tables runs and meta (see run_store.cc), WAL mode
+//   <root>/runs/<id>/run.json           the resource (proto/run.h, format shearcell/run/v1)
+//   <root>/runs/<id>/control.log        one JSON object per line, appended and fsync'ed:
+//                                       {"generation", "step", "time", "control", "wall_time"}
+//   <root>/runs/<id>/<name>             checkpoint.bin, timeseries.csv, summary.json, ...
+//   <root>/runs/<id>/.removing          tombstone: remove() began; open() finishes it
+//   <root>/trash/                       directories being deleted (emptied by open())
+//
+// Names in a run directory that start with '.' or end with ".tmp" belong to the store
+// (temporaries are "<name>.<random>.tmp" and are deleted by open()).
+//
+// Thread-safe: one mutex serialises the index and the store's own files (run.json,
+// control.log, directories). write_file and read_file take no lock: every write is a rename,
+// so a reader sees the old or the new file, and a worker writing a large checkpoint does not
+// hold up the API.
+#pragma once
+
+#include <cstddef>
+#include <filesystem>
+#include <map>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "shearcell/proto/run.h"
+
+struct sqlite3;
+
+namespace shearcell::server {
+
+/// Any failure of the store; what() names the path or the run id. I/O and index errors are
+/// the server's fault (HTTP 500).
+class StoreError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+/// A request the store refuses (malformed page token, limit out of range, malformed run id
+/// or file name): the client's fault, HTTP 400.
+class StoreArgumentError : public StoreError {
+ public:
+  using StoreError::StoreError;
+};
+
+struct ListQuery {
+  std::optional<proto::RunState> state;
+  std::map<std::string, std::string> labels;  ///< all must match (filtered in SQL)
+  std::size_t limit = 100;                    ///< 1..kMaxListLimit
+  std::string page_token;                     ///< from the previous page, empty for the first
+};
+inline constexpr std::size_t kMaxListLimit = 1000;
+
+struct ListPage {
+  std::vector<proto::Run> runs;  ///< in creation order
+  std::string next_page_token;   ///< empty on the last page
+};
+
+/// What opening the store found and repaired, for the daemon's log.
+struct RecoveryReport {
+  bool index_recreated = false;         ///< index.sqlite was missing or unreadable
+  std::size_t rows_inserted = 0;        ///< run directories the index lacked
+  std::size_t rows_refreshed = 0;       ///< rows older than their run.json
+  std::size_t rows_dropped = 0;         ///< rows whose directory was gone
+  std::size_t removals_completed = 0;   ///< tombstoned directories deleted
+  std::size_t incomplete_removed = 0;   ///< empty directories of a create() cut short
+  std::size_t temporaries_removed = 0;  ///< *.tmp files of interrupted writes
+  std::vector<std::string> problems;    ///< left alone (unreadable run.json ...), naming paths
+};
+
+class RunStore {
+ public:
+  /// Opens (creating if needed) the store at `root`, then reconciles the index with the run
+  /// directories. Throws StoreError naming the path, also when another process has it open.
+  explicit RunStore(const std::filesystem::path& root);
+  ~RunStore();
+  RunStore(const RunStore&) = delete;
+  RunStore& operator=(const RunStore&) = delete;
+
+  /// Stores a new run (its metadata.id must be unique and well formed; an empty create_time
+  /// is set to now). When metadata.request_id is not empty and a run with that request id
+  /// exists, returns that run and false instead. Returns the stored run and true otherwise.
+  std::pair<proto::Run, bool> create(const proto::Run& run);
+  std::optional<proto::Run> get(const std::string& id) const;
+  /// Throws StoreArgumentError for a malformed page token or a limit out of range.
+  ListPage list(const ListQuery& query) const;
+  /// Replaces the stored resource (run.json and its index row: state, labels, document; the
+  /// row keeps its request id). Throws StoreError if unknown.
+  void update(const proto::Run& run);
+  /// Removes the run's directory and index row; false when unknown.
+  bool remove(const std::string& id);
+  /// Every stored run in creation order, for recovery at start-up.
+  std::vector<proto::Run> all() const;
+
+  /// <root>/runs/<id>; throws StoreArgumentError for a malformed id.
+  std::filesystem::path directory(const std::string& id) const;
+  /// Appends one line (a JSON object) to control.log and fsyncs it. A torn last line left by
+  /// a crash is cut off first. Throws StoreError when the run's directory does not exist.
+  void append_control(const std::string& id, const nlohmann::json& record);
+  /// The records of control.log in order; a torn last line is ignored. Empty when there is
+  /// no log. Throws StoreError naming the file and line for a corrupt line before the last.
+  std::vector<nlohmann::json> control_log(const std::string& id) const;
+  /// Atomic write of <run dir>/<name>: a plain file name, not run.json or control.log, not
+  /// starting with '.' nor ending with ".tmp". The run's directory must exist.
+  void write_file(const std::string& id, const std::string& name, const std::string& content);
+  /// nullopt when the file does not exist.
+  std::optional<std::string> read_file(const std::string& id, const std::string& name) const;
+
+  /// A fresh, unused run id: "r-" + 12 lowercase hex digits.
+  std::string new_id() const;
+
+  const std::filesystem::path& root() const { return root_; }
+  const RecoveryReport& recovery() const { return recovery_; }
+
+ private:
+  void open_index();
+  void rebuild_index_locked();
+  bool id_in_use_locked(const std::string& id) const;
+  std::optional<proto::Run> get_locked(const std::string& id) const;
+  void finish_removal_locked(const std::string& id);
+
+  std::filesystem::path root_;
+  int lock_fd_ = -1;
+  sqlite3* db_ = nullptr;
+  RecoveryReport recovery_;
+  mutable std::mutex mutex_;
+};
+
+/// Writes `content` to `path` durably: temporary file in the same directory, fsync, rename,
+/// fsync of the directory. Throws StoreError naming the path.
+void write_file_durably(const std::filesystem::path& path, const std::string& content);
+
+/// True for the ids the store accepts: 1 to 64 of [a-z0-9_-], starting with a letter or digit
+/// (new_id() gives "r-" + 12 hex digits); no id can name a path outside its directory.
+bool is_valid_run_id(const std::string& id);
+
+}  // namespace shearcell::server

@@ -1,0 +1,520 @@
+// The durable run store: round trips, idempotent submits, list filters and pages, and what a
+// crash can leave behind (a process killed mid-create, a lost index, temporaries, a torn
+// control.log line, a removal cut short), each reopened into a consistent store.
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <sqlite3.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <filesystem>
+#include <fstream>
+#include <set>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "run_store.h"
+
+namespace shearcell::server {
+namespace {
+namespace fs = std::filesystem;
+using proto::RunState;
+
+proto::Run make_run(const std::string& id, RunState state = RunState::pending,
+                    std::map<std::string, std::string> labels = {}, std::string request_id = {}) {
+  proto::Run run;
+  run.metadata.id = id;
+  run.metadata.labels = std::move(labels);
+  run.metadata.request_id = std::move(request_id);
+  run.metadata.create_time = "2024-05-01T12:00:00Z";
+  run.spec.control = proto::control_of(run.spec.scene);
+  run.status.state = state;
+  return run;
+}
+
+nlohmann::json doc(const proto::Run& run) { return proto::run_to_json(run); }
+
+std::vector<std::string> ids_of(const std::vector<proto::Run>& runs) {
+  std::vector<std::string> ids;
+  for (const proto::Run& r : runs) ids.push_back(r.metadata.id);
+  return ids;
+}
+
+std::string slurp(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::ostringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+void spill(const fs::path& path, const std::string& content) {
+  std::ofstream out(path, std::ios::binary | std::ios::trunc);
+  out << content;
+}
+
+class RunStoreTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
+    root_ = fs::temp_directory_path() /
+            ("shearcell_store_" + std::to_string(::getpid()) + "_" + info->name());
+    fs::remove_all(root_);
+  }
+  void TearDown() override { fs::remove_all(root_); }
+  fs::path root_;
+};
+
+TEST_F(RunStoreTest, CreateGetUpdateListRoundTrip) {
+  RunStore store(root_);
+  EXPECT_TRUE(store.recovery().index_recreated);  // a fresh root has no index yet
+  proto::Run run = make_run("r-000000000001", RunState::pending, {{"project", "rheology"}});
+  run.metadata.create_time.clear();
+  const auto [stored, created] = store.create(run);
+  ASSERT_TRUE(created);
+  EXPECT_FALSE(stored.metadata.create_time.empty()) << "an empty create_time is set to now";
+
+  const auto got = store.get("r-000000000001");
+  ASSERT_TRUE(got);
+  EXPECT_EQ(doc(*got), doc(stored));
+  EXPECT_EQ(nlohmann::json::parse(slurp(store.directory(run.metadata.id) / "run.json")),
+            doc(stored));
+  EXPECT_FALSE(store.get("r-00000000000f"));
+
+  proto::Run changed = stored;
+  changed.status.state = RunState::running;
+  changed.status.step = 1234;
+  changed.metadata.labels["owner"] = "ada";
+  store.update(changed);
+  EXPECT_EQ(doc(*store.get(run.metadata.id)), doc(changed));
+  EXPECT_EQ(nlohmann::json::parse(slurp(store.directory(run.metadata.id) / "run.json")),
+            doc(changed));
+  EXPECT_THROW(store.update(make_run("r-0000000000ff")), StoreError);
+
+  ListQuery running;
+  running.state = RunState::running;
+  EXPECT_EQ(ids_of(store.list(running).runs), std::vector<std::string>{"r-000000000001"});
+  ListQuery pending;
+  pending.state = RunState::pending;
+  EXPECT_TRUE(store.list(pending).runs.empty());
+  EXPECT_EQ(store.all().size(), 1u);
+
+  store.write_file(run.metadata.id, "summary.json", "{\"status\":\"done\"}\n");
+  EXPECT_EQ(store.read_file(run.metadata.id, "summary.json"), "{\"status\":\"done\"}\n");
+  EXPECT_FALSE(store.read_file(run.metadata.id, "profiles.csv"));
+  EXPECT_THROW(store.write_file(run.metadata.id, "run.json", "{}"), StoreArgumentError);
+  EXPECT_THROW(store.write_file(run.metadata.id, "../escape", "x"), StoreArgumentError);
+  EXPECT_THROW(store.write_file(run.metadata.id, ".removing", "x"), StoreArgumentError);
+  EXPECT_THROW(store.write_file("r-0000000000ff", "summary.json", "x"), StoreError);
+  EXPECT_THROW(store.read_file("../..", "etc"), StoreArgumentError);
+
+  EXPECT_THROW(RunStore second(root_), StoreError) << "one store per data root";
+}
+
+TEST_F(RunStoreTest, ReopenKeepsEverything) {
+  {
+    RunStore store(root_);
+    store.create(make_run("r-000000000001", RunState::succeeded, {{"a", "1"}}, "req-1"));
+    store.create(make_run("r-000000000002", RunState::failed));
+  }
+  RunStore store(root_);
+  EXPECT_FALSE(store.recovery().index_recreated);
+  EXPECT_EQ(store.recovery().rows_inserted, 0u);
+  EXPECT_EQ(ids_of(store.all()), (std::vector<std::string>{"r-000000000001", "r-000000000002"}));
+  const auto [existing, created] = store.create(make_run("r-000000000003", {}, {}, "req-1"));
+  EXPECT_FALSE(created);
+  EXPECT_EQ(existing.metadata.id, "r-000000000001");
+}
+
+TEST_F(RunStoreTest, SameRequestIdReturnsTheExistingRun) {
+  RunStore store(root_);
+  const auto first = store.create(make_run("r-0000000000a1", RunState::pending, {}, "req-42"));
+  ASSERT_TRUE(first.second);
+  const auto again = store.create(make_run("r-0000000000a2", RunState::pending, {}, "req-42"));
+  EXPECT_FALSE(again.second);
+  EXPECT_EQ(again.first.metadata.id, "r-0000000000a1");
+  EXPECT_EQ(doc(again.first), doc(first.first));
+  EXPECT_FALSE(fs::exists(root_ / "runs" / "r-0000000000a2"));
+  EXPECT_EQ(store.all().size(), 1u);
+
+  // Without a request id every submit is new; a reused id is refused.
+  EXPECT_TRUE(store.create(make_run("r-0000000000a3")).second);
+  EXPECT_TRUE(store.create(make_run("r-0000000000a4")).second);
+  EXPECT_THROW(store.create(make_run("r-0000000000a3")), StoreError);
+  EXPECT_THROW(store.create(make_run("../r-1")), StoreArgumentError);
+  EXPECT_THROW(store.create(make_run("")), StoreArgumentError);
+  EXPECT_EQ(store.all().size(), 3u);
+}
+
+TEST_F(RunStoreTest, ListFiltersByStateAndLabelsAndPages) {
+  RunStore store(root_);
+  const RunState states[] = {RunState::running, RunState::succeeded, RunState::running,
+                             RunState::failed, RunState::running};
+  for (int i = 0; i < 5; ++i) {
+    std::map<std::string, std::string> labels{{"sweep", i < 3 ? "ig" : "mu"},
+                                              {"grains/n", std::to_string(1000 * (i % 2 + 1))}};
+    store.create(make_run("r-00000000000" + std::to_string(i), states[i], labels));
+  }
+
+  ListQuery by_state;
+  by_state.state = RunState::running;
+  EXPECT_EQ(ids_of(store.list(by_state).runs),
+            (std::vector<std::string>{"r-000000000000", "r-000000000002", "r-000000000004"}));
+
+  ListQuery by_label;
+  by_label.labels = {{"sweep", "ig"}};
+  EXPECT_EQ(ids_of(store.list(by_label).runs),
+            (std::vector<std::string>{"r-000000000000", "r-000000000001", "r-000000000002"}));
+  by_label.labels = {{"sweep", "ig"}, {"grains/n", "2000"}};  // all pairs must match
+  EXPECT_EQ(ids_of(store.list(by_label).runs), std::vector<std::string>{"r-000000000001"});
+  by_label.labels = {{"sweep", "ig"}, {"grains/n", "2000"}, {"missing", "x"}};
+  EXPECT_TRUE(store.list(by_label).runs.empty());
+  by_label.labels = {{"sweep", "i%"}};  // values are compared, not patterns
+  EXPECT_TRUE(store.list(by_label).runs.empty());
+
+  ListQuery both;
+  both.state = RunState::running;
+  both.labels = {{"sweep", "mu"}};
+  EXPECT_EQ(ids_of(store.list(both).runs), std::vector<std::string>{"r-000000000004"});
+
+  ListQuery paged;
+  paged.limit = 2;
+  std::vector<std::string> seen;
+  std::vector<std::size_t> sizes;
+  for (int page = 0; page < 10; ++page) {
+    const ListPage result = store.list(paged);
+    sizes.push_back(result.runs.size());
+    for (const auto& id : ids_of(result.runs)) seen.push_back(id);
+    if (result.next_page_token.empty()) break;
+    paged.page_token = result.next_page_token;
+  }
+  EXPECT_EQ(sizes, (std::vector<std::size_t>{2, 2, 1}));
+  EXPECT_EQ(seen, (std::vector<std::string>{"r-000000000000", "r-000000000001", "r-000000000002",
+                                            "r-000000000003", "r-000000000004"}));
+
+  // Pages of a filtered list, and a page boundary that lands on the last run.
+  ListQuery running_pages;
+  running_pages.state = RunState::running;
+  running_pages.limit = 3;
+  const ListPage exact = store.list(running_pages);
+  EXPECT_EQ(exact.runs.size(), 3u);
+  EXPECT_TRUE(exact.next_page_token.empty()) << "no empty page after an exact fit";
+  running_pages.limit = 1;
+  const ListPage first = store.list(running_pages);
+  running_pages.page_token = first.next_page_token;
+  EXPECT_EQ(ids_of(store.list(running_pages).runs), std::vector<std::string>{"r-000000000002"});
+}
+
+TEST_F(RunStoreTest, MalformedPageTokenOrLimitIsRefused) {
+  RunStore store(root_);
+  store.create(make_run("r-000000000001"));
+  for (const std::string token :
+       {"abc", "-1", "01", "0", "12x", " 1", "1e3", "99999999999999999999999"}) {
+    ListQuery query;
+    query.page_token = token;
+    EXPECT_THROW(store.list(query), StoreArgumentError) << token;
+  }
+  ListQuery past_the_end;
+  past_the_end.page_token = "12345";
+  EXPECT_TRUE(store.list(past_the_end).runs.empty());
+  ListQuery zero;
+  zero.limit = 0;
+  EXPECT_THROW(store.list(zero), StoreArgumentError);
+  ListQuery huge;
+  huge.limit = kMaxListLimit + 1;
+  EXPECT_THROW(store.list(huge), StoreArgumentError);
+}
+
+TEST_F(RunStoreTest, RemoveDeletesRowAndDirectory) {
+  RunStore store(root_);
+  store.create(make_run("r-000000000001"));
+  store.create(make_run("r-000000000002"));
+  store.write_file("r-000000000001", "checkpoint.bin", std::string(100000, 'x'));
+  store.append_control("r-000000000001", {{"generation", 2}});
+  EXPECT_TRUE(store.remove("r-000000000001"));
+  EXPECT_FALSE(store.get("r-000000000001"));
+  EXPECT_FALSE(fs::exists(root_ / "runs" / "r-000000000001"));
+  EXPECT_TRUE(fs::is_empty(root_ / "trash"));
+  EXPECT_FALSE(store.remove("r-000000000001"));
+  EXPECT_FALSE(store.remove("../runs"));
+  EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000002"});
+  EXPECT_THROW(store.append_control("r-000000000001", {{"generation", 3}}), StoreError);
+  // The id is free again.
+  EXPECT_TRUE(store.create(make_run("r-000000000001")).second);
+}
+
+// (a) A process killed with SIGKILL while creating runs leaves a store that reopens with every
+// run whose create() returned.
+TEST_F(RunStoreTest, KilledWhileCreatingLosesNoReturnedRun) {
+  int fds[2];
+  ASSERT_EQ(::pipe(fds), 0);
+  const pid_t child = ::fork();
+  ASSERT_GE(child, 0);
+  if (child == 0) {
+    ::close(fds[0]);
+    try {
+      RunStore store(root_);
+      for (int i = 0; i < 1000000; ++i) {
+        proto::Run run = make_run(store.new_id(), RunState::pending, {{"i", std::to_string(i)}},
+                                  "req-" + std::to_string(i));
+        store.create(run);
+        store.append_control(run.metadata.id, {{"generation", 1}, {"i", i}});
+        const std::string line = run.metadata.id + "\n";  // < PIPE_BUF: one atomic write
+        if (::write(fds[1], line.data(), line.size()) != static_cast<ssize_t>(line.size()))
+          ::_exit(3);
+      }
+    } catch (...) {
+      ::_exit(2);
+    }
+    ::_exit(1);  // it should have been killed long before
+  }
+  ::close(fds[1]);
+  std::string received;
+  char buffer[4096];
+  auto lines = [&] { return std::count(received.begin(), received.end(), '\n'); };
+  while (lines() < 40) {
+    const ssize_t n = ::read(fds[0], buffer, sizeof buffer);
+    if (n <= 0) break;
+    received.append(buffer, static_cast<std::size_t>(n));
+  }
+  ::kill(child, SIGKILL);
+  int status = 0;
+  ASSERT_EQ(::waitpid(child, &status, 0), child);
+  for (ssize_t n; (n = ::read(fds[0], buffer, sizeof buffer)) > 0;)
+    received.append(buffer, static_cast<std::size_t>(n));
+  ::close(fds[0]);
+  ASSERT_TRUE(WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL)
+      << "the child ended by itself, status " << status;
+
+  std::vector<std::string> returned;
+  std::istringstream in(received);
+  for (std::string id; std::getline(in, id);) returned.push_back(id);
+  ASSERT_GE(returned.size(), 40u);
+
+  RunStore store(root_);
+  const std::vector<proto::Run> runs = store.all();
+  const std::vector<std::string> ids = ids_of(runs);
+  for (std::size_t i = 0; i < returned.size(); ++i) {
+    ASSERT_TRUE(store.get(returned[i])) << returned[i] << " was returned but is lost";
+    EXPECT_EQ(ids[i], returned[i]) << "creation order kept";
+    EXPECT_EQ(store.control_log(returned[i]).size(), 1u);
+  }
+  // At most the create() in flight when the child died may have landed as well.
+  EXPECT_LE(runs.size(), returned.size() + 1);
+  for (const auto& entry : fs::directory_iterator(root_ / "runs"))
+    EXPECT_TRUE(store.get(entry.path().filename().string()))
+        << entry.path() << " is on disk but not indexed";
+  // Request ids survive: resubmitting a returned one is answered with the same run.
+  const auto again = store.create(make_run(store.new_id(), {}, {}, "req-0"));
+  EXPECT_FALSE(again.second);
+  EXPECT_EQ(again.first.metadata.id, returned[0]);
+}
+
+// (b) Without index.sqlite the store rebuilds the index from the run directories.
+TEST_F(RunStoreTest, LostIndexIsRebuiltFromDirectories) {
+  {
+    RunStore store(root_);
+    for (int i = 0; i < 6; ++i) {
+      proto::Run run = make_run("r-00000000000" + std::to_string(i),
+                                i % 2 ? RunState::succeeded : RunState::failed,
+                                {{"parity", i % 2 ? "odd" : "even"}}, "req-" + std::to_string(i));
+      run.metadata.create_time = "2024-05-01T12:00:0" + std::to_string(i) + "Z";
+      store.create(run);
+    }
+    proto::Run updated = *store.get("r-000000000003");
+    updated.status.strain = 7.5;
+    store.update(updated);
+  }
+  for (const char* name : {"index.sqlite", "index.sqlite-wal", "index.sqlite-shm"})
+    fs::remove(root_ / name);
+
+  RunStore store(root_);
+  EXPECT_TRUE(store.recovery().index_recreated);
+  EXPECT_EQ(store.recovery().rows_inserted, 6u);
+  EXPECT_EQ(ids_of(store.all()),
+            (std::vector<std::string>{"r-000000000000", "r-000000000001", "r-000000000002",
+                                      "r-000000000003", "r-000000000004", "r-000000000005"}))
+      << "rebuilt in create_time order";
+  EXPECT_DOUBLE_EQ(store.get("r-000000000003")->status.strain, 7.5);
+  ListQuery odd;
+  odd.state = RunState::succeeded;
+  odd.labels = {{"parity", "odd"}};
+  EXPECT_EQ(store.list(odd).runs.size(), 3u);
+  EXPECT_FALSE(store.create(make_run("r-0000000000ff", {}, {}, "req-4")).second);
+}
+
+TEST_F(RunStoreTest, CorruptIndexIsSetAsideAndRebuilt) {
+  {
+    RunStore store(root_);
+    store.create(make_run("r-000000000001"));
+  }
+  fs::remove(root_ / "index.sqlite-wal");
+  spill(root_ / "index.sqlite", std::string(8192, 'G'));
+  RunStore store(root_);
+  EXPECT_TRUE(store.recovery().index_recreated);
+  EXPECT_EQ(store.recovery().problems.size(), 1u);
+  EXPECT_TRUE(store.get("r-000000000001"));
+}
+
+// The crash windows of create() and update(): a run.json whose row was never written, and a
+// row one version older than its run.json; and a row whose directory is gone.
+TEST_F(RunStoreTest, OpenReconcilesFilesAndRows) {
+  {
+    RunStore store(root_);
+    store.create(make_run("r-000000000001", RunState::running));
+    store.create(make_run("r-000000000002"));
+  }
+  fs::create_directory(root_ / "runs" / "r-000000000003");
+  write_file_durably(root_ / "runs" / "r-000000000003" / "run.json",
+                     doc(make_run("r-000000000003", RunState::pending, {}, "req-3")).dump(2));
+  write_file_durably(root_ / "runs" / "r-000000000001" / "run.json",
+                     doc(make_run("r-000000000001", RunState::succeeded)).dump(2));
+  fs::remove_all(root_ / "runs" / "r-000000000002");
+  fs::create_directory(root_ / "runs" / "r-000000000004");  // mkdir, then the crash
+
+  RunStore store(root_);
+  EXPECT_EQ(store.recovery().rows_inserted, 1u);
+  EXPECT_EQ(store.recovery().rows_refreshed, 1u);
+  EXPECT_EQ(store.recovery().rows_dropped, 1u);
+  EXPECT_EQ(store.recovery().incomplete_removed, 1u);
+  EXPECT_EQ(ids_of(store.all()), (std::vector<std::string>{"r-000000000001", "r-000000000003"}));
+  EXPECT_EQ(store.get("r-000000000001")->status.state, RunState::succeeded);
+  EXPECT_FALSE(fs::exists(root_ / "runs" / "r-000000000004"));
+  EXPECT_FALSE(store.create(make_run("r-000000000009", {}, {}, "req-3")).second);
+}
+
+// (c) Temporaries of an interrupted write are ignored and deleted.
+TEST_F(RunStoreTest, LeftoverTemporariesAreIgnoredAndCleaned) {
+  {
+    RunStore store(root_);
+    store.create(make_run("r-000000000001", RunState::running));
+  }
+  const fs::path dir = root_ / "runs" / "r-000000000001";
+  spill(dir / "run.json.tmp", "{\"truncated\": ");
+  spill(dir / "summary.json.0badc0de.tmp", "garbage");
+  RunStore store(root_);
+  EXPECT_EQ(store.recovery().temporaries_removed, 2u);
+  EXPECT_FALSE(fs::exists(dir / "run.json.tmp"));
+  EXPECT_FALSE(fs::exists(dir / "summary.json.0badc0de.tmp"));
+  ASSERT_TRUE(store.get("r-000000000001"));
+  EXPECT_EQ(store.get("r-000000000001")->status.state, RunState::running);
+  EXPECT_TRUE(store.recovery().problems.empty());
+}
+
+// (d) A torn last line of control.log is ignored, and cut off before the next record.
+TEST_F(RunStoreTest, TornControlLineIsIgnored) {
+  RunStore store(root_);
+  store.create(make_run("r-000000000001"));
+  EXPECT_TRUE(store.control_log("r-000000000001").empty());
+  store.append_control("r-000000000001", {{"generation", 2}, {"control", {{"pressure", 2.0}}}});
+  store.append_control("r-000000000001", {{"generation", 3}});
+  const fs::path log = root_ / "runs" / "r-000000000001" / "control.log";
+  { std::ofstream(log, std::ios::app) << "{\"generation\": 4, \"con"; }
+
+  auto records = store.control_log("r-000000000001");
+  ASSERT_EQ(records.size(), 2u);
+  EXPECT_EQ(records[0]["generation"], 2);
+  EXPECT_EQ(records[0]["control"]["pressure"], 2.0);
+  EXPECT_EQ(records[1]["generation"], 3);
+
+  store.append_control("r-000000000001", {{"generation", 5}});
+  records = store.control_log("r-000000000001");
+  ASSERT_EQ(records.size(), 3u);
+  EXPECT_EQ(records[2]["generation"], 5);
+  const std::string text = slurp(log);
+  EXPECT_EQ(std::count(text.begin(), text.end(), '\n'), 3);
+
+  // A line torn with nothing before it.
+  store.create(make_run("r-000000000002"));
+  const fs::path log2 = root_ / "runs" / "r-000000000002" / "control.log";
+  spill(log2, "{\"gen");
+  EXPECT_TRUE(store.control_log("r-000000000002").empty());
+  store.append_control("r-000000000002", {{"generation", 1}});
+  EXPECT_EQ(slurp(log2), "{\"generation\":1}\n");
+
+  // Corruption before the last line is an error naming the file and line.
+  spill(log2, "{\"generation\":1}\nnot json\n{\"generation\":2}\n");
+  try {
+    store.control_log("r-000000000002");
+    ADD_FAILURE() << "a corrupt middle line was accepted";
+  } catch (const StoreError& error) {
+    EXPECT_NE(std::string(error.what()).find("control.log:2"), std::string::npos) << error.what();
+  }
+  EXPECT_THROW(store.append_control("r-000000000002", nlohmann::json::array()), StoreArgumentError);
+}
+
+// (e) A removal cut short after its tombstone is finished by the next open, whether the row
+// was already deleted or not; and a directory left in trash/ is deleted.
+TEST_F(RunStoreTest, TombstonedRemovalIsCompletedOnReopen) {
+  {
+    RunStore store(root_);
+    store.create(make_run("r-000000000001"));
+    store.create(make_run("r-000000000002"));
+    store.create(make_run("r-000000000003"));
+    store.write_file("r-000000000002", "checkpoint.bin", "state");
+  }
+  // Crash right after the tombstone: row and directory still there.
+  write_file_durably(root_ / "runs" / "r-000000000001" / ".removing", "");
+  // Crash after the row was deleted: without the tombstone this directory would be re-indexed.
+  write_file_durably(root_ / "runs" / "r-000000000002" / ".removing", "");
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open((root_ / "index.sqlite").c_str(), &db), SQLITE_OK);
+    ASSERT_EQ(
+        sqlite3_exec(db, "DELETE FROM runs WHERE id = 'r-000000000002'", nullptr, nullptr, nullptr),
+        SQLITE_OK);
+    ASSERT_EQ(sqlite3_changes(db), 1);
+    sqlite3_close(db);
+  }
+  // Crash during the final delete.
+  fs::create_directories(root_ / "trash" / "r-000000000007.deadbeef");
+  spill(root_ / "trash" / "r-000000000007.deadbeef" / "run.json", "{}");
+
+  RunStore store(root_);
+  EXPECT_EQ(store.recovery().removals_completed, 2u);
+  EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000003"});
+  EXPECT_FALSE(fs::exists(root_ / "runs" / "r-000000000001"));
+  EXPECT_FALSE(fs::exists(root_ / "runs" / "r-000000000002"));
+  EXPECT_TRUE(fs::is_empty(root_ / "trash"));
+}
+
+TEST_F(RunStoreTest, ConcurrentCreatesGiveDistinctRuns) {
+  RunStore store(root_);
+  constexpr int kThreads = 4, kPerThread = 50;
+  std::atomic<int> failures{0};
+  std::vector<std::thread> threads;
+  for (int t = 0; t < kThreads; ++t)
+    threads.emplace_back([&, t] {
+      for (int i = 0; i < kPerThread; ++i) {
+        try {
+          proto::Run run =
+              make_run(store.new_id(), RunState::pending, {{"thread", std::to_string(t)}});
+          if (!store.create(run).second) ++failures;
+          store.append_control(run.metadata.id, {{"generation", 1}});
+          if (!store.get(run.metadata.id)) ++failures;
+        } catch (const std::exception&) {
+          ++failures;
+        }
+      }
+    });
+  for (auto& thread : threads) thread.join();
+  EXPECT_EQ(failures.load(), 0);
+  ListQuery everything;
+  everything.limit = kMaxListLimit;
+  const std::vector<std::string> ids = ids_of(store.list(everything).runs);
+  EXPECT_EQ(ids.size(), 200u);
+  EXPECT_EQ(std::set<std::string>(ids.begin(), ids.end()).size(), 200u);
+  for (const auto& id : ids) {
+    EXPECT_EQ(id.size(), 14u);
+    EXPECT_TRUE(is_valid_run_id(id)) << id;
+  }
+  ListQuery thread_two;
+  thread_two.labels = {{"thread", "2"}};
+  EXPECT_EQ(store.list(thread_two).runs.size(), 50u);
+}
+
+}  // namespace
+}  // namespace shearcell::server

@@ -61,6 +61,7 @@ RunSample ShearRun::take_sample() {
   const Simulation& sim = *sim_;
   RunSample s;
   s.phase = sim.phase();
+  s.step = sim.step_index();
   s.time = sim.time();
   s.strain = sim.shear_strain();
   s.height = sim.walls().height;

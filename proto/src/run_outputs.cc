@@ -57,7 +57,7 @@ nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strai
 
 std::string time_series_header() {
   // Units: d (mean diameter), m (mean mass), tau (the scene's time unit).
-  return "time[tau],phase,shear_strain,height[d],wall_pressure[m/tau^2],"
+  return "step,time[tau],phase,shear_strain,height[d],wall_pressure[m/tau^2],"
          "wall_shear_stress[m/tau^2],kinetic_energy[m*d^2/tau^2],solid_fraction,contacts,"
          "bulk_solid_fraction,bulk_friction,coordination,steady\n";
 }
@@ -70,7 +70,8 @@ std::string time_series_row(const RunSample& s) {
   const double z = shearing && s.instant ? s.instant->coordination : nan;
   char line[512];
   std::snprintf(line, sizeof line,
-                "%.10g,%s,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%zu,%.8g,%.8g,%.8g,%s\n", s.time,
+                "%llu,%.10g,%s,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%zu,%.8g,%.8g,%.8g,%s\n",
+                static_cast<unsigned long long>(s.step), s.time,
                 shearing ? "shear" : "compression", s.strain, s.height, s.wall_pressure,
                 s.wall_shear_stress, s.kinetic_energy, s.solid_fraction, s.contacts, bulk_nu,
                 bulk_mu, z, shearing ? verdict_name(s.verdict) : "unknown");

@@ -33,6 +33,7 @@ SteadyStateConfig shear_monitor_config(double block_strain, double window_strain
 /// What one sample saw. `instant` and `verdict` are set while shearing.
 struct RunSample {
   Phase phase = Phase::compression;
+  std::uint64_t step = 0;
   double time = 0, strain = 0, height = 0;
   double wall_pressure = 0, wall_shear_stress = 0, kinetic_energy = 0, solid_fraction = 0;
   std::size_t contacts = 0;

@@ -26,6 +26,7 @@ add_subdirectory(server)
 add_subdirectory(client)
 
 if(SHEARCELL_BUILD_TESTS)
+  add_subdirectory(bench)
   enable_testing()
   find_package(GTest CONFIG REQUIRED)
   add_subdirectory(tests)

@@ -1086,7 +1086,14 @@ def write_doc(path, document, source, points, skipped, rows, figures, r):
         name = os.path.basename(figure)
         rel = os.path.relpath(os.path.abspath(figure), doc_dir)
         lines += [f"![{name}]({rel})", "", FIGURE_CAPTIONS.get(name, ""), ""]
-    lines += ["## Findings", "", "(written by the lead from these numbers)", ""]
+    # The findings are written by people from these numbers; they live next to the script
+    # so that regenerating the report keeps them.
+    findings = os.path.join(os.path.dirname(os.path.abspath(__file__)), "findings.md")
+    if os.path.exists(findings):
+        with open(findings) as f:
+            lines += [f.read().rstrip(), ""]
+    else:
+        lines += ["## Findings", "", "(none written yet: validation/findings.md)", ""]
     os.makedirs(doc_dir, exist_ok=True)
     with open(path, "w") as f:
         f.write("\n".join(lines))

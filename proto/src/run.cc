@@ -156,10 +156,13 @@ class Object {
     return v.get<std::string>();
   }
   std::string string(std::string_view key) const { return string(key, required(key)); }
-  /// Empty when absent or null.
+  /// Empty when absent or null; when given, it must not be empty.
   std::string optional_string(std::string_view key) const {
     const json* v = find(key);
-    return v ? string(key, *v) : std::string();
+    if (!v) return {};
+    std::string s = string(key, *v);
+    if (s.empty()) fail(path_of(key), "must not be empty (leave the key out instead)");
+    return s;
   }
 
  private:
@@ -171,13 +174,15 @@ class Object {
 // ---------------------------------------------------------------------------------------------
 // Field formats
 
+// ASCII only, whatever the locale.
 bool is_lower_hex(char c) { return (c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'); }
 bool is_digit(char c) { return c >= '0' && c <= '9'; }
+bool is_upper(char c) { return c >= 'A' && c <= 'Z'; }
+bool is_alnum(char c) { return is_digit(c) || is_upper(c) || (c >= 'a' && c <= 'z'); }
 
 /// "r-" followed by 12 lowercase hexadecimal digits.
 bool is_run_id(std::string_view s) {
-  return s.size() == 14 && s.starts_with("r-") &&
-         std::all_of(s.begin() + 2, s.end(), is_lower_hex);
+  return s.size() == 14 && s.starts_with("r-") && std::all_of(s.begin() + 2, s.end(), is_lower_hex);
 }
 
 /// RFC 3339 in UTC: YYYY-MM-DDTHH:MM:SS[.fraction]Z (the shape only, not the calendar).
@@ -194,25 +199,26 @@ bool is_utc_timestamp(std::string_view s) {
 }
 
 std::string timestamp(const Object& o, std::string_view key, bool required) {
-  const std::string s = required ? o.string(key) : o.optional_string(key);
-  if (!s.empty() && !is_utc_timestamp(s)) {
-    fail(o.path_of(key), "expected an RFC 3339 UTC time such as \"2025-01-31T12:00:00Z\", got " +
-                             json_quoted(s));
+  const json* v = required ? &o.required(key) : o.find(key);
+  if (!v) return {};
+  const std::string s = o.string(key, *v);
+  if (!is_utc_timestamp(s)) {
+    fail(o.path_of(key),
+         "expected an RFC 3339 UTC time such as \"2025-01-31T12:00:00Z\", got " + json_quoted(s));
   }
-  if (required && s.empty()) fail(o.path_of(key), "must not be empty");
   return s;
 }
 
 bool is_request_id(std::string_view s) {
   return !s.empty() && s.size() <= 128 && std::all_of(s.begin(), s.end(), [](char c) {
-    return std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '.' || c == ':' ||
-           c == '-';
+    return is_alnum(c) || c == '_' || c == '.' || c == ':' || c == '-';
   });
 }
 
 std::string request_id(const Object& o, std::string_view key) {
-  const std::string s = o.optional_string(key);
-  if (!s.empty() && !is_request_id(s)) {
+  const json* v = o.find(key);
+  const std::string s = v ? o.string(key, *v) : std::string();
+  if (v && !is_request_id(s)) {
     fail(o.path_of(key), "must be 1 to 128 characters of [A-Za-z0-9_.:-], got " + json_quoted(s));
   }
   return s;
@@ -226,9 +232,7 @@ constexpr std::size_t kMaxLabelLength = 63;
 
 bool is_key_end(char c) { return (c >= 'a' && c <= 'z') || is_digit(c); }
 bool is_key_char(char c) { return is_key_end(c) || c == '_' || c == '.' || c == '-' || c == '/'; }
-bool is_value_char(char c) {
-  return std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '.' || c == '-';
-}
+bool is_value_char(char c) { return is_alnum(c) || c == '_' || c == '.' || c == '-'; }
 
 /// Why key=value is not a valid label, or empty when it is.
 std::string label_problem(std::string_view key, std::string_view value) {
@@ -247,8 +251,8 @@ std::string label_problem(std::string_view key, std::string_view value) {
 /// check_labels with the labels object at `path` ("labels", "metadata.labels").
 void check_labels_at(const std::map<std::string, std::string>& labels, const std::string& path) {
   if (labels.size() > kMaxLabels) {
-    fail(path, "at most " + std::to_string(kMaxLabels) + " labels, got " +
-                   std::to_string(labels.size()));
+    fail(path,
+         "at most " + std::to_string(kMaxLabels) + " labels, got " + std::to_string(labels.size()));
   }
   for (const auto& [key, value] : labels) {
     const std::string problem = label_problem(key, value);
@@ -301,8 +305,8 @@ Control read_control(const json& j, const std::string& path) {
          "mutually exclusive: give one or the other");
   }
   if (!c.wall_velocity && !c.inertial_number) {
-    fail(path, "needs one of " + o.path_of("wall_velocity") + " and " +
-                   o.path_of("inertial_number"));
+    fail(path,
+         "needs one of " + o.path_of("wall_velocity") + " and " + o.path_of("inertial_number"));
   }
   return c;
 }
@@ -346,11 +350,10 @@ Condition read_condition(const json& j, const std::string& path) {
                  {"type", "status", "since_strain", "reason", "message", "last_transition_time"});
   Condition c;
   c.type = o.string("type");
-  if (c.type.empty() || !std::isupper(static_cast<unsigned char>(c.type.front())) ||
-      !std::all_of(c.type.begin(), c.type.end(),
-                   [](char ch) { return std::isalnum(static_cast<unsigned char>(ch)); })) {
-    fail(o.path_of("type"), "expected a CamelCase word such as \"SteadyState\", got " +
-                                json_quoted(c.type));
+  if (c.type.empty() || !is_upper(c.type.front()) ||
+      !std::all_of(c.type.begin(), c.type.end(), is_alnum)) {
+    fail(o.path_of("type"),
+         "expected a CamelCase word such as \"SteadyState\", got " + json_quoted(c.type));
   }
   c.status = one_of(o, "status", kConditionStatuses);
   c.since_strain = o.optional_number("since_strain", Range::any());
@@ -361,10 +364,10 @@ Condition read_condition(const json& j, const std::string& path) {
 }
 
 RunStatus read_status(const json& j, const std::string& path) {
-  const Object o(j, path,
-                 {"state", "phase", "step", "time", "strain", "observed_generation",
-                  "steps_per_second", "conditions", "observables", "error", "start_time",
-                  "end_time"});
+  const Object o(
+      j, path,
+      {"state", "phase", "step", "time", "strain", "observed_generation", "steps_per_second",
+       "conditions", "observables", "error", "start_time", "end_time"});
   RunStatus s;
   {
     const std::string name = o.string("state");
@@ -425,8 +428,7 @@ std::string_view state_name(RunState s) {
 
 std::optional<RunState> parse_state(std::string_view name) {
   for (const auto& [n, state] : kStates) {
-    if (n.size() == name.size() &&
-        std::equal(n.begin(), n.end(), name.begin(), [](char a, char b) {
+    if (n.size() == name.size() && std::equal(n.begin(), n.end(), name.begin(), [](char a, char b) {
           return std::toupper(static_cast<unsigned char>(a)) ==
                  std::toupper(static_cast<unsigned char>(b));
         })) {
@@ -462,10 +464,9 @@ Control merge_control(const Control& current, const json& patch) {
   // meaning for them.
   for (const char* key : {"pressure", "gravity"}) {
     if (patch.contains(key) && patch.at(key).is_null()) {
-      fail(o.path_of(key), "cannot be removed (null); give a number " +
-                               (std::string_view(key) == "pressure" ? kPressureRange
-                                                                    : kGravityRange)
-                                   .describe());
+      fail(o.path_of(key),
+           "cannot be removed (null); give a number " +
+               (std::string_view(key) == "pressure" ? kPressureRange : kGravityRange).describe());
     }
   }
   if (const json* v = o.find("pressure")) c.pressure = o.number("pressure", *v, kPressureRange);
@@ -494,8 +495,8 @@ Control merge_control(const Control& current, const json& patch) {
   if (!c.wall_velocity && !c.inertial_number) {
     const char* removed = current.wall_velocity ? "wall_velocity" : "inertial_number";
     const char* other = current.wall_velocity ? "inertial_number" : "wall_velocity";
-    fail(o.path_of(removed), std::string("cannot be removed without setting ") +
-                                 o.path_of(other) + " (a run needs one of them)");
+    fail(o.path_of(removed), std::string("cannot be removed without setting ") + o.path_of(other) +
+                                 " (a run needs one of them)");
   }
   return c;
 }
@@ -544,8 +545,8 @@ std::map<std::string, std::string> parse_label_selector(std::string_view selecto
     start = comma + 1;
   }
   if (out.size() > kMaxLabels) {
-    fail("label_selector", "at most " + std::to_string(kMaxLabels) + " terms, got " +
-                               std::to_string(out.size()));
+    fail("label_selector",
+         "at most " + std::to_string(kMaxLabels) + " terms, got " + std::to_string(out.size()));
   }
   return out;
 }
@@ -587,7 +588,8 @@ json run_to_json(const Run& run) {
   return {
       {"format", kRunFormat},
       {"metadata", std::move(metadata)},
-      {"spec", {{"scene", scene_to_json(run.spec.scene)}, {"control", control_to_json(run.spec.control)}}},
+      {"spec",
+       {{"scene", scene_to_json(run.spec.scene)}, {"control", control_to_json(run.spec.control)}}},
       {"status", status_to_json(run.status)},
   };
 }
@@ -597,10 +599,10 @@ Run run_from_json(const json& j) {
   {
     const std::string format = root.string("format");
     if (format != kRunFormat) {
-      fail("format", std::string(format.starts_with("shearcell/run/")
-                                     ? "unsupported run format version "
-                                     : "unknown format ") +
-                         json_quoted(format) + "; this build reads " + json_quoted(kRunFormat) + " only");
+      fail("format",
+           std::string(format.starts_with("shearcell/run/") ? "unsupported run format version "
+                                                            : "unknown format ") +
+               json_quoted(format) + "; this build reads " + json_quoted(kRunFormat) + " only");
     }
   }
   Run run;
@@ -624,17 +626,19 @@ Run run_from_json(const json& j) {
   }
   run.status = read_status(root.required("status"), "status");
   if (run.status.observed_generation > run.metadata.generation) {
-    fail("status.observed_generation",
-         "must be <= metadata.generation (" + std::to_string(run.metadata.generation) +
-             "), got " + std::to_string(run.status.observed_generation));
+    fail("status.observed_generation", "must be <= metadata.generation (" +
+                                           std::to_string(run.metadata.generation) + "), got " +
+                                           std::to_string(run.status.observed_generation));
   }
   return run;
 }
 
 CreateRequest parse_create_request(const json& body) {
   if (!body.is_object()) {
-    fail("request", "the body must be a JSON object (a scene, or {\"scene\", \"labels\", "
-                    "\"request_id\"}), got " + type_description(body));
+    fail("request",
+         "the body must be a JSON object (a scene, or {\"scene\", \"labels\", "
+         "\"request_id\"}), got " +
+             type_description(body));
   }
   CreateRequest req;
   const bool wrapped = body.contains("scene");
@@ -647,8 +651,9 @@ CreateRequest parse_create_request(const json& body) {
     req.labels = read_labels(o, "labels");
     req.request_id = request_id(o, "request_id");
   } else if (body.contains("labels") || body.contains("request_id")) {
-    fail("scene", "required key missing: a body with labels or request_id gives the scene "
-                  "under \"scene\"");
+    fail("scene",
+         "required key missing: a body with labels or request_id gives the scene "
+         "under \"scene\"");
   }
   req.scene = read_scene(*scene, prefix);
   return req;

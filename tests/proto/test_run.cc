@@ -3,8 +3,6 @@
 // message examples against their schemas, and the OpenAPI document. No JSON Schema validator
 // is available to C++ here, so, as in test_scene.cc, the schemas are checked by comparing key
 // sets with what the C++ writes and with the golden files, and by probing bounds.
-#include "shearcell/proto/run.h"
-
 #include <gtest/gtest.h>
 
 #include <bit>
@@ -21,9 +19,11 @@
 #include <set>
 #include <sstream>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include "shearcell/proto/observables_output.h"
+#include "shearcell/proto/run.h"
 
 namespace {
 
@@ -100,7 +100,7 @@ std::vector<fs::path> golden_runs() { return files_in(kProtoDir / "examples", "r
 // Schemas: a set of documents found by $id or by path under proto/, and $ref resolution.
 
 struct Located {
-  std::string file;         // path under proto/
+  std::string file;  // path under proto/
   const json* root = nullptr;
   const json* node = nullptr;
 };
@@ -232,15 +232,16 @@ void for_each_ref(const json& j, const std::string& where,
       for_each_ref(value, where + "/" + key, f);
     }
   } else if (j.is_array()) {
-    for (std::size_t i = 0; i < j.size(); ++i) for_each_ref(j[i], where + "/" + std::to_string(i), f);
+    for (std::size_t i = 0; i < j.size(); ++i)
+      for_each_ref(j[i], where + "/" + std::to_string(i), f);
   }
 }
 
 // ---------------------------------------------------------------------------------------------
 // A run with every optional field set
 
-Run full_run() {
-  Run run;
+proto::Run full_run() {
+  proto::Run run;
   run.metadata.id = kRunId;
   run.metadata.labels = {{"project", "rheology"}, {"ig", "0.1"}};
   run.metadata.create_time = "2025-06-02T09:15:00Z";
@@ -275,8 +276,8 @@ Run full_run() {
   return run;
 }
 
-Run minimal_run() {
-  Run run;
+proto::Run minimal_run() {
+  proto::Run run;
   run.metadata.id = kRunId;
   run.metadata.create_time = "2025-06-02T09:15:00Z";
   Condition unknown;
@@ -318,7 +319,7 @@ TEST(RunGolden, RoundTripIsExact) {
   for (const fs::path& p : golden_runs()) {
     SCOPED_TRACE(p.filename().string());
     const json golden = read_json_file(p);
-    const Run run = run_from_json(golden);
+    const proto::Run run = run_from_json(golden);
     const json written = run_to_json(run);
     EXPECT_EQ(written, golden) << written.dump(2);
     // And the written document reads back to the same document again.
@@ -335,7 +336,7 @@ TEST(RunGolden, GoldenKeysAreSchemaKeys) {
 }
 
 TEST(RunGolden, RunningExampleCarriesItsValues) {
-  const Run run = run_from_json(running_golden());
+  const proto::Run run = run_from_json(running_golden());
   EXPECT_EQ(run.metadata.id, kRunId);
   EXPECT_EQ(run.metadata.labels.at("project"), "rheology");
   EXPECT_EQ(run.metadata.request_id, "ig-scan-0.1-seed-1");
@@ -353,8 +354,8 @@ TEST(RunGolden, RunningExampleCarriesItsValues) {
 // Run round trip and errors
 
 TEST(RunRoundTrip, EveryOptionalField) {
-  const Run run = full_run();
-  const Run back = run_from_json(run_to_json(run));
+  const proto::Run run = full_run();
+  const proto::Run back = run_from_json(run_to_json(run));
   EXPECT_EQ(back.metadata.id, run.metadata.id);
   EXPECT_EQ(back.metadata.labels, run.metadata.labels);
   EXPECT_EQ(back.metadata.create_time, run.metadata.create_time);
@@ -417,26 +418,31 @@ TEST(RunErrors, NameTheKeyPath) {
   expect_bad(with("/format", "other"), "format: unknown format");
   expect_bad(with("/metadata/id", "r-XYZ"), "metadata.id: expected \"r-\" and 12");
   expect_bad(with("/metadata/id", "r-3f9a0c1b2d4"), "metadata.id: ");
-  expect_bad(with("/metadata/create_time", "yesterday"), "metadata.create_time: expected an RFC 3339");
+  expect_bad(with("/metadata/create_time", "yesterday"),
+             "metadata.create_time: expected an RFC 3339");
   expect_bad(with("/metadata/create_time", "2025-06-02T09:15:00+02:00"), "metadata.create_time: ");
   expect_bad(with("/metadata/generation", 0), "metadata.generation: must be >= 1, got 0");
-  expect_bad(with("/metadata/generation", 1.5), "metadata.generation: expected a non-negative integer");
+  expect_bad(with("/metadata/generation", 1.5),
+             "metadata.generation: expected a non-negative integer");
   expect_bad(with("/metadata/labels/Team", "a"), "metadata.labels.Team: key \"Team\"");
   expect_bad(with("/metadata/labels/team", 3), "metadata.labels.team: expected a string");
   expect_bad(with("/metadata/request_id", "has space"), "metadata.request_id: must be 1 to 128");
-  expect_bad(with("/spec/scene/grains/count", 0), "spec.scene.grains.count: must be in [1, 10000000]");
+  expect_bad(with("/spec/scene/grains/count", 0),
+             "spec.scene.grains.count: must be in [1, 10000000]");
   expect_bad(with("/spec/scene", json::array()), "spec.scene: a scene must be a JSON object");
   expect_bad(with("/spec/control/wall_velocity", 1.0),
              "spec.control.wall_velocity and spec.control.inertial_number: mutually exclusive");
   expect_bad(with("/spec/control/pressure", -1), "spec.control.pressure: must be > 0, got -1");
   expect_bad(with("/status/state", "running"), "status.state: expected one of \"PENDING\"");
-  expect_bad(with("/status/phase", "done"), "status.phase: expected one of \"compression\", \"shear\"");
+  expect_bad(with("/status/phase", "done"),
+             "status.phase: expected one of \"compression\", \"shear\"");
   expect_bad(with("/status/step", -1), "status.step: must be >= 0, got -1");
   expect_bad(with("/status/time", -1.0), "status.time: must be >= 0");
   expect_bad(with("/status/observed_generation", 2),
              "status.observed_generation: must be <= metadata.generation (1), got 2");
   expect_bad(with("/status/observables", 3), "status.observables: expected an object or null");
-  expect_bad(with("/status/conditions/0/status", "Yes"), "status.conditions[0].status: expected one of");
+  expect_bad(with("/status/conditions/0/status", "Yes"),
+             "status.conditions[0].status: expected one of");
   expect_bad(with("/status/conditions/1", good["status"]["conditions"][0]),
              "status.conditions[1].type: condition \"SteadyState\" given twice");
   expect_bad(with("/status/conditions/0/type", "steady state"), "status.conditions[0].type: ");
@@ -493,16 +499,25 @@ TEST(MergeControl, EmptyPatchKeepsEverything) {
 }
 
 TEST(MergeControl, NullPressureAndGravityRefused) {
-  expect_invalid([] { merge_control(Control{}, {{"pressure", nullptr}}); },
-                 "control.pressure: cannot be removed (null); give a number > 0");
-  expect_invalid([] { merge_control(Control{}, {{"gravity", nullptr}}); },
-                 "control.gravity: cannot be removed (null)");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"pressure", nullptr}});
+      },
+      "control.pressure: cannot be removed (null); give a number > 0");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"gravity", nullptr}});
+      },
+      "control.gravity: cannot be removed (null)");
 }
 
 TEST(MergeControl, UnknownKeyRefusedNamingIt) {
-  expect_invalid([] { merge_control(Control{}, {{"pressure", 2.0}, {"temperature", 300}}); },
-                 "control.temperature: unknown key; known keys: pressure, wall_velocity, "
-                 "inertial_number, gravity");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"pressure", 2.0}, {"temperature", 300}});
+      },
+      "control.temperature: unknown key; known keys: pressure, wall_velocity, "
+      "inertial_number, gravity");
 }
 
 TEST(MergeControl, NegativePressureRefused) {
@@ -513,38 +528,66 @@ TEST(MergeControl, NegativePressureRefused) {
 }
 
 TEST(MergeControl, RangesAndTypes) {
-  expect_invalid([] { merge_control(Control{}, {{"pressure", 0}}); }, "control.pressure: must be > 0");
-  expect_invalid([] { merge_control(Control{}, {{"inertial_number", 0}}); },
-                 "control.inertial_number: must be in (0, 10], got 0");
-  expect_invalid([] { merge_control(Control{}, {{"inertial_number", 10.5}}); },
-                 "control.inertial_number: must be in (0, 10]");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"pressure", 0}});
+      },
+      "control.pressure: must be > 0");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"inertial_number", 0}});
+      },
+      "control.inertial_number: must be in (0, 10], got 0");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"inertial_number", 10.5}});
+      },
+      "control.inertial_number: must be in (0, 10]");
   EXPECT_EQ(merge_control(Control{}, {{"inertial_number", 10}}).inertial_number, 10.0);
-  expect_invalid([] { merge_control(Control{}, {{"gravity", -0.1}}); },
-                 "control.gravity: must be >= 0, got -0.1");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"gravity", -0.1}});
+      },
+      "control.gravity: must be >= 0, got -0.1");
   EXPECT_EQ(merge_control(Control{}, {{"gravity", 0}}).gravity, 0.0);
   EXPECT_EQ(merge_control(Control{}, {{"wall_velocity", -1e6}}).wall_velocity, -1e6);
-  expect_invalid([] { merge_control(Control{}, {{"wall_velocity", "fast"}}); },
-                 "control.wall_velocity: expected a number, got string");
-  expect_invalid([] { merge_control(Control{}, {{"pressure", true}}); },
-                 "control.pressure: expected a number, got boolean");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"wall_velocity", "fast"}});
+      },
+      "control.wall_velocity: expected a number, got string");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"pressure", true}});
+      },
+      "control.pressure: expected a number, got boolean");
 }
 
 TEST(MergeControl, StructuralErrors) {
   expect_invalid([] { merge_control(Control{}, json::array()); },
                  "control: a merge patch must be a JSON object");
-  expect_invalid([] { merge_control(Control{}, {{"wall_velocity", 1.0}, {"inertial_number", 0.1}}); },
-                 "control.wall_velocity and control.inertial_number: mutually exclusive");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"wall_velocity", 1.0}, {"inertial_number", 0.1}});
+      },
+      "control.wall_velocity and control.inertial_number: mutually exclusive");
   // Removing the only shear setpoint leaves the run without one.
-  expect_invalid([] { merge_control(Control{}, {{"inertial_number", nullptr}}); },
-                 "control.inertial_number: cannot be removed without setting control.wall_velocity");
-  expect_invalid([] { merge_control(velocity_control(1), {{"wall_velocity", nullptr}}); },
-                 "control.wall_velocity: cannot be removed without setting control.inertial_number");
+  expect_invalid(
+      [] {
+        merge_control(Control{}, {{"inertial_number", nullptr}});
+      },
+      "control.inertial_number: cannot be removed without setting control.wall_velocity");
+  expect_invalid(
+      [] {
+        merge_control(velocity_control(1), {{"wall_velocity", nullptr}});
+      },
+      "control.wall_velocity: cannot be removed without setting control.inertial_number");
 }
 
 TEST(MergeControl, ExamplePatchTurnsRunningIntoPausedSetpoints) {
   const json patch = read_json_file(kProtoDir / "examples/control_patch.json");
-  const Run running = run_from_json(running_golden());
-  const Run paused = run_from_json(read_json_file(kProtoDir / "examples/run_paused.json"));
+  const proto::Run running = run_from_json(running_golden());
+  const proto::Run paused = run_from_json(read_json_file(kProtoDir / "examples/run_paused.json"));
   EXPECT_EQ(merge_control(running.spec.control, patch), paused.spec.control);
   EXPECT_EQ(paused.metadata.generation, running.metadata.generation + 1);
 }
@@ -565,10 +608,16 @@ TEST(Control, JsonRoundTrip) {
   }
   EXPECT_EQ(control_to_json(velocity_control(1)),
             (json{{"pressure", 2.0}, {"gravity", 0.5}, {"wall_velocity", 1.0}}));
-  expect_invalid([] { control_from_json({{"gravity", 0}, {"inertial_number", 0.1}}); },
-                 "control.pressure: required key missing");
-  expect_invalid([] { control_from_json({{"pressure", 1}, {"gravity", 0}}); },
-                 "control: needs one of control.wall_velocity and control.inertial_number");
+  expect_invalid(
+      [] {
+        control_from_json({{"gravity", 0}, {"inertial_number", 0.1}});
+      },
+      "control.pressure: required key missing");
+  expect_invalid(
+      [] {
+        control_from_json({{"pressure", 1}, {"gravity", 0}});
+      },
+      "control: needs one of control.wall_velocity and control.inertial_number");
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -665,7 +714,8 @@ TEST(RunStates, NamesRoundTrip) {
   for (const RunState s : all) {
     if (is_terminal(s)) terminal.insert(s);
   }
-  EXPECT_EQ(terminal, (std::set<RunState>{RunState::succeeded, RunState::failed, RunState::cancelled}));
+  EXPECT_EQ(terminal,
+            (std::set<RunState>{RunState::succeeded, RunState::failed, RunState::cancelled}));
 }
 
 const std::vector<std::tuple<ErrorCode, std::string, int>> kCodeTable = {
@@ -729,7 +779,9 @@ TEST(Problem, GoldenIsWhatProblemJsonWrites) {
   const json golden = read_json_file(kProtoDir / "examples/problem.json");
   const auto code = parse_code(golden.at("code").get<std::string>());
   ASSERT_TRUE(code);
-  EXPECT_EQ(problem_json(*code, golden.at("detail"), golden.at("instance")), golden);
+  EXPECT_EQ(problem_json(*code, golden.at("detail").get<std::string>(),
+                         golden.at("instance").get<std::string>()),
+            golden);
   // Its detail is the message merge_control gives for that mistake.
   const auto e = error_of([] { merge_control(Control{}, {{"pressure", -1}}); });
   ASSERT_TRUE(e);
@@ -747,21 +799,30 @@ TEST(Labels, ValidOnes) {
                                 {"a.b/c-d_e9", "Mixed-Case_1.2"},
                                 {std::string(63, 'k'), std::string(63, 'v')}}));
   std::map<std::string, std::string> many;
-  for (int i = 0; i < 32; ++i) many["k" + std::to_string(i)] = "v";
+  for (char c = 'a'; c < 'a' + 26; ++c) many.try_emplace(std::string(1, c), 1, 'v');
+  for (char c = '0'; c < '6'; ++c) many.try_emplace(std::string(1, c), 1, 'v');
+  ASSERT_EQ(many.size(), 32U);
   EXPECT_NO_THROW(check_labels(many));
-  many["k32"] = "v";
+  many["zz"] = "v";
   expect_invalid([&] { check_labels(many); }, "labels: at most 32 labels, got 33");
 }
 
 TEST(Labels, InvalidKeysAndValuesNameTheLabel) {
-  for (const std::string key : {"Team", "-team", "team-", "te am", "team/", std::string(64, 'k')}) {
+  for (const std::string& key :
+       std::vector<std::string>{"Team", "-team", "team-", "te am", "team/", std::string(64, 'k')}) {
     SCOPED_TRACE(key);
-    expect_invalid([&] { check_labels({{key, "x"}}); },
-                   "labels." + key + ": key " + json(key).dump() + " must be 1 to 63 characters");
+    expect_invalid(
+        [&] {
+          check_labels({{key, "x"}});
+        },
+        "labels." + key + ": key " + json(key).dump() + " must be 1 to 63 characters");
   }
   expect_invalid([] { check_labels({{"", "x"}}); }, "labels: key \"\" must be");
-  expect_invalid([] { check_labels({{"team", "a b"}}); },
-                 "labels.team: value must be at most 63 characters of [A-Za-z0-9_.-], got \"a b\"");
+  expect_invalid(
+      [] {
+        check_labels({{"team", "a b"}});
+      },
+      "labels.team: value must be at most 63 characters of [A-Za-z0-9_.-], got \"a b\"");
   expect_invalid([] { check_labels({{"team", std::string(64, 'v')}}); }, "labels.team: value");
   expect_invalid([] { check_labels({{"team", "a/b"}}); }, "labels.team: value");
 }
@@ -793,9 +854,10 @@ TEST(CreateRequest, WrappedAndBare) {
   EXPECT_EQ(wrapped.scene, load_scene_file((kExamplesDir / "standard.json").string()));
   EXPECT_EQ(wrapped.labels.at("sweep"), "ig-scan");
   EXPECT_EQ(wrapped.request_id, "ig-scan-0.1-seed-1");
-  expect_schema_keys({"openapi.json", &schemas().docs().at("openapi.json"),
-                      &schemas().docs().at("openapi.json")["components"]["schemas"]["CreateRequest"]["oneOf"][0]},
-                     body, "");
+  expect_schema_keys(
+      {"openapi.json", &schemas().docs().at("openapi.json"),
+       &schemas().docs().at("openapi.json")["components"]["schemas"]["CreateRequest"]["oneOf"][0]},
+      body, "");
 
   const CreateRequest bare = parse_create_request(body.at("scene"));
   EXPECT_EQ(bare.scene, wrapped.scene);
@@ -805,19 +867,43 @@ TEST(CreateRequest, WrappedAndBare) {
 }
 
 TEST(CreateRequest, Errors) {
-  expect_invalid([] { parse_create_request({{"scene", {{"grains", {{"count", 0}}}}}}); },
-                 "scene.grains.count: must be in [1, 10000000], got 0");
-  expect_invalid([] { parse_create_request({{"grains", {{"count", 0}}}}); },
-                 "grains.count: must be in [1, 10000000], got 0");
-  expect_invalid([] { parse_create_request({{"scene", 1}}); }, "scene: a scene must be a JSON object");
-  expect_invalid([] { parse_create_request({{"labels", {{"a", "b"}}}}); }, "scene: required key missing");
-  expect_invalid([] { parse_create_request({{"scene", json::object()}, {"extra", 1}}); },
-                 "extra: unknown key; known keys: scene, labels, request_id");
-  expect_invalid([] { parse_create_request({{"scene", json::object()}, {"labels", {{"A", "b"}}}}); },
-                 "labels.A: key");
-  expect_invalid([] { parse_create_request({{"scene", json::object()}, {"request_id", ""}}); },
-                 "request_id: must be 1 to 128");
-  expect_invalid([] { parse_create_request(json::array()); }, "request: the body must be a JSON object");
+  expect_invalid(
+      [] {
+        parse_create_request({{"scene", {{"grains", {{"count", 0}}}}}});
+      },
+      "scene.grains.count: must be in [1, 10000000], got 0");
+  expect_invalid(
+      [] {
+        parse_create_request({{"grains", {{"count", 0}}}});
+      },
+      "grains.count: must be in [1, 10000000], got 0");
+  expect_invalid(
+      [] {
+        parse_create_request({{"scene", 1}});
+      },
+      "scene: a scene must be a JSON object");
+  expect_invalid(
+      [] {
+        parse_create_request({{"labels", {{"a", "b"}}}});
+      },
+      "scene: required key missing");
+  expect_invalid(
+      [] {
+        parse_create_request({{"scene", json::object()}, {"extra", 1}});
+      },
+      "extra: unknown key; known keys: scene, labels, request_id");
+  expect_invalid(
+      [] {
+        parse_create_request({{"scene", json::object()}, {"labels", {{"A", "b"}}}});
+      },
+      "labels.A: key");
+  expect_invalid(
+      [] {
+        parse_create_request({{"scene", json::object()}, {"request_id", ""}});
+      },
+      "request_id: must be 1 to 128");
+  expect_invalid([] { parse_create_request(json::array()); },
+                 "request: the body must be a JSON object");
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -828,7 +914,7 @@ TEST(RunSchema, Identity) {
   ASSERT_TRUE(run.node);
   EXPECT_EQ(run.root->at("$id"), "https://shearcell.dev/schemas/run/v1.json");
   EXPECT_EQ(run.root->at("$schema"), "https://json-schema.org/draft/2020-12/schema");
-  EXPECT_EQ(run.root->at("properties").at("format").at("const"), kRunFormat);
+  EXPECT_EQ(run.root->at("properties").at("format").at("const"), std::string(kRunFormat));
   const Located spec = schemas().deref(schemas().property(run, "spec"));
   EXPECT_EQ(spec.node->at("properties").at("scene").at("$ref"),
             schemas().file("scene.schema.json").root->at("$id"));
@@ -925,7 +1011,8 @@ TEST(Schemas, IdsAreVersionedAndUnique) {
     if (!file.ends_with(".schema.json")) continue;
     SCOPED_TRACE(file);
     const std::string id = doc.at("$id");
-    EXPECT_TRUE(std::regex_match(id, std::regex(R"(https://shearcell\.dev/schemas/[a-z_/]+/v[0-9]+\.json)")))
+    EXPECT_TRUE(std::regex_match(
+        id, std::regex(R"(https://shearcell\.dev/schemas/[a-z_/]+/v[0-9]+\.json)")))
         << id;
     EXPECT_EQ(doc.at("$schema"), "https://json-schema.org/draft/2020-12/schema");
     EXPECT_TRUE(ids.insert(id).second) << "duplicate $id " << id;
@@ -962,14 +1049,14 @@ TEST(Messages, EveryTypeHasASchemaAndAnExample) {
   std::set<std::string> with_example;
   for (const Example& e : message_examples()) with_example.insert(e.name);
   EXPECT_EQ(with_schema, with_example);
-  EXPECT_EQ(with_schema, (std::set<std::string>{"hello", "hello_reply", "error", "state", "obs",
-                                                "profile", "log", "control", "heartbeat",
-                                                "snapshot"}));
+  EXPECT_EQ(with_schema,
+            (std::set<std::string>{"hello", "hello_reply", "error", "state", "obs", "profile",
+                                   "log", "control", "heartbeat", "snapshot"}));
 }
 
 TEST(Messages, HeaderHasExactlyTheEnvelopeKeys) {
   const Located envelope = schemas().file("messages/envelope.schema.json");
-  const std::set<std::string> keys = {"protocol", "type",       "run",      "seq",
+  const std::set<std::string> keys = {"protocol",   "type", "run",      "seq",
                                       "generation", "step", "sim_time", "wall_time"};
   EXPECT_EQ(property_names(envelope), keys);
   EXPECT_EQ(required_names(envelope), keys);
@@ -977,7 +1064,7 @@ TEST(Messages, HeaderHasExactlyTheEnvelopeKeys) {
     SCOPED_TRACE(e.name);
     const json& h = e.doc.at("header");
     EXPECT_EQ(keys_of(h), keys);
-    EXPECT_EQ(h.at("protocol"), kProtocol);
+    EXPECT_EQ(h.at("protocol"), std::string(kProtocol));
     EXPECT_EQ(h.at("type"), message_schema(e.name).root->at("x-message-type"));
     EXPECT_EQ(h.at("type"), e.name + "/v1");
     EXPECT_TRUE(h.at("seq").is_number_unsigned());
@@ -995,8 +1082,8 @@ TEST(Messages, HeaderHasExactlyTheEnvelopeKeys) {
       EXPECT_TRUE(h.at("sim_time").is_number());
     }
   }
-  EXPECT_EQ(kProtocol, "shearcell/" + std::to_string(kProtocolMajor) + "." +
-                           std::to_string(kProtocolMinor));
+  EXPECT_EQ(kProtocol,
+            "shearcell/" + std::to_string(kProtocolMajor) + "." + std::to_string(kProtocolMinor));
 }
 
 TEST(Messages, BodyHasExactlyTheKeysItsSchemaLists) {
@@ -1077,7 +1164,8 @@ TEST(Messages, ProfileColumnsAreThoseOfProfilesCsv) {
   const std::string csv = profiles_csv(Observables{});
   std::set<std::string> columns;
   std::stringstream header(csv.substr(0, csv.find('\n')));
-  for (std::string cell; std::getline(header, cell, ',');) columns.insert(cell.substr(0, cell.find('[')));
+  for (std::string cell; std::getline(header, cell, ',');)
+    columns.insert(cell.substr(0, cell.find('[')));
   EXPECT_EQ(columns.size(), 22U);
   std::set<std::string> arrays;
   const Located schema = message_schema("profile");
@@ -1096,7 +1184,8 @@ TEST(Messages, SnapshotFramesAreLittleEndianFloat64Columns) {
   EXPECT_EQ(body.at("dtype"), "<f8");
   const std::vector<std::string> order = {"x", "y", "vx", "vy", "omega", "r"};
   EXPECT_EQ(body.at("columns"), json(order));
-  EXPECT_EQ(message_schema("snapshot").node->at("properties").at("columns").at("const"), json(order));
+  EXPECT_EQ(message_schema("snapshot").node->at("properties").at("columns").at("const"),
+            json(order));
   const std::size_t count = body.at("count");
   ASSERT_EQ(m.at("frames_hex").size(), order.size());
   for (std::size_t k = 0; k < order.size(); ++k) {
@@ -1121,22 +1210,29 @@ TEST(Messages, ErrorBodyIsAProblemDocument) {
   const json body = example_body("error");
   const auto code = parse_code(body.at("code").get<std::string>());
   ASSERT_TRUE(code);
-  EXPECT_EQ(problem_json(*code, body.at("detail"), body.at("instance")), body);
+  EXPECT_EQ(problem_json(*code, body.at("detail").get<std::string>(),
+                         body.at("instance").get<std::string>()),
+            body);
 }
 
 TEST(Messages, HeartbeatListsTopicsWithTheirLastSeq) {
   std::map<std::string, std::uint64_t> published;
   for (const Example& e : message_examples()) {
     if (e.doc.contains("topic")) {
-      published[e.doc["topic"]] = std::max(published[e.doc["topic"]], e.doc["header"]["seq"].get<std::uint64_t>());
+      const std::string topic = e.doc.at("topic");
+      published[topic] =
+          std::max(published[topic], e.doc.at("header").at("seq").get<std::uint64_t>());
     }
   }
   const json body = example_body("heartbeat");
   for (const auto& [topic, seq] : body.at("last_seq").items()) {
     SCOPED_TRACE(topic);
-    EXPECT_TRUE(std::regex_match(topic, std::regex(R"(r/r-[0-9a-f]{12}/(state|obs|profile|log)/)")));
+    EXPECT_TRUE(
+        std::regex_match(topic, std::regex(R"(r/r-[0-9a-f]{12}/(state|obs|profile|log)/)")));
     // No example message on that topic is later than what the heartbeat says.
-    if (published.count(topic)) EXPECT_GE(seq.get<std::uint64_t>(), published[topic]);
+    if (published.count(topic)) {
+      EXPECT_GE(seq.get<std::uint64_t>(), published[topic]);
+    }
   }
 }
 
@@ -1235,8 +1331,9 @@ TEST(OpenApi, ResponsesUseTheRunAndProblemSchemas) {
   EXPECT_GT(errors, 30);
   // The run routes answer with the run resource.
   const json& get = openapi().at("paths").at("/v1/runs/{id}").at("get");
-  EXPECT_EQ(get.at("responses").at("200").at("content").at("application/json").at("schema").at("$ref"),
-            "#/components/schemas/Run");
+  EXPECT_EQ(
+      get.at("responses").at("200").at("content").at("application/json").at("schema").at("$ref"),
+      "#/components/schemas/Run");
 }
 
 TEST(OpenApi, CreatePatchAndEvents) {
@@ -1268,7 +1365,14 @@ TEST(OpenApi, CreatePatchAndEvents) {
     last_event_id |= p.value("name", "") == "Last-Event-ID" && p.value("in", "") == "header";
   }
   EXPECT_TRUE(last_event_id);
-  EXPECT_TRUE(paths.at("/metrics").at("get").at("responses").at("200").at("content").begin().key().starts_with("text/plain"));
+  EXPECT_TRUE(paths.at("/metrics")
+                  .at("get")
+                  .at("responses")
+                  .at("200")
+                  .at("content")
+                  .begin()
+                  .key()
+                  .starts_with("text/plain"));
 }
 
 TEST(OpenApi, BearerAuthOptionalOnLoopbackAndNeverOnProbes) {

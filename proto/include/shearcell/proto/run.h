@@ -50,7 +50,8 @@ struct RunMetadata {
   std::map<std::string, std::string> labels;  ///< rules: check_labels()
   std::string create_time;                    ///< RFC 3339, UTC
   std::uint64_t generation = 1;               ///< bumped by every accepted control change
-  std::string request_id;  ///< the client's idempotency key, may be empty; else 1..128 of [A-Za-z0-9_.:-]
+  /// The client's idempotency key: empty, or 1 to 128 characters of [A-Za-z0-9_.:-].
+  std::string request_id;
 };
 
 struct RunSpec {

@@ -74,6 +74,8 @@ class Point:
         self.mu = float(scene["material"]["friction"])
         self.e = float(scene["material"]["restitution"])
         self.inertial_target = float(scene["control"]["inertial_number"])
+        self.grains = int(scene["grains"]["count"])
+        self.time_step = float(scene.get("numerics", {}).get("time_step", 0.01))
         observables = summary["observables"]
         self.bulk = observables["bulk"]
         self.network = observables.get("network")
@@ -1086,6 +1088,8 @@ def write_doc(path, document, source, points, skipped, rows, figures, r):
         name = os.path.basename(figure)
         rel = os.path.relpath(os.path.abspath(figure), doc_dir)
         lines += [f"![{name}]({rel})", "", FIGURE_CAPTIONS.get(name, ""), ""]
+    if r.get("checks"):
+        lines += [r["checks"], ""]
     # The findings are written by people from these numbers; they live next to the script
     # so that regenerating the report keeps them.
     findings = os.path.join(os.path.dirname(os.path.abspath(__file__)), "findings.md")
@@ -1097,6 +1101,43 @@ def write_doc(path, document, source, points, skipped, rows, figures, r):
     os.makedirs(doc_dir, exist_ok=True)
     with open(path, "w") as f:
         f.write("\n".join(lines))
+
+
+def checks_section(checks, r):
+    """Each check point against the main series' friction and dilatancy fits at its I."""
+    if not checks:
+        return ""
+    def rms_residual(fits, key, group):
+        ps = r["groups"].get(key, [])
+        fit = fits.get(key)
+        if fit is None or not fit.ok or len(ps) < 3:
+            return float("nan")
+        res = [p.get("bulk", group)[0] - fit(p.I) for p in ps]
+        return float(np.sqrt(np.mean(np.square(res))))
+
+    lines = ["## Checks of system size and time step", "",
+             "Each point below differs from the main series in one setting; the prediction is "
+             "the main series' fit (μ* = μ*_min + b I, ν = ν_max − a I, same μ and e) at the "
+             "point's own measured I. The difference is given in units of the main series' "
+             "rms residual about its fit (the time errors alone are smaller than the scatter "
+             "of the points about a straight line).", "",
+             "| point | n | dt/τ_c | H [d] | I | μ* ± time error | fit μ* | Δμ* (rms) | ν ± time error | fit ν | Δν (rms) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for p in checks:
+        f, d = r["friction"].get(p.key), r["dilatancy"].get(p.key)
+        mu, _, mu_time = p.get("bulk", "friction")
+        nu, _, nu_time = p.get("bulk", "solid_fraction")
+        fit_mu = f(p.I) if f is not None and f.ok else float("nan")
+        fit_nu = d(p.I) if d is not None and d.ok else float("nan")
+        mu_err = rms_residual(r["friction"], p.key, "friction")
+        nu_err = rms_residual(r["dilatancy"], p.key, "solid_fraction")
+        lines.append(
+            f"| {p.name} | {p.grains} | {p.time_step:g} | {p.height:.1f} | {p.I:.4f} | "
+            f"{mu:.4f} ± {mu_time:.4f} | {fit_mu:.4f} | {mu - fit_mu:+.4f} "
+            f"({(mu - fit_mu) / mu_err if mu_err else float('nan'):+.1f}) | "
+            f"{nu:.4f} ± {nu_time:.4f} | {fit_nu:.4f} | {nu - fit_nu:+.4f} "
+            f"({(nu - fit_nu) / nu_err if nu_err else float('nan'):+.1f}) |")
+    return "\n".join(lines) + "\n"
 
 
 def main():
@@ -1111,7 +1152,12 @@ def main():
     if not points:
         sys.exit("error: no usable point in " + args.results)
     os.makedirs(args.figures, exist_ok=True)
+    # The fits use the plan's system only; the other points check size and time step.
+    grains = document.get("settings", {}).get("grains")
+    checks = [p for p in points if (grains and p.grains != grains) or p.time_step != 0.01]
+    points = [p for p in points if p not in checks]
     r = analyze(points)
+    r["checks"] = checks_section(checks, r)
     groups = r["groups"]
     figures = [
         figure_dilatancy(groups, r["dilatancy"], args.figures),

@@ -6,7 +6,7 @@ SCENE ?= examples/standard.json
 OUT ?= out/standard
 
 # Build and test dependencies, all from Debian.
-PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev
+PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libspdlog-dev
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
 .PHONY: all deps build run test clean validation validation-quick

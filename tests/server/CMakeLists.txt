@@ -5,3 +5,23 @@ add_executable(test_server_run_store test_run_store.cc)
 target_link_libraries(test_server_run_store PRIVATE shearcell::server_store SQLite::SQLite3
   GTest::gtest_main)
 gtest_discover_tests(test_server_run_store)
+
+add_executable(test_server_event_bus test_event_bus.cc)
+target_link_libraries(test_server_event_bus PRIVATE shearcell::server_engine GTest::gtest_main)
+gtest_discover_tests(test_server_event_bus)
+
+add_executable(test_server_run_engine test_run_engine.cc)
+target_link_libraries(test_server_run_engine PRIVATE shearcell::server_engine GTest::gtest_main)
+gtest_discover_tests(test_server_run_engine)
+
+# The daemon end to end: the real shearcelld on free loopback ports, over HTTP and ZeroMQ
+# (PkgConfig::HTTPLIB is server/'s, imported GLOBAL).
+find_package(cppzmq CONFIG REQUIRED)
+add_executable(test_server_daemon test_daemon.cc)
+target_link_libraries(test_server_daemon PRIVATE PkgConfig::HTTPLIB cppzmq
+  nlohmann_json::nlohmann_json GTest::gtest_main)
+target_compile_definitions(test_server_daemon PRIVATE
+  SHEARCELLD="$<TARGET_FILE:shearcelld>"
+  SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
+add_dependencies(test_server_daemon shearcelld)
+gtest_discover_tests(test_server_daemon PROPERTIES TIMEOUT 120)

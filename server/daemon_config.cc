@@ -1,0 +1,240 @@
+// Layering: CLI11 reads the flags into optionals first, so that a flag that was not given
+// cannot override the config file with its default; the file is applied, then the
+// environment, then the flags that were given.
+#include "daemon_config.h"
+
+#include <arpa/inet.h>
+
+#include <CLI/CLI.hpp>
+#include <cstdlib>
+#include <fstream>
+#include <limits>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <set>
+#include <sstream>
+
+namespace shearcell::server {
+namespace {
+
+using nlohmann::json;
+
+constexpr const char* kVersion = "shearcelld 0.1.0";
+
+std::string describe(const json& v) {
+  std::string s = v.dump();
+  if (s.size() > 60) s = s.substr(0, 57) + "...";
+  return s;
+}
+
+int port_value(const json& v, const std::string& key) {
+  if (!v.is_number_integer() || v.get<long long>() < 0 || v.get<long long>() > 65535) {
+    throw ConfigError(key + ": expected an integer in [0, 65535], got " + describe(v));
+  }
+  return v.get<int>();
+}
+
+long long integer_value(const json& v, const std::string& key, long long min, long long max) {
+  if (!v.is_number_integer() || v.get<long long>() < min || v.get<long long>() > max) {
+    throw ConfigError(key + ": expected an integer in [" + std::to_string(min) + ", " +
+                      std::to_string(max) + "], got " + describe(v));
+  }
+  return v.get<long long>();
+}
+
+std::string string_value(const json& v, const std::string& key) {
+  if (!v.is_string()) throw ConfigError(key + ": expected a string, got " + describe(v));
+  return v.get<std::string>();
+}
+
+void check_port(int port, const std::string& flag) {
+  if (port < 0 || port > 65535) {
+    throw ConfigError(flag + ": expected a port in [0, 65535], got " + std::to_string(port));
+  }
+}
+
+const std::set<std::string> kLogLevels = {"trace", "debug",    "info", "warn",
+                                          "error", "critical", "off"};
+
+}  // namespace
+
+bool is_loopback(const std::string& address) {
+  if (address == "localhost" || address == "::1") return true;
+  in_addr v4{};
+  if (inet_pton(AF_INET, address.c_str(), &v4) == 1) {
+    return (ntohl(v4.s_addr) >> 24) == 127;
+  }
+  return false;
+}
+
+std::string numeric_bind_address(const std::string& address) {
+  return address == "localhost" ? "127.0.0.1" : address;
+}
+
+void apply_config_json(DaemonConfig& config, const std::string& text) {
+  json doc;
+  try {
+    doc = json::parse(text);
+  } catch (const json::parse_error& e) {
+    throw ConfigError("config: not valid JSON at byte " + std::to_string(e.byte) + ": " + e.what());
+  }
+  if (!doc.is_object()) throw ConfigError("config: expected a JSON object");
+  for (const auto& [key, value] : doc.items()) {
+    const std::string path = "config." + key;
+    if (key == "data_root") {
+      config.data_root = string_value(value, path);
+    } else if (key == "bind") {
+      config.bind = string_value(value, path);
+    } else if (key == "http_port") {
+      config.http_port = port_value(value, path);
+    } else if (key == "zmq_control_port") {
+      config.zmq_control_port = port_value(value, path);
+    } else if (key == "zmq_data_port") {
+      config.zmq_data_port = port_value(value, path);
+    } else if (key == "zmq_snapshot_port") {
+      config.zmq_snapshot_port = port_value(value, path);
+    } else if (key == "zmq") {
+      if (!value.is_boolean()) throw ConfigError(path + ": expected true or false");
+      config.zmq = value.get<bool>();
+    } else if (key == "workers") {
+      config.workers = static_cast<std::size_t>(integer_value(value, path, 0, 1024));
+    } else if (key == "max_grains") {
+      config.max_grains = static_cast<int>(integer_value(value, path, 1, 100000000));
+    } else if (key == "max_body_bytes") {
+      config.max_body_bytes = static_cast<std::size_t>(integer_value(value, path, 1024, 1LL << 30));
+    } else if (key == "checkpoint_every_seconds") {
+      if (!value.is_number() || value.get<double>() <= 0) {
+        throw ConfigError(path + ": expected a number > 0, got " + describe(value));
+      }
+      config.checkpoint_every_seconds = value.get<double>();
+    } else if (key == "token") {
+      config.token = string_value(value, path);
+    } else if (key == "ports_file") {
+      config.ports_file = string_value(value, path);
+    } else if (key == "log_level") {
+      config.log_level = string_value(value, path);
+    } else if (key == "proto_dir") {
+      config.proto_dir = string_value(value, path);
+    } else {
+      throw ConfigError(path + ": unknown key");
+    }
+  }
+}
+
+void validate(const DaemonConfig& config) {
+  if (config.bind.empty()) throw ConfigError("--bind: empty address");
+  if (!is_loopback(config.bind) && config.token.empty()) {
+    throw ConfigError("--bind " + config.bind +
+                      ": refusing to listen beyond loopback without a token (give --token or "
+                      "SHEARCELL_TOKEN, or bind 127.0.0.1)");
+  }
+  check_port(config.http_port, "--http-port");
+  check_port(config.zmq_control_port, "--zmq-control-port");
+  check_port(config.zmq_data_port, "--zmq-data-port");
+  check_port(config.zmq_snapshot_port, "--zmq-snapshot-port");
+  std::set<int> fixed;
+  const std::vector<std::pair<int, const char*>> ports = {
+      {config.http_port, "--http-port"},
+      {config.zmq ? config.zmq_control_port : 0, "--zmq-control-port"},
+      {config.zmq ? config.zmq_data_port : 0, "--zmq-data-port"},
+      {config.zmq ? config.zmq_snapshot_port : 0, "--zmq-snapshot-port"}};
+  for (const auto& [port, flag] : ports) {
+    if (port != 0 && !fixed.insert(port).second) {
+      throw ConfigError(std::string(flag) + ": port " + std::to_string(port) + " is given twice");
+    }
+  }
+  if (!kLogLevels.count(config.log_level)) {
+    throw ConfigError(
+        "--log-level: expected trace, debug, info, warn, error, critical or off, "
+        "got \"" +
+        config.log_level + "\"");
+  }
+  if (config.max_grains < 1) throw ConfigError("--max-grains: must be >= 1");
+  if (config.max_body_bytes < 1024) throw ConfigError("--max-body-bytes: must be >= 1024");
+  if (config.data_root.empty()) throw ConfigError("--data-root: empty path");
+}
+
+ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
+  CLI::App app{"shearcelld: the shearcell daemon (runs as REST and ZeroMQ resources)",
+               "shearcelld"};
+  app.set_version_flag("--version", std::string(kVersion));
+
+  std::optional<std::string> config_file, data_root, bind, token, ports_file, log_level, proto_dir;
+  std::optional<int> http_port, zmq_control_port, zmq_data_port, zmq_snapshot_port, max_grains;
+  std::optional<std::size_t> workers, max_body_bytes;
+  std::optional<double> checkpoint_seconds;
+  bool no_zmq = false;
+
+  app.add_option("--config", config_file, "JSON config file (keys: the flags, '_' for '-')");
+  app.add_option("--data-root", data_root, "Store directory (default ./shearcell-data)");
+  app.add_option("--bind", bind, "Address of every socket (default 127.0.0.1)");
+  app.add_option("--http-port", http_port, "REST port (default 8080; 0: any free port)");
+  app.add_option("--zmq-control-port", zmq_control_port, "ZeroMQ ROUTER port (default 7601)");
+  app.add_option("--zmq-data-port", zmq_data_port, "ZeroMQ PUB port (default 7602)");
+  app.add_option("--zmq-snapshot-port", zmq_snapshot_port, "ZeroMQ snapshot port (default 7603)");
+  app.add_flag("--no-zmq", no_zmq, "Serve REST only");
+  app.add_option("--workers", workers, "Simulation threads (default: the cores)");
+  app.add_option("--max-grains", max_grains, "Largest scene accepted (default 200000)");
+  app.add_option("--max-body-bytes", max_body_bytes, "Largest request body (default 1048576)");
+  app.add_option("--checkpoint-seconds", checkpoint_seconds,
+                 "Wall clock between checkpoints of a running run (default 30)");
+  app.add_option("--token", token, "Bearer token (or SHEARCELL_TOKEN)");
+  app.add_option("--ports-file", ports_file, "Write the bound ports here as JSON");
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error (default info)");
+  app.add_option("--proto-dir", proto_dir, "Directory of openapi.json (or SHEARCELL_PROTO_DIR)");
+
+  ParsedCommandLine parsed;
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    if (e.get_exit_code() == 0) {
+      parsed.help = true;
+      parsed.usage =
+          dynamic_cast<const CLI::CallForVersion*>(&e) ? std::string(kVersion) + "\n" : app.help();
+      return parsed;
+    }
+    throw ConfigError(e.what());
+  }
+
+  DaemonConfig& config = parsed.config;
+  if (config_file) {
+    std::ifstream in(*config_file);
+    if (!in) throw ConfigError("--config " + *config_file + ": cannot read the file");
+    std::stringstream text;
+    text << in.rdbuf();
+    try {
+      apply_config_json(config, text.str());
+    } catch (const ConfigError& e) {
+      throw ConfigError(*config_file + ": " + e.what());
+    }
+  }
+  if (const char* env = std::getenv("SHEARCELL_TOKEN"); env && *env) config.token = env;
+  if (const char* env = std::getenv("SHEARCELL_PROTO_DIR"); env && *env) config.proto_dir = env;
+
+  if (data_root) config.data_root = *data_root;
+  if (bind) config.bind = *bind;
+  if (http_port) config.http_port = *http_port;
+  if (zmq_control_port) config.zmq_control_port = *zmq_control_port;
+  if (zmq_data_port) config.zmq_data_port = *zmq_data_port;
+  if (zmq_snapshot_port) config.zmq_snapshot_port = *zmq_snapshot_port;
+  if (no_zmq) config.zmq = false;
+  if (workers) config.workers = *workers;
+  if (max_grains) config.max_grains = *max_grains;
+  if (max_body_bytes) config.max_body_bytes = *max_body_bytes;
+  if (checkpoint_seconds) {
+    if (!(*checkpoint_seconds > 0)) throw ConfigError("--checkpoint-seconds: must be > 0");
+    config.checkpoint_every_seconds = *checkpoint_seconds;
+  }
+  if (token) config.token = *token;
+  if (ports_file) config.ports_file = *ports_file;
+  if (log_level) config.log_level = *log_level;
+  if (proto_dir) config.proto_dir = *proto_dir;
+#ifdef SHEARCELL_PROTO_DIR
+  if (config.proto_dir.empty()) config.proto_dir = SHEARCELL_PROTO_DIR;
+#endif
+
+  validate(config);
+  return parsed;
+}
+
+}  // namespace shearcell::server

@@ -1,0 +1,74 @@
+// shearcelld's settings: built-in defaults, then a JSON config file (--config FILE), then
+// the environment (SHEARCELL_TOKEN, SHEARCELL_PROTO_DIR), then the command-line flags; each
+// layer overrides the one before. The keys of the file are the flags' long names with '_'
+// for '-' ("data_root", "http_port", ...); unknown keys are refused, so that a typo does not
+// silently fall back to a default.
+//
+// The daemon refuses to listen beyond loopback without a bearer token: anyone who can reach
+// the port could otherwise start and delete runs.
+#pragma once
+
+#include <cstddef>
+#include <filesystem>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+namespace shearcell::server {
+
+/// A configuration the daemon cannot start with: a bad flag, an unreadable or malformed file,
+/// a value out of range, an exposed address without a token. what() names the flag or key.
+/// The daemon prints it and exits with kExitBadConfig.
+class ConfigError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+/// Exit codes of shearcelld (as the CLI's: README.md).
+inline constexpr int kExitOk = 0;
+inline constexpr int kExitBadConfig = 2;  ///< bad flags or config file, or unsafe bind
+inline constexpr int kExitIoError = 4;    ///< the store cannot be opened, a port cannot be bound
+
+struct DaemonConfig {
+  std::filesystem::path data_root = "shearcell-data";
+  std::string bind = "127.0.0.1";  ///< address of every socket, HTTP and ZeroMQ
+  int http_port = 8080;            ///< 0: any free port (see ports_file)
+  int zmq_control_port = 7601;     ///< ROUTER for requests; 0: any free port
+  int zmq_data_port = 7602;        ///< PUB of the r/<run>/... topics and sys/hb/; 0: any
+  int zmq_snapshot_port = 7603;    ///< snapshots of the grains; 0: any free port
+  bool zmq = true;                 ///< false: REST only (--no-zmq)
+  std::size_t workers = 0;         ///< simulation threads; 0: std::thread::hardware_concurrency
+  int max_grains = 200000;         ///< larger scenes are refused (413)
+  std::size_t max_body_bytes = 1 << 20;  ///< REST bodies and ZeroMQ requests (bytes)
+  double checkpoint_every_seconds = 30;  ///< wall clock between checkpoints of a running run
+  std::string token;                     ///< bearer token; empty: none (loopback only)
+  std::filesystem::path ports_file;      ///< written once every socket is bound: {"http": ...}
+  std::string log_level = "info";        ///< trace, debug, info, warn, error, critical, off
+  std::filesystem::path proto_dir;       ///< proto/ with openapi.json; default: the source tree's
+};
+
+/// Parses the command line (argv[0] is skipped). `help` is set and the usage text returned
+/// in `usage` for --help / --version; the caller prints it and exits 0. Throws ConfigError.
+struct ParsedCommandLine {
+  DaemonConfig config;
+  bool help = false;
+  std::string usage;
+};
+ParsedCommandLine parse_command_line(int argc, const char* const* argv);
+
+/// Applies a JSON config document (the contents of --config) on top of `config`. Throws
+/// ConfigError naming the key ("config.http_port: expected an integer in [0, 65535], got -1").
+void apply_config_json(DaemonConfig& config, const std::string& text);
+
+/// Rules that involve several settings (token needed beyond loopback, distinct fixed ports,
+/// a known log level). Throws ConfigError.
+void validate(const DaemonConfig& config);
+
+/// True for the loopback addresses the daemon may serve without a token: 127.0.0.0/8, ::1,
+/// localhost.
+bool is_loopback(const std::string& address);
+
+/// The address as the sockets take it: "localhost" becomes 127.0.0.1.
+std::string numeric_bind_address(const std::string& address);
+
+}  // namespace shearcell::server

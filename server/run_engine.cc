@@ -1,0 +1,1149 @@
+// The engine's bookkeeping and its workers.
+//
+// Who owns a run at any moment is decided under mutex_: it is queued (in queue_), held by a
+// worker (in active_, which the worker enters when it pops the id), or idle (PAUSED,
+// terminal, or left RUNNING by a shutdown). API calls on a held run only set flags or post to
+// its mailbox (Active); the worker reads them at its next slice boundary and does the state
+// change itself, so the run's status has a single writer. API calls on a queued or idle run
+// change the store directly. run.json is changed by both sides (the API: metadata.generation
+// and spec.control; the worker: status), always as a read-modify-write under doc_mutex_
+// (modify()), so neither overwrites the other's part.
+//
+// Store writes are throttled where they repeat: a status update costs a few fsyncs, so it is
+// written every status_every_seconds (and at once on a state, phase, condition or setpoint
+// change); checkpoints every checkpoint_every_seconds. The time series is kept in memory
+// (Active::series, served live by file()) and written with each checkpoint, before it: a
+// crash between the two leaves rows past the checkpoint, which a resume cuts off.
+#include "run_engine.h"
+
+#include <time.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <ctime>
+#include <sstream>
+
+#include "shearcell/core/checkpoint.h"
+#include "shearcell/core/shear_run.h"
+#include "shearcell/proto/observables_output.h"
+#include "shearcell/proto/run_outputs.h"
+
+namespace shearcell::server {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using nlohmann::json;
+using proto::ErrorCode;
+using proto::ProtoError;
+using proto::RunState;
+
+std::string now_rfc3339() {
+  const auto now = std::chrono::system_clock::now();
+  const std::time_t seconds = std::chrono::system_clock::to_time_t(now);
+  const auto millis =
+      std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000;
+  std::tm utc{};
+  ::gmtime_r(&seconds, &utc);
+  char text[40];
+  const std::size_t n = std::strftime(text, sizeof text, "%Y-%m-%dT%H:%M:%S", &utc);
+  std::snprintf(text + n, sizeof text - n, ".%03dZ", static_cast<int>(millis));
+  return text;
+}
+
+double seconds_since(Clock::time_point t) {
+  return std::chrono::duration<double>(Clock::now() - t).count();
+}
+
+double thread_cpu_seconds() {
+  timespec ts{};
+  ::clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
+}
+
+json finite_or_null(double v) { return std::isfinite(v) ? json(v) : json(); }
+
+bool is_request_id(const std::string& s) {
+  if (s.empty() || s.size() > 128) return false;
+  return std::all_of(s.begin(), s.end(), [](char c) {
+    return std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '.' || c == ':' ||
+           c == '-';
+  });
+}
+
+[[noreturn]] void not_found(const std::string& id) {
+  throw ProtoError(ErrorCode::not_found, "run " + id + " not found");
+}
+
+std::string format_number(double v) {
+  char text[32];
+  std::snprintf(text, sizeof text, "%.4g", v);
+  return text;
+}
+
+/// True when the simulation already runs with `c` (so applying it would change nothing).
+/// Re-applying an inertial number while shearing is not idempotent (V follows the current H),
+/// which is why a resumed run compares instead of re-applying.
+bool setpoints_match(const Setpoints& s, const proto::Control& c) {
+  if (s.pressure != c.pressure || s.gravity != c.gravity) return false;
+  if (c.wall_velocity) return !s.inertial_number_target && s.wall_velocity == *c.wall_velocity;
+  if (c.inertial_number) return s.inertial_number_target && s.inertial_number == *c.inertial_number;
+  return false;
+}
+
+Snapshot snapshot_of(const Simulation& sim, std::uint64_t generation) {
+  const GrainState& g = sim.grains();
+  Snapshot s;
+  s.step = sim.step_index();
+  s.generation = generation;
+  s.time = sim.time();
+  s.length = sim.length();
+  s.height = sim.walls().height;
+  s.names = {"x", "y", "vx", "vy", "omega", "r"};
+  s.columns = {g.x, g.y, g.vx, g.vy, g.omega, g.radius};
+  s.flowing = g.flowing;
+  s.kind.resize(g.size());
+  for (std::size_t i = 0; i < g.size(); ++i)
+    s.kind[i] = i < g.flowing ? 0 : i < g.top_begin ? 1 : 2;
+  return s;
+}
+
+/// The time series kept up to `step`: a resume from an older checkpoint drops the rows the
+/// lost part of the run wrote. Rows are matched on their first column (the step, or the time
+/// in series written before the step column existed).
+std::string trim_series(const std::string& series, std::uint64_t step, double time) {
+  const std::size_t header_end = series.find('\n');
+  if (header_end == std::string::npos) return proto::time_series_header();
+  const bool by_step = series.compare(0, 5, "step,") == 0;
+  std::string out = series.substr(0, header_end + 1);
+  std::size_t pos = header_end + 1;
+  while (pos < series.size()) {
+    std::size_t end = series.find('\n', pos);
+    if (end == std::string::npos) break;  // a torn last line
+    const std::string first = series.substr(pos, series.find(',', pos) - pos);
+    char* tail = nullptr;
+    const double value = std::strtod(first.c_str(), &tail);
+    const bool keep = by_step ? value <= static_cast<double>(step) : value <= time;
+    if (!keep) break;
+    out.append(series, pos, end + 1 - pos);
+    pos = end + 1;
+  }
+  return out;
+}
+
+proto::Condition steady_condition(const ShearRun& run, const proto::Condition* previous) {
+  proto::Condition c;
+  c.type = "SteadyState";
+  const SteadyStateMonitor& monitor = run.monitor();
+  if (run.simulation().phase() != Phase::shear) {
+    c.status = "Unknown";
+    c.reason = "NotShearing";
+    c.message = "preparing: the monitor starts with the shear phase";
+  } else if (monitor.verdict() == SteadyVerdict::steady) {
+    c.status = "True";
+    c.since_strain = monitor.steady_since();
+    c.reason = "Stationary";
+    c.message =
+        "height, friction, solid_fraction and kinetic_energy stationary over the last "
+        "window of strain " +
+        format_number(monitor.config().window_strain);
+  } else if (monitor.verdict() == SteadyVerdict::transient) {
+    c.status = "False";
+    c.reason = "Drifting";
+    std::string names;
+    for (const std::string& n : monitor.drifting_series()) names += (names.empty() ? "" : ", ") + n;
+    c.message = "drifting: " + (names.empty() ? std::string("the last window") : names);
+  } else {
+    c.status = "Unknown";
+    c.reason = "TooFewBlocks";
+    c.message = std::to_string(monitor.blocks_seen()) + " of " +
+                std::to_string(monitor.window_blocks()) +
+                " blocks of strain since shear start or the last setpoint change";
+  }
+  c.last_transition_time =
+      previous && previous->status == c.status && !previous->last_transition_time.empty()
+          ? previous->last_transition_time
+          : now_rfc3339();
+  return c;
+}
+
+proto::Condition* find_condition(proto::RunStatus& s, const std::string& type) {
+  for (proto::Condition& c : s.conditions)
+    if (c.type == type) return &c;
+  return nullptr;
+}
+
+void set_condition(proto::RunStatus& s, proto::Condition c) {
+  if (proto::Condition* old = find_condition(s, c.type))
+    *old = std::move(c);
+  else
+    s.conditions.push_back(std::move(c));
+}
+
+constexpr const char* kServedFiles[] = {"timeseries.csv", "profiles.csv", "angular.csv",
+                                        "summary.json"};
+
+}  // namespace
+
+json profile_json(const Observables& o, bool steady) {
+  json j = {{"from_strain", o.from_strain},
+            {"to_strain", o.to_strain},
+            {"samples", o.samples},
+            {"averaged_over", steady ? "steady" : "last_window"}};
+  // The columns of profiles.csv, in its order (proto/OUTPUTS.md).
+  const std::pair<const char*, double ProfileRow::*> columns[] = {
+      {"y", &ProfileRow::y},
+      {"solid_fraction", &ProfileRow::solid_fraction},
+      {"velocity_x", &ProfileRow::velocity_x},
+      {"velocity_y", &ProfileRow::velocity_y},
+      {"shear_rate", &ProfileRow::shear_rate},
+      {"rotation", &ProfileRow::rotation},
+      {"velocity_fluctuation", &ProfileRow::velocity_fluctuation},
+      {"rotation_fluctuation", &ProfileRow::rotation_fluctuation},
+      {"contact_xx", &ProfileRow::contact_xx},
+      {"contact_xy", &ProfileRow::contact_xy},
+      {"contact_yx", &ProfileRow::contact_yx},
+      {"contact_yy", &ProfileRow::contact_yy},
+      {"kinetic_xx", &ProfileRow::kinetic_xx},
+      {"kinetic_xy", &ProfileRow::kinetic_xy},
+      {"kinetic_yy", &ProfileRow::kinetic_yy},
+      {"sigma_xx", &ProfileRow::sigma_xx},
+      {"sigma_yy", &ProfileRow::sigma_yy},
+      {"sigma_xy", &ProfileRow::sigma_xy},
+      {"pressure", &ProfileRow::pressure},
+      {"shear_stress", &ProfileRow::shear_stress},
+      {"inertial_number", &ProfileRow::inertial_number},
+      {"friction", &ProfileRow::friction},
+  };
+  for (const auto& [name, member] : columns) {
+    json values = json::array();
+    for (const ProfileRow& row : o.profile) values.push_back(finite_or_null(row.*member));
+    j[name] = std::move(values);
+  }
+  return j;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Shared state of a held run
+
+struct RunEngine::SnapshotRequest {
+  std::mutex mutex;
+  std::condition_variable done_cv;
+  bool done = false;
+  std::optional<Snapshot> result;  // empty: the worker let go first (use the checkpoint)
+
+  void fulfil(std::optional<Snapshot> s) {
+    {
+      std::lock_guard lock(mutex);
+      result = std::move(s);
+      done = true;
+    }
+    done_cv.notify_all();
+  }
+};
+
+struct RunEngine::Active {
+  std::mutex mutex;
+  // Requests of the API.
+  std::optional<std::pair<proto::Control, std::uint64_t>> mailbox;  // latest only
+  bool pause = false, cancel = false;
+  std::vector<std::shared_ptr<SnapshotRequest>> snapshots;
+  // The worker's side.
+  bool leaving = false;   // decided to let go (pause, cancel, shutdown, end): flags are moot
+  bool released = false;  // let go: no more requests are served
+  double strain = 0, target_strain = 0, steps_per_second = 0;
+  bool has_series = false;
+  std::string series;           // timeseries.csv so far
+  std::optional<json> profile;  // the last profile/v1 body published
+};
+
+// ---------------------------------------------------------------------------------------------
+// Worker: one run driven from start (or resume) to the moment it is let go.
+
+class RunEngine::Worker {
+ public:
+  Worker(RunEngine& engine, const std::string& id, Active& active)
+      : engine_(engine), store_(engine.store_), config_(engine.config_), id_(id), active_(active) {}
+
+  void drive() {
+    try {
+      const auto doc = store_.get(id_);
+      if (!doc) return;  // removed while queued
+      doc_ = *doc;
+      if (doc_.status.state != RunState::pending && doc_.status.state != RunState::running) return;
+      status_ = doc_.status;
+      try {
+        build();
+      } catch (const std::exception& e) {
+        fail(std::string("cannot start the run: ") + e.what());
+        return;
+      }
+      start();
+      loop();
+    } catch (const SimulationError& e) {
+      fail_quietly(e.what());
+    } catch (const std::exception& e) {
+      fail_quietly(std::string("internal error: ") + e.what());
+    }
+  }
+
+  /// Lets the run go: no request is served after this; waiting snapshots get the state now.
+  void release() {
+    std::vector<std::shared_ptr<SnapshotRequest>> waiting;
+    {
+      std::lock_guard lock(active_.mutex);
+      active_.leaving = active_.released = true;
+      waiting.swap(active_.snapshots);
+    }
+    for (const auto& request : waiting)
+      request->fulfil(
+          run_ ? std::optional(snapshot_of(run_->simulation(), status_.observed_generation))
+               : std::nullopt);
+  }
+
+ private:
+  void build() {
+    scene_ = doc_.spec.scene;
+    const ShearRunDef def = proto::shear_run_def(scene_);
+    std::string series;
+    if (const auto bytes = store_.read_file(id_, "checkpoint.bin")) {
+      std::istringstream in(*bytes);
+      run_ = ShearRun::load(def, in);
+      run_->set_targets(scene_.run.shear_strain, scene_.run.steady_strain);
+      resumed_ = true;
+      const auto stored = store_.read_file(id_, "timeseries.csv");
+      const Simulation& sim = run_->simulation();
+      series =
+          stored ? trim_series(*stored, sim.step_index(), sim.time()) : proto::time_series_header();
+    } else {
+      run_ = std::make_unique<ShearRun>(def);
+      series = proto::time_series_header();
+    }
+    std::lock_guard lock(active_.mutex);
+    active_.series = std::move(series);
+    active_.has_series = true;
+    active_.target_strain = scene_.run.shear_strain;
+    active_.strain = run_->simulation().shear_strain();
+  }
+
+  void start() {
+    session_start_ = last_status_ = last_checkpoint_ = Clock::now();
+    cpu_start_ = thread_cpu_seconds();
+    first_step_ = status_step_ = run_->simulation().step_index();
+    slice_ = std::min<std::uint64_t>(config_.steps_per_slice, 64);  // then sized by the rate
+    const double block = scene_.steady_state.block_strain;
+    next_profile_strain_ = (std::floor(run_->simulation().shear_strain() / block) + 1) * block;
+
+    status_.state = RunState::running;
+    status_.error.clear();
+    status_.end_time.clear();
+    if (status_.start_time.empty()) status_.start_time = now_rfc3339();
+    if (!resumed_) status_.observed_generation = 0;
+
+    // Setpoints: spec.control at metadata.generation, unless the simulation has them already
+    // (a fresh run has its scene's, a checkpoint those in force when it was written). Either
+    // branch writes the RUNNING status once.
+    const Simulation& sim = run_->simulation();
+    if (!setpoints_match(sim.setpoints(), doc_.spec.control)) {
+      apply_control(doc_.spec.control, doc_.metadata.generation, /*restart=*/resumed_);
+    } else {
+      control_ = doc_.spec.control;
+      status_.observed_generation = doc_.metadata.generation;
+      if (store_.control_log(id_).empty()) record_control();  // the first setpoints, at step 0
+      write_status();
+    }
+    log("info", resumed_ ? "resumed from checkpoint at step " + std::to_string(sim.step_index()) +
+                               " (strain " + format_number(sim.shear_strain()) + ")"
+                         : "started");
+  }
+
+  void loop() {
+    while (boundary()) {
+      const auto slice_start = Clock::now();
+      const std::uint64_t step_before = run_->simulation().step_index();
+      const StopReason stop = run_->advance(slice_, [&](const RunSample& s) { on_sample(s); });
+      const double elapsed = seconds_since(slice_start);
+      const std::uint64_t steps = run_->simulation().step_index() - step_before;
+      const double rate = elapsed > 0 ? static_cast<double>(steps) / elapsed : 0.0;
+      if (config_.slice_seconds > 0 && steps > 0) {
+        const double wanted = rate * config_.slice_seconds;
+        slice_ = std::clamp<std::uint64_t>(static_cast<std::uint64_t>(wanted), 1,
+                                           std::max<std::uint64_t>(config_.steps_per_slice, 1));
+      } else {
+        slice_ = std::max<std::uint64_t>(config_.steps_per_slice, 1);
+      }
+      {
+        std::lock_guard lock(active_.mutex);
+        active_.strain = run_->simulation().shear_strain();
+        active_.steps_per_second = rate;
+      }
+      if (stop != StopReason::none) {
+        succeed("completed", proto::stop_reason_name(stop));
+        return;
+      }
+      const double budget = scene_.run.max_wall_seconds;
+      if (budget > 0 && seconds_since(session_start_) > budget) {
+        succeed("stopped", "max_wall_seconds");  // as the offline runner: stopped, not failed
+        return;
+      }
+      maybe_publish_profile();
+      if (seconds_since(last_status_) >= config_.status_every_seconds || status_changed()) {
+        try {
+          write_status();
+        } catch (const StoreError& e) {
+          log("warning", std::string("status not written: ") + e.what());
+        }
+      }
+      if (seconds_since(last_checkpoint_) >= config_.checkpoint_every_seconds) {
+        try {
+          checkpoint();
+        } catch (const StoreError& e) {
+          log("warning", std::string("checkpoint not written: ") + e.what());
+        }
+      }
+    }
+  }
+
+  /// Looks at the mailbox and the flags; false when the run is let go.
+  bool boundary() {
+    bool cancel, pause;
+    const bool stopping = engine_.stopping_.load();
+    std::optional<std::pair<proto::Control, std::uint64_t>> mail;
+    std::vector<std::shared_ptr<SnapshotRequest>> snapshots;
+    {
+      std::lock_guard lock(active_.mutex);
+      cancel = active_.cancel;
+      pause = active_.pause;
+      mail.swap(active_.mailbox);
+      snapshots.swap(active_.snapshots);
+      if (cancel || pause || stopping) active_.leaving = true;
+    }
+    if (!snapshots.empty()) {
+      const Snapshot now = snapshot_of(run_->simulation(), status_.observed_generation);
+      for (const auto& request : snapshots) request->fulfil(now);
+    }
+    if (cancel) {
+      finish_cancelled();
+      return false;
+    }
+    if (mail && mail->second > status_.observed_generation)
+      apply_control(mail->first, mail->second, /*restart=*/true);
+    if (pause) {
+      checkpoint();
+      status_.state = RunState::paused;
+      write_status();
+      log("info", "paused at step " + std::to_string(run_->simulation().step_index()));
+      return false;
+    }
+    if (stopping) {
+      checkpoint();
+      write_status(/*publish=*/false);  // stays RUNNING: the next start() resumes it
+      log("info", "checkpointed at step " + std::to_string(run_->simulation().step_index()) +
+                      " for shutdown");
+      return false;
+    }
+    return true;
+  }
+
+  void on_sample(const RunSample& s) {
+    const std::string row = proto::time_series_row(s);
+    {
+      std::lock_guard lock(active_.mutex);
+      active_.series += row;
+    }
+    if (s.phase != Phase::shear || !s.instant) return;
+    json body = proto::instant_to_json(*s.instant);
+    body["wall_pressure"] = finite_or_null(s.wall_pressure);
+    body["wall_shear_stress"] = finite_or_null(s.wall_shear_stress);
+    body["steady"] = proto::verdict_name(s.verdict);
+    publish(EventKind::obs, std::move(body), s.step, s.time);
+  }
+
+  void apply_control(const proto::Control& c, std::uint64_t generation, bool restart) {
+    Simulation& sim = run_->simulation();
+    sim.set_pressure(c.pressure);  // first: an inertial number's V depends on P
+    if (c.wall_velocity)
+      sim.set_wall_velocity(*c.wall_velocity);
+    else if (c.inertial_number)
+      sim.set_inertial_number(*c.inertial_number);
+    sim.set_gravity(c.gravity);
+    if (restart) run_->restart_statistics();
+    control_ = c;
+    status_.observed_generation = generation;
+    record_control();
+    write_status();
+    log("info", "setpoints of generation " + std::to_string(generation) + " in force from step " +
+                    std::to_string(sim.step_index()));
+  }
+
+  /// control.log and the control event for the setpoints now in force.
+  void record_control() {
+    const Simulation& sim = run_->simulation();
+    json body = {{"generation", status_.observed_generation},
+                 {"step", sim.step_index()},
+                 {"time", sim.time()},
+                 {"control", proto::control_to_json(control_)}};
+    json record = body;
+    record["wall_time"] = now_rfc3339();
+    store_.append_control(id_, record);
+    publish(EventKind::control, std::move(body), sim.step_index(), sim.time());
+  }
+
+  void maybe_publish_profile() {
+    const Simulation& sim = run_->simulation();
+    if (sim.phase() != Phase::shear || !scene_.observables.profiles ||
+        sim.shear_strain() < next_profile_strain_)
+      return;
+    const double block = scene_.steady_state.block_strain;
+    next_profile_strain_ = (std::floor(sim.shear_strain() / block) + 1) * block;
+    publish_profile();
+  }
+
+  void publish_profile() {
+    if (run_->recorder().samples() == 0) return;
+    bool steady = false;
+    const Observables o = run_->observables(&steady);
+    if (!o.has_bulk) return;
+    json body = profile_json(o, steady);
+    {
+      std::lock_guard lock(active_.mutex);
+      active_.profile = body;
+    }
+    const Simulation& sim = run_->simulation();
+    publish(EventKind::profile, std::move(body), sim.step_index(), sim.time());
+  }
+
+  /// The phase or the steady-state condition changed since the last status written.
+  bool status_changed() {
+    const Simulation& sim = run_->simulation();
+    if ((sim.phase() == Phase::shear ? "shear" : "compression") != status_.phase) return true;
+    const proto::Condition* c = find_condition(status_, "SteadyState");
+    return !c || steady_condition(*run_, c).status != c->status;
+  }
+
+  void fill_status() {
+    const Simulation& sim = run_->simulation();
+    if (std::isfinite(sim.time())) status_.time = sim.time();
+    if (std::isfinite(sim.shear_strain())) status_.strain = sim.shear_strain();
+    status_.step = sim.step_index();
+    status_.phase = sim.phase() == Phase::shear ? "shear" : "compression";
+    const double since = seconds_since(last_status_);
+    if (status_.step > status_step_ && since > 0)
+      status_.steps_per_second = static_cast<double>(status_.step - status_step_) / since;
+    if (proto::is_terminal(status_.state) || status_.state == RunState::paused)
+      status_.steps_per_second = 0;
+    set_condition(status_, steady_condition(*run_, find_condition(status_, "SteadyState")));
+    status_.observables = sim.phase() == Phase::shear && run_->recorder().samples() > 0
+                              ? proto::observables_to_json(run_->observables())
+                              : json();
+  }
+
+  void write_status(bool publish = true) {
+    if (run_) fill_status();
+    last_status_ = Clock::now();
+    status_step_ = status_.step;
+    const auto stored = engine_.modify(id_, [&](proto::Run& r) { r.status = status_; });
+    if (!stored) return;
+    doc_ = *stored;
+    if (publish) engine_.publish_state(doc_);
+  }
+
+  void checkpoint() {
+    std::string series;
+    {
+      std::lock_guard lock(active_.mutex);
+      series = active_.series;
+    }
+    store_.write_file(id_, "timeseries.csv", series);  // first: see the file header
+    std::ostringstream bytes;
+    run_->save(bytes);
+    store_.write_file(id_, "checkpoint.bin", bytes.str());
+    last_checkpoint_ = Clock::now();
+  }
+
+  proto::RunOutcome outcome(const std::string& status, const std::string& stop_reason) const {
+    proto::RunOutcome o;
+    o.status = status;
+    o.stop_reason = stop_reason;
+    o.wall_seconds = seconds_since(session_start_);
+    o.cpu_seconds = thread_cpu_seconds() - cpu_start_;
+    const double steps = static_cast<double>(run_->simulation().step_index() - first_step_);
+    const double grains = static_cast<double>(run_->simulation().grains().flowing);
+    o.particle_steps_per_second = o.wall_seconds > 0 ? steps * grains / o.wall_seconds : 0.0;
+    return o;
+  }
+
+  void write_summary(const proto::RunOutcome& o) {
+    store_.write_file(id_, "summary.json", proto::summary_json(scene_, *run_, o).dump(2) + "\n");
+  }
+
+  /// SUCCEEDED; `status` and `stop_reason` as summary.json says them.
+  void succeed(const std::string& status, const std::string& stop_reason) {
+    {
+      std::lock_guard lock(active_.mutex);
+      active_.leaving = true;
+    }
+    const proto::RunOutcome o = outcome(status, stop_reason);
+    checkpoint();
+    bool steady = false;
+    const Observables observed = run_->observables(&steady);
+    if (observed.has_bulk) store_.write_file(id_, "profiles.csv", proto::profiles_csv(observed));
+    if (observed.has_network) store_.write_file(id_, "angular.csv", proto::angular_csv(observed));
+    write_summary(o);  // last: a run with its summary is complete
+    publish_profile();
+    status_.state = RunState::succeeded;
+    status_.end_time = now_rfc3339();
+    write_status();
+    const Simulation& sim = run_->simulation();
+    log("info", "finished (" + stop_reason + ") at step " + std::to_string(sim.step_index()) +
+                    ", strain " + format_number(sim.shear_strain()));
+  }
+
+  void finish_cancelled() {
+    try {  // the checkpoint is kept as it is; the series and a summary say how far it got
+      std::string series;
+      {
+        std::lock_guard lock(active_.mutex);
+        series = active_.series;
+      }
+      store_.write_file(id_, "timeseries.csv", series);
+      write_summary(outcome("cancelled", "cancelled"));
+    } catch (const StoreError& e) {
+      log("warning", std::string("cancelled run's files not written: ") + e.what());
+    }
+    status_.state = RunState::cancelled;
+    status_.end_time = now_rfc3339();
+    write_status();
+    log("info", "cancelled at step " + std::to_string(run_->simulation().step_index()));
+  }
+
+  /// FAILED with `message`; a failed run keeps its last good checkpoint.
+  void fail(const std::string& message) {
+    {
+      std::lock_guard lock(active_.mutex);
+      active_.leaving = true;
+    }
+    if (run_) {
+      try {
+        std::string series;
+        {
+          std::lock_guard lock(active_.mutex);
+          series = active_.series;
+        }
+        store_.write_file(id_, "timeseries.csv", series);
+        proto::RunOutcome o = outcome("failed", "failed");
+        o.error = message;
+        write_summary(o);
+      } catch (const std::exception&) {
+        // The status below still says why it failed.
+      }
+    }
+    status_.state = RunState::failed;
+    status_.error = message;
+    status_.end_time = now_rfc3339();
+    write_status();
+    log("error", message);
+  }
+
+  void fail_quietly(const std::string& message) {
+    try {
+      fail(message);
+    } catch (const std::exception&) {
+      // The store itself fails: nothing more to write it to.
+    }
+  }
+
+  void publish(EventKind kind, json body, std::uint64_t step, double time) {
+    StreamEvent e;
+    e.kind = kind;
+    e.run = id_;
+    e.generation = status_.observed_generation;
+    e.step = step;
+    e.sim_time = time;
+    e.body = std::move(body);
+    engine_.bus_.publish(std::move(e));
+  }
+
+  void log(const std::string& level, const std::string& message) {
+    engine_.publish_log(doc_, level, message, "worker");
+  }
+
+  RunEngine& engine_;
+  RunStore& store_;
+  const EngineConfig& config_;
+  const std::string id_;
+  Active& active_;
+
+  proto::Run doc_;           // the run as last stored
+  proto::RunStatus status_;  // written by this worker alone while it holds the run
+  proto::Scene scene_;
+  proto::Control control_;  // in force
+  std::unique_ptr<ShearRun> run_;
+  bool resumed_ = false;
+  Clock::time_point session_start_, last_status_, last_checkpoint_;
+  double cpu_start_ = 0;
+  std::uint64_t first_step_ = 0, status_step_ = 0, slice_ = 64;
+  double next_profile_strain_ = 0;
+};
+
+// ---------------------------------------------------------------------------------------------
+// RunEngine
+
+RunEngine::RunEngine(RunStore& store, EventBus& bus, EngineConfig config)
+    : store_(store), bus_(bus), config_(config) {}
+
+RunEngine::~RunEngine() { shutdown(); }
+
+void RunEngine::start() {
+  std::lock_guard lock(mutex_);
+  if (started_ || stopping_) return;
+  const std::vector<proto::Run> runs = store_.all();
+  {
+    std::lock_guard states(states_mutex_);
+    for (const proto::Run& r : runs) states_[r.metadata.id] = r.status.state;
+  }
+  // RUNNING first (they were interrupted: PENDING again until a worker resumes them from their
+  // checkpoint, proto/DAEMON.md), then PENDING, each in creation order.
+  for (const proto::Run& r : runs) {
+    if (r.status.state != RunState::running) continue;
+    const auto requeued = modify(r.metadata.id, [](proto::Run& run) {
+      run.status.state = RunState::pending;
+      run.status.steps_per_second = 0;
+    });
+    if (!requeued) continue;
+    queue_.push_back(r.metadata.id);
+    publish_state(*requeued);
+  }
+  for (const proto::Run& r : runs)
+    if (r.status.state == RunState::pending) queue_.push_back(r.metadata.id);
+  started_ = true;
+  const std::size_t count = std::max<std::size_t>(config_.workers, 1);
+  for (std::size_t k = 0; k < count; ++k) workers_.emplace_back([this] { worker_loop(); });
+}
+
+void RunEngine::shutdown() {
+  std::vector<std::thread> workers;
+  {
+    std::lock_guard lock(mutex_);
+    stopping_ = true;
+    workers.swap(workers_);
+  }
+  work_.notify_all();
+  released_.notify_all();
+  for (std::thread& t : workers)
+    if (t.joinable()) t.join();
+}
+
+bool RunEngine::ready() const {
+  std::lock_guard lock(mutex_);
+  return started_ && !stopping_;
+}
+
+void RunEngine::worker_loop() {
+  for (;;) {
+    std::string id;
+    std::shared_ptr<Active> active;
+    {
+      std::unique_lock lock(mutex_);
+      work_.wait(lock, [&] { return stopping_ || !queue_.empty(); });
+      if (stopping_) return;
+      id = queue_.front();
+      queue_.pop_front();
+      active = std::make_shared<Active>();
+      active_[id] = active;
+    }
+    run_one(id, *active);
+    {
+      std::lock_guard lock(mutex_);
+      active_.erase(id);
+    }
+    released_.notify_all();
+  }
+}
+
+void RunEngine::run_one(const std::string& id, Active& active) {
+  Worker worker(*this, id, active);
+  worker.drive();
+  worker.release();
+}
+
+std::optional<proto::Run> RunEngine::modify(const std::string& id,
+                                            const std::function<void(proto::Run&)>& change) {
+  std::lock_guard lock(doc_mutex_);
+  auto run = store_.get(id);
+  if (!run) return std::nullopt;
+  change(*run);
+  store_.update(*run);
+  note_state(id, run->status.state);
+  return run;
+}
+
+void RunEngine::note_state(const std::string& id, RunState state) {
+  std::lock_guard lock(states_mutex_);
+  states_[id] = state;
+}
+
+void RunEngine::publish_state(const proto::Run& run) {
+  StreamEvent e;
+  e.kind = EventKind::state;
+  e.run = run.metadata.id;
+  e.generation = run.metadata.generation;
+  e.step = run.status.step;
+  e.sim_time = run.status.time;
+  e.body = {{"status", proto::status_to_json(run.status)},
+            {"control", proto::control_to_json(run.spec.control)}};
+  bus_.publish(std::move(e));
+}
+
+void RunEngine::publish_log(const proto::Run& run, const std::string& level,
+                            const std::string& message, const std::string& source) {
+  StreamEvent e;
+  e.kind = EventKind::log;
+  e.run = run.metadata.id;
+  e.generation =
+      run.status.observed_generation > 0 ? run.status.observed_generation : run.metadata.generation;
+  e.step = run.status.step;
+  e.sim_time = run.status.time;
+  e.body = {{"level", level}, {"source", source}, {"message", message}};
+  bus_.publish(std::move(e));
+}
+
+bool RunEngine::wait_released(std::unique_lock<std::mutex>& lock, const std::string& id,
+                              std::optional<std::chrono::duration<double>> timeout) {
+  const auto gone = [&] { return active_.find(id) == active_.end(); };
+  if (!timeout) {
+    released_.wait(lock, gone);
+    return true;
+  }
+  return released_.wait_for(lock, *timeout, gone);
+}
+
+bool RunEngine::queued_locked(const std::string& id) const {
+  return std::find(queue_.begin(), queue_.end(), id) != queue_.end();
+}
+
+void RunEngine::unqueue_locked(const std::string& id) {
+  queue_.erase(std::remove(queue_.begin(), queue_.end(), id), queue_.end());
+}
+
+std::pair<proto::Run, bool> RunEngine::submit(const json& scene_json,
+                                              const std::map<std::string, std::string>& labels,
+                                              const std::string& request_id) {
+  if (stopping_) throw ProtoError(ErrorCode::unavailable, "the daemon is shutting down");
+  proto::Scene scene;
+  try {
+    scene = proto::parse_scene(scene_json);
+  } catch (const proto::SceneError& e) {
+    throw ProtoError(ErrorCode::invalid_argument, e.what());
+  }
+  const int grains = scene.simulation.grains.count;
+  if (grains > config_.max_grains) {
+    throw ProtoError(ErrorCode::payload_too_large,
+                     "grains.count: at most " + std::to_string(config_.max_grains) +
+                         " grains per run on this daemon, got " + std::to_string(grains));
+  }
+  proto::check_labels(labels);
+  if (!request_id.empty() && !is_request_id(request_id)) {
+    throw ProtoError(ErrorCode::invalid_argument,
+                     "request_id: must be 1 to 128 characters of [A-Za-z0-9_.:-]");
+  }
+
+  proto::Run run;
+  run.metadata.labels = labels;
+  run.metadata.request_id = request_id;
+  run.metadata.generation = 1;
+  run.spec.control = proto::control_of(scene);
+  run.spec.scene = std::move(scene);
+  run.status.state = RunState::pending;
+  run.status.phase = "compression";
+  run.status.observed_generation = 0;
+  proto::Condition steady;
+  steady.type = "SteadyState";
+  steady.status = "Unknown";
+  steady.reason = "NotShearing";
+  steady.message = "the run has not started";
+  steady.last_transition_time = now_rfc3339();
+  run.status.conditions.push_back(std::move(steady));
+
+  std::pair<proto::Run, bool> result;
+  {
+    std::lock_guard lock(mutex_);
+    run.metadata.id = store_.new_id();
+    result = store_.create(run);
+    if (!result.second) return result;  // idempotent: the run of this request id
+    note_state(result.first.metadata.id, RunState::pending);
+    if (started_ && !stopping_) queue_.push_back(result.first.metadata.id);
+  }
+  work_.notify_one();
+  publish_state(result.first);
+  return result;
+}
+
+std::optional<proto::Run> RunEngine::get(const std::string& id) const {
+  if (!is_valid_run_id(id)) return std::nullopt;
+  return store_.get(id);
+}
+
+ListPage RunEngine::list(const ListQuery& query) const {
+  try {
+    return store_.list(query);
+  } catch (const StoreArgumentError& e) {
+    throw ProtoError(ErrorCode::invalid_argument, e.what());
+  }
+}
+
+proto::Run RunEngine::patch_control(const std::string& id, const json& patch,
+                                    std::optional<std::uint64_t> if_match) {
+  std::optional<proto::Run> updated;
+  {
+    std::lock_guard lock(mutex_);
+    std::lock_guard doc(doc_mutex_);
+    auto run = get(id);
+    if (!run) not_found(id);
+    if (proto::is_terminal(run->status.state)) {
+      throw ProtoError(ErrorCode::conflict, "run " + id + " is " +
+                                                std::string(proto::state_name(run->status.state)) +
+                                                ": its setpoints can no longer change");
+    }
+    if (if_match && *if_match != run->metadata.generation) {
+      throw ProtoError(ErrorCode::precondition_failed,
+                       "run " + id + " is at generation " +
+                           std::to_string(run->metadata.generation) + ", If-Match asked for " +
+                           std::to_string(*if_match));
+    }
+    const proto::Control control = proto::merge_control(run->spec.control, patch);
+    if (control == run->spec.control) return *run;  // nothing changes: no new generation
+    run->spec.control = control;
+    ++run->metadata.generation;
+    store_.update(*run);
+    if (const auto it = active_.find(id); it != active_.end()) {
+      std::lock_guard mail(it->second->mutex);
+      it->second->mailbox = std::pair(control, run->metadata.generation);
+    }
+    updated = std::move(run);
+  }
+  publish_state(*updated);
+  return *updated;
+}
+
+proto::Run RunEngine::pause(const std::string& id) {
+  std::unique_lock lock(mutex_);
+  auto run = get(id);
+  if (!run) not_found(id);
+  if (run->status.state == RunState::paused) return *run;
+  if (proto::is_terminal(run->status.state)) {
+    throw ProtoError(ErrorCode::conflict, "run " + id + " is " +
+                                              std::string(proto::state_name(run->status.state)) +
+                                              ": it cannot be paused");
+  }
+  if (const auto it = active_.find(id); it != active_.end()) {
+    {
+      std::lock_guard flags(it->second->mutex);
+      it->second->pause = true;
+    }
+    wait_released(lock, id, std::chrono::duration<double>(config_.wait_seconds));
+    lock.unlock();
+    run = get(id);
+    if (!run) not_found(id);
+    return *run;
+  }
+  unqueue_locked(id);
+  auto updated = modify(id, [](proto::Run& r) {
+    r.status.state = RunState::paused;
+    r.status.steps_per_second = 0;
+  });
+  if (!updated) not_found(id);
+  lock.unlock();
+  publish_state(*updated);
+  return *updated;
+}
+
+proto::Run RunEngine::resume(const std::string& id) {
+  std::unique_lock lock(mutex_);
+  if (const auto it = active_.find(id); it != active_.end()) {
+    bool leaving;
+    {
+      std::lock_guard flags(it->second->mutex);
+      leaving = it->second->leaving;
+      if (!leaving) it->second->pause = false;  // a pause not acted on yet is withdrawn
+    }
+    if (leaving) wait_released(lock, id, std::chrono::duration<double>(config_.wait_seconds));
+  }
+  auto run = get(id);
+  if (!run) not_found(id);
+  if (run->status.state == RunState::pending || run->status.state == RunState::running) return *run;
+  if (run->status.state != RunState::paused) {
+    throw ProtoError(ErrorCode::conflict, "run " + id + " is " +
+                                              std::string(proto::state_name(run->status.state)) +
+                                              ": only a PAUSED run can be resumed");
+  }
+  auto updated = modify(id, [](proto::Run& r) { r.status.state = RunState::pending; });
+  if (!updated) not_found(id);
+  if (started_ && !stopping_ && !queued_locked(id)) queue_.push_back(id);
+  lock.unlock();
+  work_.notify_one();
+  publish_state(*updated);
+  return *updated;
+}
+
+proto::Run RunEngine::cancel(const std::string& id) {
+  std::unique_lock lock(mutex_);
+  auto run = get(id);
+  if (!run) not_found(id);
+  if (run->status.state == RunState::cancelled) return *run;
+  if (proto::is_terminal(run->status.state)) {
+    throw ProtoError(ErrorCode::conflict, "run " + id + " is " +
+                                              std::string(proto::state_name(run->status.state)) +
+                                              ": it cannot be cancelled");
+  }
+  if (const auto it = active_.find(id); it != active_.end()) {
+    {
+      std::lock_guard flags(it->second->mutex);
+      it->second->cancel = true;
+    }
+    wait_released(lock, id, std::chrono::duration<double>(config_.wait_seconds));
+    lock.unlock();
+    run = get(id);
+    if (!run) not_found(id);
+    return *run;
+  }
+  unqueue_locked(id);
+  auto updated = modify(id, [](proto::Run& r) {
+    r.status.state = RunState::cancelled;
+    r.status.steps_per_second = 0;
+    r.status.end_time = now_rfc3339();
+  });
+  if (!updated) not_found(id);
+  lock.unlock();
+  publish_state(*updated);
+  return *updated;
+}
+
+void RunEngine::remove(const std::string& id) {
+  std::unique_lock lock(mutex_);
+  if (!get(id)) not_found(id);
+  if (const auto it = active_.find(id); it != active_.end()) {
+    {
+      std::lock_guard flags(it->second->mutex);
+      it->second->cancel = true;
+    }
+    wait_released(lock, id, std::nullopt);
+  }
+  unqueue_locked(id);
+  {
+    std::lock_guard doc(doc_mutex_);
+    if (!store_.remove(id)) not_found(id);
+  }
+  {
+    std::lock_guard states(states_mutex_);
+    states_.erase(id);
+  }
+  lock.unlock();
+  bus_.forget(id);
+}
+
+std::optional<std::string> RunEngine::file(const std::string& id, const std::string& name) const {
+  if (std::find(std::begin(kServedFiles), std::end(kServedFiles), name) == std::end(kServedFiles))
+    throw ProtoError(ErrorCode::invalid_argument,
+                     "file: expected timeseries.csv, profiles.csv, angular.csv or summary.json, "
+                     "got \"" +
+                         name + "\"");
+  std::shared_ptr<Active> active;
+  {
+    std::lock_guard lock(mutex_);
+    if (!get(id)) not_found(id);
+    if (const auto it = active_.find(id); it != active_.end()) active = it->second;
+  }
+  if (active && name == "timeseries.csv") {
+    std::lock_guard lock(active->mutex);
+    if (active->has_series) return active->series;  // live, ahead of the stored file
+  }
+  return store_.read_file(id, name);
+}
+
+Snapshot RunEngine::snapshot(const std::string& id) {
+  std::shared_ptr<SnapshotRequest> request;
+  {
+    std::lock_guard lock(mutex_);
+    if (!get(id)) not_found(id);
+    if (const auto it = active_.find(id); it != active_.end()) {
+      std::lock_guard flags(it->second->mutex);
+      if (!it->second->released) {
+        request = std::make_shared<SnapshotRequest>();
+        it->second->snapshots.push_back(request);
+      }
+    }
+  }
+  if (request) {
+    std::unique_lock lock(request->mutex);
+    request->done_cv.wait_for(lock, std::chrono::duration<double>(config_.wait_seconds),
+                              [&] { return request->done; });
+    if (request->result) return *request->result;
+    // Not answered in time (or the worker let go first): the last checkpoint then.
+  }
+  const auto bytes = store_.read_file(id, "checkpoint.bin");
+  if (!bytes) throw ProtoError(ErrorCode::not_found, "run " + id + " has no grains to show yet");
+  const auto run = get(id);
+  if (!run) not_found(id);
+  try {
+    std::istringstream in(*bytes);
+    const auto sim = Simulation::load(in);  // the checkpoint begins with the simulation
+    return snapshot_of(*sim, run->status.observed_generation);
+  } catch (const CheckpointError& e) {
+    throw ProtoError(ErrorCode::internal, "run " + id + ": checkpoint.bin: " + e.what());
+  }
+}
+
+std::optional<json> RunEngine::latest_profile(const std::string& id) {
+  std::optional<proto::Run> run;
+  {
+    std::lock_guard lock(mutex_);
+    run = get(id);
+    if (!run) not_found(id);
+    if (const auto it = active_.find(id); it != active_.end()) {
+      std::lock_guard flags(it->second->mutex);
+      if (it->second->profile) return it->second->profile;
+    }
+  }
+  if (!run->spec.scene.observables.profiles) return std::nullopt;
+  const auto bytes = store_.read_file(id, "checkpoint.bin");
+  if (!bytes) return std::nullopt;
+  try {
+    std::istringstream in(*bytes);
+    const auto loaded = ShearRun::load(proto::shear_run_def(run->spec.scene), in);
+    if (loaded->recorder().samples() == 0) return std::nullopt;
+    bool steady = false;
+    const Observables o = loaded->observables(&steady);
+    if (!o.has_bulk) return std::nullopt;
+    return profile_json(o, steady);
+  } catch (const CheckpointError& e) {
+    throw ProtoError(ErrorCode::internal, "run " + id + ": checkpoint.bin: " + e.what());
+  }
+}
+
+std::vector<json> RunEngine::control_log(const std::string& id) const {
+  if (!get(id)) not_found(id);
+  return store_.control_log(id);
+}
+
+EngineMetrics RunEngine::metrics() const {
+  EngineMetrics m;
+  for (RunState s : {RunState::pending, RunState::running, RunState::paused, RunState::succeeded,
+                     RunState::failed, RunState::cancelled})
+    m.runs_by_state[s] = 0;
+  {
+    std::lock_guard lock(states_mutex_);
+    for (const auto& [id, state] : states_) ++m.runs_by_state[state];
+  }
+  std::lock_guard lock(mutex_);
+  m.queue_length = queue_.size();
+  for (const auto& [id, active] : active_) {
+    std::lock_guard flags(active->mutex);
+    m.running.push_back({id, active->strain, active->target_strain, active->steps_per_second});
+    m.steps_per_second += active->steps_per_second;
+  }
+  return m;
+}
+
+}  // namespace shearcell::server

@@ -1,0 +1,183 @@
+// The daemon's runs: a pool of worker threads that each drive one ShearRun at a time
+// (core/shear_run.h), with the runs beyond the pool waiting as PENDING in submission order.
+// Every operation of the REST and ZeroMQ APIs is a method here, so both transports behave
+// the same. Control changes (P, V or I_g, g) go into a per-run mailbox and take effect at the
+// worker's next slice boundary (between two time steps, EngineConfig::slice_seconds apart at
+// most): the worker applies them, restarts the statistics, appends the change
+// with its step to control.log and publishes a "control" event. Runs are durable through the
+// RunStore: a worker checkpoints every `checkpoint_every_seconds` and at pause/shutdown;
+// start() resumes the runs that were RUNNING from their last checkpoint.
+//
+// Errors are proto::ProtoError with the shared codes (not_found, conflict,
+// precondition_failed, payload_too_large, invalid_argument, unavailable).
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "event_bus.h"
+#include "run_store.h"
+#include "shearcell/core/observables.h"
+#include "shearcell/proto/run.h"
+
+namespace shearcell::server {
+
+struct EngineConfig {
+  std::size_t workers = 1;               ///< simulation threads (default: the cores)
+  int max_grains = 200000;               ///< larger scenes are refused (payload_too_large)
+  double checkpoint_every_seconds = 30;  ///< wall clock between checkpoints of a running run
+  double status_every_seconds = 1;       ///< wall clock between status updates (store, stream)
+  std::uint64_t steps_per_slice = 1024;  ///< most steps between looks at the mailbox and flags
+  /// A slice is shortened to last about this long (wall clock), so that a large run still
+  /// sees control changes, pause/cancel and snapshot requests promptly. 0: always
+  /// steps_per_slice. Slicing never changes the trajectory.
+  double slice_seconds = 0.25;
+  /// How long pause(), cancel() and snapshot() wait for the worker of a running run to act.
+  double wait_seconds = 5;
+};
+
+/// The latest grain columns of a run, as the snapshot stream and GET /snapshot send them.
+struct Snapshot {
+  std::uint64_t step = 0, generation = 0;    ///< generation: of the setpoints in use
+  double time = 0, length = 0, height = 0;   ///< length: the cell's L; height: H (d)
+  std::vector<std::string> names;            ///< x, y, vx, vy, omega, r
+  std::vector<std::vector<double>> columns;  ///< one per name, flowing grains then walls
+  std::vector<int> kind;                     ///< 0 flowing, 1 fixed wall, 2 moving wall
+  /// Rows [0, flowing) are the flowing grains (snapshot/v1 sends only those).
+  std::size_t flowing = 0;
+};
+
+struct EngineMetrics {
+  std::map<proto::RunState, std::size_t> runs_by_state;
+  std::size_t queue_length = 0;
+  double steps_per_second = 0;  ///< sum over running runs
+  struct Progress {
+    std::string run;
+    double strain = 0, target_strain = 0, steps_per_second = 0;
+  };
+  std::vector<Progress> running;  ///< at most `workers` entries: bounded label cardinality
+};
+
+class RunEngine {
+ public:
+  RunEngine(RunStore& store, EventBus& bus, EngineConfig config);
+  ~RunEngine();  ///< shutdown()
+  RunEngine(const RunEngine&) = delete;
+  RunEngine& operator=(const RunEngine&) = delete;
+
+  /// Recovers the store's runs and starts the workers: RUNNING runs (interrupted) become
+  /// PENDING and are queued first, then the PENDING ones, each in creation order; a run
+  /// resumes from its checkpoint.bin (a run without one starts again from scratch). Runs
+  /// submitted before start() are picked up here. Idempotent; no restart after shutdown().
+  void start();
+  /// Stops accepting work, checkpoints every running run (it stays RUNNING in the store, so
+  /// the next start() resumes it), joins the workers. Idempotent.
+  void shutdown();
+
+  /// Validates and stores a new run (PENDING) and queues it. With a request id already seen,
+  /// returns that run and false. `scene` is a scene document (proto/scene.schema.json).
+  /// Errors: invalid_argument (scene, naming the key; labels; request_id),
+  /// payload_too_large (grains.count > max_grains), unavailable (after shutdown()).
+  std::pair<proto::Run, bool> submit(const nlohmann::json& scene,
+                                     const std::map<std::string, std::string>& labels,
+                                     const std::string& request_id);
+  std::optional<proto::Run> get(const std::string& id) const;
+  ListPage list(const ListQuery& query) const;
+
+  /// Merges `patch` into spec.control (proto::merge_control) and bumps the generation; with
+  /// `if_match`, refuses (precondition_failed) unless it equals the current generation.
+  /// Terminal runs refuse (conflict). A patch that changes nothing keeps the generation.
+  /// Publishes a state event; the step where it takes effect comes later as a control event
+  /// (a PENDING or PAUSED run takes it when a worker starts it).
+  proto::Run patch_control(const std::string& id, const nlohmann::json& patch,
+                           std::optional<std::uint64_t> if_match);
+  /// RUNNING/PENDING -> PAUSED (a running run is checkpointed at its next slice boundary; the
+  /// call waits up to wait_seconds for that and returns the run as stored then). PAUSED: no
+  /// change. Terminal: conflict.
+  proto::Run pause(const std::string& id);
+  /// PAUSED -> PENDING (queued; a worker resumes it from its checkpoint). PENDING, RUNNING: no
+  /// change (a pause not yet acted on is withdrawn). Terminal: conflict.
+  proto::Run resume(const std::string& id);
+  /// PENDING/RUNNING/PAUSED -> CANCELLED (a running run at its next slice boundary, waited for
+  /// as by pause; its checkpoint is kept, summary.json says "cancelled"). CANCELLED: no
+  /// change; SUCCEEDED/FAILED: conflict.
+  proto::Run cancel(const std::string& id);
+  /// Cancels a running run and waits until its worker let it go, then deletes the run and its
+  /// files and forgets its events. In any state (the transports refuse active runs first).
+  void remove(const std::string& id);
+
+  /// A file of the run's directory: timeseries.csv (of a running run: live, from memory),
+  /// profiles.csv, angular.csv, summary.json (written when the run ends); empty while absent.
+  /// Another name: invalid_argument; unknown run: not_found.
+  std::optional<std::string> file(const std::string& id, const std::string& name) const;
+  /// The run's latest grains: taken by its worker at the next slice boundary when running
+  /// (waiting up to wait_seconds), else from its checkpoint. not_found when the run has none
+  /// yet (PENDING, never started).
+  Snapshot snapshot(const std::string& id);
+  /// The control log: every accepted change with the step where it took effect.
+  std::vector<nlohmann::json> control_log(const std::string& id) const;
+
+  /// The latest time-averaged profiles (a profile/v1 body): the last one published while the
+  /// run goes on, else derived from its checkpoint. Empty before any shear sample, without
+  /// observables.profiles, or when the run has no checkpoint. not_found for an unknown run.
+  std::optional<nlohmann::json> latest_profile(const std::string& id);
+
+  EngineMetrics metrics() const;
+  bool ready() const;  ///< started and not shutting down
+
+ private:
+  struct Active;           // per-run state shared with its worker (mailbox, flags, progress)
+  struct SnapshotRequest;  // one snapshot() waiting for a worker
+  class Worker;            // one run being driven (run_engine.cc)
+  friend class Worker;
+  void worker_loop();
+  void run_one(const std::string& id, Active& active);
+  /// Read-modify-write of a stored run under doc_mutex_ (API and workers both change run.json:
+  /// the API metadata and spec, the worker its status). Empty when the run is gone.
+  std::optional<proto::Run> modify(const std::string& id,
+                                   const std::function<void(proto::Run&)>& change);
+  void publish_state(const proto::Run& run);
+  void publish_log(const proto::Run& run, const std::string& level, const std::string& message,
+                   const std::string& source);
+  void note_state(const std::string& id, proto::RunState state);
+  /// Waits (mutex_ held by `lock`) until no worker holds `id`, at most `timeout` (or forever).
+  bool wait_released(std::unique_lock<std::mutex>& lock, const std::string& id,
+                     std::optional<std::chrono::duration<double>> timeout);
+  bool queued_locked(const std::string& id) const;
+  void unqueue_locked(const std::string& id);
+
+  RunStore& store_;
+  EventBus& bus_;
+  const EngineConfig config_;
+  // Lock order: mutex_, then doc_mutex_, then an Active's mutex; the bus and states_mutex_
+  // are leaves. A worker never takes mutex_ while it holds another of them.
+  mutable std::mutex mutex_;  // queue_, active_, started_
+  std::mutex doc_mutex_;      // serialises read-modify-write of run.json
+  mutable std::mutex states_mutex_;
+  std::condition_variable work_;      // queue_ grew, or stopping
+  std::condition_variable released_;  // a worker let a run go
+  std::deque<std::string> queue_;
+  std::map<std::string, std::shared_ptr<Active>> active_;
+  std::map<std::string, proto::RunState> states_;  // cache of every stored run's state
+  std::vector<std::thread> workers_;
+  std::atomic<bool> stopping_{false};
+  bool started_ = false;
+};
+
+/// The profile/v1 body of time-averaged observables (proto/messages/profile.schema.json):
+/// the columns of profiles.csv as arrays, null where not finite.
+nlohmann::json profile_json(const Observables& observables, bool steady);
+
+}  // namespace shearcell::server

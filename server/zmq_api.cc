@@ -1,0 +1,703 @@
+// The sockets are created and bound in start(), on the caller's thread, so that a port that
+// cannot be bound is an error of start(); each is then used by its own thread only (handing
+// a socket to a new thread is allowed: starting the thread is a full memory barrier).
+//
+// Requests are answered synchronously, one at a time per socket, so replies come in request
+// order as DAEMON.md promises. pause/v1 may wait for a worker's checkpoint; snapshots have a
+// socket and thread of their own so that copying grains never delays a control reply.
+#include "zmq_api.h"
+
+#include <array>
+#include <atomic>
+#include <bit>
+#include <cmath>
+#include <cstring>
+#include <ctime>
+#include <deque>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <random>
+#include <set>
+#include <sstream>
+#include <thread>
+#include <zmq.hpp>
+#include <zmq_addon.hpp>
+
+#include "run_store.h"
+
+namespace shearcell::server {
+
+using nlohmann::json;
+using proto::ErrorCode;
+using proto::ProtoError;
+
+// ---------------------------------------------------------------------------------------------
+// Wire format
+
+double unix_seconds_now() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+std::string utc_timestamp(double unix_seconds) {
+  const double whole = std::floor(unix_seconds);
+  const std::time_t t = static_cast<std::time_t>(whole);
+  int millis = static_cast<int>(std::lround((unix_seconds - whole) * 1000));
+  std::time_t shown = t;
+  if (millis >= 1000) {
+    millis -= 1000;
+    ++shown;
+  }
+  std::tm tm{};
+  gmtime_r(&shown, &tm);
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ", tm.tm_year + 1900,
+                tm.tm_mon + 1, tm.tm_mday, tm.tm_hour, tm.tm_min, tm.tm_sec, millis);
+  return buf;
+}
+
+std::string message_type(EventKind kind) { return std::string(kind_name(kind)) + "/v1"; }
+
+json event_header(const PublishedEvent& e) {
+  return {{"protocol", proto::kProtocol},
+          {"type", message_type(e.event.kind)},
+          {"run", e.event.run},
+          {"seq", e.seq},
+          {"generation", e.event.generation},
+          {"step", e.event.step},
+          {"sim_time", e.event.sim_time},
+          {"wall_time", utc_timestamp(e.wall_time)}};
+}
+
+json run_header(const std::string& type, std::uint64_t seq, const proto::Run& run) {
+  return {{"protocol", proto::kProtocol},
+          {"type", type},
+          {"run", run.metadata.id},
+          {"seq", seq},
+          {"generation", run.metadata.generation},
+          {"step", run.status.step},
+          {"sim_time", run.status.time},
+          {"wall_time", utc_timestamp(unix_seconds_now())}};
+}
+
+json daemon_header(const std::string& type, std::uint64_t seq) {
+  return {{"protocol", proto::kProtocol},
+          {"type", type},
+          {"run", nullptr},
+          {"seq", seq},
+          {"generation", nullptr},
+          {"step", nullptr},
+          {"sim_time", nullptr},
+          {"wall_time", utc_timestamp(unix_seconds_now())}};
+}
+
+json state_body(const proto::Run& run) {
+  return {{"status", proto::status_to_json(run.status)},
+          {"control", proto::control_to_json(run.spec.control)}};
+}
+
+FlowingColumns flowing_columns(const Snapshot& snapshot) {
+  static const std::vector<std::string> kNames = {"x", "y", "vx", "vy", "omega", "r"};
+  FlowingColumns out;
+  out.names = kNames;
+  std::vector<std::size_t> flowing;
+  const std::size_t total = snapshot.columns.empty() ? 0 : snapshot.columns.front().size();
+  for (std::size_t i = 0; i < total; ++i) {
+    if (snapshot.kind.empty() || (i < snapshot.kind.size() && snapshot.kind[i] == 0)) {
+      flowing.push_back(i);
+    }
+  }
+  out.count = flowing.size();
+  for (const std::string& name : kNames) {
+    std::size_t k = 0;
+    while (k < snapshot.names.size() && snapshot.names[k] != name) ++k;
+    if (k == snapshot.names.size() || k >= snapshot.columns.size() ||
+        snapshot.columns[k].size() != total) {
+      throw ProtoError(ErrorCode::internal,
+                       "snapshot: no column " + name + " of " + std::to_string(total) + " values");
+    }
+    std::vector<double> column;
+    column.reserve(flowing.size());
+    for (const std::size_t i : flowing) column.push_back(snapshot.columns[k][i]);
+    out.columns.push_back(std::move(column));
+  }
+  return out;
+}
+
+json snapshot_body(const Snapshot& snapshot, const FlowingColumns& columns) {
+  return {{"count", columns.count},
+          {"dtype", "<f8"},
+          {"columns", columns.names},
+          {"cell_length", snapshot.length},
+          {"height", snapshot.height}};
+}
+
+std::string little_endian_frame(const std::vector<double>& column) {
+  std::string out(column.size() * sizeof(double), '\0');
+  if constexpr (std::endian::native == std::endian::little) {
+    if (!column.empty()) std::memcpy(out.data(), column.data(), out.size());
+  } else {
+    for (std::size_t i = 0; i < column.size(); ++i) {
+      const auto bits = std::bit_cast<std::uint64_t>(column[i]);
+      for (int b = 0; b < 8; ++b) out[i * 8 + b] = static_cast<char>((bits >> (8 * b)) & 0xff);
+    }
+  }
+  return out;
+}
+
+void require_transition(const proto::Run& run, std::string_view request) {
+  const proto::RunState state = run.status.state;
+  const std::string name(proto::state_name(state));
+  if (request == "delete" && !proto::is_terminal(state)) {
+    throw ProtoError(ErrorCode::conflict,
+                     "run " + run.metadata.id + " is " + name + ": cancel it before deleting it");
+  }
+  if (request == "pause" && state == proto::RunState::pending) {
+    throw ProtoError(ErrorCode::conflict, "run " + run.metadata.id +
+                                              " is PENDING: only a RUNNING run can be paused "
+                                              "(cancel it, or wait until it runs)");
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+
+namespace {
+
+/// "shearcell/1.0" -> {1, 0}; nullopt when malformed.
+std::optional<std::pair<int, int>> parse_protocol(const std::string& text) {
+  const std::string prefix = "shearcell/";
+  if (text.rfind(prefix, 0) != 0) return std::nullopt;
+  const std::string version = text.substr(prefix.size());
+  const std::size_t dot = version.find('.');
+  if (dot == std::string::npos || dot == 0 || dot + 1 == version.size()) return std::nullopt;
+  for (std::size_t i = 0; i < version.size(); ++i) {
+    if (i != dot && !std::isdigit(static_cast<unsigned char>(version[i]))) return std::nullopt;
+  }
+  if (version.size() > 12) return std::nullopt;
+  return std::pair{std::stoi(version.substr(0, dot)), std::stoi(version.substr(dot + 1))};
+}
+
+std::string endpoint_for(const std::string& address, int port) {
+  const std::string host = address.find(':') != std::string::npos ? "[" + address + "]" : address;
+  return "tcp://" + host + ":" + (port == 0 ? std::string("*") : std::to_string(port));
+}
+
+int port_of(const std::string& endpoint) {
+  const std::size_t colon = endpoint.rfind(':');
+  return colon == std::string::npos ? 0 : std::atoi(endpoint.c_str() + colon + 1);
+}
+
+/// The connections that said hello with the right token, per socket; bounded (the oldest
+/// are forgotten, and must say hello again).
+class Sessions {
+ public:
+  explicit Sessions(std::size_t capacity) : capacity_(capacity) {}
+  bool contains(const std::string& id) const { return ids_.count(id) > 0; }
+  void add(const std::string& id) {
+    if (!ids_.insert(id).second) return;
+    order_.push_back(id);
+    while (order_.size() > capacity_) {
+      ids_.erase(order_.front());
+      order_.pop_front();
+    }
+  }
+
+ private:
+  std::size_t capacity_;
+  std::set<std::string> ids_;
+  std::deque<std::string> order_;
+};
+
+struct Request {
+  std::string type;
+  std::uint64_t seq = 0;
+  std::string run;  // empty when null
+  json body;
+};
+
+std::string random_session_id() {
+  static std::mutex mutex;
+  static std::mt19937_64 rng{std::random_device{}()};
+  std::lock_guard lock(mutex);
+  char buf[16];
+  std::snprintf(buf, sizeof buf, "s-%08x", static_cast<unsigned>(rng() & 0xffffffffu));
+  return buf;
+}
+
+}  // namespace
+
+struct ZmqApi::Impl {
+  RunEngine& engine;
+  EventBus& bus;
+  const ZmqConfig config;
+  zmq::context_t context{1};
+  std::optional<zmq::socket_t> control, data, snapshots;
+  std::thread control_thread, data_thread, snapshot_thread;
+  std::atomic<bool> stopping{false};
+  bool started = false;
+  ZmqEndpoints endpoints;
+  std::shared_ptr<EventQueue> queue;
+
+  mutable std::mutex metrics_mutex;
+  std::map<std::string, std::uint64_t> published;                         // by type
+  std::map<std::pair<std::string, std::string>, std::uint64_t> requests;  // (type, code)
+
+  Impl(RunEngine& e, EventBus& b, ZmqConfig c) : engine(e), bus(b), config(std::move(c)) {}
+
+  void serve_requests(zmq::socket_t& socket, bool snapshot_socket);
+  void publish_loop();
+  std::vector<zmq::message_t> answer(const std::string& peer, std::vector<zmq::message_t> frames,
+                                     Sessions& sessions, bool snapshot_socket);
+  std::vector<zmq::message_t> dispatch(const std::string& peer, const Request& request,
+                                       Sessions& sessions, bool snapshot_socket);
+  std::vector<zmq::message_t> state_reply(const std::string& id);
+  std::vector<zmq::message_t> snapshot_reply(const Request& request);
+  /// Counted by known request types only, so that the label's cardinality is bounded.
+  void count_request(const std::string& type, const std::string& code) {
+    static const std::set<std::string> known = {"hello/v1",       "get_state/v1", "patch/v1",
+                                                "pause/v1",       "resume/v1",    "cancel/v1",
+                                                "get_snapshot/v1"};
+    std::lock_guard lock(metrics_mutex);
+    ++requests[{known.count(type) ? type : "other", code}];
+  }
+  std::uint64_t dropped() const { return queue ? queue->dropped() : 0; }
+};
+
+namespace {
+
+std::vector<zmq::message_t> json_frames(const json& header, const json& body) {
+  std::vector<zmq::message_t> out;
+  out.emplace_back(header.dump());
+  out.emplace_back(body.dump());
+  return out;
+}
+
+Request parse_request(const zmq::message_t& header_frame, const zmq::message_t& body_frame) {
+  Request r;
+  json header;
+  try {
+    header = json::parse(header_frame.to_string_view());
+  } catch (const json::parse_error& e) {
+    throw ProtoError(ErrorCode::invalid_argument,
+                     "header: malformed JSON at byte " + std::to_string(e.byte));
+  }
+  if (!header.is_object()) throw ProtoError(ErrorCode::invalid_argument, "header: not an object");
+  if (header.contains("seq") && header["seq"].is_number_unsigned()) {
+    r.seq = header["seq"].get<std::uint64_t>();
+  }
+  if (header.contains("type") && header["type"].is_string()) r.type = header["type"];
+  if (header.contains("run") && header["run"].is_string()) r.run = header["run"];
+  if (!header.contains("protocol") || !header["protocol"].is_string()) {
+    throw ProtoError(ErrorCode::invalid_argument,
+                     "header.protocol: required, \"shearcell/<major>.<minor>\"");
+  }
+  const auto version = parse_protocol(header["protocol"]);
+  if (!version) {
+    throw ProtoError(ErrorCode::invalid_argument,
+                     "header.protocol: expected \"shearcell/<major>.<minor>\", got " +
+                         header["protocol"].dump());
+  }
+  if (version->first != proto::kProtocolMajor) {
+    throw ProtoError(ErrorCode::unsupported_version, "header.protocol: this daemon speaks " +
+                                                         std::string(proto::kProtocol) + ", got " +
+                                                         header["protocol"].get<std::string>());
+  }
+  if (r.type.empty()) {
+    throw ProtoError(ErrorCode::invalid_argument, "header.type: required, e.g. \"hello/v1\"");
+  }
+  if (!header.contains("seq") || !header["seq"].is_number_unsigned()) {
+    throw ProtoError(ErrorCode::invalid_argument, "header.seq: required, an integer >= 0");
+  }
+  try {
+    r.body = json::parse(body_frame.to_string_view());
+  } catch (const json::parse_error& e) {
+    throw ProtoError(ErrorCode::invalid_argument,
+                     "body: malformed JSON at byte " + std::to_string(e.byte));
+  }
+  if (!r.body.is_object()) throw ProtoError(ErrorCode::invalid_argument, "body: not an object");
+  return r;
+}
+
+const std::string& require_run_id(const Request& r) {
+  if (r.run.empty()) {
+    throw ProtoError(ErrorCode::invalid_argument, "header.run: required for " + r.type);
+  }
+  if (!is_valid_run_id(r.run)) throw ProtoError(ErrorCode::not_found, "no run " + r.run);
+  return r.run;
+}
+
+}  // namespace
+
+std::vector<zmq::message_t> ZmqApi::Impl::answer(const std::string& peer,
+                                                 std::vector<zmq::message_t> frames,
+                                                 Sessions& sessions, bool snapshot_socket) {
+  // Routing frames: the identity, and REQ's empty delimiter; sent back before the reply.
+  std::vector<zmq::message_t> reply;
+  std::size_t first = 1;
+  reply.emplace_back(frames[0].data(), frames[0].size());
+  if (frames.size() > 1 && frames[1].size() == 0) {
+    reply.emplace_back();
+    first = 2;
+  }
+  Request request;
+  std::vector<zmq::message_t> payload;
+  try {
+    if (frames.size() - first != 2) {
+      throw ProtoError(ErrorCode::invalid_argument, "expected 2 frames (header, body), got " +
+                                                        std::to_string(frames.size() - first));
+    }
+    try {
+      request = parse_request(frames[first], frames[first + 1]);
+    } catch (const ProtoError&) {
+      // Still echo what could be read of the header in the error.
+      try {
+        const json h = json::parse(frames[first].to_string_view());
+        if (h.is_object()) {
+          if (h.contains("type") && h["type"].is_string()) request.type = h["type"];
+          if (h.contains("seq") && h["seq"].is_number_unsigned()) request.seq = h["seq"];
+        }
+      } catch (const json::exception&) {
+      }
+      throw;
+    }
+    payload = dispatch(peer, request, sessions, snapshot_socket);
+    count_request(request.type, "OK");
+  } catch (const std::exception& e) {
+    ErrorCode code = ErrorCode::internal;
+    if (const auto* p = dynamic_cast<const ProtoError*>(&e)) {
+      code = p->code();
+    } else if (dynamic_cast<const StoreArgumentError*>(&e)) {
+      code = ErrorCode::invalid_argument;
+    }
+    const std::string instance = (request.type.empty() ? std::string("request") : request.type) +
+                                 "#" + std::to_string(request.seq);
+    json header = daemon_header("error/v1", request.seq);
+    if (!request.run.empty() && is_valid_run_id(request.run)) {
+      if (const auto run = engine.get(request.run)) {
+        header = run_header("error/v1", request.seq, *run);
+      }
+    }
+    payload = json_frames(header, proto::problem_json(code, e.what(), instance));
+    count_request(request.type.empty() ? "malformed" : request.type,
+                  std::string(proto::code_name(code)));
+  }
+  for (auto& frame : payload) reply.push_back(std::move(frame));
+  return reply;
+}
+
+std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, const Request& r,
+                                                   Sessions& sessions, bool snapshot_socket) {
+  if (r.type == "hello/v1") {
+    const json& protocols = r.body.contains("protocols") ? r.body["protocols"] : json();
+    if (!protocols.is_array() || protocols.empty()) {
+      throw ProtoError(ErrorCode::invalid_argument,
+                       "hello.protocols: required, a non-empty array such as "
+                       "[\"shearcell/1.0\"]");
+    }
+    std::optional<std::string> chosen;
+    for (const json& p : protocols) {
+      if (!p.is_string()) {
+        throw ProtoError(ErrorCode::invalid_argument, "hello.protocols: expected strings");
+      }
+      const auto v = parse_protocol(p.get<std::string>());
+      if (v && v->first == proto::kProtocolMajor) {
+        chosen = std::string(proto::kProtocol);  // minors only add: we speak ours
+        break;
+      }
+    }
+    if (!chosen) {
+      throw ProtoError(ErrorCode::unsupported_version, "hello.protocols: this daemon speaks " +
+                                                           std::string(proto::kProtocol) +
+                                                           ", offered " + protocols.dump());
+    }
+    if (!config.token.empty()) {
+      const json& token = r.body.contains("token") ? r.body["token"] : json();
+      if (!token.is_string() || token.get<std::string>() != config.token) {
+        throw ProtoError(ErrorCode::unauthenticated,
+                         token.is_string() ? "hello.token: wrong token"
+                                           : "hello.token: this daemon requires a token");
+      }
+    }
+    sessions.add(peer);
+    const json body = {{"server", "shearcelld " + config.version},
+                       {"protocol", *chosen},
+                       {"session", random_session_id()},
+                       {"endpoints",
+                        {{"control", endpoints.control},
+                         {"data", endpoints.data},
+                         {"snapshot", endpoints.snapshot}}},
+                       {"heartbeat_interval", config.heartbeat_seconds},
+                       {"data_high_water_mark", config.data_high_water_mark},
+                       {"max_message_bytes", config.max_message_bytes}};
+    return json_frames(daemon_header("hello_reply/v1", r.seq), body);
+  }
+  if (!config.token.empty() && !sessions.contains(peer)) {
+    throw ProtoError(ErrorCode::unauthenticated, "send hello/v1 with the token first");
+  }
+  if (snapshot_socket) {
+    if (r.type == "get_snapshot/v1") return snapshot_reply(r);
+    throw ProtoError(ErrorCode::invalid_argument,
+                     "header.type: the snapshot socket answers hello/v1 and get_snapshot/v1, "
+                     "got \"" +
+                         r.type + "\"");
+  }
+  if (r.type == "get_state/v1") {
+    const std::string& id = require_run_id(r);
+    return state_reply(id);
+  }
+  if (r.type == "patch/v1") {
+    const std::string& id = require_run_id(r);
+    if (!r.body.contains("control") || !r.body["control"].is_object()) {
+      throw ProtoError(ErrorCode::invalid_argument,
+                       "control: required, a merge patch of spec.control");
+    }
+    std::optional<std::uint64_t> if_generation;
+    if (r.body.contains("if_generation") && !r.body["if_generation"].is_null()) {
+      if (!r.body["if_generation"].is_number_unsigned()) {
+        throw ProtoError(ErrorCode::invalid_argument,
+                         "if_generation: expected an integer >= 1 or null, got " +
+                             r.body["if_generation"].dump());
+      }
+      if_generation = r.body["if_generation"].get<std::uint64_t>();
+    }
+    for (const auto& [key, value] : r.body.items()) {
+      if (key != "control" && key != "if_generation") {
+        throw ProtoError(ErrorCode::invalid_argument, key + ": unknown key");
+      }
+    }
+    if (!engine.get(id)) throw ProtoError(ErrorCode::not_found, "no run " + id);
+    engine.patch_control(id, r.body["control"], if_generation);
+    return state_reply(id);
+  }
+  if (r.type == "pause/v1" || r.type == "resume/v1" || r.type == "cancel/v1") {
+    const std::string& id = require_run_id(r);
+    const std::optional<proto::Run> run = engine.get(id);
+    if (!run) throw ProtoError(ErrorCode::not_found, "no run " + id);
+    if (r.type == "pause/v1") require_transition(*run, "pause");
+    if (r.type == "pause/v1") {
+      engine.pause(id);
+    } else if (r.type == "resume/v1") {
+      engine.resume(id);
+    } else {
+      engine.cancel(id);
+    }
+    return state_reply(id);
+  }
+  throw ProtoError(ErrorCode::invalid_argument,
+                   "header.type: unknown request \"" + r.type +
+                       "\" (control socket: hello/v1, get_state/v1, patch/v1, pause/v1, "
+                       "resume/v1, cancel/v1; creating, listing and deleting runs is REST's)");
+}
+
+std::vector<zmq::message_t> ZmqApi::Impl::state_reply(const std::string& id) {
+  // The state topic's seq first, then the state: the state reflects every message up to
+  // that seq (the Clone pattern's rule), perhaps a little more, which applying the later
+  // messages again repeats harmlessly.
+  const auto seqs = bus.last_sequences();
+  const auto it = seqs.find(topic_of(id, EventKind::state));
+  const std::uint64_t seq = it == seqs.end() ? 0 : it->second;
+  const std::optional<proto::Run> run = engine.get(id);
+  if (!run) throw ProtoError(ErrorCode::not_found, "no run " + id);
+  return json_frames(run_header("state/v1", seq, *run), state_body(*run));
+}
+
+std::vector<zmq::message_t> ZmqApi::Impl::snapshot_reply(const Request& r) {
+  const std::string& id = require_run_id(r);
+  const std::optional<proto::Run> run = engine.get(id);
+  if (!run) throw ProtoError(ErrorCode::not_found, "no run " + id);
+  Snapshot snap;
+  try {
+    snap = engine.snapshot(id);
+  } catch (const ProtoError& e) {
+    if (e.code() != ErrorCode::not_found) throw;
+    throw ProtoError(ErrorCode::conflict, "run " + id + " has no grains yet (" +
+                                              std::string(proto::state_name(run->status.state)) +
+                                              ")");
+  }
+  const FlowingColumns flowing = flowing_columns(snap);
+  json header = run_header("snapshot/v1", r.seq, *run);
+  header["generation"] = snap.generation > 0 ? snap.generation : run->metadata.generation;
+  header["step"] = snap.step;
+  header["sim_time"] = snap.time;
+  std::vector<zmq::message_t> out = json_frames(header, snapshot_body(snap, flowing));
+  for (const auto& column : flowing.columns) {
+    const std::string frame = little_endian_frame(column);
+    out.emplace_back(frame.data(), frame.size());
+  }
+  return out;
+}
+
+void ZmqApi::Impl::serve_requests(zmq::socket_t& socket, bool snapshot_socket) {
+  Sessions sessions(config.max_sessions);
+  while (!stopping) {
+    zmq::pollitem_t item{socket.handle(), 0, ZMQ_POLLIN, 0};
+    try {
+      zmq::poll(&item, 1, std::chrono::milliseconds(100));
+    } catch (const zmq::error_t& e) {
+      if (e.num() == ETERM) break;
+      continue;
+    }
+    if (!(item.revents & ZMQ_POLLIN)) continue;
+    // Drain what is there, one request at a time.
+    for (int i = 0; i < 64 && !stopping; ++i) {
+      std::vector<zmq::message_t> frames;
+      zmq::recv_result_t got;
+      try {
+        got = zmq::recv_multipart(socket, std::back_inserter(frames), zmq::recv_flags::dontwait);
+      } catch (const zmq::error_t&) {
+        break;
+      }
+      if (!got || frames.empty()) break;
+      const std::string peer(static_cast<const char*>(frames[0].data()), frames[0].size());
+      std::vector<zmq::message_t> reply =
+          answer(peer, std::move(frames), sessions, snapshot_socket);
+      try {
+        // ROUTER drops a reply to a peer that is gone or over its high-water mark.
+        zmq::send_multipart(socket, reply, zmq::send_flags::dontwait);
+      } catch (const zmq::error_t&) {
+      }
+    }
+  }
+}
+
+void ZmqApi::Impl::publish_loop() {
+  zmq::socket_t& pub = *data;
+  std::uint64_t heartbeat_seq = 0;
+  const auto period = std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+      std::chrono::duration<double>(config.heartbeat_seconds));
+  auto next_heartbeat = std::chrono::steady_clock::now();
+  const auto send = [&](const std::string& topic, const json& header, const json& body) {
+    std::array<zmq::message_t, 3> frames{zmq::message_t(topic), zmq::message_t(header.dump()),
+                                         zmq::message_t(body.dump())};
+    try {
+      zmq::send_multipart(pub, frames, zmq::send_flags::dontwait);
+    } catch (const zmq::error_t&) {
+    }
+    std::lock_guard lock(metrics_mutex);
+    ++published[header.value("type", "unknown")];
+  };
+  while (!stopping) {
+    const auto now = std::chrono::steady_clock::now();
+    if (now >= next_heartbeat) {
+      next_heartbeat = now + period;
+      json runs = {{"pending", 0}, {"running", 0}, {"paused", 0}};
+      try {
+        const EngineMetrics m = engine.metrics();
+        for (const auto& [state, n] : m.runs_by_state) {
+          if (state == proto::RunState::pending) runs["pending"] = n;
+          if (state == proto::RunState::running) runs["running"] = n;
+          if (state == proto::RunState::paused) runs["paused"] = n;
+        }
+      } catch (const std::exception&) {
+      }
+      json last_seq = json::object();
+      for (const auto& [topic, seq] : bus.last_sequences()) last_seq[topic] = seq;
+      send("sys/hb/", daemon_header("heartbeat/v1", ++heartbeat_seq),
+           {{"last_seq", last_seq}, {"runs", runs}});
+    }
+    const auto wait = std::chrono::duration_cast<std::chrono::milliseconds>(
+        std::min<std::chrono::steady_clock::duration>(next_heartbeat - now,
+                                                      std::chrono::milliseconds(100)));
+    auto event = queue->pop(std::max(wait, std::chrono::milliseconds(1)));
+    // A burst goes out in one go, but the heartbeat stays on time.
+    for (int n = 0; event && n < 1000; ++n) {
+      const PublishedEvent& e = **event;
+      if (e.event.kind != EventKind::snapshot) send(e.topic, event_header(e), e.event.body);
+      event = queue->pop(std::chrono::milliseconds(0));
+    }
+    if (event) {
+      const PublishedEvent& e = **event;
+      if (e.event.kind != EventKind::snapshot) send(e.topic, event_header(e), e.event.body);
+    }
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+
+ZmqApi::ZmqApi(RunEngine& engine, EventBus& bus, ZmqConfig config)
+    : impl_(std::make_unique<Impl>(engine, bus, std::move(config))) {}
+
+ZmqApi::~ZmqApi() { stop(); }
+
+ZmqEndpoints ZmqApi::start() {
+  Impl& s = *impl_;
+  const std::string address = s.config.bind == "localhost" ? "127.0.0.1" : s.config.bind;
+  const bool loopback = address == "::1" || address.rfind("127.", 0) == 0;
+  // The PUB socket has no access control: beyond loopback it is served on loopback only.
+  const std::string data_address = loopback ? address : "127.0.0.1";
+
+  const auto make = [&](zmq::socket_type type, const std::string& at, int port) {
+    zmq::socket_t socket(s.context, type);
+    socket.set(zmq::sockopt::linger, 0);
+    if (at.find(':') != std::string::npos) socket.set(zmq::sockopt::ipv6, true);
+    const std::string endpoint = endpoint_for(at, port);
+    try {
+      socket.bind(endpoint);
+    } catch (const zmq::error_t& e) {
+      throw std::runtime_error("cannot bind ZeroMQ " + endpoint + ": " + e.what());
+    }
+    return socket;
+  };
+  s.control = make(zmq::socket_type::router, address, s.config.control_port);
+  s.control->set(zmq::sockopt::maxmsgsize, static_cast<int64_t>(s.config.max_message_bytes));
+  s.snapshots = make(zmq::socket_type::router, address, s.config.snapshot_port);
+  s.snapshots->set(zmq::sockopt::maxmsgsize, static_cast<int64_t>(s.config.max_message_bytes));
+  s.snapshots->set(zmq::sockopt::sndhwm, s.config.snapshot_high_water_mark);
+  s.data = make(zmq::socket_type::pub, data_address, s.config.data_port);
+  s.data->set(zmq::sockopt::sndhwm, s.config.data_high_water_mark);
+
+  s.endpoints.control = s.control->get(zmq::sockopt::last_endpoint);
+  s.endpoints.snapshot = s.snapshots->get(zmq::sockopt::last_endpoint);
+  s.endpoints.data = s.data->get(zmq::sockopt::last_endpoint);
+  s.endpoints.control_port = port_of(s.endpoints.control);
+  s.endpoints.snapshot_port = port_of(s.endpoints.snapshot);
+  s.endpoints.data_port = port_of(s.endpoints.data);
+
+  s.queue = s.bus.subscribe(
+      s.config.event_queue_capacity,
+      {EventKind::state, EventKind::obs, EventKind::profile, EventKind::log, EventKind::control});
+  s.started = true;
+  s.control_thread = std::thread([&s] { s.serve_requests(*s.control, false); });
+  s.snapshot_thread = std::thread([&s] { s.serve_requests(*s.snapshots, true); });
+  s.data_thread = std::thread([&s] { s.publish_loop(); });
+  return s.endpoints;
+}
+
+void ZmqApi::stop() {
+  Impl& s = *impl_;
+  if (!s.started || s.stopping.exchange(true)) return;
+  for (std::thread* t : {&s.control_thread, &s.snapshot_thread, &s.data_thread}) {
+    if (t->joinable()) t->join();
+  }
+  s.bus.unsubscribe(s.queue);
+  s.control.reset();
+  s.snapshots.reset();
+  s.data.reset();
+  s.context.close();
+}
+
+std::uint64_t ZmqApi::dropped() const { return impl_->dropped(); }
+
+std::string ZmqApi::metrics_text() const {
+  const Impl& s = *impl_;
+  std::ostringstream out;
+  std::lock_guard lock(s.metrics_mutex);
+  out << "# HELP shearcell_zmq_messages_total Messages published on the data socket, by type.\n"
+         "# TYPE shearcell_zmq_messages_total counter\n";
+  for (const auto& [type, n] : s.published) {
+    out << "shearcell_zmq_messages_total{type=\"" << type << "\"} " << n << "\n";
+  }
+  const std::uint64_t dropped = s.queue ? s.queue->dropped() : 0;
+  out << "# HELP shearcell_zmq_dropped_total Events the publisher dropped (its queue was full).\n"
+         "# TYPE shearcell_zmq_dropped_total counter\n"
+      << "shearcell_zmq_dropped_total " << dropped << "\n";
+  out << "# HELP shearcell_zmq_requests_total Requests on the control and snapshot sockets.\n"
+         "# TYPE shearcell_zmq_requests_total counter\n";
+  for (const auto& [key, n] : s.requests) {
+    out << "shearcell_zmq_requests_total{type=\"" << key.first << "\",code=\"" << key.second
+        << "\"} " << n << "\n";
+  }
+  return out.str();
+}
+
+}  // namespace shearcell::server

@@ -1,0 +1,114 @@
+// The ZeroMQ side of the daemon (proto/DAEMON.md, "ZeroMQ"): three sockets, each owned by
+// one thread, since ZeroMQ sockets are not thread-safe.
+//
+//   control  ROUTER  requests [header][body] (hello/v1, get_state/v1, patch/v1, pause/v1,
+//                    resume/v1, cancel/v1), answered in order by [header][body]
+//   data     PUB     [topic][header][body] of every bus event but snapshots, and heartbeat/v1
+//                    on sys/hb/ each second with the bus's last seq of every topic
+//   snapshot ROUTER  get_snapshot/v1, answered by snapshot/v1 and one raw frame per column;
+//                    a thread of its own, so that a large copy never delays control replies
+//
+// The publisher thread drains a bounded EventQueue of the bus (overflow: drop the oldest,
+// counted), so a slow network never blocks a simulation worker; PUB itself drops per
+// subscriber past its send high-water mark, which a subscriber sees as a gap in seq.
+// Requests are capped at max_message_bytes (ZMQ_MAXMSGSIZE drops the connection).
+//
+// The envelope helpers below are the wire format shared with the REST event stream, which
+// sends the same {header, body} as JSON.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "event_bus.h"
+#include "run_engine.h"
+#include "shearcell/proto/run.h"
+
+namespace shearcell::server {
+
+struct ZmqConfig {
+  std::string bind = "127.0.0.1";  ///< numeric address or localhost; data binds loopback only
+  int control_port = 7601;         ///< 0: any free port (start() tells which)
+  int data_port = 7602;
+  int snapshot_port = 7603;
+  std::string token;  ///< non-empty: a connection sends hello/v1 with it first
+  std::size_t max_message_bytes = 1 << 20;  ///< largest request (ZMQ_MAXMSGSIZE)
+  int data_high_water_mark = 10000;         ///< PUB send HWM per subscriber (messages)
+  int snapshot_high_water_mark = 4;         ///< snapshot replies queued per client
+  double heartbeat_seconds = 1;
+  std::size_t event_queue_capacity = 10000;  ///< the publisher's bus queue
+  std::size_t max_sessions = 4096;           ///< authenticated connections remembered
+  std::string version = "0.1.0";
+};
+
+/// What start() bound: ZeroMQ endpoints ("tcp://127.0.0.1:7601") and their ports.
+struct ZmqEndpoints {
+  std::string control, data, snapshot;
+  int control_port = 0, data_port = 0, snapshot_port = 0;
+};
+
+class ZmqApi {
+ public:
+  ZmqApi(RunEngine& engine, EventBus& bus, ZmqConfig config);
+  ~ZmqApi();  ///< stop()
+  ZmqApi(const ZmqApi&) = delete;
+  ZmqApi& operator=(const ZmqApi&) = delete;
+
+  /// Binds the three sockets (throws std::runtime_error naming the endpoint when one cannot
+  /// be bound) and starts their threads.
+  ZmqEndpoints start();
+  /// Joins the threads and closes the sockets. Idempotent.
+  void stop();
+
+  /// Prometheus lines: shearcell_zmq_messages_total{type}, shearcell_zmq_dropped_total,
+  /// shearcell_zmq_requests_total{type,code}.
+  std::string metrics_text() const;
+  /// Events the publisher's queue dropped (it fell behind the bus).
+  std::uint64_t dropped() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// ---------------------------------------------------------------------------------------------
+// Wire format (proto/messages/envelope.schema.json), shared with the REST event stream
+
+/// RFC 3339 in UTC with milliseconds ("2025-06-02T09:15:42.118Z").
+std::string utc_timestamp(double unix_seconds);
+double unix_seconds_now();
+
+/// "<kind>/v1".
+std::string message_type(EventKind kind);
+/// The envelope of a published event.
+nlohmann::json event_header(const PublishedEvent& event);
+/// An envelope about `run` (generation, step and sim_time from it), stamped now.
+nlohmann::json run_header(const std::string& type, std::uint64_t seq, const proto::Run& run);
+/// An envelope about the daemon itself (run, generation, step, sim_time null), stamped now.
+nlohmann::json daemon_header(const std::string& type, std::uint64_t seq);
+/// The body of state/v1 for a run: {status, control}.
+nlohmann::json state_body(const proto::Run& run);
+
+/// The flowing grains of a snapshot, columns in snapshot/v1 order (x, y, vx, vy, omega, r);
+/// throws proto::ProtoError(internal) when the engine's snapshot lacks one.
+struct FlowingColumns {
+  std::size_t count = 0;
+  std::vector<std::string> names;
+  std::vector<std::vector<double>> columns;
+};
+FlowingColumns flowing_columns(const Snapshot& snapshot);
+/// The snapshot/v1 body: {count, dtype, columns, cell_length, height}.
+nlohmann::json snapshot_body(const Snapshot& snapshot, const FlowingColumns& columns);
+/// One column as its frame: IEEE 754 binary64, little-endian, packed.
+std::string little_endian_frame(const std::vector<double>& column);
+
+/// The rows of DAEMON.md's state table that RunEngine leaves to its callers: "delete" is
+/// refused (conflict) unless the run is terminal (the engine would cancel it first), "pause"
+/// while PENDING. Other requests ("resume", "cancel", "patch") are the engine's to judge.
+void require_transition(const proto::Run& run, std::string_view request);
+
+}  // namespace shearcell::server

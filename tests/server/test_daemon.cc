@@ -1,0 +1,1033 @@
+// shearcelld end to end: the real binary on free loopback ports (--http-port 0 ... and
+// --ports-file), driven over HTTP with httplib::Client and over ZeroMQ with DEALER and SUB
+// sockets, stopped with SIGTERM (or killed with SIGKILL to stage a crash). The scenes are
+// tiny (100 grains, about a second to shear to a strain of 0.5) so the whole binary stays
+// well under a minute; the "long" runs are cancelled as soon as they have served their turn.
+#include <fcntl.h>
+#include <gtest/gtest.h>
+#include <httplib.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <map>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+#include <zmq.hpp>
+#include <zmq_addon.hpp>
+
+namespace {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+using Clock = std::chrono::steady_clock;
+using namespace std::chrono_literals;
+
+// ---------------------------------------------------------------------------------------------
+// Scenes
+
+json tiny_scene(double strain = 0.5) {
+  return {{"grains", {{"count", 100}}},
+          {"cell", {{"length", 10}}},
+          {"preparation", {{"window", 1}}},
+          {"run", {{"shear_strain", strain}}}};
+}
+
+/// Runs for minutes unless cancelled.
+json long_scene() { return tiny_scene(5000); }
+
+// ---------------------------------------------------------------------------------------------
+// The daemon as a child process
+
+fs::path scratch(const std::string& name) {
+  static std::atomic<int> counter{0};
+  const fs::path dir =
+      fs::temp_directory_path() / ("shearcelld_test_" + name + "_" + std::to_string(::getpid()) +
+                                   "_" + std::to_string(counter++));
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  return dir;
+}
+
+std::string read_text(const fs::path& path) {
+  std::ifstream in(path);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+/// Waits for `pid` up to `timeout`; its exit code, 128 + signal, or -1 when still running.
+int wait_exit(pid_t pid, std::chrono::milliseconds timeout) {
+  const auto deadline = Clock::now() + timeout;
+  while (true) {
+    int status = 0;
+    const pid_t r = ::waitpid(pid, &status, WNOHANG);
+    if (r == pid) {
+      if (WIFEXITED(status)) return WEXITSTATUS(status);
+      if (WIFSIGNALED(status)) return 128 + WTERMSIG(status);
+      return -1;
+    }
+    if (Clock::now() > deadline) return -1;
+    std::this_thread::sleep_for(20ms);
+  }
+}
+
+class Daemon {
+ public:
+  Daemon(fs::path dir, fs::path data_root, std::vector<std::string> extra = {})
+      : dir_(std::move(dir)), data_root_(std::move(data_root)), extra_(std::move(extra)) {}
+  ~Daemon() {
+    if (pid_ > 0) {
+      ::kill(pid_, SIGKILL);
+      wait_exit(pid_, 5s);
+    }
+  }
+  Daemon(const Daemon&) = delete;
+  Daemon& operator=(const Daemon&) = delete;
+
+  /// Starts it and waits until the ports file appears and /readyz answers 200.
+  void start() {
+    ++starts_;
+    const fs::path ports_file = dir_ / ("ports-" + std::to_string(starts_) + ".json");
+    log_ = dir_ / ("daemon-" + std::to_string(starts_) + ".log");
+    std::vector<std::string> args = {SHEARCELLD,
+                                     "--data-root",
+                                     data_root_.string(),
+                                     "--http-port",
+                                     "0",
+                                     "--zmq-control-port",
+                                     "0",
+                                     "--zmq-data-port",
+                                     "0",
+                                     "--zmq-snapshot-port",
+                                     "0",
+                                     "--ports-file",
+                                     ports_file.string(),
+                                     "--workers",
+                                     "2",
+                                     "--checkpoint-seconds",
+                                     "0.5",
+                                     "--proto-dir",
+                                     SHEARCELL_PROTO_DIR};
+    args.insert(args.end(), extra_.begin(), extra_.end());
+    pid_ = spawn(args, log_);
+    const auto deadline = Clock::now() + 20s;
+    while (!fs::exists(ports_file)) {
+      ASSERT_EQ(wait_exit(pid_, 0ms), -1) << "shearcelld exited:\n" << read_text(log_);
+      ASSERT_LT(Clock::now(), deadline) << "no ports file:\n" << read_text(log_);
+      std::this_thread::sleep_for(20ms);
+    }
+    ports_ = json::parse(read_text(ports_file));
+    while (true) {
+      httplib::Client c("127.0.0.1", http_port());
+      const auto r = c.Get("/readyz");
+      if (r && r->status == 200) break;
+      ASSERT_LT(Clock::now(), deadline) << "never ready:\n" << read_text(log_);
+      std::this_thread::sleep_for(20ms);
+    }
+  }
+
+  /// SIGTERM and the exit code (-1 if it does not exit in time).
+  int terminate() {
+    ::kill(pid_, SIGTERM);
+    const int code = wait_exit(pid_, 20s);
+    if (code != -1) pid_ = -1;
+    return code;
+  }
+  void kill9() {
+    ::kill(pid_, SIGKILL);
+    wait_exit(pid_, 10s);
+    pid_ = -1;
+  }
+
+  static pid_t spawn(const std::vector<std::string>& args, const fs::path& log) {
+    std::vector<char*> argv;
+    for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    const pid_t pid = ::fork();
+    if (pid == 0) {
+      const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+      ::dup2(fd, 1);
+      ::dup2(fd, 2);
+      ::execv(argv[0], argv.data());
+      _exit(127);
+    }
+    return pid;
+  }
+
+  int http_port() const { return ports_.at("http").get<int>(); }
+  std::string zmq_endpoint(const std::string& socket) const {
+    return "tcp://127.0.0.1:" + std::to_string(ports_.at("zmq_" + socket).get<int>());
+  }
+  httplib::Client client() const {
+    httplib::Client c("127.0.0.1", http_port());
+    c.set_read_timeout(30, 0);
+    c.set_write_timeout(30, 0);
+    return c;
+  }
+  const fs::path& log() const { return log_; }
+  const fs::path& data_root() const { return data_root_; }
+
+ private:
+  fs::path dir_, data_root_, log_;
+  std::vector<std::string> extra_;
+  pid_t pid_ = -1;
+  int starts_ = 0;
+  json ports_;
+};
+
+// ---------------------------------------------------------------------------------------------
+// HTTP helpers
+
+json body_of(const httplib::Result& r) {
+  if (!r || r->body.empty()) return json();
+  return json::parse(r->body, nullptr, false);
+}
+
+std::string describe(const httplib::Result& r) {
+  if (!r) return "no response: " + httplib::to_string(r.error());
+  return std::to_string(r->status) + " " + r->body.substr(0, 600);
+}
+
+json submit(httplib::Client& c, const json& body, int expected = 201) {
+  const auto r = c.Post("/v1/runs", body.dump(), "application/json");
+  EXPECT_TRUE(r && r->status == expected) << describe(r);
+  return body_of(r);
+}
+
+json get_run(httplib::Client& c, const std::string& id) {
+  const auto r = c.Get("/v1/runs/" + id);
+  EXPECT_TRUE(r && r->status == 200) << describe(r);
+  return body_of(r);
+}
+
+/// Polls the run until `done` holds (or fails the test after `timeout`).
+json wait_for(httplib::Client& c, const std::string& id,
+              const std::function<bool(const json&)>& done,
+              std::chrono::milliseconds timeout = 30s) {
+  const auto deadline = Clock::now() + timeout;
+  json run;
+  while (Clock::now() < deadline) {
+    run = get_run(c, id);
+    if (run.is_object() && done(run)) return run;
+    std::this_thread::sleep_for(50ms);
+  }
+  ADD_FAILURE() << "timed out waiting on " << id << ": " << run.dump().substr(0, 800);
+  return run;
+}
+
+std::string state_of(const json& run) { return run["status"]["state"].get<std::string>(); }
+
+json wait_state(httplib::Client& c, const std::string& id, const std::string& state,
+                std::chrono::milliseconds timeout = 30s) {
+  return wait_for(
+      c, id, [&](const json& r) { return state_of(r) == state; }, timeout);
+}
+
+/// RUNNING and shearing, past `strain`.
+json wait_shearing(httplib::Client& c, const std::string& id, double strain = 0) {
+  return wait_for(c, id, [&](const json& r) {
+    return state_of(r) == "RUNNING" && r["status"]["phase"] == "shear" &&
+           r["status"]["strain"].get<double>() > strain;
+  });
+}
+
+void expect_problem(const httplib::Result& r, int status, const std::string& code,
+                    const std::string& detail_part = "") {
+  ASSERT_TRUE(r) << describe(r);
+  EXPECT_EQ(r->status, status) << r->body;
+  EXPECT_EQ(r->get_header_value("Content-Type"), "application/problem+json");
+  const json p = body_of(r);
+  ASSERT_TRUE(p.is_object()) << r->body;
+  EXPECT_EQ(p["code"], code) << r->body;
+  EXPECT_EQ(p["status"], status);
+  if (!detail_part.empty()) {
+    EXPECT_NE(p["detail"].get<std::string>().find(detail_part), std::string::npos) << r->body;
+  }
+}
+
+struct SseEvent {
+  std::optional<std::uint64_t> id;
+  std::string event;
+  json data;
+};
+
+/// Reads /events until the server ends the stream, `max_events` arrived, or `timeout`.
+std::vector<SseEvent> read_events(const Daemon& d, const std::string& id,
+                                  std::optional<std::uint64_t> last_event_id,
+                                  std::size_t max_events = 100000,
+                                  std::chrono::milliseconds timeout = 30s) {
+  httplib::Client c = d.client();
+  httplib::Headers headers;
+  if (last_event_id) headers.emplace("Last-Event-ID", std::to_string(*last_event_id));
+  std::vector<SseEvent> events;
+  std::string buffer;
+  const auto deadline = Clock::now() + timeout;
+  const auto r =
+      c.Get(("/v1/runs/" + id + "/events").c_str(), headers, [&](const char* data, std::size_t n) {
+        buffer.append(data, n);
+        std::size_t end;
+        while ((end = buffer.find("\n\n")) != std::string::npos) {
+          const std::string frame = buffer.substr(0, end);
+          buffer.erase(0, end + 2);
+          SseEvent e;
+          std::istringstream lines(frame);
+          std::string line;
+          bool any = false;
+          while (std::getline(lines, line)) {
+            if (line.rfind("id: ", 0) == 0) e.id = std::stoull(line.substr(4));
+            if (line.rfind("event: ", 0) == 0) e.event = line.substr(7), any = true;
+            if (line.rfind("data: ", 0) == 0) e.data = json::parse(line.substr(6));
+          }
+          if (any) events.push_back(std::move(e));
+        }
+        return events.size() < max_events && Clock::now() < deadline;
+      });
+  (void)r;
+  return events;
+}
+
+// ---------------------------------------------------------------------------------------------
+// ZeroMQ helpers
+
+json request_header(const std::string& type, std::uint64_t seq, const json& run = nullptr,
+                    const std::string& protocol = "shearcell/1.0") {
+  return {{"protocol", protocol},
+          {"type", type},
+          {"run", run},
+          {"seq", seq},
+          {"generation", nullptr},
+          {"step", nullptr},
+          {"sim_time", nullptr},
+          {"wall_time", "2025-06-02T09:15:42Z"}};
+}
+
+/// Sends [header][body] and returns the reply's frames (empty on timeout).
+std::vector<zmq::message_t> ask(zmq::socket_t& dealer, const json& header, const json& body) {
+  std::array<zmq::message_t, 2> out{zmq::message_t(header.dump()), zmq::message_t(body.dump())};
+  zmq::send_multipart(dealer, out);
+  std::vector<zmq::message_t> reply;
+  zmq::pollitem_t item{dealer.handle(), 0, ZMQ_POLLIN, 0};
+  if (zmq::poll(&item, 1, std::chrono::milliseconds(15000)) <= 0) return reply;
+  (void)zmq::recv_multipart(dealer, std::back_inserter(reply));
+  return reply;
+}
+
+json frame_json(const zmq::message_t& m) { return json::parse(m.to_string_view()); }
+
+json hello_body(const json& token = nullptr) {
+  return {{"client", "test_daemon"}, {"protocols", {"shearcell/1.0"}}, {"token", token}};
+}
+
+struct Published {
+  std::string topic;
+  json header, body;
+};
+
+/// Receives published messages for up to `timeout`, until `enough` says so.
+std::vector<Published> receive(zmq::socket_t& sub, std::chrono::milliseconds timeout,
+                               const std::function<bool(const std::vector<Published>&)>& enough) {
+  std::vector<Published> got;
+  const auto deadline = Clock::now() + timeout;
+  while (Clock::now() < deadline && !enough(got)) {
+    zmq::pollitem_t item{sub.handle(), 0, ZMQ_POLLIN, 0};
+    if (zmq::poll(&item, 1, std::chrono::milliseconds(100)) <= 0) continue;
+    std::vector<zmq::message_t> frames;
+    (void)zmq::recv_multipart(sub, std::back_inserter(frames));
+    if (frames.size() != 3) {
+      ADD_FAILURE() << "published message of " << frames.size() << " frames";
+      continue;
+    }
+    got.push_back({frames[0].to_string(), frame_json(frames[1]), frame_json(frames[2])});
+  }
+  return got;
+}
+
+// ---------------------------------------------------------------------------------------------
+// One daemon for the tests of the REST and ZeroMQ surface
+
+class DaemonTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = new fs::path(scratch("shared"));
+    daemon_ = new Daemon(*dir_, *dir_ / "data");
+    daemon_->start();
+  }
+  static void TearDownTestSuite() {
+    if (daemon_) {
+      EXPECT_EQ(daemon_->terminate(), 0) << read_text(daemon_->log());
+    }
+    delete daemon_;
+    daemon_ = nullptr;
+    std::error_code ec;
+    fs::remove_all(*dir_, ec);
+    delete dir_;
+  }
+  void SetUp() override {
+    ASSERT_NE(daemon_, nullptr);
+    ASSERT_GT(daemon_->http_port(), 0);
+  }
+  static Daemon& daemon() { return *daemon_; }
+  static httplib::Client http() { return daemon_->client(); }
+
+ private:
+  static inline fs::path* dir_ = nullptr;
+  static inline Daemon* daemon_ = nullptr;
+};
+
+TEST_F(DaemonTest, SubmittedRunSucceedsAndServesItsData) {
+  httplib::Client c = http();
+  const auto r = c.Post("/v1/runs", json{{"scene", tiny_scene()}}.dump(), "application/json");
+  ASSERT_TRUE(r && r->status == 201) << describe(r);
+  const json created = body_of(r);
+  const std::string id = created["metadata"]["id"];
+  EXPECT_EQ(r->get_header_value("Location"), "/v1/runs/" + id);
+  EXPECT_EQ(r->get_header_value("ETag"), "\"1\"");
+  EXPECT_EQ(created["format"], "shearcell/run/v1");
+  EXPECT_EQ(created["spec"]["scene"]["grains"]["count"], 100);
+
+  const json done = wait_state(c, id, "SUCCEEDED");
+  EXPECT_GE(done["status"]["strain"].get<double>(), 0.5);
+  EXPECT_FALSE(done["status"]["observables"].is_null());
+
+  // Observables as CSV: the header of ObservablesPage's columns, then the shear samples.
+  const auto csv = c.Get(("/v1/runs/" + id + "/observables?format=csv").c_str());
+  ASSERT_TRUE(csv && csv->status == 200) << describe(csv);
+  std::istringstream lines(csv->body);
+  std::string header, line;
+  std::getline(lines, header);
+  EXPECT_EQ(header,
+            "step,time,strain,height,kinetic_energy,solid_fraction,friction,coordination,"
+            "wall_pressure,wall_shear_stress,steady");
+  std::vector<std::uint64_t> steps;
+  while (std::getline(lines, line)) steps.push_back(std::stoull(line.substr(0, line.find(','))));
+  ASSERT_GE(steps.size(), 5u);  // a sample every 0.05 of strain up to 0.5
+  for (std::size_t i = 1; i < steps.size(); ++i) EXPECT_GT(steps[i], steps[i - 1]);
+
+  // As JSON columns, and from a later step on.
+  const json page = body_of(c.Get(("/v1/runs/" + id + "/observables").c_str()));
+  ASSERT_TRUE(page.is_object());
+  EXPECT_EQ(page["run"], id);
+  EXPECT_EQ(page["columns"]["step"].size(), steps.size());
+  EXPECT_EQ(page["columns"]["strain"].size(), steps.size());
+  EXPECT_EQ(page["next_since_step"], steps.back() + 1);
+  const std::uint64_t middle = steps[steps.size() / 2];
+  const json later = body_of(
+      c.Get(("/v1/runs/" + id + "/observables?since_step=" + std::to_string(middle)).c_str()));
+  ASSERT_FALSE(later["columns"]["step"].empty());
+  EXPECT_EQ(later["columns"]["step"][0], middle);
+  EXPECT_EQ(later["columns"]["step"].size(), steps.size() - steps.size() / 2);
+  expect_problem(c.Get(("/v1/runs/" + id + "/observables?since_step=x").c_str()), 400,
+                 "INVALID_ARGUMENT", "since_step");
+
+  // The profiles, as a profile/v1 body.
+  const auto profile = c.Get(("/v1/runs/" + id + "/profiles/latest").c_str());
+  ASSERT_TRUE(profile && profile->status == 200) << describe(profile);
+  const json p = body_of(profile);
+  EXPECT_FALSE(p["y"].empty());
+  EXPECT_EQ(p["y"].size(), p["friction"].size());
+
+  // The grains, as JSON columns and as raw little-endian frames.
+  const json snap = body_of(c.Get(("/v1/runs/" + id + "/snapshot").c_str()));
+  ASSERT_TRUE(snap.is_object());
+  EXPECT_EQ(snap["body"]["count"], 100);
+  EXPECT_EQ(snap["columns"]["x"].size(), 100u);
+  const auto raw =
+      c.Get(("/v1/runs/" + id + "/snapshot").c_str(), {{"Accept", "application/octet-stream"}});
+  ASSERT_TRUE(raw && raw->status == 200) << describe(raw);
+  EXPECT_EQ(raw->get_header_value("Shearcell-Count"), "100");
+  EXPECT_EQ(raw->get_header_value("Shearcell-Columns"), "x,y,vx,vy,omega,r");
+  ASSERT_EQ(raw->body.size(), 6u * 100u * 8u);
+  double first_x = 0;
+  std::memcpy(&first_x, raw->body.data(), 8);
+  EXPECT_DOUBLE_EQ(first_x, snap["columns"]["x"][0].get<double>());
+}
+
+TEST_F(DaemonTest, SubmitWithAKnownRequestIdReturnsThatRun) {
+  httplib::Client c = http();
+  const json body = {{"scene", tiny_scene()}, {"request_id", "idem-" + std::to_string(::getpid())}};
+  const json first = submit(c, body, 201);
+  const auto again = c.Post("/v1/runs", body.dump(), "application/json");
+  ASSERT_TRUE(again && again->status == 200) << describe(again);
+  EXPECT_EQ(body_of(again)["metadata"]["id"], first["metadata"]["id"]);
+  EXPECT_EQ(again->get_header_value("Location"),
+            "/v1/runs/" + first["metadata"]["id"].get<std::string>());
+
+  // The Idempotency-Key header does the same for a bare scene.
+  const std::string key = "key-" + std::to_string(::getpid());
+  const auto a =
+      c.Post("/v1/runs", {{"Idempotency-Key", key}}, tiny_scene().dump(), "application/json");
+  const auto b =
+      c.Post("/v1/runs", {{"Idempotency-Key", key}}, tiny_scene().dump(), "application/json");
+  ASSERT_TRUE(a && a->status == 201) << describe(a);
+  ASSERT_TRUE(b && b->status == 200) << describe(b);
+  EXPECT_EQ(body_of(a)["metadata"]["id"], body_of(b)["metadata"]["id"]);
+  EXPECT_EQ(body_of(a)["metadata"]["request_id"], key);
+}
+
+TEST_F(DaemonTest, ListFiltersByStateAndLabelsAndPages) {
+  httplib::Client c = http();
+  const std::string suite = "suite-" + std::to_string(::getpid());
+  std::vector<std::string> ids;
+  for (const char* k : {"a", "a", "b"}) {
+    ids.push_back(submit(
+        c, {{"scene", tiny_scene()}, {"labels", {{"suite", suite}, {"k", k}}}})["metadata"]["id"]);
+  }
+  for (const std::string& id : ids) wait_state(c, id, "SUCCEEDED");
+
+  const auto list = [&](const std::string& query) {
+    const auto r = c.Get(("/v1/runs?" + query).c_str());
+    EXPECT_TRUE(r && r->status == 200) << query << ": " << describe(r);
+    return body_of(r);
+  };
+  const auto ids_of = [](const json& page) {
+    std::vector<std::string> out;
+    for (const json& run : page["runs"]) out.push_back(run["metadata"]["id"]);
+    return out;
+  };
+  EXPECT_EQ(ids_of(list("label_selector=suite%3D" + suite)), ids);  // creation order
+  EXPECT_EQ(ids_of(list("label_selector=suite=" + suite + ",k=b")),
+            std::vector<std::string>{ids[2]});
+  EXPECT_EQ(ids_of(list("label=k%3Da,suite%3D" + suite)),
+            (std::vector<std::string>{ids[0], ids[1]}));
+  EXPECT_EQ(ids_of(list("state=SUCCEEDED&label_selector=suite%3D" + suite)), ids);
+  EXPECT_TRUE(ids_of(list("state=running&label_selector=suite%3D" + suite)).empty());
+
+  const json page1 = list("limit=2&label_selector=suite%3D" + suite);
+  EXPECT_EQ(ids_of(page1), (std::vector<std::string>{ids[0], ids[1]}));
+  const std::string token = page1["next_page_token"];
+  ASSERT_FALSE(token.empty());
+  const json page2 = list("limit=2&label_selector=suite%3D" + suite +
+                          "&page_token=" + httplib::detail::encode_query_param(token));
+  EXPECT_EQ(ids_of(page2), std::vector<std::string>{ids[2]});
+  EXPECT_EQ(page2["next_page_token"], "");
+
+  expect_problem(c.Get("/v1/runs?state=DONE"), 400, "INVALID_ARGUMENT", "state");
+  expect_problem(c.Get("/v1/runs?limit=0"), 400, "INVALID_ARGUMENT", "limit");
+  expect_problem(c.Get("/v1/runs?label_selector=Bad%3Dx"), 400, "INVALID_ARGUMENT");
+  expect_problem(c.Get("/v1/runs?page_token=garbage"), 400, "INVALID_ARGUMENT");
+}
+
+TEST_F(DaemonTest, PatchChecksIfMatchAndTheStreamAnnouncesTheStep) {
+  httplib::Client c = http();
+  const std::string id = submit(c, {{"scene", long_scene()}})["metadata"]["id"];
+  wait_shearing(c, id);
+
+  zmq::context_t context;
+  zmq::socket_t sub(context, zmq::socket_type::sub);
+  sub.set(zmq::sockopt::subscribe, "r/" + id + "/state/");
+  sub.connect(daemon().zmq_endpoint("data"));
+  std::this_thread::sleep_for(300ms);  // the subscription reaches the publisher
+
+  const auto stale = c.Patch(("/v1/runs/" + id).c_str(), {{"If-Match", "\"7\""}},
+                             R"({"pressure": 1.5})", "application/merge-patch+json");
+  expect_problem(stale, 412, "PRECONDITION_FAILED");
+  expect_problem(
+      c.Patch(("/v1/runs/" + id).c_str(), R"({"pressure": -1})", "application/merge-patch+json"),
+      400, "INVALID_ARGUMENT", "control.pressure");
+
+  const auto patched = c.Patch(("/v1/runs/" + id).c_str(), {{"If-Match", "\"1\""}},
+                               R"({"pressure": 1.5})", "application/merge-patch+json");
+  ASSERT_TRUE(patched && patched->status == 200) << describe(patched);
+  EXPECT_EQ(patched->get_header_value("ETag"), "\"2\"");
+  const json run = body_of(patched);
+  EXPECT_EQ(run["metadata"]["generation"], 2);
+  EXPECT_EQ(run["spec"]["control"]["pressure"], 1.5);
+
+  // The worker applies it between two steps and says at which one, on the state topic.
+  const auto got = receive(sub, 15s, [](const std::vector<Published>& m) {
+    for (const Published& p : m) {
+      if (p.header["type"] == "control/v1" && p.body["generation"] == 2) return true;
+    }
+    return false;
+  });
+  std::optional<Published> control;
+  for (const Published& p : got) {
+    if (p.header["type"] == "control/v1" && p.body["generation"] == 2) control = p;
+  }
+  ASSERT_TRUE(control) << "no control/v1 of generation 2 in " << got.size() << " messages";
+  EXPECT_EQ(control->topic, "r/" + id + "/state/");
+  EXPECT_GT(control->body["step"].get<std::uint64_t>(), 0u);
+  EXPECT_EQ(control->header["step"], control->body["step"]);
+  EXPECT_EQ(control->body["control"]["pressure"], 1.5);
+  const json seen =
+      wait_for(c, id, [](const json& r) { return r["status"]["observed_generation"] == 2; });
+  EXPECT_EQ(get_run(c, id)["metadata"]["generation"], 2);
+  (void)seen;
+
+  const auto cancelled = c.Post(("/v1/runs/" + id + ":cancel").c_str());
+  ASSERT_TRUE(cancelled && cancelled->status == 200) << describe(cancelled);
+}
+
+TEST_F(DaemonTest, PauseResumeCancelDeleteFollowTheStateTable) {
+  httplib::Client c = http();
+  const std::string id = submit(c, {{"scene", long_scene()}})["metadata"]["id"];
+  const std::string path = "/v1/runs/" + id;
+  wait_shearing(c, id);
+
+  const auto post = [&](const std::string& action) {
+    return c.Post((path + ":" + action).c_str());
+  };
+  auto r = post("pause");
+  ASSERT_TRUE(r && r->status == 200) << describe(r);
+  EXPECT_EQ(state_of(body_of(r)), "PAUSED");
+  EXPECT_TRUE(fs::exists(daemon().data_root() / "runs" / id / "checkpoint.bin"));
+  r = post("pause");  // already paused: no change
+  ASSERT_TRUE(r && r->status == 200) << describe(r);
+  expect_problem(c.Delete(path.c_str()), 409, "CONFLICT", "cancel");
+
+  r = post("resume");
+  ASSERT_TRUE(r && r->status == 200) << describe(r);
+  EXPECT_TRUE(state_of(body_of(r)) == "PENDING" || state_of(body_of(r)) == "RUNNING");
+  wait_state(c, id, "RUNNING");
+
+  r = post("cancel");
+  ASSERT_TRUE(r && r->status == 200) << describe(r);
+  EXPECT_EQ(state_of(body_of(r)), "CANCELLED");
+  r = post("cancel");  // again: no change
+  ASSERT_TRUE(r && r->status == 200) << describe(r);
+  expect_problem(post("pause"), 409, "CONFLICT");
+  expect_problem(post("resume"), 409, "CONFLICT");
+  expect_problem(c.Patch(path.c_str(), R"({"pressure": 2})", "application/merge-patch+json"), 409,
+                 "CONFLICT");
+  expect_problem(post("explode"), 404, "NOT_FOUND");
+
+  r = c.Delete(path.c_str());
+  ASSERT_TRUE(r && r->status == 204) << describe(r);
+  expect_problem(c.Get(path.c_str()), 404, "NOT_FOUND");
+  expect_problem(c.Delete(path.c_str()), 404, "NOT_FOUND");
+  EXPECT_FALSE(fs::exists(daemon().data_root() / "runs" / id));
+}
+
+TEST_F(DaemonTest, ErrorsAreProblemDocuments) {
+  httplib::Client c = http();
+  expect_problem(c.Get("/v1/runs/r-000000000000"), 404, "NOT_FOUND", "r-000000000000");
+  expect_problem(c.Get("/v1/runs/r-000000000000/observables"), 404, "NOT_FOUND");
+  expect_problem(c.Post("/v1/runs/r-000000000000:pause"), 404, "NOT_FOUND");
+  expect_problem(c.Get("/v1/runs/..%2F..%2Fetc/snapshot"), 404, "NOT_FOUND");
+  expect_problem(c.Get("/v2/nothing"), 404, "NOT_FOUND");
+
+  json bad = tiny_scene();
+  bad["grains"]["count"] = -5;
+  expect_problem(c.Post("/v1/runs", json{{"scene", bad}}.dump(), "application/json"), 400,
+                 "INVALID_ARGUMENT", "scene.grains.count");
+  expect_problem(
+      c.Post("/v1/runs", json{{"material", {{"frction", 0.4}}}}.dump(), "application/json"), 400,
+      "INVALID_ARGUMENT", "material.frction");
+  expect_problem(c.Post("/v1/runs", R"({"scene": {"grains": )", "application/json"), 400,
+                 "INVALID_ARGUMENT", "byte");
+  bad = tiny_scene();
+  bad["grains"]["count"] = 10000000;
+  expect_problem(c.Post("/v1/runs", bad.dump(), "application/json"), 413, "PAYLOAD_TOO_LARGE",
+                 "grains.count");
+
+  std::string huge = R"({"scene": {}, "labels": {"pad": ")" + std::string(2 << 20, 'x') + "\"}}";
+  expect_problem(c.Post("/v1/runs", huge, "application/json"), 413, "PAYLOAD_TOO_LARGE");
+  // The connection is still good for the next request.
+  const auto ok = c.Get("/livez");
+  ASSERT_TRUE(ok && ok->status == 200) << describe(ok);
+}
+
+TEST_F(DaemonTest, ServiceRoutes) {
+  httplib::Client c = http();
+  const json info = body_of(c.Get("/v1"));
+  EXPECT_EQ(info["service"], "shearcelld");
+  EXPECT_EQ(info["api"], "v1");
+  EXPECT_EQ(info["protocols"], json::array({"shearcell/1.0"}));
+  EXPECT_EQ(info["formats"]["run"], "shearcell/run/v1");
+  EXPECT_EQ(info["zmq"]["control"], daemon().zmq_endpoint("control"));
+
+  const json openapi = body_of(c.Get("/v1/openapi.json"));
+  EXPECT_EQ(openapi["openapi"], "3.1.0");
+  EXPECT_TRUE(openapi["paths"].contains("/v1/runs/{id}/events"));
+
+  const auto live = c.Get("/livez");
+  ASSERT_TRUE(live && live->status == 200);
+  EXPECT_EQ(live->body, "ok\n");
+  const auto ready = c.Get("/readyz");
+  ASSERT_TRUE(ready && ready->status == 200);
+
+  const auto metrics = c.Get("/metrics");
+  ASSERT_TRUE(metrics && metrics->status == 200) << describe(metrics);
+  EXPECT_NE(metrics->get_header_value("Content-Type").find("text/plain"), std::string::npos);
+  for (const char* line :
+       {"shearcell_runs{state=\"RUNNING\"} ", "shearcell_queue_length ",
+        "shearcell_events_dropped_total{consumer=\"sse\"} ", "# TYPE shearcell_run_strain gauge",
+        "shearcell_http_requests_total{route=\"GET /v1\",code=\"200\"} "}) {
+    EXPECT_NE(metrics->body.find(line), std::string::npos) << line << "\n" << metrics->body;
+  }
+}
+
+TEST_F(DaemonTest, EventsArriveInOrderAndReplayAfterLastEventId) {
+  httplib::Client c = http();
+  const std::string id = submit(c, {{"scene", tiny_scene()}})["metadata"]["id"];
+  // From the start: the current state first, then everything until the run is done, when
+  // the server ends the stream.
+  const std::vector<SseEvent> all = read_events(daemon(), id, std::nullopt);
+  ASSERT_GE(all.size(), 5u);
+  EXPECT_EQ(all.front().event, "state");
+  std::uint64_t previous = 0;
+  std::size_t obs = 0;
+  for (std::size_t i = 0; i < all.size(); ++i) {
+    const SseEvent& e = all[i];
+    if (i == 0 && !e.id) continue;  // the state before the run's first event has no id
+    ASSERT_TRUE(e.id) << e.event;
+    EXPECT_GT(*e.id, previous);
+    previous = *e.id;
+    EXPECT_TRUE(e.data.contains("header") && e.data.contains("body")) << e.data.dump();
+    EXPECT_EQ(e.data["header"]["protocol"], "shearcell/1.0");
+    EXPECT_EQ(e.data["header"]["run"], id);
+    EXPECT_EQ(e.data["header"]["type"], e.event + "/v1");
+    if (e.event == "obs") ++obs;
+  }
+  EXPECT_GE(obs, 5u);
+  std::string last_state;  // the stream ends once the run is done
+  for (const SseEvent& e : all) {
+    if (e.event == "state") last_state = e.data["body"]["status"]["state"];
+  }
+  EXPECT_EQ(last_state, "SUCCEEDED");
+
+  // Reconnecting after the middle one replays only the later ones, all of them.
+  const std::uint64_t middle = *all[all.size() / 2].id;
+  const std::vector<SseEvent> rest = read_events(daemon(), id, middle);
+  ASSERT_FALSE(rest.empty());
+  EXPECT_EQ(*rest.front().id, middle + 1);
+  std::size_t later = 0;
+  for (const SseEvent& e : all) later += e.id && *e.id > middle ? 1 : 0;
+  EXPECT_EQ(rest.size(), later);
+  for (const SseEvent& e : rest) {
+    ASSERT_TRUE(e.id);
+    EXPECT_GT(*e.id, middle);
+  }
+  expect_problem(c.Get(("/v1/runs/" + id + "/events").c_str(), {{"Last-Event-ID", "x"}}), 400,
+                 "INVALID_ARGUMENT", "Last-Event-ID");
+}
+
+TEST_F(DaemonTest, ZmqHelloVersionsAndErrors) {
+  zmq::context_t context;
+  zmq::socket_t dealer(context, zmq::socket_type::dealer);
+  dealer.set(zmq::sockopt::linger, 0);
+  dealer.connect(daemon().zmq_endpoint("control"));
+
+  auto reply = ask(dealer, request_header("hello/v1", 1), hello_body());
+  ASSERT_EQ(reply.size(), 2u);
+  json header = frame_json(reply[0]), body = frame_json(reply[1]);
+  EXPECT_EQ(header["type"], "hello_reply/v1");
+  EXPECT_EQ(header["seq"], 1);
+  EXPECT_TRUE(header["run"].is_null());
+  EXPECT_EQ(body["protocol"], "shearcell/1.0");
+  EXPECT_EQ(body["endpoints"]["data"], daemon().zmq_endpoint("data"));
+  EXPECT_EQ(body["heartbeat_interval"], 1.0);
+
+  reply = ask(dealer, request_header("hello/v1", 2, nullptr, "shearcell/2.0"), hello_body());
+  ASSERT_EQ(reply.size(), 2u);
+  header = frame_json(reply[0]);
+  body = frame_json(reply[1]);
+  EXPECT_EQ(header["type"], "error/v1");
+  EXPECT_EQ(header["seq"], 2);
+  EXPECT_EQ(body["code"], "UNSUPPORTED_VERSION");
+  EXPECT_EQ(body["status"], 400);
+  EXPECT_EQ(body["instance"], "hello/v1#2");
+
+  reply = ask(dealer, request_header("hello/v1", 3),
+              {{"client", "x"}, {"protocols", {"shearcell/2.1"}}, {"token", nullptr}});
+  ASSERT_EQ(reply.size(), 2u);
+  EXPECT_EQ(frame_json(reply[1])["code"], "UNSUPPORTED_VERSION");
+
+  reply = ask(dealer, request_header("get_state/v1", 4, "r-000000000000"), json::object());
+  ASSERT_EQ(reply.size(), 2u);
+  EXPECT_EQ(frame_json(reply[1])["code"], "NOT_FOUND");
+
+  reply = ask(dealer, request_header("create/v1", 5), json::object());
+  ASSERT_EQ(reply.size(), 2u);
+  EXPECT_EQ(frame_json(reply[1])["code"], "INVALID_ARGUMENT");
+
+  // A REQ socket's delimiter frame is handled too.
+  zmq::socket_t req(context, zmq::socket_type::req);
+  req.set(zmq::sockopt::linger, 0);
+  req.connect(daemon().zmq_endpoint("control"));
+  reply = ask(req, request_header("hello/v1", 9), hello_body());
+  ASSERT_EQ(reply.size(), 2u);
+  EXPECT_EQ(frame_json(reply[0])["type"], "hello_reply/v1");
+}
+
+TEST_F(DaemonTest, ZmqDataStreamHasConsecutiveSeqAndHeartbeats) {
+  zmq::context_t context;
+  zmq::socket_t sub(context, zmq::socket_type::sub);
+  sub.set(zmq::sockopt::subscribe, "r/");
+  sub.set(zmq::sockopt::subscribe, "sys/hb/");
+  sub.connect(daemon().zmq_endpoint("data"));
+  std::this_thread::sleep_for(300ms);
+
+  httplib::Client c = http();
+  const std::string id = submit(c, {{"scene", tiny_scene()}})["metadata"]["id"];
+  const std::string obs_topic = "r/" + id + "/obs/";
+  const std::string state_topic = "r/" + id + "/state/";
+  const auto got = receive(sub, 30s, [&](const std::vector<Published>& m) {
+    bool done = false, beat_after = false;
+    for (const Published& p : m) {
+      if (p.topic == state_topic && p.header["type"] == "state/v1" &&
+          p.body["status"]["state"] == "SUCCEEDED") {
+        done = true;
+      }
+      if (done && p.topic == "sys/hb/") beat_after = true;
+    }
+    return done && beat_after;
+  });
+  std::vector<std::uint64_t> obs_seq;
+  std::optional<json> last_heartbeat;
+  for (const Published& p : got) {
+    EXPECT_EQ(p.header["protocol"], "shearcell/1.0");
+    if (p.topic == obs_topic) {
+      EXPECT_EQ(p.header["type"], "obs/v1");
+      EXPECT_EQ(p.header["run"], id);
+      EXPECT_TRUE(p.body.contains("friction") && p.body.contains("steady")) << p.body.dump();
+      obs_seq.push_back(p.header["seq"]);
+    }
+    if (p.topic == "sys/hb/") {
+      EXPECT_EQ(p.header["type"], "heartbeat/v1");
+      EXPECT_TRUE(p.header["run"].is_null());
+      last_heartbeat = p.body;
+    }
+  }
+  ASSERT_GE(obs_seq.size(), 5u);
+  EXPECT_EQ(obs_seq.front(), 1u);  // a new run's topic starts at 1
+  for (std::size_t i = 1; i < obs_seq.size(); ++i) EXPECT_EQ(obs_seq[i], obs_seq[i - 1] + 1);
+  ASSERT_TRUE(last_heartbeat) << "no heartbeat";
+  EXPECT_EQ((*last_heartbeat)["last_seq"][obs_topic], obs_seq.back());
+  EXPECT_TRUE((*last_heartbeat)["runs"].contains("running"));
+
+  // get_state/v1: the state with the state topic's last seq (the Clone pattern's snapshot).
+  zmq::socket_t dealer(context, zmq::socket_type::dealer);
+  dealer.set(zmq::sockopt::linger, 0);
+  dealer.connect(daemon().zmq_endpoint("control"));
+  const auto reply = ask(dealer, request_header("get_state/v1", 1, id), json::object());
+  ASSERT_EQ(reply.size(), 2u);
+  const json header = frame_json(reply[0]);
+  EXPECT_EQ(header["type"], "state/v1");
+  EXPECT_EQ(header["seq"], (*last_heartbeat)["last_seq"][state_topic]);
+  EXPECT_EQ(frame_json(reply[1])["status"]["state"], "SUCCEEDED");
+}
+
+TEST_F(DaemonTest, ZmqSnapshotFramesDecodeToColumns) {
+  httplib::Client c = http();
+  const std::string id = submit(c, {{"scene", long_scene()}})["metadata"]["id"];
+  wait_shearing(c, id);
+
+  zmq::context_t context;
+  zmq::socket_t dealer(context, zmq::socket_type::dealer);
+  dealer.set(zmq::sockopt::linger, 0);
+  dealer.connect(daemon().zmq_endpoint("snapshot"));
+  const auto reply = ask(dealer, request_header("get_snapshot/v1", 3, id), json::object());
+  ASSERT_EQ(reply.size(), 8u);
+  const json header = frame_json(reply[0]), body = frame_json(reply[1]);
+  EXPECT_EQ(header["type"], "snapshot/v1");
+  EXPECT_EQ(header["seq"], 3);
+  EXPECT_GT(header["step"].get<std::uint64_t>(), 0u);
+  EXPECT_EQ(body["count"], 100);
+  EXPECT_EQ(body["dtype"], "<f8");
+  EXPECT_EQ(body["columns"], json::array({"x", "y", "vx", "vy", "omega", "r"}));
+  const double length = body["cell_length"], height = body["height"];
+  EXPECT_DOUBLE_EQ(length, 10.0);
+  std::map<std::string, std::vector<double>> columns;
+  for (std::size_t k = 0; k < 6; ++k) {
+    const zmq::message_t& frame = reply[2 + k];
+    ASSERT_EQ(frame.size(), 100u * 8u) << body["columns"][k];
+    std::vector<double> values(100);
+    std::memcpy(values.data(), frame.data(), frame.size());  // little-endian on this host
+    columns[body["columns"][k]] = values;
+  }
+  for (std::size_t i = 0; i < 100; ++i) {
+    EXPECT_GE(columns["x"][i], -0.5);
+    EXPECT_LE(columns["x"][i], length + 0.5);
+    EXPECT_GT(columns["y"][i], -1.0);
+    EXPECT_LT(columns["y"][i], height + 1.0);
+    EXPECT_GE(columns["r"][i], 0.4 - 1e-12);  // diameters in [0.8, 1.2] d
+    EXPECT_LE(columns["r"][i], 0.6 + 1e-12);
+  }
+  const auto cancelled = c.Post(("/v1/runs/" + id + ":cancel").c_str());
+  ASSERT_TRUE(cancelled && cancelled->status == 200) << describe(cancelled);
+
+  // A run without grains yet, and an unknown one.
+  const auto missing =
+      ask(dealer, request_header("get_snapshot/v1", 4, "r-000000000000"), json::object());
+  ASSERT_EQ(missing.size(), 2u);
+  EXPECT_EQ(frame_json(missing[1])["code"], "NOT_FOUND");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Durability: a crash and a clean stop both leave runs that resume
+
+TEST(DaemonDurability, RunsSurviveKillAndSigterm) {
+  const fs::path dir = scratch("durability");
+  const fs::path data = dir / "data";
+  Daemon d(dir, data);
+  d.start();
+  auto c = std::make_unique<httplib::Client>("127.0.0.1", d.http_port());
+  c->set_read_timeout(30, 0);
+
+  // One daemon per data root: a second one is refused (I/O error, exit 4).
+  const pid_t second =
+      Daemon::spawn({SHEARCELLD, "--data-root", data.string(), "--http-port", "0", "--no-zmq"},
+                    dir / "second.log");
+  EXPECT_EQ(wait_exit(second, 10s), 4) << read_text(dir / "second.log");
+  EXPECT_NE(read_text(dir / "second.log").find("cannot open the store"), std::string::npos)
+      << read_text(dir / "second.log");
+
+  // Three runs: one done before the crash, one that the crash interrupts and that then runs
+  // to its end, and a long one that also meets the SIGTERM.
+  const std::string done = submit(*c, {{"scene", tiny_scene()}})["metadata"]["id"];
+  wait_state(*c, done, "SUCCEEDED");
+  const std::string crashed = submit(*c, {{"scene", tiny_scene(16)}})["metadata"]["id"];
+  const std::string long_run = submit(*c, {{"scene", long_scene()}})["metadata"]["id"];
+  wait_shearing(*c, long_run, 0.5);
+  wait_shearing(*c, crashed, 1.5);  // a few checkpoints (every 0.5 s) are written by now
+
+  // kill -9 while both are RUNNING.
+  d.kill9();
+  ASSERT_TRUE(fs::exists(data / "runs" / crashed / "checkpoint.bin"));
+  ASSERT_TRUE(fs::exists(data / "runs" / long_run / "checkpoint.bin"));
+  const auto restart = [&] {
+    d.start();
+    c = std::make_unique<httplib::Client>("127.0.0.1", d.http_port());
+    c->set_read_timeout(30, 0);
+  };
+  restart();
+  const json listed = body_of(c->Get("/v1/runs"));
+  std::vector<std::string> ids;
+  for (const json& r : listed["runs"]) ids.push_back(r["metadata"]["id"]);
+  EXPECT_EQ(ids, (std::vector<std::string>{done, crashed, long_run}));
+  const json finished = get_run(*c, done);
+  EXPECT_EQ(state_of(finished), "SUCCEEDED");
+  const json summary = json::parse(read_text(data / "runs" / done / "summary.json"));
+  EXPECT_EQ(summary["status"], "completed");
+  EXPECT_FALSE(finished["status"]["observables"].is_null());
+
+  // Both resume from their checkpoints (the worker says so on the log topic, whose events the
+  // new daemon replays from id 1); the interrupted one runs to its end.
+  const auto says_resumed = [&](const std::string& id) {
+    for (const SseEvent& e : read_events(d, id, 0, 500, 2s)) {
+      if (e.event == "log" && e.data["body"]["message"].get<std::string>().find(
+                                  "resumed from checkpoint") != std::string::npos) {
+        return true;
+      }
+    }
+    return false;
+  };
+  EXPECT_TRUE(says_resumed(crashed));
+  const json end = wait_state(*c, crashed, "SUCCEEDED", 60s);
+  EXPECT_GE(end["status"]["strain"].get<double>(), 16.0);
+  EXPECT_EQ(json::parse(read_text(data / "runs" / crashed / "summary.json"))["status"],
+            "completed");
+  EXPECT_TRUE(says_resumed(long_run));
+  // Event ids restarted with the daemon: an old Last-Event-ID gets resync, then the state.
+  const std::vector<SseEvent> resync = read_events(d, long_run, 1000000, 2);
+  ASSERT_EQ(resync.size(), 2u);
+  EXPECT_EQ(resync[0].event, "resync");
+  EXPECT_EQ(resync[1].event, "state");
+
+  // SIGTERM: exit 0, the long run left RUNNING with a checkpoint written at the stop.
+  const double strain_before = get_run(*c, long_run)["status"]["strain"];
+  wait_shearing(*c, long_run, strain_before + 0.5);
+  const auto checkpoint = data / "runs" / long_run / "checkpoint.bin";
+  const auto before = fs::last_write_time(checkpoint);
+  ASSERT_EQ(d.terminate(), 0) << read_text(d.log());
+  const json stored = json::parse(read_text(data / "runs" / long_run / "run.json"));
+  EXPECT_EQ(stored["status"]["state"], "RUNNING");
+  EXPECT_GE(fs::last_write_time(checkpoint), before);
+  EXPECT_NE(read_text(d.log()).find("msg=\"stopped\""), std::string::npos);
+
+  // It resumes again, from where it stopped.
+  restart();
+  EXPECT_TRUE(says_resumed(long_run));
+  wait_shearing(*c, long_run, stored["status"]["strain"].get<double>() + 0.2);
+  const auto cancelled = c->Post(("/v1/runs/" + long_run + ":cancel").c_str());
+  ASSERT_TRUE(cancelled && cancelled->status == 200) << describe(cancelled);
+  EXPECT_EQ(d.terminate(), 0);
+  std::error_code ec;
+  fs::remove_all(dir, ec);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Configuration and authentication
+
+TEST(DaemonConfig, ExposedAddressWithoutTokenExits2) {
+  const fs::path dir = scratch("exposed");
+  const fs::path log = dir / "log";
+  const pid_t pid = Daemon::spawn(
+      {SHEARCELLD, "--bind", "0.0.0.0", "--data-root", (dir / "data").string(), "--http-port", "0"},
+      log);
+  EXPECT_EQ(wait_exit(pid, 10s), 2);
+  const std::string text = read_text(log);
+  EXPECT_NE(text.find("0.0.0.0"), std::string::npos) << text;
+  EXPECT_NE(text.find("token"), std::string::npos) << text;
+  EXPECT_FALSE(fs::exists(dir / "data"));  // refused before touching anything
+
+  const pid_t bad = Daemon::spawn({SHEARCELLD, "--http-port", "70000"}, log);
+  EXPECT_EQ(wait_exit(bad, 10s), 2);
+  EXPECT_NE(read_text(log).find("--http-port"), std::string::npos) << read_text(log);
+
+  std::ofstream(dir / "config.json") << R"({"http_port": 0, "workerz": 3})";
+  const pid_t typo = Daemon::spawn({SHEARCELLD, "--config", (dir / "config.json").string()}, log);
+  EXPECT_EQ(wait_exit(typo, 10s), 2);
+  EXPECT_NE(read_text(log).find("workerz"), std::string::npos) << read_text(log);
+  std::error_code ec;
+  fs::remove_all(dir, ec);
+}
+
+TEST(DaemonConfig, TokenIsRequiredOnEveryApiRoute) {
+  const fs::path dir = scratch("token");
+  // The token from a config file; a flag would override it.
+  std::ofstream(dir / "config.json") << R"({"token": "s3cret", "workers": 1})";
+  Daemon d(dir, dir / "data", {"--config", (dir / "config.json").string()});
+  d.start();
+  httplib::Client c = d.client();
+
+  expect_problem(c.Get("/v1/runs"), 401, "UNAUTHENTICATED");
+  expect_problem(c.Get("/v1"), 401, "UNAUTHENTICATED");
+  expect_problem(c.Get("/metrics"), 401, "UNAUTHENTICATED");
+  expect_problem(c.Post("/v1/runs", tiny_scene().dump(), "application/json"), 401,
+                 "UNAUTHENTICATED");
+  expect_problem(c.Get("/v1/runs", {{"Authorization", "Bearer wrong"}}), 401, "UNAUTHENTICATED");
+  const auto ok = c.Get("/v1/runs", {{"Authorization", "Bearer s3cret"}});
+  ASSERT_TRUE(ok && ok->status == 200) << describe(ok);
+  const auto live = c.Get("/livez");
+  ASSERT_TRUE(live && live->status == 200);
+  const auto ready = c.Get("/readyz");
+  ASSERT_TRUE(ready && ready->status == 200);
+
+  // ZeroMQ: nothing but hello before hello with the token.
+  zmq::context_t context;
+  zmq::socket_t dealer(context, zmq::socket_type::dealer);
+  dealer.set(zmq::sockopt::linger, 0);
+  dealer.connect(d.zmq_endpoint("control"));
+  auto reply = ask(dealer, request_header("get_state/v1", 1, "r-000000000000"), json::object());
+  ASSERT_EQ(reply.size(), 2u);
+  EXPECT_EQ(frame_json(reply[1])["code"], "UNAUTHENTICATED");
+  reply = ask(dealer, request_header("hello/v1", 2), hello_body("nope"));
+  ASSERT_EQ(reply.size(), 2u);
+  EXPECT_EQ(frame_json(reply[1])["code"], "UNAUTHENTICATED");
+  reply = ask(dealer, request_header("hello/v1", 3), hello_body("s3cret"));
+  ASSERT_EQ(reply.size(), 2u);
+  EXPECT_EQ(frame_json(reply[0])["type"], "hello_reply/v1");
+  reply = ask(dealer, request_header("get_state/v1", 4, "r-000000000000"), json::object());
+  ASSERT_EQ(reply.size(), 2u);
+  EXPECT_EQ(frame_json(reply[1])["code"], "NOT_FOUND");
+
+  EXPECT_EQ(d.terminate(), 0);
+  std::error_code ec;
+  fs::remove_all(dir, ec);
+}
+
+}  // namespace

@@ -103,7 +103,8 @@ std::size_t EventQueue::size() const {
 // ---------------------------------------------------------------------------------------------
 // EventBus
 
-EventBus::EventBus(std::size_t replay_per_run) : replay_per_run_(replay_per_run) {}
+EventBus::EventBus(std::size_t replay_per_run, std::size_t replay_runs)
+    : replay_per_run_(replay_per_run), replay_runs_(std::max<std::size_t>(replay_runs, 1)) {}
 
 std::shared_ptr<const PublishedEvent> EventBus::publish(StreamEvent event) {
   auto published = std::make_shared<PublishedEvent>();
@@ -121,6 +122,14 @@ std::shared_ptr<const PublishedEvent> EventBus::publish(StreamEvent event) {
     auto& ring = replay_[run];
     ring.push_back(shared);
     while (ring.size() > replay_per_run_) ring.pop_front();
+    replay_touched_[run] = ++publish_count_;
+    if (replay_.size() > replay_runs_) {  // O(runs), only when a new run pushes one out
+      const auto quiet =
+          std::min_element(replay_touched_.begin(), replay_touched_.end(),
+                           [](const auto& a, const auto& b) { return a.second < b.second; });
+      replay_.erase(quiet->first);
+      replay_touched_.erase(quiet);
+    }
   }
   // Closed queues (their consumer went away without unsubscribing) are pruned here.
   std::erase_if(subscriptions_, [](const Subscription& s) { return s.queue->closed(); });
@@ -173,6 +182,7 @@ void EventBus::forget(const std::string& run) {
   const std::string prefix = "r/" + run + "/";
   std::lock_guard lock(mutex_);
   replay_.erase(run);
+  replay_touched_.erase(run);
   run_event_id_.erase(run);
   std::erase_if(topic_seq_, [&](const auto& entry) { return entry.first.starts_with(prefix); });
 }

@@ -78,8 +78,10 @@ class EventQueue {
 
 class EventBus {
  public:
-  /// Keeps the last `replay_per_run` events of each run (snapshots are never kept).
-  explicit EventBus(std::size_t replay_per_run = 2048);
+  /// Keeps the last `replay_per_run` events of each run (snapshots are never kept), for the
+  /// `replay_runs` runs that published last (a long-lived daemon's finished runs do not pile
+  /// up: the ring of the run quiet longest goes first; its counters stay).
+  explicit EventBus(std::size_t replay_per_run = 2048, std::size_t replay_runs = 64);
 
   /// Stamps and fans out; never blocks on subscribers. Returns the published event.
   std::shared_ptr<const PublishedEvent> publish(StreamEvent event);
@@ -106,11 +108,13 @@ class EventBus {
     std::vector<EventKind> kinds;
     std::string run;
   };
-  const std::size_t replay_per_run_;
+  const std::size_t replay_per_run_, replay_runs_;
   mutable std::mutex mutex_;
   std::map<std::string, std::uint64_t> topic_seq_;
   std::map<std::string, std::uint64_t> run_event_id_;
   std::map<std::string, std::deque<std::shared_ptr<const PublishedEvent>>> replay_;
+  std::map<std::string, std::uint64_t> replay_touched_;  // run -> publish_count_ at its last event
+  std::uint64_t publish_count_ = 0;
   std::vector<Subscription> subscriptions_;
 };
 

@@ -63,7 +63,13 @@ double beta_fraction(double a, double b, double x) {
 double incomplete_beta(double a, double b, double x, double one_minus_x) {
   if (x <= 0) return 0;
   if (one_minus_x <= 0) return 1;
-  const double log_front = std::lgamma(a + b) - std::lgamma(a) - std::lgamma(b) + a * std::log(x) +
+  // lgamma_r, not std::lgamma: the latter writes glibc's global signgam, a data race when
+  // two daemon workers build monitors at once (all arguments here are positive).
+  const auto log_gamma = [](double v) {
+    int sign = 0;
+    return ::lgamma_r(v, &sign);
+  };
+  const double log_front = log_gamma(a + b) - log_gamma(a) - log_gamma(b) + a * std::log(x) +
                            b * std::log(one_minus_x);
   if (x < (a + 1) / (a + b + 2)) return std::exp(log_front) * beta_fraction(a, b, x) / a;
   return 1 - std::exp(log_front) * beta_fraction(b, a, one_minus_x) / b;

@@ -93,6 +93,20 @@ TEST(EventBus, ReplayAfterAnEventIdKeepsNoSnapshotsAndIsBounded) {
   EXPECT_EQ(bus.publish(event(EventKind::state, "r-a"))->seq, 1u) << "a forgotten run restarts";
 }
 
+TEST(EventBus, ReplayRingsAreKeptForTheRunsThatPublishedLast) {
+  EventBus bus(10, 2);
+  bus.publish(event(EventKind::state, "r-a"));
+  bus.publish(event(EventKind::state, "r-b"));
+  bus.publish(event(EventKind::state, "r-a"));  // r-b is now the quietest
+  bus.publish(event(EventKind::state, "r-c"));
+  EXPECT_EQ(bus.replay("r-a", 0).size(), 2u);
+  EXPECT_TRUE(bus.replay("r-b", 0).empty()) << "the ring of the run quiet longest goes";
+  EXPECT_EQ(bus.replay("r-c", 0).size(), 1u);
+  EXPECT_EQ(bus.publish(event(EventKind::state, "r-b"))->seq, 2u) << "its counters stay";
+  EXPECT_EQ(bus.replay("r-b", 0).size(), 1u);
+  EXPECT_TRUE(bus.replay("r-a", 0).empty());
+}
+
 TEST(EventBus, SubscribersFilterByKindAndRun) {
   EventBus bus;
   const auto all = bus.subscribe(100);

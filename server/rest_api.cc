@@ -718,14 +718,15 @@ std::string sse_frame(const PublishedEvent& e) {
          "\ndata: " + data.dump() + "\n\n";
 }
 
-/// The current state as a state event: id = the run's last event id (the state includes what
-/// every event up to it changed), seq = the state topic's last seq.
-std::string sse_state_frame(const proto::Run& run, const EventBus& bus) {
+/// The current state as a state event, seq = the state topic's last seq. `id` is the run's
+/// last event id read BEFORE the run: the state includes at least every change up to it, and
+/// events published after that read follow with larger ids (read after, a later id would put
+/// the frame ahead of events the queue still holds, and ids would go backwards).
+std::string sse_state_frame(const proto::Run& run, const EventBus& bus, std::uint64_t id) {
   const auto seqs = bus.last_sequences();
   const auto it = seqs.find(topic_of(run.metadata.id, EventKind::state));
   const std::uint64_t seq = it == seqs.end() ? 0 : it->second;
   const json data = {{"header", run_header("state/v1", seq, run)}, {"body", state_body(run)}};
-  const std::uint64_t id = bus.last_event_id(run.metadata.id);
   std::string frame;
   if (id > 0) frame += "id: " + std::to_string(id) + "\n";
   return frame + "event: state\ndata: " + data.dump() + "\n\n";
@@ -771,7 +772,7 @@ void RestApi::Impl::events(const httplib::Request& req, httplib::Response& res) 
     const std::uint64_t newest = bus.last_event_id(id);
     if (!last_event_id) {
       const proto::Run run = require_run(id);
-      stream->pending.push_back(sse_state_frame(run, bus));
+      stream->pending.push_back(sse_state_frame(run, bus, newest));
       stream->last_sent = newest;
       stream->terminal_seen = proto::is_terminal(run.status.state);
     } else {
@@ -789,7 +790,7 @@ void RestApi::Impl::events(const httplib::Request& req, httplib::Response& res) 
                 .dump() +
             "\n\n");
         const proto::Run run = require_run(id);
-        stream->pending.push_back(sse_state_frame(run, bus));
+        stream->pending.push_back(sse_state_frame(run, bus, newest));
         stream->last_sent = newest;
         stream->terminal_seen = proto::is_terminal(run.status.state);
       } else {

@@ -9,7 +9,7 @@ OUT ?= out/standard
 PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libspdlog-dev
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: all deps build run test clean validation validation-quick
+.PHONY: all deps build run run-offline test clean validation validation-quick
 
 # $(call install-missing,PACKAGES): installs the Debian packages of the list that are missing.
 install-missing = missing=""; for p in $(1); do \
@@ -31,7 +31,34 @@ build: deps
 	cmake -S . -B $(BUILD_DIR) -DCMAKE_BUILD_TYPE=Release
 	cmake --build $(BUILD_DIR) -j $(JOBS)
 
+# `make run`: shearcelld on loopback (free ports, a scratch data root), SCENE submitted with the
+# CLI and followed live to its end, its result printed and fetched into OUT; the daemon is
+# stopped (SIGTERM, waited for) however that ends, Ctrl-C included.
 run: build
+	@root=$$(mktemp -d); pid=; \
+	stop() { \
+	  if [ -n "$$pid" ] && kill -0 "$$pid" 2>/dev/null; then kill -TERM "$$pid"; wait "$$pid" || true; fi; \
+	  rm -rf "$$root"; \
+	}; \
+	trap 'stop' EXIT; trap 'exit 130' INT TERM; \
+	$(BUILD_DIR)/server/shearcelld --data-root "$$root/data" --bind 127.0.0.1 --http-port 0 \
+	  --zmq-control-port 0 --zmq-data-port 0 --zmq-snapshot-port 0 \
+	  --ports-file "$$root/ports.json" 2> "$$root/shearcelld.log" & pid=$$!; \
+	i=0; while [ ! -f "$$root/ports.json" ]; do \
+	  if ! kill -0 "$$pid" 2>/dev/null || [ $$i -ge 300 ]; then \
+	    echo "shearcelld did not start:"; cat "$$root/shearcelld.log"; exit 1; \
+	  fi; i=$$((i + 1)); sleep 0.1; \
+	done; \
+	server=tcp://127.0.0.1:$$(sed -n 's/.*"zmq_control": *\([0-9]*\).*/\1/p' "$$root/ports.json"); \
+	echo "shearcelld (pid $$pid) listening at $$server, data root $$root"; \
+	$(BUILD_DIR)/client/shearcell submit $(SCENE) --wait --server "$$server" > "$$root/result.txt"; \
+	status=$$?; cat "$$root/result.txt"; \
+	id=$$(head -n 1 "$$root/result.txt"); \
+	if [ -n "$$id" ]; then $(BUILD_DIR)/client/shearcell fetch "$$id" --out $(OUT) --server "$$server" || status=4; fi; \
+	exit $$status
+
+# The same scene in this process, without the daemon.
+run-offline: build
 	$(BUILD_DIR)/client/shearcell simulate $(SCENE) --out $(OUT)
 
 test: build

@@ -4,3 +4,16 @@ if(benchmark_FOUND)
   add_executable(bench_observables bench_observables.cc)
   target_link_libraries(bench_observables PRIVATE shearcell::core benchmark::benchmark)
 endif()
+
+# The daemon measured end to end (not a test, no Google Benchmark): control latency, stream
+# throughput, cost against the offline runner. bench/daemon_measure.sh builds and runs it.
+find_package(cppzmq CONFIG REQUIRED)
+find_package(Threads REQUIRED)
+add_executable(daemon_measure daemon_measure.cc)
+target_link_libraries(daemon_measure PRIVATE PkgConfig::HTTPLIB cppzmq CLI11::CLI11
+  nlohmann_json::nlohmann_json Threads::Threads)
+target_compile_definitions(daemon_measure PRIVATE
+  SHEARCELLD="$<TARGET_FILE:shearcelld>"
+  SHEARCELL="$<TARGET_FILE:shearcell>"
+  SHEARCELL_EXAMPLES_DIR="${PROJECT_SOURCE_DIR}/examples")
+add_dependencies(daemon_measure shearcelld shearcell)

@@ -11,7 +11,12 @@ target_link_libraries(shearcell_client_files
   PUBLIC shearcell::core nlohmann_json::nlohmann_json
   PRIVATE PkgConfig::CAIRO)
 
-add_executable(shearcell main.cc simulate.cc)
+# The daemon's client side (issue #5): ZeroMQ requests and the run stream (daemon_client),
+# the subcommands that use them, and how runs are shown (run_view).
+find_package(cppzmq CONFIG REQUIRED)
+
+add_executable(shearcell main.cc simulate.cc daemon_client.cc daemon_commands.cc interrupt.cc
+  run_view.cc watch.cc fetch.cc sweep.cc)
 target_include_directories(shearcell PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell PRIVATE shearcell_client_files shearcell::core shearcell::proto
-  CLI11::CLI11 nlohmann_json::nlohmann_json)
+  CLI11::CLI11 nlohmann_json::nlohmann_json cppzmq)

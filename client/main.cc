@@ -1,9 +1,11 @@
-// shearcell: the command-line client. For now it runs scenes offline; the daemon commands
-// (submit, watch, ...) arrive with the server.
+// shearcell: the command-line client. Offline: simulate, scene, render; against shearcelld
+// (daemon_commands.h): submit, list, get, set, watch, pause, resume, cancel, delete, logs,
+// fetch, sweep. Bad arguments exit 2, as bad scenes do.
 #include <CLI/CLI.hpp>
 
 #include <cstdio>
 
+#include "daemon_commands.h"
 #include "render.h"
 #include "shearcell/proto/scene.h"
 #include "simulate.h"
@@ -50,8 +52,16 @@ int main(int argc, char** argv) {
                          "Width of the largest force segment, in mean grain diameters")
       ->capture_default_str();
 
-  CLI11_PARSE(app, argc, argv);
+  shearcell::client::DaemonCommands daemon_commands(app);
 
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int code = app.exit(e);  // prints the help, the version or the error
+    return code == 0 ? 0 : shearcell::client::kExitBadArguments;
+  }
+
+  if (const auto code = daemon_commands.run()) return *code;
   if (*simulate_cmd) return shearcell::client::run_simulate(simulate);
   if (*render_cmd) return shearcell::client::run_render(render);
   if (*scene_cmd) {

@@ -168,7 +168,7 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   app.add_option("--config", config_file, "JSON config file (keys: the flags, '_' for '-')");
   app.add_option("--data-root", data_root, "Store directory (default ./shearcell-data)");
   app.add_option("--bind", bind, "Address of every socket (default 127.0.0.1)");
-  app.add_option("--http-port", http_port, "REST port (default 8080; 0: any free port)");
+  app.add_option("--http-port", http_port, "REST port (default 7600; 0: any free port)");
   app.add_option("--zmq-control-port", zmq_control_port, "ZeroMQ ROUTER port (default 7601)");
   app.add_option("--zmq-data-port", zmq_data_port, "ZeroMQ PUB port (default 7602)");
   app.add_option("--zmq-snapshot-port", zmq_snapshot_port, "ZeroMQ snapshot port (default 7603)");
@@ -178,7 +178,9 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   app.add_option("--max-body-bytes", max_body_bytes, "Largest request body (default 1048576)");
   app.add_option("--checkpoint-seconds", checkpoint_seconds,
                  "Wall clock between checkpoints of a running run (default 30)");
-  app.add_option("--token", token, "Bearer token (or SHEARCELL_TOKEN)");
+  app.add_option("--token", token,
+                 "Bearer token, then required on /v1, /metrics and ZeroMQ, loopback too (or "
+                 "SHEARCELL_TOKEN); needed to bind beyond loopback");
   app.add_option("--ports-file", ports_file, "Write the bound ports here as JSON");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error (default info)");
   app.add_option("--proto-dir", proto_dir, "Directory of openapi.json (or SHEARCELL_PROTO_DIR)");

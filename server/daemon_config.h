@@ -5,7 +5,8 @@
 // silently fall back to a default.
 //
 // The daemon refuses to listen beyond loopback without a bearer token: anyone who can reach
-// the port could otherwise start and delete runs.
+// the port could otherwise start and delete runs. A token, once configured, is required on
+// loopback too (every /v1 route, /metrics, and hello/v1 on ZeroMQ).
 #pragma once
 
 #include <cstddef>
@@ -32,7 +33,7 @@ inline constexpr int kExitIoError = 4;    ///< the store cannot be opened, a por
 struct DaemonConfig {
   std::filesystem::path data_root = "shearcell-data";
   std::string bind = "127.0.0.1";  ///< address of every socket, HTTP and ZeroMQ
-  int http_port = 8080;            ///< 0: any free port (see ports_file)
+  int http_port = 7600;            ///< 0: any free port (see ports_file)
   int zmq_control_port = 7601;     ///< ROUTER for requests; 0: any free port
   int zmq_data_port = 7602;        ///< PUB of the r/<run>/... topics and sys/hb/; 0: any
   int zmq_snapshot_port = 7603;    ///< snapshots of the grains; 0: any free port
@@ -41,7 +42,7 @@ struct DaemonConfig {
   int max_grains = 200000;         ///< larger scenes are refused (413)
   std::size_t max_body_bytes = 1 << 20;  ///< REST bodies and ZeroMQ requests (bytes)
   double checkpoint_every_seconds = 30;  ///< wall clock between checkpoints of a running run
-  std::string token;                     ///< bearer token; empty: none (loopback only)
+  std::string token;                     ///< bearer token, required once set; empty: none
   std::filesystem::path ports_file;      ///< written once every socket is bound: {"http": ...}
   std::string log_level = "info";        ///< trace, debug, info, warn, error, critical, off
   std::filesystem::path proto_dir;       ///< proto/ with openapi.json; default: the source tree's

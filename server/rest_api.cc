@@ -45,16 +45,22 @@ constexpr const char* kRunId = "([^/:]+)";  // checked by is_valid_run_id, so an
 constexpr auto kPollInterval = std::chrono::milliseconds(250);
 constexpr double kTerminalGraceSeconds = 2;  // for the final state event after the store's
 
+/// JSON text; bytes that are not UTF-8 (a detail may echo what the client sent) become U+FFFD
+/// instead of throwing.
+std::string dump_text(const json& doc) {
+  return doc.dump(-1, ' ', false, json::error_handler_t::replace);
+}
+
 void write_problem(httplib::Response& res, ErrorCode code, const std::string& detail,
                    const std::string& instance) {
   res.status = proto::http_status(code);
-  res.set_content(proto::problem_json(code, detail, instance).dump(), kProblem);
+  res.set_content(dump_text(proto::problem_json(code, detail, instance)), kProblem);
   if (code == ErrorCode::unavailable) res.set_header("Retry-After", "1");
 }
 
 void write_json(httplib::Response& res, int status, const json& body) {
   res.status = status;
-  res.set_content(body.dump(), kJson);
+  res.set_content(dump_text(body), kJson);
 }
 
 std::string etag(std::uint64_t generation) { return "\"" + std::to_string(generation) + "\""; }
@@ -260,6 +266,189 @@ std::string route_label(const httplib::Request& req) {
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------
+// The run routes' documents (rest_api.h), shared with the ZeroMQ requests
+
+json formats_json() {
+  json formats = {{"run", proto::kRunFormat},
+                  {"scene", proto::kSceneFormat},
+                  {"summary", proto::kSummaryFormat},
+                  {"observables", proto::kObservablesFormat}};
+  // Message types by name. "run" and "observables" name the documents: run/v1 (get/v1's
+  // reply) is the run document itself, and the observables/v1 request is not listed.
+  for (const char* type : {"state", "control", "obs", "profile", "log", "heartbeat", "snapshot",
+                           "hello", "hello_reply", "error", "submit", "submit_reply", "list",
+                           "list_reply", "delete_reply", "observables_reply"}) {
+    formats[type] = std::string(type) + "/v1";
+  }
+  return formats;
+}
+
+std::pair<proto::Run, bool> submit_create_request(RunEngine& engine, const json& body,
+                                                  const std::string& idempotency_key) {
+  // Validates the whole request, naming the key (scene.grains.count, labels.x, request_id).
+  const proto::CreateRequest parsed = proto::parse_create_request(body);
+  const bool wrapped = body.is_object() && body.contains("scene");
+  std::string request_id = parsed.request_id;
+  if (!idempotency_key.empty()) {
+    if (!request_id.empty() && request_id != idempotency_key) {
+      throw ProtoError(ErrorCode::invalid_argument, "request_id: \"" + request_id +
+                                                        "\" differs from the Idempotency-Key \"" +
+                                                        idempotency_key + "\"");
+    }
+    if (request_id.empty()) {
+      // The same rules as a request_id in the body.
+      proto::parse_create_request(json{{"scene", json::object()}, {"request_id", idempotency_key}});
+      request_id = idempotency_key;
+    }
+  }
+  return engine.submit(wrapped ? body["scene"] : body, parsed.labels, request_id);
+}
+
+ListQuery make_list_query(const std::optional<std::string>& state,
+                          const std::vector<std::string>& label_selectors,
+                          std::optional<std::uint64_t> limit, std::string page_token) {
+  ListQuery query;
+  if (state) {
+    query.state = proto::parse_state(*state);
+    if (!query.state) {
+      throw ProtoError(ErrorCode::invalid_argument,
+                       "state: expected PENDING, RUNNING, PAUSED, SUCCEEDED, FAILED or "
+                       "CANCELLED, got \"" +
+                           *state + "\"");
+    }
+  }
+  for (const std::string& selector : label_selectors) {
+    for (const auto& [k, v] : proto::parse_label_selector(selector)) query.labels[k] = v;
+  }
+  if (limit) {
+    if (*limit < 1 || *limit > kMaxListLimit) {
+      throw ProtoError(ErrorCode::invalid_argument, "limit: must be in [1, " +
+                                                        std::to_string(kMaxListLimit) + "], got " +
+                                                        std::to_string(*limit));
+    }
+    query.limit = static_cast<std::size_t>(*limit);
+  }
+  query.page_token = std::move(page_token);
+  return query;
+}
+
+json list_page_json(const ListPage& page) {
+  json runs = json::array();
+  for (const proto::Run& run : page.runs) runs.push_back(proto::run_to_json(run));
+  return {{"runs", runs}, {"next_page_token", page.next_page_token}};
+}
+
+const std::vector<std::string>& ObservableSamples::column_names() {
+  static const std::vector<std::string> names = [] {
+    std::vector<std::string> out;
+    for (const ObservableColumn& c : kObservableColumns) out.emplace_back(c.name);
+    return out;
+  }();
+  return names;
+}
+
+json ObservableSamples::to_json() const {
+  json columns = json::object();
+  const std::vector<std::string>& names = column_names();
+  for (std::size_t k = 0; k < names.size(); ++k) {
+    json values = json::array();
+    for (const auto& row : rows) {
+      const std::string& cell = row[k];
+      if (names[k] == "step") {
+        values.push_back(parse_unsigned(cell, "step"));
+      } else if (names[k] == "steady") {
+        values.push_back(cell);
+      } else {
+        values.push_back(number_or_null(cell));
+      }
+    }
+    columns[names[k]] = std::move(values);
+  }
+  return {{"run", run},
+          {"since_step", since_step},
+          {"next_since_step", next_since_step},
+          {"columns", columns}};
+}
+
+std::string ObservableSamples::to_csv() const {
+  std::string out;
+  for (const std::string& name : column_names()) {
+    if (!out.empty()) out += ',';
+    out += name;
+  }
+  out += '\n';
+  for (const auto& row : rows) {
+    for (std::size_t k = 0; k < row.size(); ++k) {
+      if (k) out += ',';
+      out += row[k];
+    }
+    out += '\n';
+  }
+  return out;
+}
+
+ObservableSamples observable_samples(const RunEngine& engine, const std::string& id,
+                                     std::uint64_t since_step, std::size_t limit) {
+  if (!is_valid_run_id(id) || !engine.get(id)) {
+    throw ProtoError(ErrorCode::not_found, "no run " + id);
+  }
+  const Csv csv = parse_csv(engine.file(id, "timeseries.csv").value_or(""));
+  std::vector<std::size_t> source;
+  std::size_t phase = 0, step = 0;
+  if (!csv.names.empty()) {
+    for (const ObservableColumn& c : kObservableColumns) {
+      source.push_back(column_index(csv, c.csv_name, "timeseries.csv"));
+    }
+    phase = column_index(csv, "phase", "timeseries.csv");
+    step = column_index(csv, "step", "timeseries.csv");
+  }
+  ObservableSamples out;
+  out.run = id;
+  out.since_step = since_step;
+  out.next_since_step = since_step;
+  for (const auto& row : csv.rows) {
+    if (out.rows.size() >= limit) break;
+    if (row[phase] != "shear") continue;
+    std::uint64_t row_step = 0;
+    try {
+      row_step = parse_unsigned(row[step], "step");
+    } catch (const ProtoError&) {
+      continue;
+    }
+    if (row_step < since_step) continue;
+    std::vector<std::string> cells;
+    cells.reserve(source.size());
+    for (const std::size_t k : source) cells.push_back(row[k]);
+    out.rows.push_back(std::move(cells));
+    out.next_since_step = row_step + 1;
+  }
+  return out;
+}
+
+json latest_profile_json(RunEngine& engine, const proto::Run& run) {
+  const std::string& id = run.metadata.id;
+  const std::optional<json> profile = engine.latest_profile(id);
+  if (!profile) {
+    throw ProtoError(ErrorCode::not_found,
+                     run.spec.scene.observables.profiles
+                         ? "run " + id + " has no profile yet"
+                         : "run " + id + " measures no profiles (observables.profiles false)");
+  }
+  return *profile;
+}
+
+Snapshot run_snapshot(RunEngine& engine, const proto::Run& run) {
+  try {
+    return engine.snapshot(run.metadata.id);
+  } catch (const ProtoError& e) {
+    if (e.code() != ErrorCode::not_found) throw;
+    throw ProtoError(ErrorCode::conflict, "run " + run.metadata.id + " has no grains yet (" +
+                                              std::string(proto::state_name(run.status.state)) +
+                                              ")");
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
 
 struct RestApi::Impl {
   RunEngine& engine;
@@ -451,80 +640,39 @@ void RestApi::Impl::install() {
 }
 
 void RestApi::Impl::service_info(const httplib::Request&, httplib::Response& res) const {
-  json formats = {{"run", proto::kRunFormat},
-                  {"scene", proto::kSceneFormat},
-                  {"summary", proto::kSummaryFormat},
-                  {"observables", proto::kObservablesFormat}};
-  for (const char* type : {"state", "control", "obs", "profile", "log", "heartbeat", "snapshot",
-                           "hello", "hello_reply", "error"}) {
-    formats[type] = std::string(type) + "/v1";
-  }
   write_json(res, 200,
              {{"service", "shearcelld"},
               {"version", config.version},
               {"api", "v1"},
               {"protocols", {proto::kProtocol}},
-              {"formats", formats},
+              {"formats", formats_json()},
               {"zmq", config.zmq_endpoints}});
 }
 
 void RestApi::Impl::create_run(const httplib::Request& req, httplib::Response& res) {
-  json body = parse_body(req.body);
-  // Validates the whole request, naming the key (scene.grains.count, labels.x, request_id).
-  proto::CreateRequest parsed = proto::parse_create_request(body);
-  const bool wrapped = body.is_object() && body.contains("scene");
-  std::string request_id = parsed.request_id;
-  if (req.has_header("Idempotency-Key")) {
-    const std::string key = req.get_header_value("Idempotency-Key");
-    if (!request_id.empty() && request_id != key) {
-      throw ProtoError(
-          ErrorCode::invalid_argument,
-          "request_id: \"" + request_id + "\" differs from the Idempotency-Key \"" + key + "\"");
-    }
-    if (request_id.empty()) {
-      // The same rules as a request_id in the body.
-      proto::parse_create_request(json{{"scene", json::object()}, {"request_id", key}});
-      request_id = key;
-    }
-  }
-  const json& scene = wrapped ? body["scene"] : body;
-  auto [run, created] = engine.submit(scene, parsed.labels, request_id);
+  const json body = parse_body(req.body);
+  const std::string key =
+      req.has_header("Idempotency-Key") ? req.get_header_value("Idempotency-Key") : "";
+  auto [run, created] = submit_create_request(engine, body, key);
   res.set_header("Location", "/v1/runs/" + run.metadata.id);
   write_run(res, created ? 201 : 200, run);
 }
 
 void RestApi::Impl::list_runs(const httplib::Request& req, httplib::Response& res) const {
-  ListQuery query;
-  if (req.has_param("state")) {
-    const std::string s = req.get_param_value("state");
-    query.state = proto::parse_state(s);
-    if (!query.state) {
-      throw ProtoError(ErrorCode::invalid_argument,
-                       "state: expected PENDING, RUNNING, PAUSED, SUCCEEDED, FAILED or "
-                       "CANCELLED, got \"" +
-                           s + "\"");
-    }
-  }
+  std::optional<std::string> state;
+  if (req.has_param("state")) state = req.get_param_value("state");
   // label_selector is the contract's name; label is accepted too.
+  std::vector<std::string> selectors;
   for (const char* name : {"label_selector", "label"}) {
-    for (const std::string& selector : raw_query_values(req, name)) {
-      for (const auto& [k, v] : proto::parse_label_selector(selector)) query.labels[k] = v;
-    }
+    for (std::string& selector : raw_query_values(req, name))
+      selectors.push_back(std::move(selector));
   }
-  if (req.has_param("limit")) {
-    const std::uint64_t limit = parse_unsigned(req.get_param_value("limit"), "limit");
-    if (limit < 1 || limit > kMaxListLimit) {
-      throw ProtoError(ErrorCode::invalid_argument, "limit: must be in [1, " +
-                                                        std::to_string(kMaxListLimit) + "], got " +
-                                                        std::to_string(limit));
-    }
-    query.limit = static_cast<std::size_t>(limit);
-  }
-  if (req.has_param("page_token")) query.page_token = req.get_param_value("page_token");
-  const ListPage page = engine.list(query);
-  json runs = json::array();
-  for (const proto::Run& run : page.runs) runs.push_back(proto::run_to_json(run));
-  write_json(res, 200, {{"runs", runs}, {"next_page_token", page.next_page_token}});
+  std::optional<std::uint64_t> limit;
+  if (req.has_param("limit")) limit = parse_unsigned(req.get_param_value("limit"), "limit");
+  const std::string page_token =
+      req.has_param("page_token") ? req.get_param_value("page_token") : "";
+  const ListPage page = engine.list(make_list_query(state, selectors, limit, page_token));
+  write_json(res, 200, list_page_json(page));
 }
 
 void RestApi::Impl::patch_run(const httplib::Request& req, httplib::Response& res) {
@@ -541,15 +689,15 @@ void RestApi::Impl::patch_run(const httplib::Request& req, httplib::Response& re
 
 void RestApi::Impl::delete_run(const httplib::Request& req, httplib::Response& res) {
   const std::string id = req.matches[1];
-  require_transition(require_run(id), "delete");
-  engine.remove(id);
+  require_run(id);
+  engine.remove(id);  // a live run is cancelled first (DAEMON.md, States)
   res.status = 204;
 }
 
 void RestApi::Impl::run_action(const httplib::Request& req, httplib::Response& res) {
   const std::string id = req.matches[1];
   const std::string action = req.matches[2];
-  require_transition(require_run(id), action);
+  require_run(id);
   if (action == "pause") {
     write_run(res, 200, engine.pause(id));
   } else if (action == "resume") {
@@ -574,72 +722,14 @@ void RestApi::Impl::observables(const httplib::Request& req, httplib::Response& 
     throw ProtoError(ErrorCode::invalid_argument,
                      "format: expected json or csv, got \"" + format + "\"");
   }
-
-  const Csv csv = parse_csv(engine.file(id, "timeseries.csv").value_or(""));
-  std::vector<std::size_t> source;
-  std::size_t phase = 0, step = 0;
-  if (!csv.names.empty()) {
-    for (const ObservableColumn& c : kObservableColumns) {
-      source.push_back(column_index(csv, c.csv_name, "timeseries.csv"));
-    }
-    phase = column_index(csv, "phase", "timeseries.csv");
-    step = column_index(csv, "step", "timeseries.csv");
-  }
-  std::vector<const std::vector<std::string>*> rows;
-  std::uint64_t next_since_step = since_step;
-  for (const auto& row : csv.rows) {
-    if (rows.size() >= config.max_observable_rows) break;
-    if (row[phase] != "shear") continue;
-    std::uint64_t row_step = 0;
-    try {
-      row_step = parse_unsigned(row[step], "step");
-    } catch (const ProtoError&) {
-      continue;
-    }
-    if (row_step < since_step) continue;
-    rows.push_back(&row);
-    next_since_step = row_step + 1;
-  }
-
+  const ObservableSamples samples =
+      observable_samples(engine, id, since_step, config.max_observable_rows);
   if (format == "csv") {
-    std::string out;
-    for (const ObservableColumn& c : kObservableColumns) {
-      if (!out.empty()) out += ',';
-      out += c.name;
-    }
-    out += '\n';
-    for (const auto* row : rows) {
-      for (std::size_t k = 0; k < source.size(); ++k) {
-        if (k) out += ',';
-        out += (*row)[source[k]];
-      }
-      out += '\n';
-    }
-    res.set_header("Shearcell-Next-Since-Step", std::to_string(next_since_step));
-    res.set_content(out, "text/csv; charset=utf-8");
+    res.set_header("Shearcell-Next-Since-Step", std::to_string(samples.next_since_step));
+    res.set_content(samples.to_csv(), "text/csv; charset=utf-8");
     return;
   }
-  json columns = json::object();
-  for (std::size_t k = 0; k < std::size(kObservableColumns); ++k) {
-    const std::string name = kObservableColumns[k].name;
-    json values = json::array();
-    for (const auto* row : rows) {
-      const std::string& cell = (*row)[source[k]];
-      if (name == "step") {
-        values.push_back(parse_unsigned(cell, "step"));
-      } else if (name == "steady") {
-        values.push_back(cell);
-      } else {
-        values.push_back(number_or_null(cell));
-      }
-    }
-    columns[name] = std::move(values);
-  }
-  write_json(res, 200,
-             {{"run", id},
-              {"since_step", since_step},
-              {"next_since_step", next_since_step},
-              {"columns", columns}});
+  write_json(res, 200, samples.to_json());
 }
 
 void RestApi::Impl::latest_profile(const httplib::Request& req, httplib::Response& res) const {
@@ -658,28 +748,12 @@ void RestApi::Impl::latest_profile(const httplib::Request& req, httplib::Respons
     res.set_content(*file, "text/csv; charset=utf-8");
     return;
   }
-  const std::optional<json> profile = engine.latest_profile(id);
-  if (!profile) {
-    throw ProtoError(ErrorCode::not_found,
-                     run.spec.scene.observables.profiles
-                         ? "run " + id + " has no profile yet"
-                         : "run " + id + " measures no profiles (observables.profiles false)");
-  }
-  write_json(res, 200, *profile);
+  write_json(res, 200, latest_profile_json(engine, run));
 }
 
 void RestApi::Impl::snapshot(const httplib::Request& req, httplib::Response& res) {
   const std::string id = req.matches[1];
-  const proto::Run run = require_run(id);
-  Snapshot snap;
-  try {
-    snap = engine.snapshot(id);
-  } catch (const ProtoError& e) {
-    if (e.code() != ErrorCode::not_found) throw;
-    throw ProtoError(ErrorCode::conflict, "run " + id + " has no grains yet (" +
-                                              std::string(proto::state_name(run.status.state)) +
-                                              ")");
-  }
+  const Snapshot snap = run_snapshot(engine, require_run(id));
   const FlowingColumns flowing = flowing_columns(snap);
   const bool binary =
       req.get_header_value("Accept").find("application/octet-stream") != std::string::npos ||

@@ -3,8 +3,10 @@
 // a socket to a new thread is allowed: starting the thread is a full memory barrier).
 //
 // Requests are answered synchronously, one at a time per socket, so replies come in request
-// order as DAEMON.md promises. pause/v1 may wait for a worker's checkpoint; snapshots have a
-// socket and thread of their own so that copying grains never delays a control reply.
+// order as DAEMON.md promises. pause/v1 and cancel/v1 may wait for a worker's slice boundary,
+// delete/v1 until the worker has let the run go; snapshots have a socket and thread of their
+// own so that copying grains need not delay a control reply (get_snapshot/v1 on the control
+// socket is served too, in line with the other requests).
 #include "zmq_api.h"
 
 #include <array>
@@ -14,6 +16,7 @@
 #include <cstring>
 #include <ctime>
 #include <deque>
+#include <functional>
 #include <map>
 #include <mutex>
 #include <optional>
@@ -24,6 +27,7 @@
 #include <zmq.hpp>
 #include <zmq_addon.hpp>
 
+#include "rest_api.h"
 #include "run_store.h"
 
 namespace shearcell::server {
@@ -145,20 +149,6 @@ std::string little_endian_frame(const std::vector<double>& column) {
   return out;
 }
 
-void require_transition(const proto::Run& run, std::string_view request) {
-  const proto::RunState state = run.status.state;
-  const std::string name(proto::state_name(state));
-  if (request == "delete" && !proto::is_terminal(state)) {
-    throw ProtoError(ErrorCode::conflict,
-                     "run " + run.metadata.id + " is " + name + ": cancel it before deleting it");
-  }
-  if (request == "pause" && state == proto::RunState::pending) {
-    throw ProtoError(ErrorCode::conflict, "run " + run.metadata.id +
-                                              " is PENDING: only a RUNNING run can be paused "
-                                              "(cancel it, or wait until it runs)");
-  }
-}
-
 // ---------------------------------------------------------------------------------------------
 
 namespace {
@@ -251,12 +241,15 @@ struct ZmqApi::Impl {
   std::vector<zmq::message_t> dispatch(const std::string& peer, const Request& request,
                                        Sessions& sessions, bool snapshot_socket);
   std::vector<zmq::message_t> state_reply(const std::string& id);
+  /// The run of header.run; not_found when there is none.
+  proto::Run require_run(const Request& r) const;
   std::vector<zmq::message_t> snapshot_reply(const Request& request);
   /// Counted by known request types only, so that the label's cardinality is bounded.
   void count_request(const std::string& type, const std::string& code) {
-    static const std::set<std::string> known = {"hello/v1",       "get_state/v1", "patch/v1",
-                                                "pause/v1",       "resume/v1",    "cancel/v1",
-                                                "get_snapshot/v1"};
+    static const std::set<std::string> known = {
+        "hello/v1",  "version/v1",     "submit/v1",  "list/v1",        "get/v1",
+        "delete/v1", "get_state/v1",   "patch/v1",   "pause/v1",       "resume/v1",
+        "cancel/v1", "observables/v1", "profile/v1", "get_snapshot/v1"};
     std::lock_guard lock(metrics_mutex);
     ++requests[{known.count(type) ? type : "other", code}];
   }
@@ -267,8 +260,9 @@ namespace {
 
 std::vector<zmq::message_t> json_frames(const json& header, const json& body) {
   std::vector<zmq::message_t> out;
-  out.emplace_back(header.dump());
-  out.emplace_back(body.dump());
+  // Bytes that are not UTF-8 (an error's detail may echo them) become U+FFFD, not a throw.
+  out.emplace_back(header.dump(-1, ' ', false, json::error_handler_t::replace));
+  out.emplace_back(body.dump(-1, ' ', false, json::error_handler_t::replace));
   return out;
 }
 
@@ -326,6 +320,50 @@ const std::string& require_run_id(const Request& r) {
   return r.run;
 }
 
+/// For the requests about no run yet (submit/v1, list/v1).
+void require_no_run_id(const Request& r) {
+  if (!r.run.empty()) {
+    throw ProtoError(ErrorCode::invalid_argument,
+                     "header.run: must be null for " + r.type + ", got \"" + r.run + "\"");
+  }
+}
+
+/// Refuses the first key of the body that `known` lacks (all of them when it is empty).
+void require_known_keys(const Request& r, std::initializer_list<const char*> known) {
+  for (const auto& item : r.body.items()) {
+    bool found = false;
+    for (const char* k : known) found = found || item.key() == k;
+    if (found) continue;
+    std::string list;
+    for (const char* k : known) list += (list.empty() ? "" : ", ") + std::string(k);
+    throw ProtoError(
+        ErrorCode::invalid_argument,
+        item.key() + ": unknown key; " +
+            (list.empty() ? r.type + " takes an empty body {}" : "known keys: " + list));
+  }
+}
+
+/// body[key] when it is a string; nullopt when absent or null.
+std::optional<std::string> optional_string(const json& body, const char* key) {
+  if (!body.contains(key) || body[key].is_null()) return std::nullopt;
+  if (!body[key].is_string()) {
+    throw ProtoError(ErrorCode::invalid_argument,
+                     std::string(key) + ": expected a string or null, got " + body[key].dump());
+  }
+  return body[key].get<std::string>();
+}
+
+/// body[key] when it is an integer >= 0; nullopt when absent or null.
+std::optional<std::uint64_t> optional_unsigned(const json& body, const char* key) {
+  if (!body.contains(key) || body[key].is_null()) return std::nullopt;
+  if (!body[key].is_number_unsigned()) {
+    throw ProtoError(
+        ErrorCode::invalid_argument,
+        std::string(key) + ": expected an integer >= 0 or null, got " + body[key].dump());
+  }
+  return body[key].get<std::uint64_t>();
+}
+
 }  // namespace
 
 std::vector<zmq::message_t> ZmqApi::Impl::answer(const std::string& peer,
@@ -366,7 +404,8 @@ std::vector<zmq::message_t> ZmqApi::Impl::answer(const std::string& peer,
     ErrorCode code = ErrorCode::internal;
     if (const auto* p = dynamic_cast<const ProtoError*>(&e)) {
       code = p->code();
-    } else if (dynamic_cast<const StoreArgumentError*>(&e)) {
+    } else if (dynamic_cast<const StoreArgumentError*>(&e) ||
+               dynamic_cast<const proto::SceneError*>(&e)) {
       code = ErrorCode::invalid_argument;
     }
     const std::string instance = (request.type.empty() ? std::string("request") : request.type) +
@@ -387,7 +426,7 @@ std::vector<zmq::message_t> ZmqApi::Impl::answer(const std::string& peer,
 
 std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, const Request& r,
                                                    Sessions& sessions, bool snapshot_socket) {
-  if (r.type == "hello/v1") {
+  if (r.type == "hello/v1" || r.type == "version/v1") {  // version/v1: hello by another name
     const json& protocols = r.body.contains("protocols") ? r.body["protocols"] : json();
     if (!protocols.is_array() || protocols.empty()) {
       throw ProtoError(ErrorCode::invalid_argument,
@@ -428,7 +467,8 @@ std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, cons
                          {"snapshot", endpoints.snapshot}}},
                        {"heartbeat_interval", config.heartbeat_seconds},
                        {"data_high_water_mark", config.data_high_water_mark},
-                       {"max_message_bytes", config.max_message_bytes}};
+                       {"max_message_bytes", config.max_message_bytes},
+                       {"formats", formats_json()}};
     return json_frames(daemon_header("hello_reply/v1", r.seq), body);
   }
   if (!config.token.empty() && !sessions.contains(peer)) {
@@ -441,9 +481,31 @@ std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, cons
                      "got \"" +
                          r.type + "\"");
   }
+  // The REST operations, in the order of DAEMON.md's Requests table.
+  if (r.type == "submit/v1") {
+    require_no_run_id(r);
+    const auto [run, created] = submit_create_request(engine, r.body);
+    return json_frames(run_header("submit_reply/v1", r.seq, run),
+                       {{"run", proto::run_to_json(run)}, {"created", created}});
+  }
+  if (r.type == "list/v1") {
+    require_no_run_id(r);
+    require_known_keys(r, {"state", "label_selector", "limit", "page_token"});
+    std::vector<std::string> selectors;
+    if (auto selector = optional_string(r.body, "label_selector")) selectors.push_back(*selector);
+    const ListQuery query = make_list_query(optional_string(r.body, "state"), selectors,
+                                            optional_unsigned(r.body, "limit"),
+                                            optional_string(r.body, "page_token").value_or(""));
+    return json_frames(daemon_header("list_reply/v1", r.seq), list_page_json(engine.list(query)));
+  }
+  if (r.type == "get/v1") {
+    require_known_keys(r, {});
+    const proto::Run run = require_run(r);
+    return json_frames(run_header("run/v1", r.seq, run), proto::run_to_json(run));
+  }
   if (r.type == "get_state/v1") {
-    const std::string& id = require_run_id(r);
-    return state_reply(id);
+    require_known_keys(r, {});
+    return state_reply(require_run_id(r));
   }
   if (r.type == "patch/v1") {
     const std::string& id = require_run_id(r);
@@ -460,20 +522,17 @@ std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, cons
       }
       if_generation = r.body["if_generation"].get<std::uint64_t>();
     }
-    for (const auto& [key, value] : r.body.items()) {
-      if (key != "control" && key != "if_generation") {
-        throw ProtoError(ErrorCode::invalid_argument, key + ": unknown key");
-      }
-    }
+    require_known_keys(r, {"control", "if_generation"});
     if (!engine.get(id)) throw ProtoError(ErrorCode::not_found, "no run " + id);
     engine.patch_control(id, r.body["control"], if_generation);
     return state_reply(id);
   }
   if (r.type == "pause/v1" || r.type == "resume/v1" || r.type == "cancel/v1") {
-    const std::string& id = require_run_id(r);
-    const std::optional<proto::Run> run = engine.get(id);
-    if (!run) throw ProtoError(ErrorCode::not_found, "no run " + id);
-    if (r.type == "pause/v1") require_transition(*run, "pause");
+    require_known_keys(r, {});
+    require_run(r);
+    const std::string& id = r.run;
+    // The engine judges the state (DAEMON.md, States): a PENDING run may be paused, a
+    // terminal one neither paused nor resumed, SUCCEEDED and FAILED not cancelled.
     if (r.type == "pause/v1") {
       engine.pause(id);
     } else if (r.type == "resume/v1") {
@@ -483,10 +542,40 @@ std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, cons
     }
     return state_reply(id);
   }
+  if (r.type == "delete/v1") {
+    require_known_keys(r, {});
+    const proto::Run run = require_run(r);
+    engine.remove(run.metadata.id);  // a live run is cancelled first
+    return json_frames(
+        run_header("delete_reply/v1", r.seq, run),
+        {{"run", run.metadata.id}, {"cancelled", !proto::is_terminal(run.status.state)}});
+  }
+  if (r.type == "observables/v1") {
+    require_known_keys(r, {"since_step", "limit"});
+    const std::uint64_t since_step = optional_unsigned(r.body, "since_step").value_or(0);
+    const std::uint64_t limit =
+        optional_unsigned(r.body, "limit").value_or(config.max_observable_rows);
+    if (limit < 1 || limit > config.max_observable_rows) {
+      throw ProtoError(ErrorCode::invalid_argument, "limit: must be in [1, " +
+                                                        std::to_string(config.max_observable_rows) +
+                                                        "], got " + std::to_string(limit));
+    }
+    const proto::Run run = require_run(r);
+    const ObservableSamples samples =
+        observable_samples(engine, run.metadata.id, since_step, static_cast<std::size_t>(limit));
+    return json_frames(run_header("observables_reply/v1", r.seq, run), samples.to_json());
+  }
+  if (r.type == "profile/v1") {
+    require_known_keys(r, {});
+    const proto::Run run = require_run(r);
+    return json_frames(run_header("profile/v1", r.seq, run), latest_profile_json(engine, run));
+  }
+  if (r.type == "get_snapshot/v1") return snapshot_reply(r);
   throw ProtoError(ErrorCode::invalid_argument,
                    "header.type: unknown request \"" + r.type +
-                       "\" (control socket: hello/v1, get_state/v1, patch/v1, pause/v1, "
-                       "resume/v1, cancel/v1; creating, listing and deleting runs is REST's)");
+                       "\" (control socket: hello/v1, version/v1, submit/v1, list/v1, get/v1, "
+                       "get_state/v1, patch/v1, pause/v1, resume/v1, cancel/v1, delete/v1, "
+                       "observables/v1, profile/v1, get_snapshot/v1)");
 }
 
 std::vector<zmq::message_t> ZmqApi::Impl::state_reply(const std::string& id) {
@@ -501,22 +590,20 @@ std::vector<zmq::message_t> ZmqApi::Impl::state_reply(const std::string& id) {
   return json_frames(run_header("state/v1", seq, *run), state_body(*run));
 }
 
-std::vector<zmq::message_t> ZmqApi::Impl::snapshot_reply(const Request& r) {
+proto::Run ZmqApi::Impl::require_run(const Request& r) const {
   const std::string& id = require_run_id(r);
-  const std::optional<proto::Run> run = engine.get(id);
+  std::optional<proto::Run> run = engine.get(id);
   if (!run) throw ProtoError(ErrorCode::not_found, "no run " + id);
-  Snapshot snap;
-  try {
-    snap = engine.snapshot(id);
-  } catch (const ProtoError& e) {
-    if (e.code() != ErrorCode::not_found) throw;
-    throw ProtoError(ErrorCode::conflict, "run " + id + " has no grains yet (" +
-                                              std::string(proto::state_name(run->status.state)) +
-                                              ")");
-  }
+  return *run;
+}
+
+std::vector<zmq::message_t> ZmqApi::Impl::snapshot_reply(const Request& r) {
+  require_known_keys(r, {});
+  const proto::Run run = require_run(r);
+  const Snapshot snap = run_snapshot(engine, run);
   const FlowingColumns flowing = flowing_columns(snap);
-  json header = run_header("snapshot/v1", r.seq, *run);
-  header["generation"] = snap.generation > 0 ? snap.generation : run->metadata.generation;
+  json header = run_header("snapshot/v1", r.seq, run);
+  header["generation"] = snap.generation > 0 ? snap.generation : run.metadata.generation;
   header["step"] = snap.step;
   header["sim_time"] = snap.time;
   std::vector<zmq::message_t> out = json_frames(header, snapshot_body(snap, flowing));
@@ -626,10 +713,14 @@ ZmqEndpoints ZmqApi::start() {
   // The PUB socket has no access control: beyond loopback it is served on loopback only.
   const std::string data_address = loopback ? address : "127.0.0.1";
 
-  const auto make = [&](zmq::socket_type type, const std::string& at, int port) {
+  // Options first: a listener hands the options it was bound with to the connections it
+  // accepts, so a limit set after bind() would not apply to them.
+  const auto make = [&](zmq::socket_type type, const std::string& at, int port,
+                        const std::function<void(zmq::socket_t&)>& configure) {
     zmq::socket_t socket(s.context, type);
     socket.set(zmq::sockopt::linger, 0);
     if (at.find(':') != std::string::npos) socket.set(zmq::sockopt::ipv6, true);
+    configure(socket);
     const std::string endpoint = endpoint_for(at, port);
     try {
       socket.bind(endpoint);
@@ -638,13 +729,17 @@ ZmqEndpoints ZmqApi::start() {
     }
     return socket;
   };
-  s.control = make(zmq::socket_type::router, address, s.config.control_port);
-  s.control->set(zmq::sockopt::maxmsgsize, static_cast<int64_t>(s.config.max_message_bytes));
-  s.snapshots = make(zmq::socket_type::router, address, s.config.snapshot_port);
-  s.snapshots->set(zmq::sockopt::maxmsgsize, static_cast<int64_t>(s.config.max_message_bytes));
-  s.snapshots->set(zmq::sockopt::sndhwm, s.config.snapshot_high_water_mark);
-  s.data = make(zmq::socket_type::pub, data_address, s.config.data_port);
-  s.data->set(zmq::sockopt::sndhwm, s.config.data_high_water_mark);
+  const auto max_message = static_cast<int64_t>(s.config.max_message_bytes);
+  s.control = make(zmq::socket_type::router, address, s.config.control_port,
+                   [&](zmq::socket_t& z) { z.set(zmq::sockopt::maxmsgsize, max_message); });
+  s.snapshots =
+      make(zmq::socket_type::router, address, s.config.snapshot_port, [&](zmq::socket_t& z) {
+        z.set(zmq::sockopt::maxmsgsize, max_message);
+        z.set(zmq::sockopt::sndhwm, s.config.snapshot_high_water_mark);
+      });
+  s.data = make(zmq::socket_type::pub, data_address, s.config.data_port, [&](zmq::socket_t& z) {
+    z.set(zmq::sockopt::sndhwm, s.config.data_high_water_mark);
+  });
 
   s.endpoints.control = s.control->get(zmq::sockopt::last_endpoint);
   s.endpoints.snapshot = s.snapshots->get(zmq::sockopt::last_endpoint);

@@ -1,12 +1,18 @@
 // The ZeroMQ side of the daemon (proto/DAEMON.md, "ZeroMQ"): three sockets, each owned by
 // one thread, since ZeroMQ sockets are not thread-safe.
 //
-//   control  ROUTER  requests [header][body] (hello/v1, get_state/v1, patch/v1, pause/v1,
-//                    resume/v1, cancel/v1), answered in order by [header][body]
+//   control  ROUTER  requests [header][body], answered in order by [header][body]: hello/v1
+//                    (version/v1), and every REST operation on runs: submit/v1, list/v1,
+//                    get/v1, get_state/v1, patch/v1, pause/v1, resume/v1, cancel/v1,
+//                    delete/v1, observables/v1, profile/v1, get_snapshot/v1 (whose reply has
+//                    the column frames too)
 //   data     PUB     [topic][header][body] of every bus event but snapshots, and heartbeat/v1
 //                    on sys/hb/ each second with the bus's last seq of every topic
 //   snapshot ROUTER  get_snapshot/v1, answered by snapshot/v1 and one raw frame per column;
 //                    a thread of its own, so that a large copy never delays control replies
+//
+// The run requests call the same RunEngine methods and document builders as the REST routes
+// (rest_api.h), so the two transports refuse the same things with the same details.
 //
 // The publisher thread drains a bounded EventQueue of the bus (overflow: drop the oldest,
 // counted), so a slow network never blocks a simulation worker; PUB itself drops per
@@ -21,7 +27,6 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
-#include <string_view>
 #include <vector>
 
 #include "event_bus.h"
@@ -42,6 +47,7 @@ struct ZmqConfig {
   double heartbeat_seconds = 1;
   std::size_t event_queue_capacity = 10000;  ///< the publisher's bus queue
   std::size_t max_sessions = 4096;           ///< authenticated connections remembered
+  std::size_t max_observable_rows = 10000;   ///< per observables/v1 reply (REST's limit too)
   std::string version = "0.1.0";
 };
 
@@ -105,10 +111,5 @@ FlowingColumns flowing_columns(const Snapshot& snapshot);
 nlohmann::json snapshot_body(const Snapshot& snapshot, const FlowingColumns& columns);
 /// One column as its frame: IEEE 754 binary64, little-endian, packed.
 std::string little_endian_frame(const std::vector<double>& column);
-
-/// The rows of DAEMON.md's state table that RunEngine leaves to its callers: "delete" is
-/// refused (conflict) unless the run is terminal (the engine would cancel it first), "pause"
-/// while PENDING. Other requests ("resume", "cancel", "patch") are the engine's to judge.
-void require_transition(const proto::Run& run, std::string_view request);
 
 }  // namespace shearcell::server

@@ -36,7 +36,11 @@ std::string format_number(double x) {
   return std::string(buf.data(), res.ptr);
 }
 
-std::string json_quoted(std::string_view s) { return json(std::string(s)).dump(); }
+// Invalid UTF-8 in what a client sent is replaced, not thrown on: an error message about bad
+// input must not itself fail.
+std::string json_quoted(std::string_view s) {
+  return json(std::string(s)).dump(-1, ' ', false, json::error_handler_t::replace);
+}
 
 std::string type_description(const json& v) {
   if (v.is_number_float()) return format_number(v.get<double>());

@@ -39,7 +39,11 @@ std::string format_number(double x) {
   return std::string(buf.data(), res.ptr);
 }
 
-std::string json_quoted(std::string_view s) { return json(std::string(s)).dump(); }
+// Invalid UTF-8 in what a client sent is replaced, not thrown on: an error message about bad
+// input must not itself fail.
+std::string json_quoted(std::string_view s) {
+  return json(std::string(s)).dump(-1, ' ', false, json::error_handler_t::replace);
+}
 
 /// "string", "boolean", "object", ... as a reader of the scene format would say it.
 std::string type_description(const json& v) {

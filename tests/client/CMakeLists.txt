@@ -11,3 +11,16 @@ target_link_libraries(test_client_render PRIVATE shearcell_client_files PkgConfi
 target_compile_definitions(test_client_render PRIVATE SHEARCELL_CLI="$<TARGET_FILE:shearcell>")
 add_dependencies(test_client_render shearcell)
 gtest_discover_tests(test_client_render)
+
+# The daemon subcommands against the real shearcelld on free loopback ports (and a fake
+# ROUTER for the protocol-version and timeout cases).
+find_package(cppzmq CONFIG REQUIRED)
+add_executable(test_client_daemon_cli test_daemon_cli.cc)
+target_link_libraries(test_client_daemon_cli PRIVATE cppzmq nlohmann_json::nlohmann_json
+  GTest::gtest_main)
+target_compile_definitions(test_client_daemon_cli PRIVATE
+  SHEARCELL_CLI="$<TARGET_FILE:shearcell>"
+  SHEARCELLD="$<TARGET_FILE:shearcelld>"
+  SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
+add_dependencies(test_client_daemon_cli shearcell shearcelld)
+gtest_discover_tests(test_client_daemon_cli PROPERTIES TIMEOUT 120)

@@ -964,7 +964,12 @@ TEST(Schemas, ClosedAndDocumentedEverywhere) {
   const std::function<void(const json&, const std::string&)> check = [&](const json& node,
                                                                          const std::string& where) {
     SCOPED_TRACE(where);
-    if (node.contains("properties")) {
+    if (node.contains("oneOf") && !node.contains("properties")) {  // several forms (submit/v1)
+      EXPECT_TRUE(node.contains("description") && node["description"].is_string());
+      for (std::size_t i = 0; i < node["oneOf"].size(); ++i) {
+        check(node["oneOf"][i], where + ".oneOf[" + std::to_string(i) + "]");
+      }
+    } else if (node.contains("properties")) {
       EXPECT_TRUE(node.contains("description") && node["description"].is_string());
       EXPECT_EQ(node.value("additionalProperties", json(true)), json(false));
       for (const auto& [key, sub] : node["properties"].items()) check(sub, where + "." + key);
@@ -1039,6 +1044,21 @@ Located message_schema(const std::string& name) {
   return schemas().file("messages/" + name + ".schema.json");
 }
 
+/// A request's schema says so in x-socket ("control (request)").
+bool is_request(const std::string& name) {
+  const Located schema = message_schema(name);
+  return schema.root && schema.root->value("x-socket", "").find("(request)") != std::string::npos;
+}
+
+/// The closed object form of a body schema: the schema itself, or for a body of several forms
+/// (submit/v1: the create request, or the scene alone) its first one.
+Located body_form(const Located& schema) {
+  if (schema.node && schema.node->contains("oneOf")) {
+    return schemas().deref({schema.file, schema.root, &schema.node->at("oneOf").at(0)});
+  }
+  return schema;
+}
+
 TEST(Messages, EveryTypeHasASchemaAndAnExample) {
   std::set<std::string> with_schema;
   for (const auto& [file, doc] : schemas().docs()) {
@@ -1051,7 +1071,9 @@ TEST(Messages, EveryTypeHasASchemaAndAnExample) {
   EXPECT_EQ(with_schema, with_example);
   EXPECT_EQ(with_schema,
             (std::set<std::string>{"hello", "hello_reply", "error", "state", "obs", "profile",
-                                   "log", "control", "heartbeat", "snapshot"}));
+                                   "log", "control", "heartbeat", "snapshot", "submit",
+                                   "submit_reply", "list", "list_reply", "run", "delete_reply",
+                                   "observables", "observables_reply"}));
 }
 
 TEST(Messages, HeaderHasExactlyTheEnvelopeKeys) {
@@ -1070,8 +1092,8 @@ TEST(Messages, HeaderHasExactlyTheEnvelopeKeys) {
     EXPECT_TRUE(h.at("seq").is_number_unsigned());
     EXPECT_TRUE(std::regex_match(h.at("wall_time").get<std::string>(),
                                  std::regex(R"(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d(\.\d{1,9})?Z)")));
-    if (h.at("run").is_null()) {
-      // Messages about the daemon carry no run clocks.
+    if (h.at("run").is_null() || is_request(e.name)) {
+      // Messages about the daemon carry no run clocks, and a client does not know them.
       EXPECT_TRUE(h.at("generation").is_null());
       EXPECT_TRUE(h.at("step").is_null());
       EXPECT_TRUE(h.at("sim_time").is_null());
@@ -1089,7 +1111,7 @@ TEST(Messages, HeaderHasExactlyTheEnvelopeKeys) {
 TEST(Messages, BodyHasExactlyTheKeysItsSchemaLists) {
   for (const Example& e : message_examples()) {
     SCOPED_TRACE(e.name);
-    const Located schema = message_schema(e.name);
+    const Located schema = body_form(message_schema(e.name));
     ASSERT_TRUE(schema.node);
     EXPECT_EQ(schema.node->value("additionalProperties", json(true)), json(false));
     EXPECT_EQ(keys_of(e.doc.at("body")), property_names(schema));
@@ -1237,6 +1259,131 @@ TEST(Messages, HeartbeatListsTopicsWithTheirLastSeq) {
 }
 
 // ---------------------------------------------------------------------------------------------
+// ZeroMQ requests for the REST operations: the same documents as the routes
+
+const json& openapi();
+
+std::set<std::string> openapi_property_names(const json& schema) {
+  return keys_of(schema.at("properties"));
+}
+
+TEST(Messages, SubmitBodyIsTheCreateRequest) {
+  const json body = example_body("submit");
+  EXPECT_EQ(body, read_json_file(kProtoDir / "examples/create_request.json"));
+  const CreateRequest parsed = parse_create_request(body);
+  EXPECT_EQ(parsed.request_id, body.at("request_id"));
+  const json& forms = message_schema("submit").node->at("oneOf");
+  ASSERT_EQ(forms.size(), 2U);
+  const json& rest = openapi().at("components").at("schemas").at("CreateRequest").at("oneOf");
+  EXPECT_EQ(keys_of(forms[0].at("properties")), openapi_property_names(rest[0]));
+  EXPECT_EQ(forms[0].at("required"), rest[0].at("required"));
+  // The other form is the scene alone, which the reader takes as well.
+  EXPECT_EQ(forms[1].at("$ref"), schemas().file("scene.schema.json").root->at("$id"));
+  EXPECT_EQ(parse_create_request(body.at("scene")).scene, parsed.scene);
+}
+
+TEST(Messages, RunRepliesCarryTheRunResource) {
+  const json submitted = example_body("submit_reply");
+  EXPECT_EQ(keys_of(submitted), (std::set<std::string>{"run", "created"}));
+  EXPECT_EQ(run_to_json(run_from_json(submitted.at("run"))), submitted.at("run"));
+  EXPECT_EQ(submitted.at("run").at("status").at("state"), "PENDING");
+  EXPECT_EQ(submitted.at("run").at("metadata").at("request_id"),
+            example_body("submit").at("request_id"));
+
+  // get/v1 answers with run/v1, whose body is the run document itself.
+  const json m = read_json_file(kProtoDir / "examples/messages/run.json");
+  EXPECT_EQ(m.at("body"), running_golden());
+  EXPECT_EQ(property_names(message_schema("run")),
+            property_names(schemas().file("run.schema.json")));
+  EXPECT_EQ(required_names(message_schema("run")),
+            required_names(schemas().file("run.schema.json")));
+  EXPECT_EQ(m.at("header").at("run"), m.at("body").at("metadata").at("id"));
+  EXPECT_EQ(m.at("header").at("generation"), m.at("body").at("metadata").at("generation"));
+  EXPECT_EQ(m.at("header").at("step"), m.at("body").at("status").at("step"));
+
+  const json deleted = read_json_file(kProtoDir / "examples/messages/delete_reply.json");
+  EXPECT_EQ(deleted.at("body").at("run"), deleted.at("header").at("run"));
+  EXPECT_TRUE(deleted.at("body").at("cancelled").is_boolean());
+}
+
+TEST(Messages, ListIsGetRunsAndItsPage) {
+  std::set<std::string> params;
+  for (const auto& p : openapi().at("paths").at("/v1/runs").at("get").at("parameters")) {
+    params.insert(p.at("name"));
+  }
+  EXPECT_EQ(property_names(message_schema("list")), params);
+  EXPECT_TRUE(required_names(message_schema("list")).empty());
+  const json& rest = openapi().at("components").at("schemas").at("RunList");
+  EXPECT_EQ(property_names(message_schema("list_reply")), openapi_property_names(rest));
+  const json body = example_body("list_reply");
+  for (const json& run : body.at("runs")) EXPECT_EQ(run_to_json(run_from_json(run)), run);
+  // The filter of the example request holds for the page.
+  const json query = example_body("list");
+  const auto selector = parse_label_selector(query.at("label_selector").get<std::string>());
+  ASSERT_EQ(body.at("runs").size(), query.at("limit").get<std::size_t>());
+  for (const json& run : body.at("runs")) {
+    EXPECT_EQ(run.at("status").at("state"), query.at("state"));
+    for (const auto& [k, v] : selector) EXPECT_EQ(run.at("metadata").at("labels").at(k), v);
+  }
+}
+
+TEST(Messages, ObservablesReplyIsTheObservablesPage) {
+  const json& page = openapi().at("components").at("schemas").at("ObservablesPage");
+  const Located reply = message_schema("observables_reply");
+  EXPECT_EQ(property_names(reply), openapi_property_names(page));
+  EXPECT_EQ(required_names(reply), required_names({"openapi.json", &openapi(), &page}));
+  const Located columns = schemas().property(reply, "columns");
+  EXPECT_EQ(property_names(columns), openapi_property_names(page.at("properties").at("columns")));
+  // step and time, then the keys of obs/v1.
+  std::set<std::string> expected = property_names(message_schema("obs"));
+  expected.insert("step");
+  expected.insert("time");
+  EXPECT_EQ(property_names(columns), expected);
+  EXPECT_EQ(required_names(columns), expected);
+
+  EXPECT_EQ(property_names(message_schema("observables")),
+            (std::set<std::string>{"since_step", "limit"}));
+  const json request = example_body("observables");
+  const json m = read_json_file(kProtoDir / "examples/messages/observables_reply.json");
+  const json& body = m.at("body");
+  EXPECT_EQ(body.at("run"), m.at("header").at("run"));
+  EXPECT_EQ(body.at("since_step"), request.at("since_step"));
+  const std::size_t n = body.at("columns").at("step").size();
+  ASSERT_GT(n, 0U);
+  EXPECT_LE(n, request.at("limit").get<std::size_t>());
+  for (const auto& [name, values] : body.at("columns").items()) EXPECT_EQ(values.size(), n) << name;
+  EXPECT_GE(body.at("columns").at("step")[0], request.at("since_step"));
+  EXPECT_EQ(body.at("next_since_step"),
+            body.at("columns").at("step")[n - 1].get<std::uint64_t>() + 1);
+  // The last sample is the obs/v1 example, published at that step.
+  const json obs = read_json_file(kProtoDir / "examples/messages/obs.json");
+  EXPECT_EQ(body.at("columns").at("step")[n - 1], obs.at("header").at("step"));
+  EXPECT_EQ(body.at("columns").at("time")[n - 1], obs.at("header").at("sim_time"));
+  for (const auto& [key, value] : obs.at("body").items()) {
+    EXPECT_EQ(body.at("columns").at(key)[n - 1], value) << key;
+  }
+}
+
+TEST(Messages, HelloReplyNamesEveryMessageType) {
+  const json formats = example_body("hello_reply").at("formats");
+  EXPECT_EQ(formats.at("run"), std::string(kRunFormat));
+  for (const Example& e : message_examples()) {
+    SCOPED_TRACE(e.name);
+    // A message type, or the document of that name (run/v1's body is the run document; the
+    // observables/v1 request shares its name with the observables document).
+    ASSERT_TRUE(formats.contains(e.name));
+    const std::string f = formats.at(e.name);
+    EXPECT_TRUE(f == e.name + "/v1" || f == "shearcell/" + e.name + "/v1") << f;
+  }
+  for (const auto& [name, value] : formats.items()) {
+    const std::string f = value;
+    if (f.starts_with("shearcell/")) continue;  // a document format
+    EXPECT_EQ(f, name + "/v1");
+    EXPECT_TRUE(message_schema(name).root) << "no schema for " << f;
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
 // OpenAPI
 
 const json& openapi() { return schemas().docs().at("openapi.json"); }
@@ -1373,6 +1520,19 @@ TEST(OpenApi, CreatePatchAndEvents) {
                   .begin()
                   .key()
                   .starts_with("text/plain"));
+}
+
+TEST(OpenApi, DeleteCancelsALiveRunInsteadOfRefusingIt) {
+  const json& del = openapi().at("paths").at("/v1/runs/{id}").at("delete").at("responses");
+  EXPECT_TRUE(del.contains("204"));
+  EXPECT_TRUE(del.contains("404"));
+  EXPECT_FALSE(del.contains("409"));
+  // Pause and resume still refuse terminal runs.
+  for (const char* action :
+       {"/v1/runs/{id}:pause", "/v1/runs/{id}:resume", "/v1/runs/{id}:cancel"}) {
+    EXPECT_TRUE(openapi().at("paths").at(action).at("post").at("responses").contains("409"))
+        << action;
+  }
 }
 
 TEST(OpenApi, BearerAuthOptionalOnLoopbackAndNeverOnProbes) {

@@ -25,3 +25,14 @@ target_compile_definitions(test_server_daemon PRIVATE
   SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
 add_dependencies(test_server_daemon shearcelld)
 gtest_discover_tests(test_server_daemon PROPERTIES TIMEOUT 120)
+
+# The daemon under abuse (issue #4): kill -9 mid-run, slow subscribers, bad input on every
+# surface. The daemon as a child process and the request helpers: daemon_process.h.
+add_executable(test_server_daemon_robustness test_daemon_robustness.cc)
+target_link_libraries(test_server_daemon_robustness PRIVATE PkgConfig::HTTPLIB cppzmq
+  nlohmann_json::nlohmann_json GTest::gtest_main)
+target_compile_definitions(test_server_daemon_robustness PRIVATE
+  SHEARCELLD="$<TARGET_FILE:shearcelld>"
+  SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
+add_dependencies(test_server_daemon_robustness shearcelld)
+gtest_discover_tests(test_server_daemon_robustness PROPERTIES TIMEOUT 120)

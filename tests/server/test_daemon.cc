@@ -354,6 +354,63 @@ std::vector<Published> receive(zmq::socket_t& sub, std::chrono::milliseconds tim
   return got;
 }
 
+/// A ZeroMQ-only client: a DEALER on the control socket that numbers its requests and checks
+/// that each reply echoes the request's seq (a state/v1 reply carries its topic's seq instead).
+class ZmqClient {
+ public:
+  struct Reply {
+    json header, body;
+    std::vector<zmq::message_t> frames;  // all of them, header and body included
+    std::string type() const { return header.is_object() ? header.value("type", "") : ""; }
+    /// The problem's code of an error/v1 reply, "" for any other.
+    std::string code() const { return type() == "error/v1" ? body.value("code", "") : ""; }
+  };
+
+  ZmqClient(zmq::context_t& context, const std::string& endpoint)
+      : dealer_(context, zmq::socket_type::dealer) {
+    dealer_.set(zmq::sockopt::linger, 0);
+    dealer_.connect(endpoint);
+  }
+
+  Reply request(const std::string& type, const json& body, const json& run = nullptr,
+                const std::string& protocol = "shearcell/1.0") {
+    const std::uint64_t seq = ++seq_;
+    Reply reply;
+    reply.frames = ask(dealer_, request_header(type, seq, run, protocol), body);
+    EXPECT_GE(reply.frames.size(), 2u) << type << ": no reply";
+    if (reply.frames.size() < 2) return reply;
+    reply.header = frame_json(reply.frames[0]);
+    reply.body = frame_json(reply.frames[1]);
+    EXPECT_EQ(reply.header["protocol"], "shearcell/1.0");
+    if (reply.type() != "state/v1") {
+      EXPECT_EQ(reply.header["seq"], seq) << type;
+    }
+    if (reply.type() == "error/v1") {
+      EXPECT_EQ(reply.body["instance"], type + "#" + std::to_string(seq));
+    }
+    return reply;
+  }
+
+  /// Polls get/v1 until `done` holds (or fails the test after `timeout`).
+  json wait_for(const std::string& id, const std::function<bool(const json&)>& done,
+                std::chrono::milliseconds timeout = 30s) {
+    const auto deadline = Clock::now() + timeout;
+    json run;
+    while (Clock::now() < deadline) {
+      const Reply r = request("get/v1", json::object(), id);
+      if (r.type() == "run/v1") run = r.body;
+      if (run.is_object() && done(run)) return run;
+      std::this_thread::sleep_for(50ms);
+    }
+    ADD_FAILURE() << "timed out waiting on " << id << ": " << run.dump().substr(0, 800);
+    return run;
+  }
+
+ private:
+  zmq::socket_t dealer_;
+  std::uint64_t seq_ = 0;
+};
+
 // ---------------------------------------------------------------------------------------------
 // One daemon for the tests of the REST and ZeroMQ surface
 
@@ -585,7 +642,6 @@ TEST_F(DaemonTest, PauseResumeCancelDeleteFollowTheStateTable) {
   EXPECT_TRUE(fs::exists(daemon().data_root() / "runs" / id / "checkpoint.bin"));
   r = post("pause");  // already paused: no change
   ASSERT_TRUE(r && r->status == 200) << describe(r);
-  expect_problem(c.Delete(path.c_str()), 409, "CONFLICT", "cancel");
 
   r = post("resume");
   ASSERT_TRUE(r && r->status == 200) << describe(r);
@@ -608,6 +664,225 @@ TEST_F(DaemonTest, PauseResumeCancelDeleteFollowTheStateTable) {
   expect_problem(c.Get(path.c_str()), 404, "NOT_FOUND");
   expect_problem(c.Delete(path.c_str()), 404, "NOT_FOUND");
   EXPECT_FALSE(fs::exists(daemon().data_root() / "runs" / id));
+}
+
+TEST_F(DaemonTest, PendingRunsPauseAndLiveRunsAreCancelledWhenDeleted) {
+  httplib::Client c = http();
+  // Both workers busy with two long runs, so that a third one waits PENDING.
+  const std::string a = submit(c, {{"scene", long_scene()}})["metadata"]["id"];
+  const std::string b = submit(c, {{"scene", long_scene()}})["metadata"]["id"];
+  wait_state(c, a, "RUNNING");
+  wait_state(c, b, "RUNNING");
+  const std::string queued = submit(c, {{"scene", long_scene()}})["metadata"]["id"];
+  EXPECT_EQ(state_of(get_run(c, queued)), "PENDING");
+
+  // Pause of a PENDING run: PAUSED without ever having run; resume queues it again.
+  auto r = c.Post(("/v1/runs/" + queued + ":pause").c_str());
+  ASSERT_TRUE(r && r->status == 200) << describe(r);
+  const json paused = body_of(r);
+  EXPECT_EQ(state_of(paused), "PAUSED");
+  EXPECT_EQ(paused["status"]["step"], 0);
+  EXPECT_FALSE(paused["status"].contains("start_time"));
+  r = c.Post(("/v1/runs/" + queued + ":resume").c_str());
+  ASSERT_TRUE(r && r->status == 200) << describe(r);
+  EXPECT_EQ(state_of(body_of(r)), "PENDING");  // both workers are still busy
+
+  // DELETE of a RUNNING run cancels it, then deletes it: its worker takes the queued run.
+  r = c.Delete(("/v1/runs/" + a).c_str());
+  ASSERT_TRUE(r && r->status == 204) << describe(r);
+  expect_problem(c.Get(("/v1/runs/" + a).c_str()), 404, "NOT_FOUND");
+  EXPECT_FALSE(fs::exists(daemon().data_root() / "runs" / a));
+  wait_state(c, queued, "RUNNING");
+
+  // A PAUSED one and a RUNNING one the same way.
+  r = c.Post(("/v1/runs/" + b + ":pause").c_str());
+  ASSERT_TRUE(r && r->status == 200) << describe(r);
+  EXPECT_EQ(state_of(body_of(r)), "PAUSED");
+  for (const std::string& id : {b, queued}) {
+    r = c.Delete(("/v1/runs/" + id).c_str());
+    ASSERT_TRUE(r && r->status == 204) << describe(r);
+    expect_problem(c.Get(("/v1/runs/" + id).c_str()), 404, "NOT_FOUND");
+  }
+}
+
+TEST_F(DaemonTest, ZmqOnlyClientDrivesARunFromSubmitToDelete) {
+  zmq::context_t context;
+  ZmqClient zc(context, daemon().zmq_endpoint("control"));
+
+  auto reply = zc.request("hello/v1", hello_body());
+  ASSERT_EQ(reply.type(), "hello_reply/v1");
+  EXPECT_EQ(reply.body["protocol"], "shearcell/1.0");
+  EXPECT_EQ(reply.body["formats"]["run"], "shearcell/run/v1");
+  EXPECT_EQ(reply.body["formats"]["submit_reply"], "submit_reply/v1");
+  const std::string data_endpoint = reply.body["endpoints"]["data"];
+  reply = zc.request("version/v1", hello_body());
+  EXPECT_EQ(reply.type(), "hello_reply/v1");
+
+  // Submit: created, then the same run again for the same request id.
+  const std::string suite = "zmq-" + std::to_string(::getpid());
+  const json create = {
+      {"scene", long_scene()}, {"labels", {{"suite", suite}}}, {"request_id", "req-" + suite}};
+  reply = zc.request("submit/v1", create);
+  ASSERT_EQ(reply.type(), "submit_reply/v1") << reply.body.dump();
+  EXPECT_EQ(reply.body["created"], true);
+  const std::string id = reply.body["run"]["metadata"]["id"];
+  EXPECT_EQ(reply.header["run"], id);
+  EXPECT_EQ(reply.body["run"]["format"], "shearcell/run/v1");
+  EXPECT_EQ(reply.body["run"]["spec"]["scene"]["grains"]["count"], 100);
+  EXPECT_EQ(reply.body["run"]["metadata"]["labels"]["suite"], suite);
+  reply = zc.request("submit/v1", create);
+  ASSERT_EQ(reply.type(), "submit_reply/v1");
+  EXPECT_EQ(reply.body["created"], false);
+  EXPECT_EQ(reply.body["run"]["metadata"]["id"], id);
+
+  // Follow it on the data socket from now on.
+  zmq::socket_t sub(context, zmq::socket_type::sub);
+  sub.set(zmq::sockopt::subscribe, "r/" + id + "/");
+  sub.connect(data_endpoint);
+
+  // List it by its label, and get it.
+  reply = zc.request("list/v1", {{"label_selector", "suite=" + suite}});
+  ASSERT_EQ(reply.type(), "list_reply/v1") << reply.body.dump();
+  EXPECT_TRUE(reply.header["run"].is_null());
+  ASSERT_EQ(reply.body["runs"].size(), 1u);
+  EXPECT_EQ(reply.body["runs"][0]["metadata"]["id"], id);
+  EXPECT_EQ(reply.body["next_page_token"], "");
+  reply = zc.request("list/v1", {{"label_selector", "suite=" + suite},
+                                 {"state", "succeeded"},
+                                 {"limit", 5},
+                                 {"page_token", nullptr}});
+  ASSERT_EQ(reply.type(), "list_reply/v1") << reply.body.dump();
+  EXPECT_TRUE(reply.body["runs"].empty());
+  reply = zc.request("get/v1", json::object(), id);
+  ASSERT_EQ(reply.type(), "run/v1") << reply.body.dump();
+  EXPECT_EQ(reply.body["metadata"]["id"], id);
+  EXPECT_EQ(reply.header["generation"], reply.body["metadata"]["generation"]);
+  zc.wait_for(id, [](const json& r) {
+    return r["status"]["state"] == "RUNNING" && r["status"]["phase"] == "shear";
+  });
+
+  // Patch it: a stale generation is refused, the right one accepted and announced.
+  reply = zc.request("patch/v1", {{"control", {{"pressure", 1.5}}}, {"if_generation", 7}}, id);
+  EXPECT_EQ(reply.code(), "PRECONDITION_FAILED");
+  reply = zc.request("patch/v1", {{"control", {{"pressure", 1.5}}}, {"if_generation", 1}}, id);
+  ASSERT_EQ(reply.type(), "state/v1") << reply.body.dump();
+  EXPECT_EQ(reply.header["generation"], 2);
+  EXPECT_EQ(reply.body["control"]["pressure"], 1.5);
+
+  // obs/v1 on the data socket, the setpoint change in order on the state topic, a profile.
+  std::vector<std::uint64_t> obs_steps;
+  bool control_seen = false, profile_seen = false;
+  receive(sub, 30s, [&](const std::vector<Published>& got) {
+    obs_steps.clear();
+    control_seen = profile_seen = false;
+    for (const Published& p : got) {
+      EXPECT_EQ(p.header["run"], id);
+      if (p.topic == "r/" + id + "/obs/") obs_steps.push_back(p.header["step"]);
+      if (p.header["type"] == "control/v1" && p.body["generation"] == 2) control_seen = true;
+      if (p.header["type"] == "profile/v1") profile_seen = true;
+    }
+    return obs_steps.size() >= 3 && control_seen && profile_seen;
+  });
+  ASSERT_GE(obs_steps.size(), 3u);
+  EXPECT_TRUE(control_seen);
+  EXPECT_TRUE(profile_seen);
+
+  // The samples seen live are in observables/v1, REST's column document.
+  reply = zc.request("observables/v1", {{"since_step", 0}}, id);
+  ASSERT_EQ(reply.type(), "observables_reply/v1") << reply.body.dump();
+  EXPECT_EQ(reply.body["run"], id);
+  EXPECT_EQ(reply.body["since_step"], 0);
+  const json& steps = reply.body["columns"]["step"];
+  for (const std::uint64_t step : obs_steps) {
+    EXPECT_NE(std::find(steps.begin(), steps.end(), json(step)), steps.end()) << step;
+  }
+  for (const auto& [name, column] : reply.body["columns"].items()) {
+    EXPECT_EQ(column.size(), steps.size()) << name;
+  }
+  EXPECT_EQ(reply.body["next_since_step"], steps.back().get<std::uint64_t>() + 1);
+  reply = zc.request("observables/v1", {{"since_step", obs_steps[1]}, {"limit", 1}}, id);
+  ASSERT_EQ(reply.type(), "observables_reply/v1") << reply.body.dump();
+  ASSERT_EQ(reply.body["columns"]["step"].size(), 1u);
+  EXPECT_EQ(reply.body["columns"]["step"][0], obs_steps[1]);
+  EXPECT_EQ(reply.body["next_since_step"], obs_steps[1] + 1);
+
+  reply = zc.request("profile/v1", json::object(), id);
+  ASSERT_EQ(reply.type(), "profile/v1") << reply.body.dump();
+  EXPECT_FALSE(reply.body["y"].empty());
+  EXPECT_EQ(reply.body["y"].size(), reply.body["friction"].size());
+
+  // The grains, on the control socket too.
+  reply = zc.request("get_snapshot/v1", json::object(), id);
+  ASSERT_EQ(reply.type(), "snapshot/v1") << reply.body.dump();
+  EXPECT_EQ(reply.body["count"], 100);
+  ASSERT_EQ(reply.frames.size(), 8u);
+  EXPECT_EQ(reply.frames[2].size(), 100u * 8u);
+
+  // Delete it while it runs: cancelled first, then gone.
+  reply = zc.request("delete/v1", json::object(), id);
+  ASSERT_EQ(reply.type(), "delete_reply/v1") << reply.body.dump();
+  EXPECT_EQ(reply.body["run"], id);
+  EXPECT_EQ(reply.body["cancelled"], true);
+  EXPECT_EQ(reply.header["run"], id);
+  EXPECT_EQ(zc.request("get/v1", json::object(), id).code(), "NOT_FOUND");
+  EXPECT_EQ(zc.request("delete/v1", json::object(), id).code(), "NOT_FOUND");
+  reply = zc.request("list/v1", {{"label_selector", "suite=" + suite}});
+  ASSERT_EQ(reply.type(), "list_reply/v1");
+  EXPECT_TRUE(reply.body["runs"].empty());
+  EXPECT_FALSE(fs::exists(daemon().data_root() / "runs" / id));
+}
+
+TEST_F(DaemonTest, ZmqRunRequestsRefuseWithTheRestCodes) {
+  zmq::context_t context;
+  ZmqClient zc(context, daemon().zmq_endpoint("control"));
+  const std::string nobody = "r-000000000000";
+
+  // Not found, for every request about a run.
+  for (const char* type : {"get/v1", "delete/v1", "observables/v1", "profile/v1", "get_snapshot/v1",
+                           "pause/v1", "resume/v1", "cancel/v1"}) {
+    const auto reply = zc.request(type, json::object(), nobody);
+    EXPECT_EQ(reply.code(), "NOT_FOUND") << type << ": " << reply.body.dump();
+    EXPECT_EQ(reply.body["status"], 404);
+  }
+  EXPECT_EQ(zc.request("get/v1", json::object()).code(), "INVALID_ARGUMENT");  // header.run
+
+  // Another major version of the protocol, on any request.
+  auto reply = zc.request("list/v1", json::object(), nullptr, "shearcell/2.0");
+  EXPECT_EQ(reply.code(), "UNSUPPORTED_VERSION");
+  EXPECT_EQ(reply.body["status"], 400);
+  reply = zc.request("submit/v1", {{"scene", tiny_scene()}}, nullptr, "shearcell/3.1");
+  EXPECT_EQ(reply.code(), "UNSUPPORTED_VERSION");
+
+  // A bad scene names its key, wrapped or bare; a scene over the daemon's limit is too large.
+  json bad = tiny_scene();
+  bad["grains"]["count"] = -5;
+  reply = zc.request("submit/v1", {{"scene", bad}});
+  EXPECT_EQ(reply.code(), "INVALID_ARGUMENT");
+  EXPECT_EQ(reply.body["detail"].get<std::string>().rfind("scene.grains.count", 0), 0u)
+      << reply.body.dump();
+  reply = zc.request("submit/v1", {{"material", {{"frction", 0.4}}}});
+  EXPECT_EQ(reply.code(), "INVALID_ARGUMENT");
+  EXPECT_NE(reply.body["detail"].get<std::string>().find("material.frction"), std::string::npos)
+      << reply.body.dump();
+  bad = tiny_scene();
+  bad["grains"]["count"] = 10000000;
+  reply = zc.request("submit/v1", bad);
+  EXPECT_EQ(reply.code(), "PAYLOAD_TOO_LARGE") << reply.body.dump();
+  reply = zc.request("submit/v1", {{"scene", tiny_scene()}}, "r-0123456789ab");
+  EXPECT_EQ(reply.code(), "INVALID_ARGUMENT");  // the daemon gives the id
+
+  // List parameters, named.
+  for (const auto& [body, key] :
+       std::vector<std::pair<json, std::string>>{{{{"state", "DONE"}}, "state"},
+                                                 {{{"limit", 0}}, "limit"},
+                                                 {{{"limit", -1}}, "limit"},
+                                                 {{{"label_selector", "Bad=x"}}, "label_selector"},
+                                                 {{{"page_token", "garbage"}}, ""},
+                                                 {{{"bogus", 1}}, "bogus"}}) {
+    reply = zc.request("list/v1", body);
+    EXPECT_EQ(reply.code(), "INVALID_ARGUMENT") << body.dump();
+    EXPECT_EQ(reply.body["detail"].get<std::string>().rfind(key, 0), 0u) << reply.body.dump();
+  }
 }
 
 TEST_F(DaemonTest, ErrorsAreProblemDocuments) {

@@ -1,0 +1,75 @@
+// How the CLI shows runs to people: the table of `list` and `get`, numbers with their error
+// bars, the result of a finished run, durations and text sparklines. Reads the run resource
+// (proto/run.schema.json) and state/v1 bodies as JSON, tolerating absent or null values
+// (they print as "-"), since a PENDING run has no observables yet.
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace shearcell::client {
+
+/// The number at a dotted path ("status.strain"), or nullopt when absent, null or not a number.
+std::optional<double> number_at(const nlohmann::json& document, const std::string& path);
+/// The string at a dotted path, or "" when absent or not a string.
+std::string string_at(const nlohmann::json& document, const std::string& path);
+
+/// Whether the terminal's locale is UTF-8 (then "±" and block sparklines, else "+-" and ASCII).
+bool utf8_terminal();
+
+/// "0.3802 ± 0.0041": the error to two significant digits and the value to the same decimal
+/// place; the value alone ("%.4g") without an error; "-" without a value.
+std::string with_error(std::optional<double> value, std::optional<double> error);
+/// "%.4g", or "-".
+std::string number_text(std::optional<double> value, const char* format = "%.4g");
+/// An observable {value, dispersion, error} at `path` inside `observables`.
+std::string observable_text(const nlohmann::json& observables, const std::string& path);
+
+/// "45s", "3m07s", "2h05m"; "-" for a negative or non-finite duration.
+std::string duration_text(double seconds);
+
+/// The last `width` values as a sparkline (" ▁▂▃▄▅▆▇█" or " .:-=+*#" without UTF-8), scaled to
+/// their own range; "" when empty.
+std::string sparkline(const std::vector<double>& values, std::size_t width, bool unicode);
+
+/// The SteadyState condition of a status object ({type, status, since_strain, reason, ...}), or
+/// null.
+nlohmann::json steady_condition(const nlohmann::json& status);
+/// "2.50" (True: the strain where the steady part began), "transient" (False), "-" (Unknown).
+std::string steady_since_text(const nlohmann::json& status);
+
+/// Left-aligned columns separated by two spaces, the header first (kubectl's style).
+std::string render_table(const std::vector<std::string>& header,
+                         const std::vector<std::vector<std::string>>& rows);
+
+/// The columns of `list` and `get`: ID STATE STRAIN STEPS/S I MU* NU STEADY-SINCE, and with
+/// `wide` NAME PHASE GEN LABELS CREATED too.
+std::vector<std::string> run_table_header(bool wide);
+std::vector<std::string> run_table_row(const nlohmann::json& run, bool wide);
+
+/// The result of a run for people (submit --wait, the end of watch): its state, strain and
+/// steps, why it stopped or failed, the steady-state verdict and the bulk observables with
+/// their error bars (I, mu*, nu), H and the walls.
+std::string run_result_text(const nlohmann::json& run);
+
+}  // namespace shearcell::client
+
+namespace shearcell::client {
+
+/// The time left to reach a target strain, from the strain rate seen since the first shear
+/// observation (wall clock).
+class EtaEstimator {
+ public:
+  /// Feeds the strain at wall time `now_seconds` (any monotonic clock), while shearing.
+  void observe(double strain, double now_seconds);
+  /// Seconds to `target`, or nullopt before two observations with progress.
+  std::optional<double> seconds_to(double target) const;
+
+ private:
+  std::optional<double> first_strain_, first_time_;
+  double last_strain_ = 0, last_time_ = 0;
+};
+
+}  // namespace shearcell::client

@@ -1,0 +1,618 @@
+// The daemon subcommands of `shearcell` end to end: each test starts the real shearcelld on
+// free loopback ports (--http-port 0 --zmq-*-port 0 --ports-file) with a scratch data root
+// and drives it through the binary, as a user or a script does, checking outputs and exit
+// codes (0 ok, 2 bad arguments or scene, 3 run failed, 6 unreachable, 7 protocol, 8 not
+// found, 9 refused). The protocol-version and silent-daemon cases use a fake ROUTER in this
+// process. Scenes are tiny (100 grains: a strain of 0.5 takes about a second).
+#include <fcntl.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <signal.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <regex>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+#include <zmq.hpp>
+#include <zmq_addon.hpp>
+
+#include "cli_process.h"
+
+namespace {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+using Clock = std::chrono::steady_clock;
+using namespace std::chrono_literals;
+using shearcell::testing::CliResult;
+
+json tiny_scene(double strain = 0.5) {
+  return {{"grains", {{"count", 100}}},
+          {"cell", {{"length", 10}}},
+          {"preparation", {{"window", 1}}},
+          {"run", {{"shear_strain", strain}}}};
+}
+
+std::string read_text(const fs::path& path) {
+  std::ifstream in(path);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+fs::path write_json_file(const fs::path& path, const json& document) {
+  std::ofstream(path) << document.dump(2);
+  return path;
+}
+
+int wait_exit(pid_t pid, std::chrono::milliseconds timeout) {
+  const auto deadline = Clock::now() + timeout;
+  while (true) {
+    int status = 0;
+    if (::waitpid(pid, &status, WNOHANG) == pid) {
+      return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+    }
+    if (Clock::now() > deadline) return -1;
+    std::this_thread::sleep_for(20ms);
+  }
+}
+
+/// A TCP port on loopback that nobody listens on (bound, then closed).
+int unused_port() {
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  address.sin_port = 0;
+  ::bind(fd, reinterpret_cast<sockaddr*>(&address), sizeof address);
+  socklen_t length = sizeof address;
+  ::getsockname(fd, reinterpret_cast<sockaddr*>(&address), &length);
+  ::close(fd);
+  return ntohs(address.sin_port);
+}
+
+/// shearcelld as a child process on free loopback ports.
+class Daemon {
+ public:
+  explicit Daemon(std::vector<std::string> extra = {}) {
+    static std::atomic<int> counter{0};
+    dir_ = fs::temp_directory_path() /
+           ("shearcell_cli_daemon_" + std::to_string(::getpid()) + "_" + std::to_string(counter++));
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+    const fs::path ports_file = dir_ / "ports.json";
+    std::vector<std::string> args = {SHEARCELLD,
+                                     "--data-root",
+                                     (dir_ / "data").string(),
+                                     "--http-port",
+                                     "0",
+                                     "--zmq-control-port",
+                                     "0",
+                                     "--zmq-data-port",
+                                     "0",
+                                     "--zmq-snapshot-port",
+                                     "0",
+                                     "--ports-file",
+                                     ports_file.string(),
+                                     "--workers",
+                                     "2",
+                                     "--checkpoint-seconds",
+                                     "0.5",
+                                     "--proto-dir",
+                                     SHEARCELL_PROTO_DIR};
+    args.insert(args.end(), extra.begin(), extra.end());
+    std::vector<char*> argv;
+    for (std::string& a : args) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    const std::string log = (dir_ / "daemon.log").string();
+    pid_ = ::fork();
+    if (pid_ == 0) {
+      const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+      ::dup2(fd, 1);
+      ::dup2(fd, 2);
+      ::execv(argv[0], argv.data());
+      _exit(127);
+    }
+    const auto deadline = Clock::now() + 20s;
+    while (!fs::exists(ports_file) && Clock::now() < deadline && wait_exit(pid_, 0ms) == -1) {
+      std::this_thread::sleep_for(20ms);
+    }
+    if (!fs::exists(ports_file)) {
+      ADD_FAILURE() << "shearcelld did not start:\n" << read_text(dir_ / "daemon.log");
+      return;
+    }
+    const json ports = json::parse(read_text(ports_file));
+    server_ = "tcp://127.0.0.1:" + std::to_string(ports.at("zmq_control").get<int>());
+  }
+  ~Daemon() {
+    if (pid_ > 0) {
+      ::kill(pid_, SIGTERM);
+      if (wait_exit(pid_, 20s) == -1) {
+        ::kill(pid_, SIGKILL);
+        wait_exit(pid_, 5s);
+      }
+    }
+    std::error_code ec;
+    fs::remove_all(dir_, ec);
+  }
+  Daemon(const Daemon&) = delete;
+  Daemon& operator=(const Daemon&) = delete;
+
+  const std::string& server() const { return server_; }
+  const fs::path& dir() const { return dir_; }
+
+  /// `shearcell ARGS --server THIS`.
+  CliResult cli(const std::string& arguments) const {
+    return shearcell::testing::run_cli(arguments + " --server " + server_);
+  }
+
+ private:
+  fs::path dir_;
+  pid_t pid_ = -1;
+  std::string server_;
+};
+
+std::string first_run_id(const std::string& output) {
+  static const std::regex id(R"(r-[0-9a-f]{12})");
+  std::smatch m;
+  return std::regex_search(output, m, id) ? std::string(m[0]) : std::string();
+}
+
+/// Polls `get -o json` until `done` holds.
+json wait_for(const Daemon& d, const std::string& id, const std::function<bool(const json&)>& done,
+              std::chrono::milliseconds timeout = 30s) {
+  const auto deadline = Clock::now() + timeout;
+  json run;
+  while (Clock::now() < deadline) {
+    const CliResult r = d.cli("get " + id + " -o json");
+    if (r.exit_code == 0) {
+      run = json::parse(r.output, nullptr, false);
+      if (run.is_object() && done(run)) return run;
+    }
+    std::this_thread::sleep_for(100ms);
+  }
+  ADD_FAILURE() << "timed out waiting on " << id << ": " << run.dump().substr(0, 600);
+  return run;
+}
+
+bool shearing(const json& run) {
+  return run["status"]["state"] == "RUNNING" && run["status"]["phase"] == "shear" &&
+         run["status"]["strain"].get<double>() > 0.05;
+}
+
+/// A fake daemon: a ROUTER that answers every request with `reply(header, body)` (no reply
+/// when it returns nullopt).
+class FakeDaemon {
+ public:
+  using Answer = std::function<std::optional<std::pair<json, json>>(const json&, const json&)>;
+  explicit FakeDaemon(Answer answer) : answer_(std::move(answer)) {
+    router_.set(zmq::sockopt::linger, 0);
+    router_.bind("tcp://127.0.0.1:*");
+    endpoint_ = router_.get(zmq::sockopt::last_endpoint);
+    thread_ = std::thread([this] { serve(); });
+  }
+  ~FakeDaemon() {
+    stop_ = true;
+    thread_.join();
+  }
+  const std::string& endpoint() const { return endpoint_; }
+  int requests() const { return requests_; }
+
+ private:
+  void serve() {
+    while (!stop_) {
+      zmq::pollitem_t item{router_.handle(), 0, ZMQ_POLLIN, 0};
+      if (zmq::poll(&item, 1, std::chrono::milliseconds(50)) <= 0) continue;
+      std::vector<zmq::message_t> frames;
+      (void)zmq::recv_multipart(router_, std::back_inserter(frames));
+      ++requests_;
+      if (frames.size() != 3) continue;
+      const auto reply =
+          answer_(json::parse(frames[1].to_string_view()), json::parse(frames[2].to_string_view()));
+      if (!reply) continue;
+      std::array<zmq::message_t, 3> out{zmq::message_t(frames[0].data(), frames[0].size()),
+                                        zmq::message_t(reply->first.dump()),
+                                        zmq::message_t(reply->second.dump())};
+      zmq::send_multipart(router_, out);
+    }
+  }
+
+  zmq::context_t context_;
+  zmq::socket_t router_{context_, zmq::socket_type::router};
+  std::string endpoint_;
+  Answer answer_;
+  std::atomic<bool> stop_{false};
+  std::atomic<int> requests_{0};
+  std::thread thread_;
+};
+
+json reply_header(const std::string& protocol, const std::string& type, const json& request) {
+  return {{"protocol", protocol},  {"type", type},
+          {"run", nullptr},        {"seq", request["seq"]},
+          {"generation", nullptr}, {"step", nullptr},
+          {"sim_time", nullptr},   {"wall_time", "2025-06-02T09:15:42Z"}};
+}
+
+class DaemonCli : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    daemon_ = std::make_unique<Daemon>();
+    ASSERT_FALSE(daemon_->server().empty());
+    scratch_ = shearcell::testing::scratch_directory(
+        std::string("cli_") + ::testing::UnitTest::GetInstance()->current_test_info()->name());
+  }
+  void TearDown() override {
+    daemon_.reset();
+    std::error_code ec;
+    fs::remove_all(scratch_, ec);
+  }
+  const Daemon& daemon() const { return *daemon_; }
+  fs::path scene_file(const json& scene, const std::string& name = "scene.json") const {
+    return write_json_file(scratch_ / name, scene);
+  }
+
+  std::unique_ptr<Daemon> daemon_;
+  fs::path scratch_;
+};
+
+// ---------------------------------------------------------------------------------------------
+
+TEST_F(DaemonCli, SubmitWaitRunsATinySceneToSucceededAndPrintsItsResult) {
+  const CliResult r =
+      daemon().cli("submit " + scene_file(tiny_scene()).string() + " --wait --label suite=wait");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string id = first_run_id(r.output);
+  ASSERT_FALSE(id.empty()) << r.output;
+  EXPECT_NE(r.output.find(id + " (unnamed): SUCCEEDED"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("bulk: I = "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("mu* = "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("nu = "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("steady state: "), std::string::npos) << r.output;
+
+  // The same run in list and get, as tables and as JSON.
+  const CliResult table = daemon().cli("list --label suite=wait");
+  ASSERT_EQ(table.exit_code, 0) << table.output;
+  EXPECT_EQ(table.output.rfind("ID ", 0), 0u) << table.output;
+  for (const char* column : {"STATE", "STRAIN", "STEPS/S", "MU*", "NU", "STEADY SINCE"}) {
+    EXPECT_NE(table.output.find(column), std::string::npos) << column << "\n" << table.output;
+  }
+  EXPECT_NE(table.output.find(id + "  SUCCEEDED"), std::string::npos) << table.output;
+  const CliResult listed = daemon().cli("list --state succeeded --label suite=wait -o json");
+  ASSERT_EQ(listed.exit_code, 0) << listed.output;
+  const json runs = json::parse(listed.output)["runs"];
+  ASSERT_EQ(runs.size(), 1u);
+  EXPECT_EQ(runs[0]["metadata"]["id"], id);
+  EXPECT_EQ(runs[0]["metadata"]["labels"]["suite"], "wait");
+  EXPECT_EQ(json::parse(daemon().cli("list --state running -o json").output)["runs"].size(), 0u);
+
+  const CliResult got = daemon().cli("get " + id + " -o json");
+  ASSERT_EQ(got.exit_code, 0) << got.output;
+  const json run = json::parse(got.output);
+  EXPECT_EQ(run["format"], "shearcell/run/v1");
+  EXPECT_EQ(run["status"]["state"], "SUCCEEDED");
+  EXPECT_GE(run["status"]["strain"].get<double>(), 0.5);
+  const CliResult wide = daemon().cli("get " + id + " -o wide");
+  ASSERT_EQ(wide.exit_code, 0) << wide.output;
+  EXPECT_NE(wide.output.find("suite=wait"), std::string::npos) << wide.output;
+}
+
+TEST_F(DaemonCli, SubmitOverridesAndRequestIdsAreHonoured) {
+  const fs::path scene = scene_file(tiny_scene());
+  const CliResult r = daemon().cli("submit " + scene.string() +
+                                   " --set material.friction=0.3 --set name=override"
+                                   " --request-id cli-test-1 -o json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const json run = json::parse(r.output);
+  EXPECT_EQ(run["spec"]["scene"]["material"]["friction"], 0.3);
+  EXPECT_EQ(run["spec"]["scene"]["name"], "override");
+  EXPECT_EQ(run["metadata"]["request_id"], "cli-test-1");
+  // The same request id again: the same run, nothing new created.
+  const CliResult again = daemon().cli("submit " + scene.string() + " --request-id cli-test-1");
+  ASSERT_EQ(again.exit_code, 0) << again.output;
+  EXPECT_EQ(first_run_id(again.output), run["metadata"]["id"]);
+  EXPECT_EQ(json::parse(daemon().cli("list -o json").output)["runs"].size(), 1u);
+}
+
+TEST_F(DaemonCli, WatchJsonPrintsParseableLinesInSequenceOrderUntilTheRunEnds) {
+  const CliResult submitted = daemon().cli("submit " + scene_file(tiny_scene(2.0)).string());
+  ASSERT_EQ(submitted.exit_code, 0) << submitted.output;
+  const std::string id = first_run_id(submitted.output);
+  ASSERT_FALSE(id.empty());
+  const CliResult r = daemon().cli("watch " + id + " --output json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::istringstream lines(r.output);
+  std::string line;
+  std::map<std::string, std::uint64_t> last_seq;
+  std::size_t count = 0, obs = 0;
+  json last_state;
+  while (std::getline(lines, line)) {
+    const json m = json::parse(line, nullptr, false);
+    ASSERT_TRUE(m.is_object()) << "not JSON: " << line;
+    ASSERT_TRUE(m.contains("topic") && m.contains("header") && m.contains("body")) << line;
+    const std::string topic = m["topic"];
+    EXPECT_EQ(topic.rfind("r/" + id + "/", 0), 0u) << topic;
+    EXPECT_EQ(m["header"]["run"], id);
+    EXPECT_EQ(m["header"]["protocol"], "shearcell/1.0");
+    const std::uint64_t seq = m["header"]["seq"];
+    if (last_seq.count(topic)) {
+      EXPECT_GT(seq, last_seq[topic]) << topic << ": " << line;
+    }
+    last_seq[topic] = seq;
+    if (m["header"]["type"] == "state/v1") last_state = m["body"];
+    obs += m["header"]["type"] == "obs/v1";
+    ++count;
+  }
+  EXPECT_GE(count, 3u) << r.output;
+  EXPECT_GE(obs, 1u) << r.output;  // the run shears to 2 after watch starts
+  ASSERT_TRUE(last_state.is_object()) << r.output;
+  EXPECT_EQ(last_state["status"]["state"], "SUCCEEDED");  // it exits when the run is terminal
+}
+
+TEST_F(DaemonCli, SetPauseResumeCancelFetchDelete) {
+  const CliResult submitted = daemon().cli("submit " + scene_file(tiny_scene(5000)).string());
+  ASSERT_EQ(submitted.exit_code, 0) << submitted.output;
+  const std::string id = first_run_id(submitted.output);
+  wait_for(daemon(), id, shearing);
+
+  const CliResult set = daemon().cli("set " + id + " --pressure 1.5");
+  ASSERT_EQ(set.exit_code, 0) << set.output;
+  EXPECT_NE(set.output.find("generation 2 took effect at step "), std::string::npos) << set.output;
+  const CliResult set_json = daemon().cli("set " + id + " --inertial-number 0.05 -o json");
+  ASSERT_EQ(set_json.exit_code, 0) << set_json.output;
+  const json applied = json::parse(set_json.output);
+  EXPECT_EQ(applied["generation"], 3);
+  EXPECT_GT(applied["step"].get<std::uint64_t>(), 0u);
+  EXPECT_EQ(applied["control"]["pressure"], 1.5);
+  EXPECT_EQ(applied["control"]["inertial_number"], 0.05);
+
+  const CliResult stale = daemon().cli("set " + id + " --pressure 2 --if-generation 1");
+  EXPECT_EQ(stale.exit_code, 9) << stale.output;
+  EXPECT_NE(stale.output.find("refused (precondition failed)"), std::string::npos) << stale.output;
+  const CliResult bad = daemon().cli("set " + id + " --pressure -1");
+  EXPECT_EQ(bad.exit_code, 2) << bad.output;
+  EXPECT_NE(bad.output.find("control.pressure"), std::string::npos) << bad.output;
+  EXPECT_EQ(daemon().cli("set " + id).exit_code, 2);
+  EXPECT_EQ(daemon().cli("set " + id + " --velocity 1 --inertial-number 0.1").exit_code, 2);
+
+  const CliResult paused = daemon().cli("pause " + id);
+  ASSERT_EQ(paused.exit_code, 0) << paused.output;
+  EXPECT_EQ(paused.output, id + ": PAUSED\n");
+  const CliResult later = daemon().cli("set " + id + " --pressure 1");
+  ASSERT_EQ(later.exit_code, 0) << later.output;
+  EXPECT_NE(later.output.find("takes effect when the run next runs"), std::string::npos)
+      << later.output;
+  const CliResult resumed = daemon().cli("resume " + id + " -o json");
+  ASSERT_EQ(resumed.exit_code, 0) << resumed.output;
+  const std::string state = json::parse(resumed.output)["status"]["state"];
+  EXPECT_TRUE(state == "PENDING" || state == "RUNNING") << state;
+  wait_for(daemon(), id, shearing);
+
+  // The results so far, in the offline runner's files.
+  const fs::path out = scratch_ / "fetched";
+  const CliResult fetched = daemon().cli("fetch " + id + " --out " + out.string());
+  ASSERT_EQ(fetched.exit_code, 0) << fetched.output;
+  EXPECT_EQ(json::parse(read_text(out / "run.json"))["metadata"]["id"], id);
+  const json summary = json::parse(read_text(out / "summary.json"));
+  EXPECT_EQ(summary["scene"]["grains"]["count"], 100);
+  EXPECT_TRUE(summary["steady_state"]["verdict"].is_string());
+  std::ifstream series(out / "timeseries.csv");
+  std::string header, row;
+  std::getline(series, header);
+  EXPECT_EQ(header.rfind("step,time[tau],phase,shear_strain,height[d]", 0), 0u) << header;
+  int rows = 0;
+  while (std::getline(series, row)) ++rows;
+  EXPECT_GE(rows, 2);
+  std::ifstream profiles(out / "profiles.csv");
+  std::getline(profiles, header);
+  EXPECT_EQ(header.rfind("y[d],solid_fraction,velocity_x[d/T]", 0), 0u) << header;
+  std::ifstream vtk(out / "snapshot.vtk");
+  std::getline(vtk, header);
+  EXPECT_EQ(header, "# vtk DataFile Version 3.0");
+  // The snapshot reads back: `render` draws it.
+  const CliResult drawn = shearcell::testing::run_cli("render " + (out / "snapshot.vtk").string() +
+                                                      " --out " + (out / "s.svg").string());
+  EXPECT_EQ(drawn.exit_code, 0) << drawn.output;
+
+  const CliResult cancelled = daemon().cli("cancel " + id);
+  ASSERT_EQ(cancelled.exit_code, 0) << cancelled.output;
+  EXPECT_EQ(cancelled.output, id + ": CANCELLED\n");
+  const CliResult refused = daemon().cli("resume " + id);
+  EXPECT_EQ(refused.exit_code, 9) << refused.output;
+  EXPECT_NE(refused.output.find("refused (conflict)"), std::string::npos) << refused.output;
+  EXPECT_EQ(daemon().cli("set " + id + " --pressure 2").exit_code, 9);
+
+  const CliResult deleted = daemon().cli("delete " + id);
+  ASSERT_EQ(deleted.exit_code, 0) << deleted.output;
+  EXPECT_EQ(deleted.output, id + " deleted\n");
+  const CliResult gone = daemon().cli("get " + id);
+  EXPECT_EQ(gone.exit_code, 8) << gone.output;
+  EXPECT_NE(gone.output.find("not found"), std::string::npos) << gone.output;
+}
+
+TEST_F(DaemonCli, LogsFollowStreamsUntilTheRunEnds) {
+  const CliResult submitted = daemon().cli("submit " + scene_file(tiny_scene(3.0)).string());
+  ASSERT_EQ(submitted.exit_code, 0) << submitted.output;
+  const std::string id = first_run_id(submitted.output);
+  const CliResult r = daemon().cli("logs " + id + " --follow -o json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::istringstream lines(r.output);
+  std::string line;
+  while (std::getline(lines, line)) {
+    const json m = json::parse(line, nullptr, false);
+    if (!m.is_object()) continue;  // the note on stderr
+    EXPECT_EQ(m["header"]["type"], "log/v1") << line;
+    EXPECT_TRUE(m["body"]["message"].is_string()) << line;
+  }
+  EXPECT_EQ(json::parse(daemon().cli("get " + id + " -o json").output)["status"]["state"],
+            "SUCCEEDED");
+  EXPECT_EQ(daemon().cli("logs " + id).exit_code, 0);
+}
+
+TEST_F(DaemonCli, ExitCodesForNotFoundBadScenesAndBadArguments) {
+  for (const char* command : {"get", "pause", "resume", "cancel", "delete", "watch", "fetch"}) {
+    const std::string extra = std::string(command) == "fetch" ? " --out " + scratch_.string() : "";
+    const CliResult r = daemon().cli(std::string(command) + " r-000000000000" + extra);
+    EXPECT_EQ(r.exit_code, 8) << command << ": " << r.output;
+    EXPECT_NE(r.output.find("no run r-000000000000"), std::string::npos)
+        << command << ": " << r.output;
+  }
+  EXPECT_EQ(daemon().cli("get not-a-run").exit_code, 8);
+
+  json bad = tiny_scene();
+  bad["material"] = {{"restitution", 1.5}};
+  const CliResult scene = daemon().cli("submit " + scene_file(bad).string());
+  EXPECT_EQ(scene.exit_code, 2) << scene.output;
+  EXPECT_NE(scene.output.find("material.restitution"), std::string::npos) << scene.output;
+  const CliResult typo =
+      daemon().cli("submit " + scene_file(tiny_scene()).string() + " --set grains.cuont=10");
+  EXPECT_EQ(typo.exit_code, 2) << typo.output;
+  EXPECT_NE(typo.output.find("grains.cuont"), std::string::npos) << typo.output;
+  std::ofstream(scratch_ / "broken.json") << "{\"grains\": ";
+  const CliResult broken = daemon().cli("submit " + (scratch_ / "broken.json").string());
+  EXPECT_EQ(broken.exit_code, 2) << broken.output;
+  EXPECT_NE(broken.output.find("malformed JSON"), std::string::npos) << broken.output;
+  EXPECT_EQ(daemon().cli("submit " + (scratch_ / "missing.json").string()).exit_code, 2);
+  EXPECT_EQ(
+      daemon().cli("submit " + scene_file(tiny_scene()).string() + " --label Bad=x").exit_code, 2);
+  EXPECT_EQ(daemon().cli("list --state finished").exit_code, 2);
+  EXPECT_EQ(daemon().cli("list --output yaml").exit_code, 2);
+  EXPECT_EQ(shearcell::testing::run_cli("get r-000000000000 --server http://localhost").exit_code,
+            2);
+  EXPECT_EQ(json::parse(daemon().cli("list -o json").output)["runs"].size(), 0u);  // nothing sent
+  EXPECT_EQ(shearcell::testing::run_cli("submit --help").exit_code, 0);
+}
+
+TEST_F(DaemonCli, SweepRunsTheGridAndTabulatesOneRowPerPoint) {
+  const json sweep = {{"name", "cli-test"},
+                      {"base", tiny_scene()},
+                      {"set", {{"run.sample_every_strain", 0.05}}},
+                      {"grid", {{"control.inertial_number", {0.05, 0.1, 0.2}}}}};
+  const fs::path file = write_json_file(scratch_ / "sweep.json", sweep);
+  const fs::path out = scratch_ / "results";
+  const CliResult r = daemon().cli("sweep " + file.string() + " --out " + out.string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream csv(out / "results.csv");
+  std::string header, line;
+  std::getline(csv, header);
+  EXPECT_EQ(header.rfind("index,run,control.inertial_number,state,strain,steady_since,"
+                         "inertial_number,inertial_number_error,friction,friction_error,"
+                         "solid_fraction,solid_fraction_error",
+                         0),
+            0u)
+      << header;
+  std::vector<std::string> rows;
+  while (std::getline(csv, line)) rows.push_back(line);
+  ASSERT_EQ(rows.size(), 3u);
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    EXPECT_EQ(rows[i].rfind(std::to_string(i) + ",r-", 0), 0u) << rows[i];
+    EXPECT_NE(rows[i].find(",SUCCEEDED,"), std::string::npos) << rows[i];
+  }
+  const std::string md = read_text(out / "results.md");
+  EXPECT_NE(md.find("| 2 | r-"), std::string::npos) << md;
+  EXPECT_NE(md.find("mu_min = "), std::string::npos) << md;  // I was swept: the fits
+  EXPECT_NE(md.find("nu_max = "), std::string::npos) << md;
+  // Labelled runs, one per point.
+  const json listed = json::parse(daemon().cli("list --label sweep=cli-test -o json").output);
+  ASSERT_EQ(listed["runs"].size(), 3u);
+  EXPECT_EQ(listed["runs"][1]["metadata"]["labels"]["sweep-index"], "1");
+  EXPECT_EQ(listed["runs"][1]["spec"]["scene"]["control"]["inertial_number"], 0.1);
+  // The same sweep again submits nothing new.
+  const CliResult again = daemon().cli("sweep " + file.string() + " --out " + out.string());
+  ASSERT_EQ(again.exit_code, 0) << again.output;
+  EXPECT_NE(again.output.find("3 runs (0 new, 3 submitted before)"), std::string::npos)
+      << again.output;
+  json bad = sweep;
+  bad["grid"] = {{"material.restitution", {0.5, 1.5}}};
+  const CliResult refused = daemon().cli(
+      "sweep " + write_json_file(scratch_ / "bad.json", bad).string() + " --out " + out.string());
+  EXPECT_EQ(refused.exit_code, 2) << refused.output;
+  EXPECT_NE(refused.output.find("point 1 (material.restitution=1.5): material.restitution"),
+            std::string::npos)
+      << refused.output;
+}
+
+TEST(DaemonCliUnreachable, NobodyListeningExitsSixNamingTheEndpoint) {
+  const std::string server = "tcp://127.0.0.1:" + std::to_string(unused_port());
+  const auto start = Clock::now();
+  const CliResult r = shearcell::testing::run_cli("list --server " + server);
+  EXPECT_EQ(r.exit_code, 6) << r.output;
+  EXPECT_NE(r.output.find("cannot reach shearcelld at " + server + ": connection refused"),
+            std::string::npos)
+      << r.output;
+  EXPECT_LT(Clock::now() - start, 8s);  // refused is seen early, not after the whole timeout
+  // The environment variable is read too.
+  const CliResult from_env = [&] {
+    ::setenv("SHEARCELL_SERVER", server.c_str(), 1);
+    CliResult result = shearcell::testing::run_cli("get r-000000000000");
+    ::unsetenv("SHEARCELL_SERVER");
+    return result;
+  }();
+  EXPECT_EQ(from_env.exit_code, 6) << from_env.output;
+  EXPECT_NE(from_env.output.find(server), std::string::npos) << from_env.output;
+}
+
+TEST(DaemonCliUnreachable, SilentDaemonTimesOutAfterRetries) {
+  FakeDaemon silent([](const json&, const json&) { return std::nullopt; });
+  const CliResult r =
+      shearcell::testing::run_cli("list --timeout 0.3 --retries 1 --server " + silent.endpoint());
+  EXPECT_EQ(r.exit_code, 6) << r.output;
+  EXPECT_NE(r.output.find("cannot reach shearcelld at " + silent.endpoint()), std::string::npos)
+      << r.output;
+  EXPECT_NE(r.output.find("within 0.3 s"), std::string::npos) << r.output;
+}
+
+TEST(DaemonCliProtocol, AnotherMajorVersionExitsSeven) {
+  FakeDaemon newer([](const json& header, const json&) -> std::optional<std::pair<json, json>> {
+    return std::pair{reply_header("shearcell/2.0", "error/v1", header),
+                     json{{"type", "https://shearcell.dev/problems/unsupported_version"},
+                          {"title", "Unsupported version"},
+                          {"status", 400},
+                          {"detail",
+                           "hello.protocols: this daemon speaks shearcell/2.0, offered "
+                           "[\"shearcell/1.0\"]"},
+                          {"code", "UNSUPPORTED_VERSION"}}};
+  });
+  const CliResult r = shearcell::testing::run_cli("list --server " + newer.endpoint());
+  EXPECT_EQ(r.exit_code, 7) << r.output;
+  EXPECT_NE(r.output.find("shearcelld speaks protocol shearcell/2.0, this client shearcell/1.0"),
+            std::string::npos)
+      << r.output;
+
+  // A daemon that answers hello with a reply of another major version is refused too.
+  FakeDaemon odd([](const json& header, const json&) -> std::optional<std::pair<json, json>> {
+    return std::pair{reply_header("shearcell/3.1", "hello_reply/v1", header),
+                     json{{"protocol", "shearcell/3.1"}}};
+  });
+  const CliResult o = shearcell::testing::run_cli("get r-000000000000 --server " + odd.endpoint());
+  EXPECT_EQ(o.exit_code, 7) << o.output;
+  EXPECT_NE(o.output.find("speaks protocol shearcell/3.1"), std::string::npos) << o.output;
+}
+
+TEST(DaemonCliToken, WithoutTheTokenTheDaemonRefuses) {
+  Daemon d({"--token", "s3cret"});
+  ASSERT_FALSE(d.server().empty());
+  const CliResult r = d.cli("list");
+  EXPECT_EQ(r.exit_code, 9) << r.output;
+  EXPECT_NE(r.output.find("refused (unauthenticated)"), std::string::npos) << r.output;
+  const CliResult wrong = d.cli("list --token nope");
+  EXPECT_EQ(wrong.exit_code, 9) << wrong.output;
+  EXPECT_EQ(d.cli("list --token s3cret").exit_code, 0);
+  ::setenv("SHEARCELL_TOKEN", "s3cret", 1);
+  const CliResult env = d.cli("list");
+  ::unsetenv("SHEARCELL_TOKEN");
+  EXPECT_EQ(env.exit_code, 0) << env.output;
+}
+
+}  // namespace

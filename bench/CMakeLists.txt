@@ -16,4 +16,6 @@ target_compile_definitions(daemon_measure PRIVATE
   SHEARCELLD="$<TARGET_FILE:shearcelld>"
   SHEARCELL="$<TARGET_FILE:shearcell>"
   SHEARCELL_EXAMPLES_DIR="${PROJECT_SOURCE_DIR}/examples")
+# The daemon as a child process: tests/server/daemon_process.h (its layer without Google Test).
+target_include_directories(daemon_measure PRIVATE ${PROJECT_SOURCE_DIR}/tests/server)
 add_dependencies(daemon_measure shearcelld shearcell)

@@ -11,13 +11,15 @@
 //             averaged over windows of --settle-samples samples (0.2 of strain: P_w of 1000
 //             grains fluctuates by some 15 %), first comes and then stays within 10 % of the
 //             new P over the --settle-strain followed.
-//   stream    --stream-runs tiny runs (100 grains, a sample every 0.001 of strain) at once:
-//             messages per second received by one SUB socket (all runs) and by one SSE
-//             stream per run, against what the publisher handed to PUB and what the bus
-//             dropped, from /metrics.
+//   stream    --stream-runs tiny runs (100 grains, a sample every 0.001 of strain, cheap
+//             samples) at once, a worker each: obs/v1 messages per second received by one
+//             SUB socket (all runs) and by one SSE stream per run (from event 1), against
+//             what the publisher handed to PUB (/metrics), and the shares of every message
+//             delivered and the drops the daemon counted.
 //   cost      examples/standard.json with a shear strain of --cost-strain, by `shearcell
-//             simulate` and by the daemon (one worker): steps per second of each (summary.json:
-//             steps / wall_seconds, preparation included) and their ratio.
+//             simulate` and by the daemon (one worker), alternately: steps per second of each
+//             (summary.json: steps / wall_seconds, preparation included; and timed from
+//             outside, process start to exit against POST to SUCCEEDED) and their ratio.
 //
 //   build/bench/daemon_measure [--repeats 3] [--only control|stream|cost]
 // (bench/daemon_measure.sh builds what it needs and runs it.)
@@ -50,12 +52,13 @@
 #include <zmq.hpp>
 #include <zmq_addon.hpp>
 
+// The daemon as a child process, without the tests' Google Test layer.
+#define SHEARCELL_DAEMON_PROCESS_NO_GTEST
+#include "daemon_process.h"
+
 namespace {
 
-namespace fs = std::filesystem;
-using json = nlohmann::json;
-using Clock = std::chrono::steady_clock;
-using namespace std::chrono_literals;
+using namespace shearcell::daemon_test;
 
 double seconds_between(Clock::time_point a, Clock::time_point b) {
   return std::chrono::duration<double>(b - a).count();
@@ -68,49 +71,12 @@ double median(std::vector<double> v) {
   return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
-std::string read_text(const fs::path& path) {
-  std::ifstream in(path);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
 json read_json(const fs::path& path) { return json::parse(read_text(path), nullptr, false); }
 
 [[noreturn]] void fail(const std::string& what) { throw std::runtime_error(what); }
 
 // ---------------------------------------------------------------------------------------------
 // Child processes
-
-pid_t spawn(const std::vector<std::string>& args, const fs::path& log) {
-  std::vector<char*> argv;
-  for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-  argv.push_back(nullptr);
-  const pid_t pid = ::fork();
-  if (pid == 0) {
-    const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-    ::dup2(fd, 1);
-    ::dup2(fd, 2);
-    ::execv(argv[0], argv.data());
-    _exit(127);
-  }
-  return pid;
-}
-
-/// The exit code (128 + signal when killed), or -1 if still running after `timeout`.
-int wait_exit(pid_t pid, std::chrono::milliseconds timeout) {
-  const auto deadline = Clock::now() + timeout;
-  while (true) {
-    int status = 0;
-    if (::waitpid(pid, &status, WNOHANG) == pid) {
-      if (WIFEXITED(status)) return WEXITSTATUS(status);
-      if (WIFSIGNALED(status)) return 128 + WTERMSIG(status);
-      return -1;
-    }
-    if (Clock::now() > deadline) return -1;
-    std::this_thread::sleep_for(10ms);
-  }
-}
 
 /// shearcelld on free loopback ports with a data root of its own, stopped with SIGTERM.
 class Daemon {
@@ -119,43 +85,22 @@ class Daemon {
     fs::create_directories(dir_);
     const fs::path ports_file = dir_ / "ports.json";
     log_ = dir_ / "daemon.log";
-    pid_ = spawn(
-        {binary, "--data-root", (dir_ / "data").string(), "--http-port", "0", "--zmq-control-port",
-         "0", "--zmq-data-port", "0", "--zmq-snapshot-port", "0", "--ports-file",
-         ports_file.string(), "--workers", std::to_string(workers), "--log-level", "warn"},
-        log_);
-    const auto deadline = Clock::now() + 30s;
-    while (!fs::exists(ports_file)) {
-      if (wait_exit(pid_, 0ms) != -1) {
-        pid_ = -1;
-        fail("shearcelld exited:\n" + read_text(log_));
-      }
-      if (Clock::now() > deadline) fail("shearcelld wrote no ports file:\n" + read_text(log_));
-      std::this_thread::sleep_for(10ms);
-    }
-    ports_ = json::parse(read_text(ports_file));
-    while (true) {
-      httplib::Client c("127.0.0.1", http_port());
-      const auto r = c.Get("/readyz");
-      if (r && r->status == 200) break;
-      if (Clock::now() > deadline) fail("shearcelld never ready:\n" + read_text(log_));
-      std::this_thread::sleep_for(10ms);
+    pid_ = spawn(daemon_command(binary, dir_ / "data", ports_file,
+                                {"--workers", std::to_string(workers), "--log-level", "warn"}),
+                 log_);
+    const std::string error = await_ready(pid_, ports_file, log_, ports_, 30s);
+    if (!error.empty()) {
+      if (wait_exit(pid_, 0ms) != -1) pid_ = -1;
+      fail(error);
     }
   }
-  ~Daemon() {
-    if (pid_ <= 0) return;
-    ::kill(pid_, SIGTERM);
-    if (wait_exit(pid_, 20s) == -1) {
-      ::kill(pid_, SIGKILL);
-      wait_exit(pid_, 5s);
-    }
-  }
+  ~Daemon() { stop(pid_); }
   Daemon(const Daemon&) = delete;
   Daemon& operator=(const Daemon&) = delete;
 
   int http_port() const { return ports_.at("http").get<int>(); }
   std::string zmq_endpoint(const std::string& socket) const {
-    return "tcp://127.0.0.1:" + std::to_string(ports_.at("zmq_" + socket).get<int>());
+    return zmq_endpoint_of(ports_, socket);
   }
   std::unique_ptr<httplib::Client> client() const {
     auto c = std::make_unique<httplib::Client>("127.0.0.1", http_port());
@@ -577,7 +522,7 @@ void measure_stream(const Options& o, const fs::path& work) {
   for (int rep = 0; rep < o.repeats; ++rep) {
     Daemon d(o.shearcelld, work / ("stream-" + std::to_string(rep)), o.stream_runs);
     auto c = d.client();
-    Subscriber sub(d.zmq_endpoint("data"), {"r/"}, true);
+    Subscriber sub(d.zmq_endpoint("data"), {"r/"}, false);
     std::vector<std::string> ids;
     std::vector<std::unique_ptr<SseReader>> streams;
     for (int i = 0; i < o.stream_runs; ++i) {
@@ -659,7 +604,7 @@ void measure_cost(const Options& o, const fs::path& work) {
     const pid_t pid =
         spawn({o.shearcell, "simulate", scene_file.string(), "--out", out.string(), "--quiet"},
               work / ("offline-" + std::to_string(rep) + ".log"));
-    const int code = wait_exit(pid, 600s);
+    const int code = wait_exit(pid, 600s, 10ms);  // timed: look often
     const double offline_seconds = seconds_between(offline_start, Clock::now());
     if (code != 0) fail("shearcell simulate exited with " + std::to_string(code));
     const json a = read_json(out / "summary.json");
@@ -717,7 +662,11 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_flag("--trace", o.trace, "Print P_w after each control change (stderr)");
   app.add_flag("--keep", o.keep, "Keep the temporary directory (logs, data roots)");
-  CLI11_PARSE(app, argc, argv);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;  // bad arguments exit 2, as the CLI's do
+  }
 
   std::signal(SIGPIPE, SIG_IGN);
   const fs::path work =

@@ -16,8 +16,10 @@ gtest_discover_tests(test_client_render)
 # ROUTER for the protocol-version and timeout cases).
 find_package(cppzmq CONFIG REQUIRED)
 add_executable(test_client_daemon_cli test_daemon_cli.cc)
-target_link_libraries(test_client_daemon_cli PRIVATE cppzmq nlohmann_json::nlohmann_json
-  GTest::gtest_main)
+target_link_libraries(test_client_daemon_cli PRIVATE PkgConfig::HTTPLIB cppzmq
+  nlohmann_json::nlohmann_json GTest::gtest_main)
+# The daemon as a child process: tests/server/daemon_process.h.
+target_include_directories(test_client_daemon_cli PRIVATE ${PROJECT_SOURCE_DIR}/tests/server)
 target_compile_definitions(test_client_daemon_cli PRIVATE
   SHEARCELL_CLI="$<TARGET_FILE:shearcell>"
   SHEARCELLD="$<TARGET_FILE:shearcelld>"

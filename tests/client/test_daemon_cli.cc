@@ -4,15 +4,11 @@
 // codes (0 ok, 2 bad arguments or scene, 3 run failed, 6 unreachable, 7 protocol, 8 not
 // found, 9 refused). The protocol-version and silent-daemon cases use a fake ROUTER in this
 // process. Scenes are tiny (100 grains: a strain of 0.5 takes about a second).
-#include <fcntl.h>
 #include <gtest/gtest.h>
 #include <netinet/in.h>
-#include <signal.h>
 #include <sys/socket.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
-#include <atomic>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -21,7 +17,6 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <regex>
-#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
@@ -29,6 +24,7 @@
 #include <zmq_addon.hpp>
 
 #include "cli_process.h"
+#include "daemon_process.h"
 
 namespace {
 
@@ -36,6 +32,7 @@ namespace fs = std::filesystem;
 using json = nlohmann::json;
 using Clock = std::chrono::steady_clock;
 using namespace std::chrono_literals;
+using shearcell::daemon_test::read_text;
 using shearcell::testing::CliResult;
 
 json tiny_scene(double strain = 0.5) {
@@ -45,28 +42,9 @@ json tiny_scene(double strain = 0.5) {
           {"run", {{"shear_strain", strain}}}};
 }
 
-std::string read_text(const fs::path& path) {
-  std::ifstream in(path);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
 fs::path write_json_file(const fs::path& path, const json& document) {
   std::ofstream(path) << document.dump(2);
   return path;
-}
-
-int wait_exit(pid_t pid, std::chrono::milliseconds timeout) {
-  const auto deadline = Clock::now() + timeout;
-  while (true) {
-    int status = 0;
-    if (::waitpid(pid, &status, WNOHANG) == pid) {
-      return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-    }
-    if (Clock::now() > deadline) return -1;
-    std::this_thread::sleep_for(20ms);
-  }
 }
 
 /// A TCP port on loopback that nobody listens on (bound, then closed).
@@ -83,75 +61,24 @@ int unused_port() {
   return ntohs(address.sin_port);
 }
 
-/// shearcelld as a child process on free loopback ports.
+/// shearcelld as a child process on free loopback ports (daemon_process.h's Daemon) with a
+/// scratch data root, stopped with SIGTERM; the `shearcell` binary pointed at its control socket.
 class Daemon {
  public:
-  explicit Daemon(std::vector<std::string> extra = {}) {
-    static std::atomic<int> counter{0};
-    dir_ = fs::temp_directory_path() /
-           ("shearcell_cli_daemon_" + std::to_string(::getpid()) + "_" + std::to_string(counter++));
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-    const fs::path ports_file = dir_ / "ports.json";
-    std::vector<std::string> args = {SHEARCELLD,
-                                     "--data-root",
-                                     (dir_ / "data").string(),
-                                     "--http-port",
-                                     "0",
-                                     "--zmq-control-port",
-                                     "0",
-                                     "--zmq-data-port",
-                                     "0",
-                                     "--zmq-snapshot-port",
-                                     "0",
-                                     "--ports-file",
-                                     ports_file.string(),
-                                     "--workers",
-                                     "2",
-                                     "--checkpoint-seconds",
-                                     "0.5",
-                                     "--proto-dir",
-                                     SHEARCELL_PROTO_DIR};
-    args.insert(args.end(), extra.begin(), extra.end());
-    std::vector<char*> argv;
-    for (std::string& a : args) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    const std::string log = (dir_ / "daemon.log").string();
-    pid_ = ::fork();
-    if (pid_ == 0) {
-      const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-      ::dup2(fd, 1);
-      ::dup2(fd, 2);
-      ::execv(argv[0], argv.data());
-      _exit(127);
-    }
-    const auto deadline = Clock::now() + 20s;
-    while (!fs::exists(ports_file) && Clock::now() < deadline && wait_exit(pid_, 0ms) == -1) {
-      std::this_thread::sleep_for(20ms);
-    }
-    if (!fs::exists(ports_file)) {
-      ADD_FAILURE() << "shearcelld did not start:\n" << read_text(dir_ / "daemon.log");
-      return;
-    }
-    const json ports = json::parse(read_text(ports_file));
-    server_ = "tcp://127.0.0.1:" + std::to_string(ports.at("zmq_control").get<int>());
+  explicit Daemon(std::vector<std::string> extra = {})
+      : dir_{shearcell::daemon_test::scratch("cli")},
+        process_(dir_.path, dir_.path / "data", std::move(extra)) {
+    process_.start();
+    if (!::testing::Test::HasFatalFailure()) server_ = process_.zmq_endpoint("control");
   }
   ~Daemon() {
-    if (pid_ > 0) {
-      ::kill(pid_, SIGTERM);
-      if (wait_exit(pid_, 20s) == -1) {
-        ::kill(pid_, SIGKILL);
-        wait_exit(pid_, 5s);
-      }
-    }
-    std::error_code ec;
-    fs::remove_all(dir_, ec);
+    process_.terminate();  // SIGKILL by process_ if it does not exit
   }
   Daemon(const Daemon&) = delete;
   Daemon& operator=(const Daemon&) = delete;
 
   const std::string& server() const { return server_; }
-  const fs::path& dir() const { return dir_; }
+  const fs::path& dir() const { return dir_.path; }
 
   /// `shearcell ARGS --server THIS`.
   CliResult cli(const std::string& arguments) const {
@@ -159,8 +86,16 @@ class Daemon {
   }
 
  private:
-  fs::path dir_;
-  pid_t pid_ = -1;
+  /// Removed once process_ (declared after it) has stopped.
+  struct ScratchDir {
+    fs::path path;
+    ~ScratchDir() {
+      std::error_code ec;
+      fs::remove_all(path, ec);
+    }
+  };
+  ScratchDir dir_;
+  shearcell::daemon_test::Daemon process_;
   std::string server_;
 };
 
@@ -326,7 +261,8 @@ TEST_F(DaemonCli, SubmitOverridesAndRequestIdsAreHonoured) {
 }
 
 TEST_F(DaemonCli, WatchJsonPrintsParseableLinesInSequenceOrderUntilTheRunEnds) {
-  const CliResult submitted = daemon().cli("submit " + scene_file(tiny_scene(2.0)).string());
+  // Long enough (strain 20, a few seconds) that watch always connects while it shears.
+  const CliResult submitted = daemon().cli("submit " + scene_file(tiny_scene(20.0)).string());
   ASSERT_EQ(submitted.exit_code, 0) << submitted.output;
   const std::string id = first_run_id(submitted.output);
   ASSERT_FALSE(id.empty());
@@ -355,7 +291,7 @@ TEST_F(DaemonCli, WatchJsonPrintsParseableLinesInSequenceOrderUntilTheRunEnds) {
     ++count;
   }
   EXPECT_GE(count, 3u) << r.output;
-  EXPECT_GE(obs, 1u) << r.output;  // the run shears to 2 after watch starts
+  EXPECT_GE(obs, 1u) << r.output;  // the run shears to 20 after watch starts
   ASSERT_TRUE(last_state.is_object()) << r.output;
   EXPECT_EQ(last_state["status"]["state"], "SUCCEEDED");  // it exits when the run is terminal
 }

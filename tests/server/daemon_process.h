@@ -2,35 +2,45 @@
 // loopback ports (--http-port 0 ... and --ports-file, read back once written), stopped with
 // SIGTERM or killed with SIGKILL to stage a crash; HTTP requests with httplib::Client, the
 // event stream parsed into SseEvents, ZeroMQ requests on a DEALER and published messages on a
-// SUB. The same helpers as test_daemon.cc's (which still has its own copy), for
-// test_daemon_robustness.cc and any later daemon test; a target that includes it defines
-// SHEARCELLD (the daemon's path) and SHEARCELL_PROTO_DIR.
+// SUB. For test_daemon.cc, test_daemon_robustness.cc, tests/client/test_daemon_cli.cc and
+// bench/daemon_measure.cc.
+//
+// Two layers. The first, without Google Test, starts and stops the process: spawn(),
+// wait_exit(), stop(), daemon_command() and await_ready() (which reports failure as a message);
+// bench/daemon_measure.cc defines SHEARCELL_DAEMON_PROCESS_NO_GTEST before including this
+// header and gets that layer alone. The second, for tests, is the Daemon class (start()
+// asserts) and the request helpers; a target that uses it defines SHEARCELLD (the daemon's
+// path) and SHEARCELL_PROTO_DIR.
 #pragma once
 
 #include <fcntl.h>
-#include <gtest/gtest.h>
 #include <httplib.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
-#include <array>
 #include <atomic>
 #include <chrono>
 #include <cstdint>
 #include <filesystem>
 #include <fstream>
-#include <functional>
-#include <iterator>
 #include <nlohmann/json.hpp>
 #include <optional>
-#include <source_location>
 #include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
+
+#ifndef SHEARCELL_DAEMON_PROCESS_NO_GTEST
+#include <gtest/gtest.h>
+
+#include <array>
+#include <functional>
+#include <iterator>
+#include <source_location>
 #include <zmq.hpp>
 #include <zmq_addon.hpp>
+#endif
 
 namespace shearcell::daemon_test {
 
@@ -40,7 +50,7 @@ using Clock = std::chrono::steady_clock;
 using namespace std::chrono_literals;
 
 // ---------------------------------------------------------------------------------------------
-// The daemon as a child process
+// The daemon as a child process (no Google Test)
 
 inline fs::path scratch(const std::string& name) {
   static std::atomic<int> counter{0};
@@ -59,8 +69,10 @@ inline std::string read_text(const fs::path& path) {
   return s.str();
 }
 
-/// Waits for `pid` up to `timeout`; its exit code, 128 + signal, or -1 when still running.
-inline int wait_exit(pid_t pid, std::chrono::milliseconds timeout) {
+/// Waits for `pid` up to `timeout`, looking every `poll`; its exit code, 128 + signal, or -1
+/// when still running.
+inline int wait_exit(pid_t pid, std::chrono::milliseconds timeout,
+                     std::chrono::milliseconds poll = 20ms) {
   const auto deadline = Clock::now() + timeout;
   while (true) {
     int status = 0;
@@ -71,9 +83,92 @@ inline int wait_exit(pid_t pid, std::chrono::milliseconds timeout) {
       return -1;
     }
     if (Clock::now() > deadline) return -1;
-    std::this_thread::sleep_for(20ms);
+    std::this_thread::sleep_for(poll);
   }
 }
+
+/// Runs `args` (args[0] the binary's path) as a child with stdout and stderr in `log`.
+inline pid_t spawn(const std::vector<std::string>& args, const fs::path& log) {
+  std::vector<char*> argv;
+  for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+  argv.push_back(nullptr);
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    ::dup2(fd, 1);
+    ::dup2(fd, 2);
+    ::execv(argv[0], argv.data());
+    _exit(127);
+  }
+  return pid;
+}
+
+/// SIGTERM, then SIGKILL if it has not exited within `grace`; the exit code.
+inline int stop(pid_t pid, std::chrono::milliseconds grace = 20s) {
+  if (pid <= 0) return -1;
+  ::kill(pid, SIGTERM);
+  int code = wait_exit(pid, grace);
+  if (code == -1) {
+    ::kill(pid, SIGKILL);
+    code = wait_exit(pid, 5s);
+  }
+  return code;
+}
+
+/// `binary --data-root DATA_ROOT` on free loopback ports (every port 0), the ports written to
+/// `ports_file`, then `extra`.
+inline std::vector<std::string> daemon_command(const std::string& binary, const fs::path& data_root,
+                                               const fs::path& ports_file,
+                                               const std::vector<std::string>& extra = {}) {
+  std::vector<std::string> args = {binary,
+                                   "--data-root",
+                                   data_root.string(),
+                                   "--http-port",
+                                   "0",
+                                   "--zmq-control-port",
+                                   "0",
+                                   "--zmq-data-port",
+                                   "0",
+                                   "--zmq-snapshot-port",
+                                   "0",
+                                   "--ports-file",
+                                   ports_file.string()};
+  args.insert(args.end(), extra.begin(), extra.end());
+  return args;
+}
+
+/// Waits until the daemon `pid` has written `ports_file` (read into `ports`) and, with
+/// `http_ready`, its /readyz answers 200. An empty string once ready; otherwise what went wrong
+/// (the daemon exited, or `timeout` passed), with its log.
+inline std::string await_ready(pid_t pid, const fs::path& ports_file, const fs::path& log,
+                               json& ports, std::chrono::milliseconds timeout = 20s,
+                               bool http_ready = true) {
+  const auto deadline = Clock::now() + timeout;
+  while (!fs::exists(ports_file)) {
+    if (wait_exit(pid, 0ms) != -1) return "shearcelld exited:\n" + read_text(log);
+    if (Clock::now() > deadline) return "shearcelld wrote no ports file:\n" + read_text(log);
+    std::this_thread::sleep_for(10ms);
+  }
+  ports = json::parse(read_text(ports_file));
+  while (http_ready) {
+    httplib::Client c("127.0.0.1", ports.at("http").get<int>());
+    const auto r = c.Get("/readyz");
+    if (r && r->status == 200) break;
+    if (Clock::now() > deadline) return "shearcelld never ready:\n" + read_text(log);
+    std::this_thread::sleep_for(10ms);
+  }
+  return "";
+}
+
+/// The ZeroMQ endpoint of `socket` ("control", "data", "snapshot") in a ports file's document.
+inline std::string zmq_endpoint_of(const json& ports, const std::string& socket) {
+  return "tcp://127.0.0.1:" + std::to_string(ports.at("zmq_" + socket).get<int>());
+}
+
+#ifndef SHEARCELL_DAEMON_PROCESS_NO_GTEST
+
+// ---------------------------------------------------------------------------------------------
+// The daemon in a test
 
 class Daemon {
  public:
@@ -96,74 +191,36 @@ class Daemon {
     ++starts_;
     const fs::path ports_file = dir_ / ("ports-" + std::to_string(starts_) + ".json");
     log_ = dir_ / ("daemon-" + std::to_string(starts_) + ".log");
-    std::vector<std::string> args = {SHEARCELLD,
-                                     "--data-root",
-                                     data_root_.string(),
-                                     "--http-port",
-                                     "0",
-                                     "--zmq-control-port",
-                                     "0",
-                                     "--zmq-data-port",
-                                     "0",
-                                     "--zmq-snapshot-port",
-                                     "0",
-                                     "--ports-file",
-                                     ports_file.string(),
-                                     "--workers",
-                                     std::to_string(workers_),
-                                     "--checkpoint-seconds",
-                                     "0.5",
-                                     "--proto-dir",
-                                     SHEARCELL_PROTO_DIR};
-    args.insert(args.end(), extra_.begin(), extra_.end());
-    pid_ = spawn(args, log_);
-    const auto deadline = Clock::now() + 20s;
-    while (!fs::exists(ports_file)) {
-      ASSERT_EQ(wait_exit(pid_, 0ms), -1) << "shearcelld exited:\n" << read_text(log_);
-      ASSERT_LT(Clock::now(), deadline) << "no ports file:\n" << read_text(log_);
-      std::this_thread::sleep_for(20ms);
-    }
-    ports_ = json::parse(read_text(ports_file));
-    while (true) {
-      httplib::Client c("127.0.0.1", http_port());
-      const auto r = c.Get("/readyz");
-      if (r && r->status == 200) break;
-      ASSERT_LT(Clock::now(), deadline) << "never ready:\n" << read_text(log_);
-      std::this_thread::sleep_for(20ms);
-    }
+    std::vector<std::string> extra = {"--workers",
+                                      std::to_string(workers_),
+                                      "--checkpoint-seconds",
+                                      "0.5",
+                                      "--proto-dir",
+                                      SHEARCELL_PROTO_DIR};
+    extra.insert(extra.end(), extra_.begin(), extra_.end());
+    pid_ = spawn(daemon_command(SHEARCELLD, data_root_, ports_file, extra), log_);
+    const std::string error = await_ready(pid_, ports_file, log_, ports_);
+    ASSERT_EQ(error, "");
   }
 
   /// SIGTERM and the exit code (-1 if it does not exit in time).
   int terminate() {
+    if (pid_ <= 0) return -1;
     ::kill(pid_, SIGTERM);
     const int code = wait_exit(pid_, 20s);
     if (code != -1) pid_ = -1;
     return code;
   }
   void kill9() {
+    if (pid_ <= 0) return;
     ::kill(pid_, SIGKILL);
     wait_exit(pid_, 10s);
     pid_ = -1;
   }
 
-  static pid_t spawn(const std::vector<std::string>& args, const fs::path& log) {
-    std::vector<char*> argv;
-    for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
-    const pid_t pid = ::fork();
-    if (pid == 0) {
-      const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-      ::dup2(fd, 1);
-      ::dup2(fd, 2);
-      ::execv(argv[0], argv.data());
-      _exit(127);
-    }
-    return pid;
-  }
-
   int http_port() const { return ports_.at("http").get<int>(); }
   std::string zmq_endpoint(const std::string& socket) const {
-    return "tcp://127.0.0.1:" + std::to_string(ports_.at("zmq_" + socket).get<int>());
+    return zmq_endpoint_of(ports_, socket);
   }
   httplib::Client client() const {
     httplib::Client c("127.0.0.1", http_port());
@@ -354,5 +411,7 @@ inline std::vector<Published> receive(
   }
   return got;
 }
+
+#endif  // SHEARCELL_DAEMON_PROCESS_NO_GTEST
 
 }  // namespace shearcell::daemon_test

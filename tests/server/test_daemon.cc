@@ -3,36 +3,20 @@
 // sockets, stopped with SIGTERM (or killed with SIGKILL to stage a crash). The scenes are
 // tiny (100 grains, about a second to shear to a strain of 0.5) so the whole binary stays
 // well under a minute; the "long" runs are cancelled as soon as they have served their turn.
-#include <fcntl.h>
-#include <gtest/gtest.h>
-#include <httplib.h>
-#include <signal.h>
-#include <sys/wait.h>
-#include <unistd.h>
-
-#include <atomic>
 #include <chrono>
 #include <cstring>
-#include <filesystem>
-#include <fstream>
 #include <functional>
 #include <map>
 #include <memory>
-#include <nlohmann/json.hpp>
-#include <optional>
-#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
-#include <zmq.hpp>
-#include <zmq_addon.hpp>
+
+#include "daemon_process.h"
 
 namespace {
 
-namespace fs = std::filesystem;
-using json = nlohmann::json;
-using Clock = std::chrono::steady_clock;
-using namespace std::chrono_literals;
+using namespace shearcell::daemon_test;
 
 // ---------------------------------------------------------------------------------------------
 // Scenes
@@ -48,311 +32,7 @@ json tiny_scene(double strain = 0.5) {
 json long_scene() { return tiny_scene(5000); }
 
 // ---------------------------------------------------------------------------------------------
-// The daemon as a child process
-
-fs::path scratch(const std::string& name) {
-  static std::atomic<int> counter{0};
-  const fs::path dir =
-      fs::temp_directory_path() / ("shearcelld_test_" + name + "_" + std::to_string(::getpid()) +
-                                   "_" + std::to_string(counter++));
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir;
-}
-
-std::string read_text(const fs::path& path) {
-  std::ifstream in(path);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
-
-/// Waits for `pid` up to `timeout`; its exit code, 128 + signal, or -1 when still running.
-int wait_exit(pid_t pid, std::chrono::milliseconds timeout) {
-  const auto deadline = Clock::now() + timeout;
-  while (true) {
-    int status = 0;
-    const pid_t r = ::waitpid(pid, &status, WNOHANG);
-    if (r == pid) {
-      if (WIFEXITED(status)) return WEXITSTATUS(status);
-      if (WIFSIGNALED(status)) return 128 + WTERMSIG(status);
-      return -1;
-    }
-    if (Clock::now() > deadline) return -1;
-    std::this_thread::sleep_for(20ms);
-  }
-}
-
-class Daemon {
- public:
-  Daemon(fs::path dir, fs::path data_root, std::vector<std::string> extra = {})
-      : dir_(std::move(dir)), data_root_(std::move(data_root)), extra_(std::move(extra)) {}
-  ~Daemon() {
-    if (pid_ > 0) {
-      ::kill(pid_, SIGKILL);
-      wait_exit(pid_, 5s);
-    }
-  }
-  Daemon(const Daemon&) = delete;
-  Daemon& operator=(const Daemon&) = delete;
-
-  /// Starts it and waits until the ports file appears and /readyz answers 200.
-  void start() {
-    ++starts_;
-    const fs::path ports_file = dir_ / ("ports-" + std::to_string(starts_) + ".json");
-    log_ = dir_ / ("daemon-" + std::to_string(starts_) + ".log");
-    std::vector<std::string> args = {SHEARCELLD,
-                                     "--data-root",
-                                     data_root_.string(),
-                                     "--http-port",
-                                     "0",
-                                     "--zmq-control-port",
-                                     "0",
-                                     "--zmq-data-port",
-                                     "0",
-                                     "--zmq-snapshot-port",
-                                     "0",
-                                     "--ports-file",
-                                     ports_file.string(),
-                                     "--workers",
-                                     "2",
-                                     "--checkpoint-seconds",
-                                     "0.5",
-                                     "--proto-dir",
-                                     SHEARCELL_PROTO_DIR};
-    args.insert(args.end(), extra_.begin(), extra_.end());
-    pid_ = spawn(args, log_);
-    const auto deadline = Clock::now() + 20s;
-    while (!fs::exists(ports_file)) {
-      ASSERT_EQ(wait_exit(pid_, 0ms), -1) << "shearcelld exited:\n" << read_text(log_);
-      ASSERT_LT(Clock::now(), deadline) << "no ports file:\n" << read_text(log_);
-      std::this_thread::sleep_for(20ms);
-    }
-    ports_ = json::parse(read_text(ports_file));
-    while (true) {
-      httplib::Client c("127.0.0.1", http_port());
-      const auto r = c.Get("/readyz");
-      if (r && r->status == 200) break;
-      ASSERT_LT(Clock::now(), deadline) << "never ready:\n" << read_text(log_);
-      std::this_thread::sleep_for(20ms);
-    }
-  }
-
-  /// SIGTERM and the exit code (-1 if it does not exit in time).
-  int terminate() {
-    ::kill(pid_, SIGTERM);
-    const int code = wait_exit(pid_, 20s);
-    if (code != -1) pid_ = -1;
-    return code;
-  }
-  void kill9() {
-    ::kill(pid_, SIGKILL);
-    wait_exit(pid_, 10s);
-    pid_ = -1;
-  }
-
-  static pid_t spawn(const std::vector<std::string>& args, const fs::path& log) {
-    std::vector<char*> argv;
-    for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
-    const pid_t pid = ::fork();
-    if (pid == 0) {
-      const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-      ::dup2(fd, 1);
-      ::dup2(fd, 2);
-      ::execv(argv[0], argv.data());
-      _exit(127);
-    }
-    return pid;
-  }
-
-  int http_port() const { return ports_.at("http").get<int>(); }
-  std::string zmq_endpoint(const std::string& socket) const {
-    return "tcp://127.0.0.1:" + std::to_string(ports_.at("zmq_" + socket).get<int>());
-  }
-  httplib::Client client() const {
-    httplib::Client c("127.0.0.1", http_port());
-    c.set_read_timeout(30, 0);
-    c.set_write_timeout(30, 0);
-    return c;
-  }
-  const fs::path& log() const { return log_; }
-  const fs::path& data_root() const { return data_root_; }
-
- private:
-  fs::path dir_, data_root_, log_;
-  std::vector<std::string> extra_;
-  pid_t pid_ = -1;
-  int starts_ = 0;
-  json ports_;
-};
-
-// ---------------------------------------------------------------------------------------------
-// HTTP helpers
-
-json body_of(const httplib::Result& r) {
-  if (!r || r->body.empty()) return json();
-  return json::parse(r->body, nullptr, false);
-}
-
-std::string describe(const httplib::Result& r) {
-  if (!r) return "no response: " + httplib::to_string(r.error());
-  return std::to_string(r->status) + " " + r->body.substr(0, 600);
-}
-
-json submit(httplib::Client& c, const json& body, int expected = 201) {
-  const auto r = c.Post("/v1/runs", body.dump(), "application/json");
-  EXPECT_TRUE(r && r->status == expected) << describe(r);
-  return body_of(r);
-}
-
-json get_run(httplib::Client& c, const std::string& id) {
-  const auto r = c.Get("/v1/runs/" + id);
-  EXPECT_TRUE(r && r->status == 200) << describe(r);
-  return body_of(r);
-}
-
-/// Polls the run until `done` holds (or fails the test after `timeout`).
-json wait_for(httplib::Client& c, const std::string& id,
-              const std::function<bool(const json&)>& done,
-              std::chrono::milliseconds timeout = 30s) {
-  const auto deadline = Clock::now() + timeout;
-  json run;
-  while (Clock::now() < deadline) {
-    run = get_run(c, id);
-    if (run.is_object() && done(run)) return run;
-    std::this_thread::sleep_for(50ms);
-  }
-  ADD_FAILURE() << "timed out waiting on " << id << ": " << run.dump().substr(0, 800);
-  return run;
-}
-
-std::string state_of(const json& run) { return run["status"]["state"].get<std::string>(); }
-
-json wait_state(httplib::Client& c, const std::string& id, const std::string& state,
-                std::chrono::milliseconds timeout = 30s) {
-  return wait_for(
-      c, id, [&](const json& r) { return state_of(r) == state; }, timeout);
-}
-
-/// RUNNING and shearing, past `strain`.
-json wait_shearing(httplib::Client& c, const std::string& id, double strain = 0) {
-  return wait_for(c, id, [&](const json& r) {
-    return state_of(r) == "RUNNING" && r["status"]["phase"] == "shear" &&
-           r["status"]["strain"].get<double>() > strain;
-  });
-}
-
-void expect_problem(const httplib::Result& r, int status, const std::string& code,
-                    const std::string& detail_part = "") {
-  ASSERT_TRUE(r) << describe(r);
-  EXPECT_EQ(r->status, status) << r->body;
-  EXPECT_EQ(r->get_header_value("Content-Type"), "application/problem+json");
-  const json p = body_of(r);
-  ASSERT_TRUE(p.is_object()) << r->body;
-  EXPECT_EQ(p["code"], code) << r->body;
-  EXPECT_EQ(p["status"], status);
-  if (!detail_part.empty()) {
-    EXPECT_NE(p["detail"].get<std::string>().find(detail_part), std::string::npos) << r->body;
-  }
-}
-
-struct SseEvent {
-  std::optional<std::uint64_t> id;
-  std::string event;
-  json data;
-};
-
-/// Reads /events until the server ends the stream, `max_events` arrived, or `timeout`.
-std::vector<SseEvent> read_events(const Daemon& d, const std::string& id,
-                                  std::optional<std::uint64_t> last_event_id,
-                                  std::size_t max_events = 100000,
-                                  std::chrono::milliseconds timeout = 30s) {
-  httplib::Client c = d.client();
-  httplib::Headers headers;
-  if (last_event_id) headers.emplace("Last-Event-ID", std::to_string(*last_event_id));
-  std::vector<SseEvent> events;
-  std::string buffer;
-  const auto deadline = Clock::now() + timeout;
-  const auto r =
-      c.Get(("/v1/runs/" + id + "/events").c_str(), headers, [&](const char* data, std::size_t n) {
-        buffer.append(data, n);
-        std::size_t end;
-        while ((end = buffer.find("\n\n")) != std::string::npos) {
-          const std::string frame = buffer.substr(0, end);
-          buffer.erase(0, end + 2);
-          SseEvent e;
-          std::istringstream lines(frame);
-          std::string line;
-          bool any = false;
-          while (std::getline(lines, line)) {
-            if (line.rfind("id: ", 0) == 0) e.id = std::stoull(line.substr(4));
-            if (line.rfind("event: ", 0) == 0) e.event = line.substr(7), any = true;
-            if (line.rfind("data: ", 0) == 0) e.data = json::parse(line.substr(6));
-          }
-          if (any) events.push_back(std::move(e));
-        }
-        return events.size() < max_events && Clock::now() < deadline;
-      });
-  (void)r;
-  return events;
-}
-
-// ---------------------------------------------------------------------------------------------
-// ZeroMQ helpers
-
-json request_header(const std::string& type, std::uint64_t seq, const json& run = nullptr,
-                    const std::string& protocol = "shearcell/1.0") {
-  return {{"protocol", protocol},
-          {"type", type},
-          {"run", run},
-          {"seq", seq},
-          {"generation", nullptr},
-          {"step", nullptr},
-          {"sim_time", nullptr},
-          {"wall_time", "2025-06-02T09:15:42Z"}};
-}
-
-/// Sends [header][body] and returns the reply's frames (empty on timeout).
-std::vector<zmq::message_t> ask(zmq::socket_t& dealer, const json& header, const json& body) {
-  std::array<zmq::message_t, 2> out{zmq::message_t(header.dump()), zmq::message_t(body.dump())};
-  zmq::send_multipart(dealer, out);
-  std::vector<zmq::message_t> reply;
-  zmq::pollitem_t item{dealer.handle(), 0, ZMQ_POLLIN, 0};
-  if (zmq::poll(&item, 1, std::chrono::milliseconds(15000)) <= 0) return reply;
-  (void)zmq::recv_multipart(dealer, std::back_inserter(reply));
-  return reply;
-}
-
-json frame_json(const zmq::message_t& m) { return json::parse(m.to_string_view()); }
-
-json hello_body(const json& token = nullptr) {
-  return {{"client", "test_daemon"}, {"protocols", {"shearcell/1.0"}}, {"token", token}};
-}
-
-struct Published {
-  std::string topic;
-  json header, body;
-};
-
-/// Receives published messages for up to `timeout`, until `enough` says so.
-std::vector<Published> receive(zmq::socket_t& sub, std::chrono::milliseconds timeout,
-                               const std::function<bool(const std::vector<Published>&)>& enough) {
-  std::vector<Published> got;
-  const auto deadline = Clock::now() + timeout;
-  while (Clock::now() < deadline && !enough(got)) {
-    zmq::pollitem_t item{sub.handle(), 0, ZMQ_POLLIN, 0};
-    if (zmq::poll(&item, 1, std::chrono::milliseconds(100)) <= 0) continue;
-    std::vector<zmq::message_t> frames;
-    (void)zmq::recv_multipart(sub, std::back_inserter(frames));
-    if (frames.size() != 3) {
-      ADD_FAILURE() << "published message of " << frames.size() << " frames";
-      continue;
-    }
-    got.push_back({frames[0].to_string(), frame_json(frames[1]), frame_json(frames[2])});
-  }
-  return got;
-}
+// A ZeroMQ-only client (the daemon and the request helpers: daemon_process.h)
 
 /// A ZeroMQ-only client: a DEALER on the control socket that numbers its requests and checks
 /// that each reply echoes the request's seq (a state/v1 reply carries its topic's seq instead).
@@ -1154,7 +834,7 @@ TEST(DaemonDurability, RunsSurviveKillAndSigterm) {
 
   // One daemon per data root: a second one is refused (I/O error, exit 4).
   const pid_t second =
-      Daemon::spawn({SHEARCELLD, "--data-root", data.string(), "--http-port", "0", "--no-zmq"},
+      spawn({SHEARCELLD, "--data-root", data.string(), "--http-port", "0", "--no-zmq"},
                     dir / "second.log");
   EXPECT_EQ(wait_exit(second, 10s), 4) << read_text(dir / "second.log");
   EXPECT_NE(read_text(dir / "second.log").find("cannot open the store"), std::string::npos)
@@ -1240,7 +920,7 @@ TEST(DaemonDurability, RunsSurviveKillAndSigterm) {
 TEST(DaemonConfig, ExposedAddressWithoutTokenExits2) {
   const fs::path dir = scratch("exposed");
   const fs::path log = dir / "log";
-  const pid_t pid = Daemon::spawn(
+  const pid_t pid = spawn(
       {SHEARCELLD, "--bind", "0.0.0.0", "--data-root", (dir / "data").string(), "--http-port", "0"},
       log);
   EXPECT_EQ(wait_exit(pid, 10s), 2);
@@ -1249,12 +929,12 @@ TEST(DaemonConfig, ExposedAddressWithoutTokenExits2) {
   EXPECT_NE(text.find("token"), std::string::npos) << text;
   EXPECT_FALSE(fs::exists(dir / "data"));  // refused before touching anything
 
-  const pid_t bad = Daemon::spawn({SHEARCELLD, "--http-port", "70000"}, log);
+  const pid_t bad = spawn({SHEARCELLD, "--http-port", "70000"}, log);
   EXPECT_EQ(wait_exit(bad, 10s), 2);
   EXPECT_NE(read_text(log).find("--http-port"), std::string::npos) << read_text(log);
 
   std::ofstream(dir / "config.json") << R"({"http_port": 0, "workerz": 3})";
-  const pid_t typo = Daemon::spawn({SHEARCELLD, "--config", (dir / "config.json").string()}, log);
+  const pid_t typo = spawn({SHEARCELLD, "--config", (dir / "config.json").string()}, log);
   EXPECT_EQ(wait_exit(typo, 10s), 2);
   EXPECT_NE(read_text(log).find("workerz"), std::string::npos) << read_text(log);
   std::error_code ec;

@@ -5,6 +5,7 @@
 // one of scene.cc instead of sharing it, because that one throws SceneError and this one
 // ProtoError; the wording of the messages is the same.
 #include "shearcell/proto/run.h"
+#include "json_text.h"
 
 #include <algorithm>
 #include <array>
@@ -25,28 +26,9 @@ namespace {
 // ---------------------------------------------------------------------------------------------
 // Formatting
 
-/// Shortest text that reads back as `x`; integral values without an exponent (as scene.cc).
-std::string format_number(double x) {
-  if (std::isnan(x)) return "nan";
-  if (std::isinf(x)) return x > 0 ? "inf" : "-inf";
-  std::array<char, 64> buf{};
-  const auto fmt = (x == std::floor(x) && std::fabs(x) < 1e16) ? std::chars_format::fixed
-                                                               : std::chars_format::general;
-  const auto res = std::to_chars(buf.data(), buf.data() + buf.size(), x, fmt);
-  return std::string(buf.data(), res.ptr);
-}
-
-// Invalid UTF-8 in what a client sent is replaced, not thrown on: an error message about bad
-// input must not itself fail.
-std::string json_quoted(std::string_view s) {
-  return json(std::string(s)).dump(-1, ' ', false, json::error_handler_t::replace);
-}
-
-std::string type_description(const json& v) {
-  if (v.is_number_float()) return format_number(v.get<double>());
-  if (v.is_number()) return "integer " + v.dump();
-  return v.type_name();
-}
+using detail::format_number;
+using detail::json_quoted;
+using detail::type_description;
 
 [[noreturn]] void fail(const std::string& where, const std::string& problem) {
   throw ProtoError(ErrorCode::invalid_argument, where + ": " + problem);

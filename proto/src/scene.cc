@@ -1,4 +1,5 @@
 #include "shearcell/proto/scene.h"
+#include "json_text.h"
 
 #include <array>
 #include <cerrno>
@@ -28,29 +29,9 @@ namespace {
 // ---------------------------------------------------------------------------------------------
 // Formatting helpers
 
-/// Shortest text that reads back as `x`; integral values are written without an exponent.
-std::string format_number(double x) {
-  if (std::isnan(x)) return "nan";
-  if (std::isinf(x)) return x > 0 ? "inf" : "-inf";
-  std::array<char, 64> buf{};
-  const auto fmt = (x == std::floor(x) && std::fabs(x) < 1e16) ? std::chars_format::fixed
-                                                               : std::chars_format::general;
-  const auto res = std::to_chars(buf.data(), buf.data() + buf.size(), x, fmt);
-  return std::string(buf.data(), res.ptr);
-}
-
-// Invalid UTF-8 in what a client sent is replaced, not thrown on: an error message about bad
-// input must not itself fail.
-std::string json_quoted(std::string_view s) {
-  return json(std::string(s)).dump(-1, ' ', false, json::error_handler_t::replace);
-}
-
-/// "string", "boolean", "object", ... as a reader of the scene format would say it.
-std::string type_description(const json& v) {
-  if (v.is_number_float()) return format_number(v.get<double>());
-  if (v.is_number()) return "integer " + v.dump();
-  return v.type_name();
-}
+using detail::format_number;
+using detail::json_quoted;
+using detail::type_description;
 
 /// Number of Unicode code points in a UTF-8 string (what JSON Schema's maxLength counts).
 std::size_t code_points(std::string_view s) {

@@ -39,18 +39,7 @@ using proto::ErrorCode;
 using proto::ProtoError;
 using proto::RunState;
 
-std::string now_rfc3339() {
-  const auto now = std::chrono::system_clock::now();
-  const std::time_t seconds = std::chrono::system_clock::to_time_t(now);
-  const auto millis =
-      std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000;
-  std::tm utc{};
-  ::gmtime_r(&seconds, &utc);
-  char text[40];
-  const std::size_t n = std::strftime(text, sizeof text, "%Y-%m-%dT%H:%M:%S", &utc);
-  std::snprintf(text + n, sizeof text - n, ".%03dZ", static_cast<int>(millis));
-  return text;
-}
+using proto::utc_now_rfc3339;
 
 double seconds_since(Clock::time_point t) {
   return std::chrono::duration<double>(Clock::now() - t).count();
@@ -164,7 +153,7 @@ proto::Condition steady_condition(const ShearRun& run, const proto::Condition* p
   c.last_transition_time =
       previous && previous->status == c.status && !previous->last_transition_time.empty()
           ? previous->last_transition_time
-          : now_rfc3339();
+          : utc_now_rfc3339();
   return c;
 }
 
@@ -338,7 +327,7 @@ class RunEngine::Worker {
     status_.state = RunState::running;
     status_.error.clear();
     status_.end_time.clear();
-    if (status_.start_time.empty()) status_.start_time = now_rfc3339();
+    if (status_.start_time.empty()) status_.start_time = utc_now_rfc3339();
     if (!resumed_) status_.observed_generation = 0;
 
     // Setpoints: spec.control at metadata.generation, unless the simulation has them already
@@ -485,7 +474,7 @@ class RunEngine::Worker {
                  {"time", sim.time()},
                  {"control", proto::control_to_json(control_)}};
     json record = body;
-    record["wall_time"] = now_rfc3339();
+    record["wall_time"] = utc_now_rfc3339();
     store_.append_control(id_, record);
     publish(EventKind::control, std::move(body), sim.step_index(), sim.time());
   }
@@ -593,7 +582,7 @@ class RunEngine::Worker {
     write_summary(o);  // last: a run with its summary is complete
     publish_profile();
     status_.state = RunState::succeeded;
-    status_.end_time = now_rfc3339();
+    status_.end_time = utc_now_rfc3339();
     write_status();
     const Simulation& sim = run_->simulation();
     log("info", "finished (" + stop_reason + ") at step " + std::to_string(sim.step_index()) +
@@ -613,7 +602,7 @@ class RunEngine::Worker {
       log("warning", std::string("cancelled run's files not written: ") + e.what());
     }
     status_.state = RunState::cancelled;
-    status_.end_time = now_rfc3339();
+    status_.end_time = utc_now_rfc3339();
     write_status();
     log("info", "cancelled at step " + std::to_string(run_->simulation().step_index()));
   }
@@ -641,7 +630,7 @@ class RunEngine::Worker {
     }
     status_.state = RunState::failed;
     status_.error = message;
-    status_.end_time = now_rfc3339();
+    status_.end_time = utc_now_rfc3339();
     write_status();
     log("error", message);
   }
@@ -863,7 +852,7 @@ std::pair<proto::Run, bool> RunEngine::submit(const json& scene_json,
   steady.status = "Unknown";
   steady.reason = "NotShearing";
   steady.message = "the run has not started";
-  steady.last_transition_time = now_rfc3339();
+  steady.last_transition_time = utc_now_rfc3339();
   run.status.conditions.push_back(std::move(steady));
 
   std::pair<proto::Run, bool> result;
@@ -927,27 +916,40 @@ proto::Run RunEngine::patch_control(const std::string& id, const json& patch,
   return *updated;
 }
 
+namespace {
+
+// A terminal run can be neither paused nor cancelled again (409).
+void refuse_if_terminal(const proto::Run& run, const char* verb) {
+  if (!proto::is_terminal(run.status.state)) return;
+  throw ProtoError(ErrorCode::conflict, "run " + run.metadata.id + " is " +
+                                            std::string(proto::state_name(run.status.state)) +
+                                            ": it cannot be " + verb);
+}
+
+}  // namespace
+
+std::optional<proto::Run> RunEngine::stop_worker(std::unique_lock<std::mutex>& lock,
+                                                 const std::string& id, bool Active::*flag) {
+  const auto it = active_.find(id);
+  if (it == active_.end()) return std::nullopt;
+  {
+    std::lock_guard flags(it->second->mutex);
+    (*it->second).*flag = true;
+  }
+  wait_released(lock, id, std::chrono::duration<double>(config_.wait_seconds));
+  lock.unlock();
+  auto run = get(id);
+  if (!run) not_found(id);
+  return run;
+}
+
 proto::Run RunEngine::pause(const std::string& id) {
   std::unique_lock lock(mutex_);
   auto run = get(id);
   if (!run) not_found(id);
   if (run->status.state == RunState::paused) return *run;
-  if (proto::is_terminal(run->status.state)) {
-    throw ProtoError(ErrorCode::conflict, "run " + id + " is " +
-                                              std::string(proto::state_name(run->status.state)) +
-                                              ": it cannot be paused");
-  }
-  if (const auto it = active_.find(id); it != active_.end()) {
-    {
-      std::lock_guard flags(it->second->mutex);
-      it->second->pause = true;
-    }
-    wait_released(lock, id, std::chrono::duration<double>(config_.wait_seconds));
-    lock.unlock();
-    run = get(id);
-    if (!run) not_found(id);
-    return *run;
-  }
+  refuse_if_terminal(*run, "paused");
+  if (auto stopped = stop_worker(lock, id, &Active::pause)) return *stopped;
   unqueue_locked(id);
   auto updated = modify(id, [](proto::Run& r) {
     r.status.state = RunState::paused;
@@ -992,27 +994,13 @@ proto::Run RunEngine::cancel(const std::string& id) {
   auto run = get(id);
   if (!run) not_found(id);
   if (run->status.state == RunState::cancelled) return *run;
-  if (proto::is_terminal(run->status.state)) {
-    throw ProtoError(ErrorCode::conflict, "run " + id + " is " +
-                                              std::string(proto::state_name(run->status.state)) +
-                                              ": it cannot be cancelled");
-  }
-  if (const auto it = active_.find(id); it != active_.end()) {
-    {
-      std::lock_guard flags(it->second->mutex);
-      it->second->cancel = true;
-    }
-    wait_released(lock, id, std::chrono::duration<double>(config_.wait_seconds));
-    lock.unlock();
-    run = get(id);
-    if (!run) not_found(id);
-    return *run;
-  }
+  refuse_if_terminal(*run, "cancelled");
+  if (auto stopped = stop_worker(lock, id, &Active::cancel)) return *stopped;
   unqueue_locked(id);
   auto updated = modify(id, [](proto::Run& r) {
     r.status.state = RunState::cancelled;
     r.status.steps_per_second = 0;
-    r.status.end_time = now_rfc3339();
+    r.status.end_time = utc_now_rfc3339();
   });
   if (!updated) not_found(id);
   lock.unlock();

@@ -157,6 +157,10 @@ class RunEngine {
                      std::optional<std::chrono::duration<double>> timeout);
   bool queued_locked(const std::string& id) const;
   void unqueue_locked(const std::string& id);
+  /// Sets `flag` (pause or cancel) for the run's worker and waits until it lets go; the run
+  /// as it then is, or empty when no worker holds it.
+  std::optional<proto::Run> stop_worker(std::unique_lock<std::mutex>& lock,
+                                        const std::string& id, bool Active::*flag);
 
   RunStore& store_;
   EventBus& bus_;

@@ -156,18 +156,7 @@ bool is_plain_name(const std::string& name) {
          name.find('/') == std::string::npos && name.find('\0') == std::string::npos;
 }
 
-std::string now_rfc3339() {
-  const auto now = std::chrono::system_clock::now();
-  const std::time_t seconds = std::chrono::system_clock::to_time_t(now);
-  const auto millis =
-      std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000;
-  std::tm utc{};
-  ::gmtime_r(&seconds, &utc);
-  char text[40];
-  const std::size_t n = std::strftime(text, sizeof text, "%Y-%m-%dT%H:%M:%S", &utc);
-  std::snprintf(text + n, sizeof text - n, ".%03dZ", static_cast<int>(millis));
-  return text;
-}
+using proto::utc_now_rfc3339;
 
 // ---------------------------------------------------------------------------------------------
 // SQLite helpers
@@ -656,7 +645,7 @@ std::pair<proto::Run, bool> RunStore::create(const proto::Run& run) {
   const std::string& id = run.metadata.id;
   if (!is_valid_run_id(id)) throw StoreArgumentError("malformed run id \"" + id + "\"");
   proto::Run stored = run;
-  if (stored.metadata.create_time.empty()) stored.metadata.create_time = now_rfc3339();
+  if (stored.metadata.create_time.empty()) stored.metadata.create_time = utc_now_rfc3339();
   const Encoded encoded = encode(stored);
 
   std::lock_guard lock(mutex_);

@@ -1,10 +1,11 @@
-// Text of values in the messages of the scene and run readers, shared by scene.cc and
-// run.cc (internal to proto/).
+// Text of values and admissible ranges in the messages of the scene and run readers, shared
+// by scene.cc and run.cc (internal to proto/).
 #pragma once
 
 #include <array>
 #include <charconv>
 #include <cmath>
+#include <limits>
 #include <string>
 #include <string_view>
 
@@ -36,5 +37,42 @@ inline std::string type_description(const nlohmann::json& v) {
   if (v.is_number()) return "integer " + v.dump();
   return v.type_name();
 }
+
+/// An admissible range of a number, mirrored by minimum / maximum / exclusive* in the schemas.
+struct Range {
+  double lo = -std::numeric_limits<double>::infinity();
+  bool lo_open = false;
+  double hi = std::numeric_limits<double>::infinity();
+  bool hi_open = false;
+
+  static Range any() { return {}; }
+  static Range at_least(double lo) { return {lo, false}; }
+  static Range above(double lo) { return {lo, true}; }
+  /// [lo, hi]
+  static Range closed(double lo, double hi) { return {lo, false, hi, false}; }
+  /// (lo, hi]
+  static Range open_closed(double lo, double hi) { return {lo, true, hi, false}; }
+  /// (lo, hi)
+  static Range open(double lo, double hi) { return {lo, true, hi, true}; }
+
+  bool contains(double x) const {
+    const bool lo_ok = lo_open ? x > lo : x >= lo;
+    const bool hi_ok = hi_open ? x < hi : x <= hi;
+    return lo_ok && hi_ok;
+  }
+
+  /// "in (0, 1]", ">= 0", "> 0", "<= 1", "< 1".
+  std::string describe() const {
+    const bool has_lo = std::isfinite(lo);
+    const bool has_hi = std::isfinite(hi);
+    if (has_lo && has_hi) {
+      return std::string("in ") + (lo_open ? "(" : "[") + format_number(lo) + ", " +
+             format_number(hi) + (hi_open ? ")" : "]");
+    }
+    if (has_lo) return std::string(lo_open ? "> " : ">= ") + format_number(lo);
+    if (has_hi) return std::string(hi_open ? "< " : "<= ") + format_number(hi);
+    return "a finite number";
+  }
+};
 
 }  // namespace shearcell::proto::detail

@@ -13,6 +13,9 @@
 #include <charconv>
 #include <cmath>
 #include <initializer_list>
+#include <chrono>
+#include <ctime>
+#include <cstdio>
 #include <limits>
 #include <set>
 #include <utility>
@@ -37,32 +40,7 @@ using detail::type_description;
 // ---------------------------------------------------------------------------------------------
 // Ranges (the same wording as the scene reader: "must be in (0, 10], got 11")
 
-struct Range {
-  double lo = -std::numeric_limits<double>::infinity();
-  bool lo_open = false;
-  double hi = std::numeric_limits<double>::infinity();
-  bool hi_open = false;
-
-  static Range any() { return {}; }
-  static Range at_least(double lo) { return {lo, false}; }
-  static Range above(double lo) { return {lo, true}; }
-  static Range open_closed(double lo, double hi) { return {lo, true, hi, false}; }
-
-  bool contains(double x) const {
-    return (lo_open ? x > lo : x >= lo) && (hi_open ? x < hi : x <= hi);
-  }
-  std::string describe() const {
-    const bool has_lo = std::isfinite(lo);
-    const bool has_hi = std::isfinite(hi);
-    if (has_lo && has_hi) {
-      return std::string("in ") + (lo_open ? "(" : "[") + format_number(lo) + ", " +
-             format_number(hi) + (hi_open ? ")" : "]");
-    }
-    if (has_lo) return std::string(lo_open ? "> " : ">= ") + format_number(lo);
-    if (has_hi) return std::string(hi_open ? "< " : "<= ") + format_number(hi);
-    return "a finite number";
-  }
-};
+using detail::Range;
 
 // Ranges of the control keys, as in scene.cc's read_control and proto/control.schema.json.
 const Range kPressureRange = Range::above(0);
@@ -703,6 +681,19 @@ json problem_json(ErrorCode code, const std::string& detail, const std::string& 
   };
   if (!instance.empty()) j["instance"] = instance;
   return j;
+}
+
+std::string utc_now_rfc3339() {
+  const auto now = std::chrono::system_clock::now();
+  const std::time_t seconds = std::chrono::system_clock::to_time_t(now);
+  const auto millis =
+      std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000;
+  std::tm utc{};
+  ::gmtime_r(&seconds, &utc);
+  char text[40];
+  const std::size_t n = std::strftime(text, sizeof text, "%Y-%m-%dT%H:%M:%S", &utc);
+  std::snprintf(text + n, sizeof text - n, ".%03dZ", static_cast<int>(millis));
+  return text;
 }
 
 }  // namespace shearcell::proto

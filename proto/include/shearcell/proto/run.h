@@ -96,6 +96,9 @@ struct Run {
 /// for every document run_to_json writes. run_from_json throws ProtoError (invalid_argument)
 /// naming the key path on a malformed document ("metadata.id: ...", "spec.scene.grains.count:
 /// ..."); unknown keys are refused at every level.
+/// The current UTC time as the run resource writes times: "2026-12-12T14:03:34.123Z".
+std::string utc_now_rfc3339();
+
 nlohmann::json run_to_json(const Run& run);
 Run run_from_json(const nlohmann::json& j);
 

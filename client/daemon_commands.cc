@@ -11,6 +11,7 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <set>
 #include <sstream>
 #include <zmq.hpp>
 
@@ -282,6 +283,7 @@ struct DaemonCommands::Impl {
   struct Logs {
     std::string id, output = "table";
     bool follow = false;
+    std::optional<std::uint64_t> tail;
   } logs;
   WatchOptions watch;
   FetchOptions fetch;
@@ -415,10 +417,11 @@ DaemonCommands::DaemonCommands(CLI::App& app) : impl_(std::make_unique<Impl>()) 
       action("delete", "Delete a run and its files (a live run is cancelled first)", s.remove);
   s.delete_cmd->alias("rm");
 
-  s.logs_cmd = make("logs", "Print a run's log messages (log/v1)");
+  s.logs_cmd = make("logs", "Print a run's log messages, oldest first (kept by the daemon)");
   add_run_argument(s.logs_cmd, s.logs.id);
   s.logs_cmd->add_flag("--follow,-f", s.logs.follow,
-                       "Keep streaming until the run ends (Ctrl-C exits)");
+                       "Then keep streaming new ones until the run ends (Ctrl-C exits)");
+  s.logs_cmd->add_option("--tail", s.logs.tail, "Only the last N messages");
   add_output_option(s.logs_cmd, s.logs.output);
 
   s.fetch_cmd = make("fetch", "Download a run's results as the offline runner writes them");
@@ -688,47 +691,70 @@ int DaemonCommands::Impl::do_action(DaemonClient& c, const std::string& type, co
 
 int DaemonCommands::Impl::do_logs(DaemonClient& c) {
   const std::string& id = checked_run_id(logs.id);
-  install_interrupt_handler();
-  RunFollower follower(c, id);
-  const Message state = follower.start();
-  const auto print = [&](const Message& m) {
+  // One record per line, as get_logs/v1 keeps them: {wall_time, generation, step, sim_time,
+  // level, source, message}; a live log/v1 message is put in the same form.
+  const auto print = [&](const json& record) {
     if (logs.output == "json") {
-      std::printf("%s\n", json{{"header", m.header}, {"body", m.body}}.dump().c_str());
+      std::printf("%s\n", record.dump().c_str());
     } else {
-      std::printf("%s %-5s %s: %s\n", m.header.value("wall_time", "").c_str(),
-                  m.body.value("level", "").c_str(), m.body.value("source", "").c_str(),
-                  m.body.value("message", "").c_str());
+      std::printf("%s %-7s step %-10s %s: %s\n", record.value("wall_time", "").c_str(),
+                  record.value("level", "").c_str(), record.value("step", json()).dump().c_str(),
+                  record.value("source", "").c_str(), record.value("message", "").c_str());
     }
     std::fflush(stdout);
   };
-  const std::string now = string_at(state.body, "status.state");
+  const auto history = [&](std::optional<std::uint64_t> tail) {
+    json body = json::object();
+    if (tail) body["tail"] = *tail;
+    return c.request("get_logs/v1", id, body).body.value("items", json::array());
+  };
   if (!logs.follow) {
-    // log/v1 is live only: the daemon keeps no log history that ZeroMQ serves.
-    std::fprintf(stderr,
-                 "%s is %s. shearcelld serves no log history over ZeroMQ (log/v1 messages are "
-                 "live): `shearcell logs %s --follow` streams them.\n",
-                 id.c_str(), now.c_str(), id.c_str());
-    if (!string_at(state.body, "status.error").empty()) {
-      std::printf("error: %s\n", string_at(state.body, "status.error").c_str());
+    for (const json& record : history(logs.tail)) print(record);
+    return kExitOk;
+  }
+  // Subscribe first, then read the history: a message logged in between arrives both ways
+  // and is printed once.
+  install_interrupt_handler();
+  RunFollower follower(c, id);
+  const Message state = follower.start();
+  std::multiset<std::string> seen;
+  const auto key = [](const json& r) {
+    return r.value("step", json()).dump() + "|" + r.value("level", "") + "|" +
+           r.value("source", "") + "|" + r.value("message", "");
+  };
+  for (const json& record : history(logs.tail)) {
+    seen.insert(key(record));
+    print(record);
+  }
+  const auto live = [&](const Message& m) {
+    if (m.type() != "log/v1") return;
+    const json record = {{"wall_time", m.header.value("wall_time", "")},
+                         {"generation", m.header.value("generation", json())},
+                         {"step", m.header.value("step", json())},
+                         {"sim_time", m.header.value("sim_time", json())},
+                         {"level", m.body.value("level", "")},
+                         {"source", m.body.value("source", "")},
+                         {"message", m.body.value("message", "")}};
+    if (const auto it = seen.find(key(record)); it != seen.end()) {
+      seen.erase(it);  // already printed from the history
+      return;
     }
-    return kExitOk;
-  }
-  if (is_terminal_state(now)) {
-    std::fprintf(stderr, "%s is %s: no more log messages will come\n", id.c_str(), now.c_str());
-    return kExitOk;
-  }
+    print(record);
+  };
+  if (is_terminal_state(string_at(state.body, "status.state"))) return kExitOk;
   while (!interrupted()) {
     const Followed f = follower.next(250ms);
-    if (f.event == FollowEvent::message && f.message.type() == "log/v1") print(f.message);
+    if (f.event == FollowEvent::message) live(f.message);
     if (f.event == FollowEvent::gap && f.topic.find("/log/") != std::string::npos) {
-      std::fprintf(stderr, "(%llu log messages lost)\n", static_cast<unsigned long long>(f.lost));
+      std::fprintf(stderr, "(%llu log messages lost: `shearcell logs %s` shows them all)\n",
+                   static_cast<unsigned long long>(f.lost), id.c_str());
     }
     if (is_terminal_state(string_at(follower.state(), "status.state"))) {
       // The last messages (the end of the run) come right before the final state.
       const auto grace = Clock::now() + 300ms;
       while (Clock::now() < grace) {
         const Followed g = follower.next(50ms);
-        if (g.event == FollowEvent::message && g.message.type() == "log/v1") print(g.message);
+        if (g.event == FollowEvent::message) live(g.message);
       }
       break;
     }

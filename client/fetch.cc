@@ -1,23 +1,22 @@
 // `shearcell fetch RUN --out DIR`: a daemon run's results in the files the offline runner
-// writes (proto/OUTPUTS.md), as far as the ZeroMQ API serves them:
+// writes (proto/OUTPUTS.md). The daemon serves them byte for byte (list_files/v1, get_file/v1),
+// so a finished run's files are the offline runner's:
 //
 //   run.json         get/v1: the run resource (spec with the scene, status with observables)
-//   summary.json     derived from the run resource (format shearcell/fetch-summary/v1): the
-//                    keys of summary/v2 that the resource holds (scene, status, clocks, the
-//                    steady-state verdict, observables, the last sample as "final"); the
-//                    daemon serves no summary.json of its own over ZeroMQ
-//   timeseries.csv   observables/v1, paged: the shear samples in timeseries.csv's columns;
-//                    the daemon does not serve the preparation rows, the whole layer's solid
-//                    fraction or the contact count (those cells read nan)
-//   profiles.csv     profile/v1, in profiles.csv's columns
-//   snapshot.vtk     get_snapshot/v1 (snapshot socket): the flowing grains as legacy VTK, as
-//                    vtk_snapshot writes them but without wall grains and contacts (snapshot/v1
-//                    carries neither)
-//   angular.csv      not served by the daemon: left out, and said so
+//   summary.json     get_file/v1; a run that has not ended has none yet, and gets one derived
+//                    from the run resource instead (format shearcell/fetch-summary/v1: the
+//                    keys of summary/v2 that the resource holds)
+//   timeseries.csv   get_file/v1: every row so far, the preparation rows included
+//   profiles.csv     get_file/v1; before the run ends, made from profile/v1 (the latest
+//                    time-averaged profile) in profiles.csv's columns
+//   angular.csv      get_file/v1, once the run has ended (with observables.network)
+//   snapshot.vtk     get_file/v1: the grains, walls and contacts (the final state of a run
+//                    that has ended, else the grains now)
 #include <cmath>
 #include <cstdio>
-#include <cstring>
+#include <cstdlib>
 #include <filesystem>
+#include <map>
 #include <sstream>
 
 #include "daemon_commands.h"
@@ -56,45 +55,6 @@ std::vector<std::string> split_header(std::string line) {
   return out;
 }
 
-/// The offline time series' header, and for each of its columns the observables/v1 column
-/// that holds it ("" when the daemon does not serve it).
-std::string timeseries_csv(const json& columns) {
-  static const std::map<std::string, std::string> kFrom = {
-      {"step", "step"},
-      {"time", "time"},
-      {"shear_strain", "strain"},
-      {"height", "height"},
-      {"wall_pressure", "wall_pressure"},
-      {"wall_shear_stress", "wall_shear_stress"},
-      {"kinetic_energy", "kinetic_energy"},
-      {"bulk_solid_fraction", "solid_fraction"},
-      {"bulk_friction", "friction"},
-      {"coordination", "coordination"},
-      {"steady", "steady"},
-  };
-  const std::string header = proto::time_series_header();
-  std::string out = header;
-  const std::vector<std::string> names = split_header(header);
-  const std::size_t rows = columns.value("step", json::array()).size();
-  for (std::size_t i = 0; i < rows; ++i) {
-    std::string line;
-    for (std::size_t k = 0; k < names.size(); ++k) {
-      const std::string name = bare_name(names[k]);
-      std::string value = "nan";
-      if (name == "phase") {
-        value = "shear";  // observables/v1 serves the shear samples only
-      } else if (const auto it = kFrom.find(name); it != kFrom.end()) {
-        const json& column = columns.value(it->second, json::array());
-        if (i < column.size()) value = cell(column[i]);
-      }
-      if (k) line += ',';
-      line += value;
-    }
-    out += line + "\n";
-  }
-  return out;
-}
-
 std::string profiles_csv(const json& profile) {
   const std::string header = proto::profiles_csv(Observables{});  // the header line alone
   std::string out = header;
@@ -112,65 +72,33 @@ std::string profiles_csv(const json& profile) {
   return out;
 }
 
-std::vector<double> column_of(const Message& reply, const std::string& name, std::size_t count) {
-  const json& names = reply.body.value("columns", json::array());
-  for (std::size_t k = 0; k < names.size() && k < reply.frames.size(); ++k) {
-    if (names[k] != name) continue;
-    const std::string& frame = reply.frames[k];
-    if (frame.size() != count * sizeof(double)) {
-      throw CommandError(kExitFailure, "snapshot/v1: column " + name + " has " +
-                                           std::to_string(frame.size()) + " bytes, expected " +
-                                           std::to_string(count * sizeof(double)));
-    }
-    std::vector<double> values(count);
-    for (std::size_t i = 0; i < count; ++i) {  // little-endian binary64
-      std::uint64_t bits = 0;
-      for (int b = 7; b >= 0; --b) {
-        bits = (bits << 8) | static_cast<unsigned char>(frame[i * 8 + static_cast<std::size_t>(b)]);
-      }
-      std::memcpy(&values[i], &bits, sizeof bits);
-    }
-    return values;
+/// The last sample of timeseries.csv's text, as {height, solid_fraction, wall_pressure,
+/// wall_shear_stress, contacts} (null where absent), as summary.json's "final" says them.
+json last_sample(const std::string& series) {
+  json out = {{"height", json()},
+              {"solid_fraction", json()},
+              {"wall_pressure", json()},
+              {"wall_shear_stress", json()},
+              {"contacts", json()}};
+  const std::size_t header_end = series.find('\n');
+  if (header_end == std::string::npos) return out;
+  std::string last = series.substr(header_end + 1);
+  while (!last.empty() && last.back() == '\n') last.pop_back();
+  last = last.substr(last.rfind('\n') == std::string::npos ? 0 : last.rfind('\n') + 1);
+  const std::vector<std::string> names = split_header(series.substr(0, header_end));
+  const std::vector<std::string> cells = split_header(last);
+  if (last.empty() || cells.size() != names.size()) return out;
+  for (std::size_t k = 0; k < names.size(); ++k) {
+    const std::string name = bare_name(names[k]);
+    if (!out.contains(name)) continue;
+    char* end = nullptr;
+    const double v = std::strtod(cells[k].c_str(), &end);
+    if (end != cells[k].c_str() && *end == '\0' && std::isfinite(v)) out[name] = v;
   }
-  throw CommandError(kExitFailure, "snapshot/v1: no column " + name);
+  return out;
 }
 
-/// Legacy VTK in vtk_snapshot's layout (points, vertices, point data radius / velocity / omega
-/// / kind, cell data normal_force / tangential_force / sliding), flowing grains only.
-std::string vtk_from_snapshot(const Message& reply, double strain) {
-  const std::size_t n = reply.body.value("count", std::size_t{0});
-  const auto x = column_of(reply, "x", n), y = column_of(reply, "y", n),
-             vx = column_of(reply, "vx", n), vy = column_of(reply, "vy", n),
-             omega = column_of(reply, "omega", n), r = column_of(reply, "r", n);
-  std::ostringstream out;
-  out.precision(17);
-  out << "# vtk DataFile Version 3.0\n"
-      << "shearcell snapshot t=" << reply.header.value("sim_time", 0.0) << " strain=" << strain
-      << " H=" << reply.body.value("height", 0.0) << " L=" << reply.body.value("cell_length", 0.0)
-      << "\nASCII\nDATASET POLYDATA\n";
-  out << "POINTS " << n << " double\n";
-  for (std::size_t i = 0; i < n; ++i) out << x[i] << ' ' << y[i] << " 0\n";
-  out << "VERTICES " << n << ' ' << 2 * n << '\n';
-  for (std::size_t i = 0; i < n; ++i) out << "1 " << i << '\n';
-  out << "POINT_DATA " << n << "\nSCALARS radius double 1\nLOOKUP_TABLE default\n";
-  for (std::size_t i = 0; i < n; ++i) out << r[i] << '\n';
-  out << "VECTORS velocity double\n";
-  for (std::size_t i = 0; i < n; ++i) out << vx[i] << ' ' << vy[i] << " 0\n";
-  out << "SCALARS omega double 1\nLOOKUP_TABLE default\n";
-  for (std::size_t i = 0; i < n; ++i) out << omega[i] << '\n';
-  out << "SCALARS kind int 1\nLOOKUP_TABLE default\n";
-  for (std::size_t i = 0; i < n; ++i) out << "0\n";
-  // Legacy VTK numbers cells vertices first; with no contacts there are only the vertices.
-  out << "CELL_DATA " << n << '\n';
-  for (const char* array : {"SCALARS normal_force double 1", "SCALARS tangential_force double 1",
-                            "SCALARS sliding int 1"}) {
-    out << array << "\nLOOKUP_TABLE default\n";
-    for (std::size_t i = 0; i < n; ++i) out << "0\n";
-  }
-  return out.str();
-}
-
-json derived_summary(const json& run, const json& columns) {
+json derived_summary(const json& run, const std::string& series) {
   const json& status = run.value("status", json::object());
   const std::string state = status.value("state", "");
   const std::string outcome = state == "SUCCEEDED"   ? "completed"
@@ -183,12 +111,7 @@ json derived_summary(const json& run, const json& columns) {
       steady.is_null() ? std::nullopt : number_at(steady, "since_strain");
   const json since = since_strain ? json(*since_strain) : json();
   const double strain = number_at(status, "strain").value_or(0);
-  json final_values = json::object();
-  const std::size_t rows = columns.value("step", json::array()).size();
-  for (const char* key : {"height", "solid_fraction", "wall_pressure", "wall_shear_stress"}) {
-    const json& column = columns.value(key, json::array());
-    final_values[key] = rows > 0 && column.size() == rows ? column.back() : json();
-  }
+  const json final_values = last_sample(series);
   json summary = {
       {"schema", "shearcell/fetch-summary/v1"},
       {"run", run.value("metadata", json::object()).value("id", "")},
@@ -222,57 +145,55 @@ json derived_summary(const json& run, const json& columns) {
 int run_fetch(DaemonClient& client, const FetchOptions& options) {
   const std::string& id = options.run;
   const json run = client.request("get/v1", id, json::object()).body;
+  const json listing = client.request("list_files/v1", id, json::object()).body;
 
-  // The time series, page by page.
-  json columns = json::object();
-  std::uint64_t since = 0;
-  for (int page = 0; page < 10000; ++page) {
-    const Message reply = client.request("observables/v1", id, {{"since_step", since}});
-    const json& got = reply.body.value("columns", json::object());
-    const std::size_t n = got.value("step", json::array()).size();
-    for (const auto& [key, values] : got.items()) {
-      if (!columns.contains(key)) columns[key] = json::array();
-      for (const json& v : values) columns[key].push_back(v);
+  // What the daemon has now, byte for byte.
+  std::map<std::string, std::string> files;
+  for (const json& entry : listing.value("files", json::array())) {
+    if (!entry.value("available", false)) continue;
+    const std::string name = entry.value("name", "");
+    try {
+      const Message reply = client.request("get_file/v1", id, {{"name", name}});
+      const std::size_t bytes = reply.body.value("bytes", std::size_t{0});
+      if (reply.frames.size() != 1 || reply.frames[0].size() != bytes) {
+        throw CommandError(kExitFailure, "file/v1 " + name + ": expected one frame of " +
+                                             std::to_string(bytes) + " bytes");
+      }
+      files[name] = reply.frames[0];
+    } catch (const DaemonError& e) {
+      // Listed a moment ago, gone now (a run that was just deleted, or a summary not yet
+      // written): said, and the rest still fetched.
+      if (e.code() != "NOT_FOUND") throw;
+      std::fprintf(stderr, "note: no %s: %s\n", name.c_str(), e.detail().c_str());
     }
-    const auto next = reply.body.value("next_since_step", since);
-    if (n == 0 || next <= since) break;
-    since = next;
   }
 
-  std::optional<json> profile;
-  try {
-    profile = client.request("profile/v1", id, json::object()).body;
-  } catch (const DaemonError& e) {
-    if (e.code() != "NOT_FOUND") throw;
-    std::fprintf(stderr, "note: no profiles.csv: %s\n", e.detail().c_str());
+  // A run that has not ended: a summary and profiles made from what the daemon serves live.
+  std::vector<std::string> derived;
+  if (!files.count("summary.json")) {
+    const auto series = files.find("timeseries.csv");
+    files["summary.json"] =
+        derived_summary(run, series == files.end() ? std::string() : series->second).dump(2) + "\n";
+    derived.push_back("summary.json (from the run resource: the run has not ended)");
   }
-  std::optional<Message> snapshot;
-  try {
-    snapshot = client.snapshot_request(id);
-  } catch (const DaemonError& e) {
-    if (e.code() != "CONFLICT" && e.code() != "NOT_FOUND") throw;
-    std::fprintf(stderr, "note: no snapshot.vtk: %s\n", e.detail().c_str());
+  if (!files.count("profiles.csv")) {
+    try {
+      files["profiles.csv"] = profiles_csv(client.request("profile/v1", id, json::object()).body);
+      derived.push_back("profiles.csv (from profile/v1, the latest average)");
+    } catch (const DaemonError& e) {
+      if (e.code() != "NOT_FOUND") throw;
+      std::fprintf(stderr, "note: no profiles.csv: %s\n", e.detail().c_str());
+    }
   }
 
   const fs::path out(options.out_dir);
-  std::vector<std::string> written;
+  std::string list = "run.json";
   try {
     fs::create_directories(out);
     write_json(out / "run.json", run);
-    written.push_back("run.json");
-    write_json(out / "summary.json", derived_summary(run, columns));
-    written.push_back("summary.json");
-    write_file_atomically(out / "timeseries.csv", timeseries_csv(columns));
-    written.push_back("timeseries.csv");
-    if (profile) {
-      write_file_atomically(out / "profiles.csv", profiles_csv(*profile));
-      written.push_back("profiles.csv");
-    }
-    if (snapshot) {
-      write_file_atomically(
-          out / "snapshot.vtk",
-          vtk_from_snapshot(*snapshot, number_at(run, "status.strain").value_or(0)));
-      written.push_back("snapshot.vtk");
+    for (const auto& [name, content] : files) {
+      write_file_atomically(out / name, content);
+      list += "," + name;
     }
   } catch (const fs::filesystem_error& e) {
     throw CommandError(kExitIo, "cannot write " + out.string() + ": " + e.code().message());
@@ -280,13 +201,8 @@ int run_fetch(DaemonClient& client, const FetchOptions& options) {
     if (dynamic_cast<const CommandError*>(&e)) throw;
     throw CommandError(kExitIo, e.what());
   }
-  std::string list;
-  for (const std::string& name : written) list += (list.empty() ? "" : ",") + name;
   std::printf("%s: wrote %s/{%s}\n", id.c_str(), out.c_str(), list.c_str());
-  std::fprintf(stderr,
-               "note: shearcelld does not serve angular.csv, the preparation rows of the time "
-               "series, or wall grains and contacts in snapshots; summary.json is derived from "
-               "the run resource\n");
+  for (const std::string& what : derived) std::fprintf(stderr, "note: %s\n", what.c_str());
   return kExitOk;
 }
 

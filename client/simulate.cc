@@ -17,6 +17,7 @@
 #include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/run_outputs.h"
 #include "shearcell/proto/scene.h"
+#include "shearcell/proto/snapshot_vtk.h"
 
 namespace shearcell::client {
 
@@ -203,7 +204,7 @@ int run_simulate(const SimulateOptions& options) {
     write_json(out / "summary.json", summary);
     if (observed.has_bulk) write_file_atomically(out / "profiles.csv", proto::profiles_csv(observed));
     if (observed.has_network) write_file_atomically(out / "angular.csv", proto::angular_csv(observed));
-    write_file_atomically(out / "snapshot.vtk", vtk_snapshot(run->simulation()));
+    write_file_atomically(out / "snapshot.vtk", proto::vtk_snapshot(run->simulation()));
   } catch (const std::exception& e) {
     std::fprintf(stderr, "error: %s\n", e.what());
     return 4;

@@ -1,5 +1,5 @@
-// Reads back the legacy VTK snapshots that vtk_snapshot (output_writers.h) writes: grains,
-// the contact network and the cell size. Only what that writer produces is understood
+// Reads back the legacy VTK snapshots that proto::vtk_snapshot (proto/snapshot_vtk.h)
+// writes: grains, the contact network and the cell size. Only what that writer produces is understood
 // (ASCII POLYDATA with VERTICES, LINES, POINT_DATA, CELL_DATA); anything else is an error
 // that names the file, the line and what was expected, so a truncated or hand-edited file
 // never turns into a silently wrong picture.

@@ -3,6 +3,7 @@ add_library(shearcell_proto
   src/observables_output.cc
   src/run.cc
   src/run_outputs.cc
+  src/snapshot_vtk.cc
 )
 add_library(shearcell::proto ALIAS shearcell_proto)
 target_include_directories(shearcell_proto PUBLIC include)

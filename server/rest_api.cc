@@ -251,6 +251,9 @@ std::string route_label(const httplib::Request& req) {
       {std::regex("/v1/runs/[^/:]+/observables"), "/v1/runs/{id}/observables"},
       {std::regex("/v1/runs/[^/:]+/profiles/latest"), "/v1/runs/{id}/profiles/latest"},
       {std::regex("/v1/runs/[^/:]+/snapshot"), "/v1/runs/{id}/snapshot"},
+      {std::regex("/v1/runs/[^/:]+/files"), "/v1/runs/{id}/files"},
+      {std::regex("/v1/runs/[^/:]+/files/[^/]+"), "/v1/runs/{id}/files/{name}"},
+      {std::regex("/v1/runs/[^/:]+/logs"), "/v1/runs/{id}/logs"},
       {std::regex("/v1/runs/[^/:]+/events"), "/v1/runs/{id}/events"},
       {std::regex("/v1/runs/[^/:]+"), "/v1/runs/{id}"},
   };
@@ -275,9 +278,12 @@ json formats_json() {
                   {"observables", proto::kObservablesFormat}};
   // Message types by name. "run" and "observables" name the documents: run/v1 (get/v1's
   // reply) is the run document itself, and the observables/v1 request is not listed.
-  for (const char* type : {"state", "control", "obs", "profile", "log", "heartbeat", "snapshot",
-                           "hello", "hello_reply", "error", "submit", "submit_reply", "list",
-                           "list_reply", "delete_reply", "observables_reply"}) {
+  for (const char* type : {"state",       "control",    "obs",          "profile",
+                           "log",         "heartbeat",  "snapshot",     "hello",
+                           "hello_reply", "error",      "submit",       "submit_reply",
+                           "list",        "list_reply", "delete_reply", "observables_reply",
+                           "files_reply", "get_file",   "file",         "get_logs",
+                           "logs_reply"}) {
     formats[type] = std::string(type) + "/v1";
   }
   return formats;
@@ -387,7 +393,7 @@ std::string ObservableSamples::to_csv() const {
   return out;
 }
 
-ObservableSamples observable_samples(const RunEngine& engine, const std::string& id,
+ObservableSamples observable_samples(RunEngine& engine, const std::string& id,
                                      std::uint64_t since_step, std::size_t limit) {
   if (!is_valid_run_id(id) || !engine.get(id)) {
     throw ProtoError(ErrorCode::not_found, "no run " + id);
@@ -435,6 +441,54 @@ json latest_profile_json(RunEngine& engine, const proto::Run& run) {
                          : "run " + id + " measures no profiles (observables.profiles false)");
   }
   return *profile;
+}
+
+namespace {
+
+std::string media_type_of(const std::string& name) {
+  if (name.size() > 5 && name.compare(name.size() - 5, 5, ".json") == 0) return "application/json";
+  if (name.size() > 4 && name.compare(name.size() - 4, 4, ".csv") == 0)
+    return "text/csv; charset=utf-8";
+  return "text/plain; charset=utf-8";  // snapshot.vtk: legacy VTK is ASCII
+}
+
+}  // namespace
+
+RunFile run_file(RunEngine& engine, const proto::Run& run, const std::string& name) {
+  const std::string& id = run.metadata.id;
+  std::optional<std::string> content = engine.file(id, name);  // checks the name first
+  if (!content) {
+    std::string why = "run " + id + " has no " + name + " yet";
+    if (name == "summary.json") why += " (written when the run ends)";
+    if (name == "profiles.csv" || name == "angular.csv")
+      why += " (written when the run ends; profiles/latest serves the profile while it runs)";
+    if (name == "snapshot.vtk") why += " (it has not started)";
+    throw ProtoError(ErrorCode::not_found, why);
+  }
+  return {name, media_type_of(name), std::move(*content)};
+}
+
+json run_files_json(const RunEngine& engine, const proto::Run& run) {
+  const std::vector<std::string> present = engine.available_files(run.metadata.id);
+  json files = json::array();
+  for (const std::string& name : RunEngine::served_files()) {
+    files.push_back(
+        {{"name", name},
+         {"media_type", media_type_of(name)},
+         {"available", std::find(present.begin(), present.end(), name) != present.end()}});
+  }
+  return {{"run", run.metadata.id}, {"files", std::move(files)}};
+}
+
+json run_logs_json(const RunEngine& engine, const proto::Run& run,
+                   std::optional<std::uint64_t> tail) {
+  std::vector<json> records = engine.logs(run.metadata.id);
+  const std::size_t total = records.size();
+  std::size_t first = 0;
+  if (tail && *tail < total) first = total - static_cast<std::size_t>(*tail);
+  json items = json::array();
+  for (std::size_t i = first; i < total; ++i) items.push_back(std::move(records[i]));
+  return {{"run", run.metadata.id}, {"items", std::move(items)}, {"total", total}};
 }
 
 Snapshot run_snapshot(RunEngine& engine, const proto::Run& run) {
@@ -635,6 +689,21 @@ void RestApi::Impl::install() {
              }));
   server.Get(run_path + "/snapshot", guard([this](const httplib::Request& req,
                                                   httplib::Response& res) { snapshot(req, res); }));
+  server.Get(run_path + "/files",
+             guard([this](const httplib::Request& req, httplib::Response& res) {
+               write_json(res, 200, run_files_json(engine, require_run(req.matches[1])));
+             }));
+  server.Get(run_path + "/files/([^/]+)",
+             guard([this](const httplib::Request& req, httplib::Response& res) {
+               RunFile file = run_file(engine, require_run(req.matches[1]), req.matches[2]);
+               res.set_content(std::move(file.content), file.media_type);
+             }));
+  server.Get(run_path + "/logs", guard([this](const httplib::Request& req, httplib::Response& res) {
+               std::optional<std::uint64_t> tail;
+               if (req.has_param("tail"))
+                 tail = parse_unsigned(req.get_param_value("tail"), "tail");
+               write_json(res, 200, run_logs_json(engine, require_run(req.matches[1]), tail));
+             }));
   server.Get(run_path + "/events", guard([this](const httplib::Request& req,
                                                 httplib::Response& res) { events(req, res); }));
 }

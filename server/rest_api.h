@@ -115,12 +115,26 @@ struct ObservableSamples {
   std::string to_csv() const;
 };
 /// not_found for an unknown run.
-ObservableSamples observable_samples(const RunEngine& engine, const std::string& id,
+ObservableSamples observable_samples(RunEngine& engine, const std::string& id,
                                      std::uint64_t since_step, std::size_t limit);
 
 /// The latest profile/v1 body of `run`; not_found, saying why, before the first one (or when
 /// the scene measures no profiles).
 nlohmann::json latest_profile_json(RunEngine& engine, const proto::Run& run);
+
+/// A run's file (RunEngine::file) with its media type: GET /v1/runs/{id}/files/{name} and
+/// get_file/v1. invalid_argument for a name it does not serve, not_found (saying why) while
+/// the file does not exist yet.
+struct RunFile {
+  std::string name, media_type, content;
+};
+RunFile run_file(RunEngine& engine, const proto::Run& run, const std::string& name);
+/// {run, files: [{name, media_type, available}]}: GET /v1/runs/{id}/files, list_files/v1.
+nlohmann::json run_files_json(const RunEngine& engine, const proto::Run& run);
+/// {run, items: [log records], total}: the last `tail` (all when empty) of the run's log
+/// messages (RunEngine::logs): GET /v1/runs/{id}/logs and get_logs/v1.
+nlohmann::json run_logs_json(const RunEngine& engine, const proto::Run& run,
+                             std::optional<std::uint64_t> tail);
 
 /// The grains of `run` now (RunEngine::snapshot); conflict while it has none (PENDING, never
 /// started).

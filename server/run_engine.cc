@@ -22,12 +22,14 @@
 #include <cmath>
 #include <cstdio>
 #include <ctime>
+#include <filesystem>
 #include <sstream>
 
 #include "shearcell/core/checkpoint.h"
 #include "shearcell/core/shear_run.h"
 #include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/run_outputs.h"
+#include "shearcell/proto/snapshot_vtk.h"
 
 namespace shearcell::server {
 
@@ -81,9 +83,10 @@ bool setpoints_match(const Setpoints& s, const proto::Control& c) {
   return false;
 }
 
-Snapshot snapshot_of(const Simulation& sim, std::uint64_t generation) {
+Snapshot snapshot_of(const Simulation& sim, std::uint64_t generation, bool vtk = false) {
   const GrainState& g = sim.grains();
   Snapshot s;
+  if (vtk) s.vtk = proto::vtk_snapshot(sim);
   s.step = sim.step_index();
   s.generation = generation;
   s.time = sim.time();
@@ -171,7 +174,7 @@ void set_condition(proto::RunStatus& s, proto::Condition c) {
 }
 
 constexpr const char* kServedFiles[] = {"timeseries.csv", "profiles.csv", "angular.csv",
-                                        "summary.json"};
+                                        "summary.json", "snapshot.vtk"};
 
 }  // namespace
 
@@ -220,6 +223,7 @@ struct RunEngine::SnapshotRequest {
   std::mutex mutex;
   std::condition_variable done_cv;
   bool done = false;
+  bool vtk = false;                // also wants Snapshot::vtk
   std::optional<Snapshot> result;  // empty: the worker let go first (use the checkpoint)
 
   void fulfil(std::optional<Snapshot> s) {
@@ -285,13 +289,24 @@ class RunEngine::Worker {
       active_.leaving = active_.released = true;
       waiting.swap(active_.snapshots);
     }
-    for (const auto& request : waiting)
-      request->fulfil(
-          run_ ? std::optional(snapshot_of(run_->simulation(), status_.observed_generation))
-               : std::nullopt);
+    if (!run_) {
+      for (const auto& request : waiting) request->fulfil(std::nullopt);
+      return;
+    }
+    answer(waiting);
   }
 
  private:
+  /// Serves snapshot requests with the grains as they are now (the VTK text made once, and
+  /// only when one of them asks for it).
+  void answer(const std::vector<std::shared_ptr<SnapshotRequest>>& requests) {
+    if (requests.empty()) return;
+    bool vtk = false;
+    for (const auto& request : requests) vtk = vtk || request->vtk;
+    const Snapshot now = snapshot_of(run_->simulation(), status_.observed_generation, vtk);
+    for (const auto& request : requests) request->fulfil(now);
+  }
+
   void build() {
     scene_ = doc_.spec.scene;
     const ShearRunDef def = proto::shear_run_def(scene_);
@@ -408,10 +423,7 @@ class RunEngine::Worker {
       snapshots.swap(active_.snapshots);
       if (cancel || pause || stopping) active_.leaving = true;
     }
-    if (!snapshots.empty()) {
-      const Snapshot now = snapshot_of(run_->simulation(), status_.observed_generation);
-      for (const auto& request : snapshots) request->fulfil(now);
-    }
+    answer(snapshots);
     if (cancel) {
       finish_cancelled();
       return false;
@@ -579,6 +591,7 @@ class RunEngine::Worker {
     const Observables observed = run_->observables(&steady);
     if (observed.has_bulk) store_.write_file(id_, "profiles.csv", proto::profiles_csv(observed));
     if (observed.has_network) store_.write_file(id_, "angular.csv", proto::angular_csv(observed));
+    store_.write_file(id_, "snapshot.vtk", proto::vtk_snapshot(run_->simulation()));
     write_summary(o);  // last: a run with its summary is complete
     publish_profile();
     status_.state = RunState::succeeded;
@@ -597,6 +610,7 @@ class RunEngine::Worker {
         series = active_.series;
       }
       store_.write_file(id_, "timeseries.csv", series);
+      store_.write_file(id_, "snapshot.vtk", proto::vtk_snapshot(run_->simulation()));
       write_summary(outcome("cancelled", "cancelled"));
     } catch (const StoreError& e) {
       log("warning", std::string("cancelled run's files not written: ") + e.what());
@@ -795,6 +809,18 @@ void RunEngine::publish_log(const proto::Run& run, const std::string& level,
   e.step = run.status.step;
   e.sim_time = run.status.time;
   e.body = {{"level", level}, {"source", source}, {"message", message}};
+  // Kept in log.jsonl too, so that `shearcell logs` shows a run's history after the fact.
+  try {
+    store_.append_log(e.run, {{"wall_time", utc_now_rfc3339()},
+                              {"generation", e.generation},
+                              {"step", e.step},
+                              {"sim_time", e.sim_time},
+                              {"level", level},
+                              {"source", source},
+                              {"message", message}});
+  } catch (const StoreError&) {
+    // The run was removed meanwhile, or the disk fails: the live message still goes out.
+  }
   bus_.publish(std::move(e));
 }
 
@@ -1031,26 +1057,68 @@ void RunEngine::remove(const std::string& id) {
   bus_.forget(id);
 }
 
-std::optional<std::string> RunEngine::file(const std::string& id, const std::string& name) const {
+std::vector<std::string> RunEngine::served_files() {
+  return {std::begin(kServedFiles), std::end(kServedFiles)};
+}
+
+std::optional<std::string> RunEngine::file(const std::string& id, const std::string& name) {
   if (std::find(std::begin(kServedFiles), std::end(kServedFiles), name) == std::end(kServedFiles))
     throw ProtoError(ErrorCode::invalid_argument,
-                     "file: expected timeseries.csv, profiles.csv, angular.csv or summary.json, "
-                     "got \"" +
+                     "file: expected timeseries.csv, profiles.csv, angular.csv, summary.json or "
+                     "snapshot.vtk, got \"" +
                          name + "\"");
   std::shared_ptr<Active> active;
+  std::optional<proto::Run> run;
   {
     std::lock_guard lock(mutex_);
-    if (!get(id)) not_found(id);
+    run = get(id);
+    if (!run) not_found(id);
     if (const auto it = active_.find(id); it != active_.end()) active = it->second;
   }
   if (active && name == "timeseries.csv") {
     std::lock_guard lock(active->mutex);
     if (active->has_series) return active->series;  // live, ahead of the stored file
   }
+  if (name == "snapshot.vtk") {
+    // Written when the run ends (SUCCEEDED, CANCELLED); otherwise the grains as they are now.
+    if (!active && proto::is_terminal(run->status.state)) {
+      if (auto stored = store_.read_file(id, name)) return stored;
+    }
+    try {
+      return latest_grains(id, /*vtk=*/true).vtk;
+    } catch (const ProtoError& e) {
+      if (e.code() == ErrorCode::not_found) return std::nullopt;  // not started yet
+      throw;
+    }
+  }
   return store_.read_file(id, name);
 }
 
-Snapshot RunEngine::snapshot(const std::string& id) {
+std::vector<std::string> RunEngine::available_files(const std::string& id) const {
+  bool active = false;
+  {
+    std::lock_guard lock(mutex_);
+    if (!get(id)) not_found(id);
+    active = active_.count(id) > 0;
+  }
+  const std::filesystem::path dir = store_.directory(id);
+  const auto stored = [&](const char* name) {
+    std::error_code ec;
+    return std::filesystem::exists(dir / name, ec);
+  };
+  std::vector<std::string> out;
+  for (const char* name : kServedFiles) {
+    const std::string n = name;
+    const bool live = active && (n == "timeseries.csv" || n == "snapshot.vtk");
+    const bool from_checkpoint = n == "snapshot.vtk" && stored("checkpoint.bin");
+    if (live || from_checkpoint || stored(name)) out.push_back(n);
+  }
+  return out;
+}
+
+Snapshot RunEngine::snapshot(const std::string& id) { return latest_grains(id, false); }
+
+Snapshot RunEngine::latest_grains(const std::string& id, bool vtk) {
   std::shared_ptr<SnapshotRequest> request;
   {
     std::lock_guard lock(mutex_);
@@ -1059,6 +1127,7 @@ Snapshot RunEngine::snapshot(const std::string& id) {
       std::lock_guard flags(it->second->mutex);
       if (!it->second->released) {
         request = std::make_shared<SnapshotRequest>();
+        request->vtk = vtk;
         it->second->snapshots.push_back(request);
       }
     }
@@ -1077,7 +1146,7 @@ Snapshot RunEngine::snapshot(const std::string& id) {
   try {
     std::istringstream in(*bytes);
     const auto sim = Simulation::load(in);  // the checkpoint begins with the simulation
-    return snapshot_of(*sim, run->status.observed_generation);
+    return snapshot_of(*sim, run->status.observed_generation, vtk);
   } catch (const CheckpointError& e) {
     throw ProtoError(ErrorCode::internal, "run " + id + ": checkpoint.bin: " + e.what());
   }
@@ -1113,6 +1182,11 @@ std::optional<json> RunEngine::latest_profile(const std::string& id) {
 std::vector<json> RunEngine::control_log(const std::string& id) const {
   if (!get(id)) not_found(id);
   return store_.control_log(id);
+}
+
+std::vector<json> RunEngine::logs(const std::string& id) const {
+  if (!get(id)) not_found(id);
+  return store_.log(id);
 }
 
 EngineMetrics RunEngine::metrics() const {

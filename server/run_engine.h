@@ -55,6 +55,7 @@ struct Snapshot {
   std::vector<std::string> names;            ///< x, y, vx, vy, omega, r
   std::vector<std::vector<double>> columns;  ///< one per name, flowing grains then walls
   std::vector<int> kind;                     ///< 0 flowing, 1 fixed wall, 2 moving wall
+  std::string vtk;  ///< snapshot.vtk of these grains, with contacts; only when file() asks
   /// Rows [0, flowing) are the flowing grains (snapshot/v1 sends only those).
   std::size_t flowing = 0;
 };
@@ -118,16 +119,25 @@ class RunEngine {
   /// files and forgets its events. In any state (the transports refuse active runs first).
   void remove(const std::string& id);
 
-  /// A file of the run's directory: timeseries.csv (of a running run: live, from memory),
-  /// profiles.csv, angular.csv, summary.json (written when the run ends); empty while absent.
-  /// Another name: invalid_argument; unknown run: not_found.
-  std::optional<std::string> file(const std::string& id, const std::string& name) const;
+  /// A file of the run, as the offline runner writes it (proto/OUTPUTS.md): timeseries.csv
+  /// (of a running run: live, from memory), profiles.csv, angular.csv, summary.json (written
+  /// when the run ends), snapshot.vtk (written when it ends; before that, the grains as they
+  /// are now, as snapshot() takes them); empty while absent. Another name: invalid_argument;
+  /// unknown run: not_found.
+  std::optional<std::string> file(const std::string& id, const std::string& name);
+  /// The names file() serves, in a fixed order.
+  static std::vector<std::string> served_files();
+  /// Those of served_files() that file() would return now (not_found for an unknown run).
+  std::vector<std::string> available_files(const std::string& id) const;
   /// The run's latest grains: taken by its worker at the next slice boundary when running
   /// (waiting up to wait_seconds), else from its checkpoint. not_found when the run has none
   /// yet (PENDING, never started).
   Snapshot snapshot(const std::string& id);
   /// The control log: every accepted change with the step where it took effect.
   std::vector<nlohmann::json> control_log(const std::string& id) const;
+  /// The run's log messages so far (log.jsonl: what log/v1 streamed, with the step and wall
+  /// time of each), oldest first.
+  std::vector<nlohmann::json> logs(const std::string& id) const;
 
   /// The latest time-averaged profiles (a profile/v1 body): the last one published while the
   /// run goes on, else derived from its checkpoint. Empty before any shear sample, without
@@ -143,6 +153,8 @@ class RunEngine {
   class Worker;            // one run being driven (run_engine.cc)
   friend class Worker;
   void worker_loop();
+  /// snapshot(), and with `vtk` its VTK text as well.
+  Snapshot latest_grains(const std::string& id, bool vtk);
   void run_one(const std::string& id, Active& active);
   /// Read-modify-write of a stored run under doc_mutex_ (API and workers both change run.json:
   /// the API metadata and spec, the worker its status). Empty when the run is gone.
@@ -159,8 +171,8 @@ class RunEngine {
   void unqueue_locked(const std::string& id);
   /// Sets `flag` (pause or cancel) for the run's worker and waits until it lets go; the run
   /// as it then is, or empty when no worker holds it.
-  std::optional<proto::Run> stop_worker(std::unique_lock<std::mutex>& lock,
-                                        const std::string& id, bool Active::*flag);
+  std::optional<proto::Run> stop_worker(std::unique_lock<std::mutex>& lock, const std::string& id,
+                                        bool Active::*flag);
 
   RunStore& store_;
   EventBus& bus_;

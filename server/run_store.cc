@@ -58,6 +58,7 @@ constexpr int kSchemaVersion = 1;
 constexpr int kBusyTimeoutMs = 5000;
 constexpr const char* kRunFile = "run.json";
 constexpr const char* kControlFile = "control.log";
+constexpr const char* kLogFile = "log.jsonl";
 constexpr const char* kTombstone = ".removing";
 
 // ---------------------------------------------------------------------------------------------
@@ -748,16 +749,33 @@ fs::path RunStore::directory(const std::string& id) const {
 }
 
 void RunStore::append_control(const std::string& id, const nlohmann::json& record) {
+  append_record(id, kControlFile, "control", record);
+}
+
+void RunStore::append_log(const std::string& id, const nlohmann::json& record) {
+  append_record(id, kLogFile, "log", record);
+}
+
+std::vector<nlohmann::json> RunStore::control_log(const std::string& id) const {
+  return records(id, kControlFile, "control");
+}
+
+std::vector<nlohmann::json> RunStore::log(const std::string& id) const {
+  return records(id, kLogFile, "log");
+}
+
+void RunStore::append_record(const std::string& id, const char* file, const char* what,
+                             const nlohmann::json& record) {
   if (!record.is_object())
-    throw StoreArgumentError("run " + id + ": a control record must be a JSON object");
+    throw StoreArgumentError("run " + id + ": a " + what + " record must be a JSON object");
   std::string line;
   try {
     line = record.dump() + "\n";
   } catch (const nlohmann::json::exception& error) {
-    throw StoreArgumentError("run " + id + ": cannot encode control record: " + error.what());
+    throw StoreArgumentError("run " + id + ": cannot encode " + what + " record: " + error.what());
   }
   const fs::path dir = directory(id);
-  const fs::path path = dir / kControlFile;
+  const fs::path path = dir / file;
 
   std::lock_guard lock(mutex_);
   std::error_code ec;
@@ -800,8 +818,9 @@ void RunStore::append_control(const std::string& id, const nlohmann::json& recor
   if (!existed) fsync_directory(dir);
 }
 
-std::vector<nlohmann::json> RunStore::control_log(const std::string& id) const {
-  const fs::path path = directory(id) / kControlFile;
+std::vector<nlohmann::json> RunStore::records(const std::string& id, const char* file,
+                                              const char* what) const {
+  const fs::path path = directory(id) / file;
   std::optional<std::string> text;
   {
     std::lock_guard lock(mutex_);
@@ -819,8 +838,8 @@ std::vector<nlohmann::json> RunStore::control_log(const std::string& id) const {
     if (line.empty()) continue;
     nlohmann::json record = nlohmann::json::parse(line, nullptr, false);
     if (record.is_discarded() || !record.is_object())
-      throw StoreError(path.string() + ":" + std::to_string(line_number) +
-                       ": corrupt control record");
+      throw StoreError(path.string() + ":" + std::to_string(line_number) + ": corrupt " + what +
+                       " record");
     records.push_back(std::move(record));
   }
   return records;
@@ -829,7 +848,7 @@ std::vector<nlohmann::json> RunStore::control_log(const std::string& id) const {
 void RunStore::write_file(const std::string& id, const std::string& name,
                           const std::string& content) {
   if (!is_plain_name(name) || name[0] == '.' || is_temporary_name(name) || name == kRunFile ||
-      name == kControlFile)
+      name == kControlFile || name == kLogFile)
     throw StoreArgumentError("run " + id + ": \"" + name + "\" is not a file name it may write");
   const fs::path dir = directory(id);
   std::error_code ec;

@@ -10,6 +10,9 @@
 //   <root>/runs/<id>/run.json           the resource (proto/run.h, format shearcell/run/v1)
 //   <root>/runs/<id>/control.log        one JSON object per line, appended and fsync'ed:
 //                                       {"generation", "step", "time", "control", "wall_time"}
+//   <root>/runs/<id>/log.jsonl          the same for the run's log messages:
+//                                       {"wall_time", "generation", "step", "sim_time",
+//                                        "level", "source", "message"}
 //   <root>/runs/<id>/<name>             checkpoint.bin, timeseries.csv, summary.json, ...
 //   <root>/runs/<id>/.removing          tombstone: remove() began; open() finishes it
 //   <root>/trash/                       directories being deleted (emptied by open())
@@ -111,8 +114,12 @@ class RunStore {
   /// The records of control.log in order; a torn last line is ignored. Empty when there is
   /// no log. Throws StoreError naming the file and line for a corrupt line before the last.
   std::vector<nlohmann::json> control_log(const std::string& id) const;
-  /// Atomic write of <run dir>/<name>: a plain file name, not run.json or control.log, not
-  /// starting with '.' nor ending with ".tmp". The run's directory must exist.
+  /// The same for log.jsonl, the run's log messages (what log/v1 streamed), so that they can
+  /// be read after the fact.
+  void append_log(const std::string& id, const nlohmann::json& record);
+  std::vector<nlohmann::json> log(const std::string& id) const;
+  /// Atomic write of <run dir>/<name>: a plain file name, not run.json, control.log or
+  /// log.jsonl, not starting with '.' nor ending with ".tmp". The run's directory must exist.
   void write_file(const std::string& id, const std::string& name, const std::string& content);
   /// nullopt when the file does not exist.
   std::optional<std::string> read_file(const std::string& id, const std::string& name) const;
@@ -129,6 +136,11 @@ class RunStore {
   bool id_in_use_locked(const std::string& id) const;
   std::optional<proto::Run> get_locked(const std::string& id) const;
   void finish_removal_locked(const std::string& id);
+  /// One JSON line appended to <run dir>/<file> and fsync'ed; `what` names it in errors.
+  void append_record(const std::string& id, const char* file, const char* what,
+                     const nlohmann::json& record);
+  std::vector<nlohmann::json> records(const std::string& id, const char* file,
+                                      const char* what) const;
 
   std::filesystem::path root_;
   int lock_fd_ = -1;

@@ -247,9 +247,10 @@ struct ZmqApi::Impl {
   /// Counted by known request types only, so that the label's cardinality is bounded.
   void count_request(const std::string& type, const std::string& code) {
     static const std::set<std::string> known = {
-        "hello/v1",  "version/v1",     "submit/v1",  "list/v1",        "get/v1",
-        "delete/v1", "get_state/v1",   "patch/v1",   "pause/v1",       "resume/v1",
-        "cancel/v1", "observables/v1", "profile/v1", "get_snapshot/v1"};
+        "hello/v1",    "version/v1",     "submit/v1",  "list/v1",         "get/v1",
+        "delete/v1",   "get_state/v1",   "patch/v1",   "pause/v1",        "resume/v1",
+        "cancel/v1",   "observables/v1", "profile/v1", "get_snapshot/v1", "list_files/v1",
+        "get_file/v1", "get_logs/v1"};
     std::lock_guard lock(metrics_mutex);
     ++requests[{known.count(type) ? type : "other", code}];
   }
@@ -571,11 +572,41 @@ std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, cons
     return json_frames(run_header("profile/v1", r.seq, run), latest_profile_json(engine, run));
   }
   if (r.type == "get_snapshot/v1") return snapshot_reply(r);
+  if (r.type == "list_files/v1") {
+    require_known_keys(r, {});
+    const proto::Run run = require_run(r);
+    return json_frames(run_header("files_reply/v1", r.seq, run), run_files_json(engine, run));
+  }
+  if (r.type == "get_file/v1") {
+    require_known_keys(r, {"name"});
+    if (!r.body.contains("name") || !r.body["name"].is_string()) {
+      throw ProtoError(ErrorCode::invalid_argument,
+                       "name: required, a file name (timeseries.csv, profiles.csv, angular.csv, "
+                       "summary.json or snapshot.vtk)");
+    }
+    const proto::Run run = require_run(r);
+    const RunFile file = run_file(engine, run, r.body["name"].get<std::string>());
+    // The content travels raw in a third frame: no JSON escaping of a large CSV.
+    std::vector<zmq::message_t> out =
+        json_frames(run_header("file/v1", r.seq, run), {{"run", run.metadata.id},
+                                                        {"name", file.name},
+                                                        {"media_type", file.media_type},
+                                                        {"bytes", file.content.size()}});
+    out.emplace_back(file.content.data(), file.content.size());
+    return out;
+  }
+  if (r.type == "get_logs/v1") {
+    require_known_keys(r, {"tail"});
+    const std::optional<std::uint64_t> tail = optional_unsigned(r.body, "tail");
+    const proto::Run run = require_run(r);
+    return json_frames(run_header("logs_reply/v1", r.seq, run), run_logs_json(engine, run, tail));
+  }
   throw ProtoError(ErrorCode::invalid_argument,
                    "header.type: unknown request \"" + r.type +
                        "\" (control socket: hello/v1, version/v1, submit/v1, list/v1, get/v1, "
                        "get_state/v1, patch/v1, pause/v1, resume/v1, cancel/v1, delete/v1, "
-                       "observables/v1, profile/v1, get_snapshot/v1)");
+                       "observables/v1, profile/v1, get_snapshot/v1, list_files/v1, get_file/v1, "
+                       "get_logs/v1)");
 }
 
 std::vector<zmq::message_t> ZmqApi::Impl::state_reply(const std::string& id) {

@@ -7,7 +7,8 @@ add_dependencies(test_client_simulate shearcell)
 gtest_discover_tests(test_client_simulate)
 
 add_executable(test_client_render test_render.cc)
-target_link_libraries(test_client_render PRIVATE shearcell_client_files PkgConfig::CAIRO GTest::gtest_main)
+target_link_libraries(test_client_render PRIVATE shearcell_client_files shearcell::proto PkgConfig::CAIRO
+  GTest::gtest_main)
 target_compile_definitions(test_client_render PRIVATE SHEARCELL_CLI="$<TARGET_FILE:shearcell>")
 add_dependencies(test_client_render shearcell)
 gtest_discover_tests(test_client_render)

@@ -9,6 +9,7 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -377,23 +378,84 @@ TEST_F(DaemonCli, SetPauseResumeCancelFetchDelete) {
   EXPECT_NE(gone.output.find("not found"), std::string::npos) << gone.output;
 }
 
-TEST_F(DaemonCli, LogsFollowStreamsUntilTheRunEnds) {
+// The daemon drives the offline runner's ShearRun and serves its files byte for byte, so a
+// fetched run is the offline run: same trajectory, same observables, same text.
+TEST_F(DaemonCli, FetchOfAFinishedRunGivesTheOfflineRunnersFiles) {
+  json scene = tiny_scene(1.0);
+  scene["observables"] = {{"profiles", true}, {"network", true}};
+  const fs::path file = scene_file(scene);
+  const CliResult submitted = daemon().cli("submit " + file.string() + " --wait");
+  ASSERT_EQ(submitted.exit_code, 0) << submitted.output;
+  const std::string id = first_run_id(submitted.output);
+  const fs::path fetched = scratch_ / "fetched", offline = scratch_ / "offline";
+  const CliResult f = daemon().cli("fetch " + id + " --out " + fetched.string());
+  ASSERT_EQ(f.exit_code, 0) << f.output;
+  EXPECT_EQ(f.output.find("note:"), std::string::npos) << "nothing derived: " << f.output;
+  const CliResult o =
+      shearcell::testing::run_cli("simulate " + file.string() + " --out " + offline.string());
+  ASSERT_EQ(o.exit_code, 0) << o.output;
+  for (const char* name : {"timeseries.csv", "profiles.csv", "angular.csv", "snapshot.vtk"}) {
+    SCOPED_TRACE(name);
+    ASSERT_TRUE(fs::exists(fetched / name));
+    const std::string from_daemon = read_text(fetched / name);
+    EXPECT_GT(from_daemon.size(), 100u);
+    EXPECT_TRUE(from_daemon == read_text(offline / name));  // not EXPECT_EQ: kilobytes of text
+  }
+  // The summaries differ only in their clocks.
+  json daemon_summary = json::parse(read_text(fetched / "summary.json"));
+  json offline_summary = json::parse(read_text(offline / "summary.json"));
+  for (json* s : {&daemon_summary, &offline_summary}) {
+    for (const char* clock : {"wall_seconds", "cpu_seconds", "particle_steps_per_second"})
+      s->erase(clock);
+  }
+  EXPECT_EQ(daemon_summary, offline_summary);
+  // The snapshot has the walls and the contact network: `render` draws them.
+  const std::string vtk = read_text(fetched / "snapshot.vtk");
+  EXPECT_NE(vtk.find("\nLINES "), std::string::npos);
+  const CliResult drawn = shearcell::testing::run_cli(
+      "render " + (fetched / "snapshot.vtk").string() + " --out " + (fetched / "s.png").string());
+  EXPECT_EQ(drawn.exit_code, 0) << drawn.output;
+}
+
+TEST_F(DaemonCli, LogsShowTheHistoryAndFollowStreamsUntilTheRunEnds) {
   const CliResult submitted = daemon().cli("submit " + scene_file(tiny_scene(3.0)).string());
   ASSERT_EQ(submitted.exit_code, 0) << submitted.output;
   const std::string id = first_run_id(submitted.output);
   const CliResult r = daemon().cli("logs " + id + " --follow -o json");
   ASSERT_EQ(r.exit_code, 0) << r.output;
-  std::istringstream lines(r.output);
-  std::string line;
-  while (std::getline(lines, line)) {
-    const json m = json::parse(line, nullptr, false);
-    if (!m.is_object()) continue;  // the note on stderr
-    EXPECT_EQ(m["header"]["type"], "log/v1") << line;
-    EXPECT_TRUE(m["body"]["message"].is_string()) << line;
+  const auto records = [](const std::string& output) {
+    std::vector<json> out;
+    std::istringstream lines(output);
+    std::string line;
+    while (std::getline(lines, line)) {
+      const json m = json::parse(line, nullptr, false);
+      if (m.is_object()) out.push_back(m);  // not a note on stderr
+    }
+    return out;
+  };
+  const std::vector<json> followed = records(r.output);
+  ASSERT_FALSE(followed.empty()) << r.output;
+  EXPECT_NE(followed.back()["message"].get<std::string>().find("finished"), std::string::npos)
+      << r.output;
+  std::uint64_t last_step = 0;
+  for (const json& m : followed) {
+    EXPECT_TRUE(m["message"].is_string()) << m;
+    EXPECT_GE(m["step"].get<std::uint64_t>(), last_step) << "in order: " << m;
+    last_step = m["step"];
   }
   EXPECT_EQ(json::parse(daemon().cli("get " + id + " -o json").output)["status"]["state"],
             "SUCCEEDED");
-  EXPECT_EQ(daemon().cli("logs " + id).exit_code, 0);
+  // Afterwards, the same messages from the daemon's history, each once.
+  const std::vector<json> history = records(daemon().cli("logs " + id + " -o json").output);
+  ASSERT_EQ(history.size(), followed.size()) << r.output;
+  for (std::size_t i = 0; i < history.size(); ++i) {
+    EXPECT_EQ(history[i]["message"], followed[i]["message"]);
+    EXPECT_EQ(history[i]["step"], followed[i]["step"]);
+  }
+  const CliResult tail = daemon().cli("logs " + id + " --tail 1");
+  ASSERT_EQ(tail.exit_code, 0) << tail.output;
+  EXPECT_NE(tail.output.find("finished"), std::string::npos) << tail.output;
+  EXPECT_EQ(std::count(tail.output.begin(), tail.output.end(), '\n'), 1) << tail.output;
 }
 
 TEST_F(DaemonCli, ExitCodesForNotFoundBadScenesAndBadArguments) {

@@ -21,6 +21,7 @@
 
 #include "cli_process.h"
 #include "output_writers.h"
+#include "shearcell/proto/snapshot_vtk.h"
 #include "render.h"
 #include "shearcell/core/contact_measurement.h"
 #include "snapshot_reader.h"
@@ -103,7 +104,7 @@ TEST(Snapshot, CarriesContactsAndReadsBackTheSameSystem) {
   ASSERT_EQ(measured.size(), 11u);  // ten on the bottom wall, one across x = 0
 
   const fs::path dir = scratch("roundtrip");
-  const std::string text = shearcell::client::vtk_snapshot(sim);
+  const std::string text = shearcell::proto::vtk_snapshot(sim);
   std::ofstream(dir / "snapshot.vtk") << text;
   // Legacy VTK: lines after the vertices, cell data over vertices then lines.
   EXPECT_NE(text.find("\nLINES 11 33\n"), std::string::npos);
@@ -138,7 +139,7 @@ TEST(Snapshot, WithoutContactsHasNoLinesAndReadsBack) {
   alone.x = 2;
   alone.y = 2;
   setup.grains.push_back(alone);
-  const std::string text = shearcell::client::vtk_snapshot(shearcell::Simulation(setup));
+  const std::string text = shearcell::proto::vtk_snapshot(shearcell::Simulation(setup));
   EXPECT_EQ(text.find("LINES"), std::string::npos);
   EXPECT_NE(text.find("\nCELL_DATA 1\n"), std::string::npos);
   const fs::path dir = scratch("alone");
@@ -151,7 +152,7 @@ TEST(Snapshot, WithoutContactsHasNoLinesAndReadsBack) {
 }
 
 TEST(Snapshot, EveryTruncationIsAnErrorNamingTheFile) {
-  const std::string text = shearcell::client::vtk_snapshot(shearcell::Simulation(periodic_setup()));
+  const std::string text = shearcell::proto::vtk_snapshot(shearcell::Simulation(periodic_setup()));
   const fs::path dir = scratch("truncated");
   const fs::path path = dir / "cut.vtk";
   for (double fraction = 0.05; fraction < 1; fraction += 0.1) {
@@ -170,7 +171,7 @@ TEST(Snapshot, EveryTruncationIsAnErrorNamingTheFile) {
 TEST(Render, ContactAcrossThePeriodicBoundaryIsTwoHalfSegments) {
   const fs::path dir = scratch("periodic");
   std::ofstream(dir / "snapshot.vtk")
-      << shearcell::client::vtk_snapshot(shearcell::Simulation(periodic_setup()));
+      << shearcell::proto::vtk_snapshot(shearcell::Simulation(periodic_setup()));
   const Snapshot s = shearcell::client::read_vtk_snapshot(dir / "snapshot.vtk");
   shearcell::client::RenderOptions options;
   options.width_pixels = 800;

@@ -1073,7 +1073,8 @@ TEST(Messages, EveryTypeHasASchemaAndAnExample) {
             (std::set<std::string>{"hello", "hello_reply", "error", "state", "obs", "profile",
                                    "log", "control", "heartbeat", "snapshot", "submit",
                                    "submit_reply", "list", "list_reply", "run", "delete_reply",
-                                   "observables", "observables_reply"}));
+                                   "observables", "observables_reply", "files_reply",
+                                   "get_file", "file", "get_logs", "logs_reply"}));
 }
 
 TEST(Messages, HeaderHasExactlyTheEnvelopeKeys) {
@@ -1411,6 +1412,9 @@ TEST(OpenApi, EveryRouteIsThere) {
       {"/v1/runs/{id}/observables", "get"},
       {"/v1/runs/{id}/profiles/latest", "get"},
       {"/v1/runs/{id}/snapshot", "get"},
+      {"/v1/runs/{id}/files", "get"},
+      {"/v1/runs/{id}/files/{name}", "get"},
+      {"/v1/runs/{id}/logs", "get"},
       {"/v1/runs/{id}/events", "get"},
       {"/v1/openapi.json", "get"},
       {"/livez", "get"},

@@ -189,6 +189,41 @@ TEST_F(DaemonTest, SubmittedRunSucceedsAndServesItsData) {
   double first_x = 0;
   std::memcpy(&first_x, raw->body.data(), 8);
   EXPECT_DOUBLE_EQ(first_x, snap["columns"]["x"][0].get<double>());
+
+  // The run's files, as the offline runner writes them: every one there once it has ended.
+  const json files = body_of(c.Get(("/v1/runs/" + id + "/files").c_str()));
+  ASSERT_EQ(files["files"].size(), 5u) << files.dump();
+  for (const json& f : files["files"]) EXPECT_TRUE(f["available"].get<bool>()) << f.dump();
+  const auto summary = c.Get(("/v1/runs/" + id + "/files/summary.json").c_str());
+  ASSERT_TRUE(summary && summary->status == 200) << describe(summary);
+  EXPECT_EQ(summary->get_header_value("Content-Type"), "application/json");
+  const json s = json::parse(summary->body);
+  EXPECT_EQ(s["schema"], "shearcell/summary/v2");
+  EXPECT_EQ(s["status"], "completed");
+  EXPECT_EQ(s["steps"], done["status"]["step"]);
+  const auto series = c.Get(("/v1/runs/" + id + "/files/timeseries.csv").c_str());
+  ASSERT_TRUE(series && series->status == 200) << describe(series);
+  EXPECT_EQ(series->body.rfind("step,time[tau],phase,", 0), 0u);
+  EXPECT_NE(series->body.find(",compression,"), std::string::npos) << "preparation rows too";
+  const auto vtk = c.Get(("/v1/runs/" + id + "/files/snapshot.vtk").c_str());
+  ASSERT_TRUE(vtk && vtk->status == 200) << describe(vtk);
+  EXPECT_EQ(vtk->body.rfind("# vtk DataFile Version 3.0\n", 0), 0u);
+  EXPECT_NE(vtk->body.find("\nLINES "), std::string::npos) << "with the contacts";
+  expect_problem(c.Get(("/v1/runs/" + id + "/files/run.json").c_str()), 400, "INVALID_ARGUMENT",
+                 "snapshot.vtk");
+  expect_problem(c.Get("/v1/runs/r-000000000000/files/summary.json"), 404, "NOT_FOUND",
+                 "r-000000000000");
+
+  // Its log, kept: from the start to the end.
+  const json log = body_of(c.Get(("/v1/runs/" + id + "/logs").c_str()));
+  ASSERT_GE(log["items"].size(), 2u) << log.dump();
+  EXPECT_EQ(log["total"], log["items"].size());
+  EXPECT_NE(log["items"].back()["message"].get<std::string>().find("finished"), std::string::npos);
+  const json last = body_of(c.Get(("/v1/runs/" + id + "/logs?tail=1").c_str()));
+  ASSERT_EQ(last["items"].size(), 1u);
+  EXPECT_EQ(last["items"][0], log["items"].back());
+  expect_problem(c.Get(("/v1/runs/" + id + "/logs?tail=-1").c_str()), 400, "INVALID_ARGUMENT",
+                 "tail");
 }
 
 TEST_F(DaemonTest, SubmitWithAKnownRequestIdReturnsThatRun) {
@@ -497,6 +532,36 @@ TEST_F(DaemonTest, ZmqOnlyClientDrivesARunFromSubmitToDelete) {
   EXPECT_EQ(reply.body["count"], 100);
   ASSERT_EQ(reply.frames.size(), 8u);
   EXPECT_EQ(reply.frames[2].size(), 100u * 8u);
+
+  // Its files while it runs: the series so far and the grains now; no summary yet.
+  reply = zc.request("list_files/v1", json::object(), id);
+  ASSERT_EQ(reply.type(), "files_reply/v1") << reply.body.dump();
+  std::map<std::string, bool> available;
+  for (const json& f : reply.body["files"]) available[f["name"]] = f["available"];
+  EXPECT_TRUE(available["timeseries.csv"]);
+  EXPECT_TRUE(available["snapshot.vtk"]);
+  EXPECT_FALSE(available["summary.json"]);
+  reply = zc.request("get_file/v1", {{"name", "timeseries.csv"}}, id);
+  ASSERT_EQ(reply.type(), "file/v1") << reply.body.dump();
+  ASSERT_EQ(reply.frames.size(), 3u);
+  EXPECT_EQ(reply.frames[2].size(), reply.body["bytes"].get<std::size_t>());
+  EXPECT_EQ(reply.frames[2].to_string().rfind("step,time[tau],phase,", 0), 0u);
+  reply = zc.request("get_file/v1", {{"name", "snapshot.vtk"}}, id);
+  ASSERT_EQ(reply.type(), "file/v1") << reply.body.dump();
+  EXPECT_EQ(reply.body["media_type"], "text/plain; charset=utf-8");
+  const std::string vtk = reply.frames[2].to_string();
+  const std::size_t points = vtk.find("\nPOINTS ");
+  ASSERT_NE(points, std::string::npos);
+  EXPECT_GT(std::stoi(vtk.substr(points + 8)), 100) << "the wall grains as well";
+  reply = zc.request("get_file/v1", {{"name", "summary.json"}}, id);
+  EXPECT_EQ(reply.code(), "NOT_FOUND");
+  EXPECT_NE(reply.body.dump().find("written when the run ends"), std::string::npos);
+  EXPECT_EQ(zc.request("get_file/v1", json::object(), id).code(), "INVALID_ARGUMENT");
+  EXPECT_EQ(zc.request("get_file/v1", {{"name", "../run.json"}}, id).code(), "INVALID_ARGUMENT");
+  reply = zc.request("get_logs/v1", json::object(), id);
+  ASSERT_EQ(reply.type(), "logs_reply/v1") << reply.body.dump();
+  ASSERT_FALSE(reply.body["items"].empty());
+  EXPECT_EQ(reply.body["items"][0]["source"], "worker");
 
   // Delete it while it runs: cancelled first, then gone.
   reply = zc.request("delete/v1", json::object(), id);
@@ -835,7 +900,7 @@ TEST(DaemonDurability, RunsSurviveKillAndSigterm) {
   // One daemon per data root: a second one is refused (I/O error, exit 4).
   const pid_t second =
       spawn({SHEARCELLD, "--data-root", data.string(), "--http-port", "0", "--no-zmq"},
-                    dir / "second.log");
+            dir / "second.log");
   EXPECT_EQ(wait_exit(second, 10s), 4) << read_text(dir / "second.log");
   EXPECT_NE(read_text(dir / "second.log").find("cannot open the store"), std::string::npos)
       << read_text(dir / "second.log");

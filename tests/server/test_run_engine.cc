@@ -178,6 +178,10 @@ TEST_F(RunEngineTest, SubmitRunsToSucceededWithItsFilesAndEvents) {
   EXPECT_NE(series->find(",shear,"), std::string::npos);
   EXPECT_TRUE(engine.file(id, "profiles.csv"));
   EXPECT_TRUE(engine.file(id, "angular.csv"));
+  const auto vtk = engine.file(id, "snapshot.vtk");
+  ASSERT_TRUE(vtk);
+  EXPECT_EQ(*vtk, store_->read_file(id, "snapshot.vtk")) << "written at the end, served as is";
+  EXPECT_EQ(engine.available_files(id), RunEngine::served_files());
   EXPECT_TRUE(store_->read_file(id, "checkpoint.bin"));
   EXPECT_EQ(code_of([&] { engine.file(id, "run.json"); }), ErrorCode::invalid_argument);
   EXPECT_EQ(code_of([&] { engine.file("r-000000000000", "summary.json"); }), ErrorCode::not_found);
@@ -186,6 +190,12 @@ TEST_F(RunEngineTest, SubmitRunsToSucceededWithItsFilesAndEvents) {
   ASSERT_EQ(log.size(), 1u) << "the first setpoints, at step 0";
   EXPECT_EQ(log[0]["generation"], 1);
   EXPECT_EQ(log[0]["step"], 0);
+  // The log messages are kept, in order, the last one the end of the run.
+  const auto messages = engine.logs(id);
+  ASSERT_GE(messages.size(), 2u);
+  EXPECT_NE(messages.back()["message"].get<std::string>().find("finished"), std::string::npos);
+  EXPECT_EQ(messages.back()["step"], done.status.step);
+  EXPECT_EQ(code_of([&] { engine.logs("r-000000000000"); }), ErrorCode::not_found);
 
   // The stream: PENDING, RUNNING ... SUCCEEDED on the state topic, obs samples, a profile.
   std::vector<std::string> states;

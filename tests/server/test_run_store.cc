@@ -446,6 +446,30 @@ TEST_F(RunStoreTest, TornControlLineIsIgnored) {
   EXPECT_THROW(store.append_control("r-000000000002", nlohmann::json::array()), StoreArgumentError);
 }
 
+// The log messages are a journal of their own, like control.log, and no file write can
+// replace either.
+TEST_F(RunStoreTest, LogRecordsAreAppendedApartFromTheControlLog) {
+  {
+    RunStore store(root_);
+    store.create(make_run("r-000000000001"));
+    EXPECT_TRUE(store.log("r-000000000001").empty());
+    store.append_log("r-000000000001", {{"level", "info"}, {"message", "one"}});
+    store.append_log("r-000000000001", {{"level", "error"}, {"message", "two"}});
+    const auto records = store.log("r-000000000001");
+    ASSERT_EQ(records.size(), 2u);
+    EXPECT_EQ(records[0]["message"], "one");
+    EXPECT_EQ(records[1]["level"], "error");
+    EXPECT_TRUE(store.control_log("r-000000000001").empty());
+    for (const char* name : {"log.jsonl", "control.log", "run.json"}) {
+      EXPECT_THROW(store.write_file("r-000000000001", name, "x"), StoreArgumentError) << name;
+    }
+    EXPECT_THROW(store.append_log("r-000000000009", {{"message", "x"}}), StoreError);
+  }
+  // It survives reopening.
+  RunStore reopened(root_);
+  EXPECT_EQ(reopened.log("r-000000000001").size(), 2u);
+}
+
 // (e) A removal cut short after its tombstone is finished by the next open, whether the row
 // was already deleted or not; and a directory left in trash/ is deleted.
 TEST_F(RunStoreTest, TombstonedRemovalIsCompletedOnReopen) {

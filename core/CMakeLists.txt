@@ -2,6 +2,8 @@ add_library(shearcell_core
   src/plane_shear.cc
   src/neighbor_list.cc
   src/simulation.cc
+  src/contact_forces.cc
+  src/thread_team.cc
   src/checkpoint.cc
   src/contact_measurement.cc
   src/steady_state.cc
@@ -12,3 +14,9 @@ add_library(shearcell_core
 add_library(shearcell::core ALIAS shearcell_core)
 target_include_directories(shearcell_core PUBLIC include)
 target_compile_features(shearcell_core PUBLIC cxx_std_20)
+# Threads of one simulation's step (numerics.threads, src/thread_team.h). Contraction into
+# FMAs is off so that the one-pass and the threaded force sums, written alike, compile to
+# the same arithmetic.
+find_package(Threads REQUIRED)
+target_link_libraries(shearcell_core PRIVATE Threads::Threads)
+target_compile_options(shearcell_core PRIVATE -ffp-contract=off)

@@ -1,10 +1,13 @@
 #include "shearcell/core/neighbor_list.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <numeric>
 #include <stdexcept>
 #include <string>
+
+#include "thread_team.h"
 
 namespace shearcell {
 
@@ -48,7 +51,8 @@ void NeighborList::build(const GrainState& grains, double length, double skin_wi
   {
     std::vector<std::uint32_t>& cursor = order_;
     cursor.assign(cell_start_.begin(), cell_start_.end() - 1);
-    for (std::size_t i = 0; i < n; ++i) cell_grains_[cursor[grain_cell_[i]]++] = static_cast<std::uint32_t>(i);
+    for (std::size_t i = 0; i < n; ++i)
+      cell_grains_[cursor[grain_cell_[i]]++] = static_cast<std::uint32_t>(i);
   }
 
   // Keep the old list's keys and history for the merge.
@@ -108,15 +112,29 @@ void NeighborList::build(const GrainState& grains, double length, double skin_wi
   ++builds;
 }
 
-bool NeighborList::needs_rebuild(const GrainState& grains, double length) const {
+bool NeighborList::needs_rebuild(const GrainState& grains, double length,
+                                 detail::ThreadTeam* team) const {
   if (reference_x.size() != grains.size()) return true;
   const double limit2 = 0.25 * skin * skin;
-  const std::size_t n = grains.size();
-  for (std::size_t i = 0; i < n; ++i) {
+  const auto moved = [&](std::size_t i) {
     const double dx = periodic_dx(grains.x[i] - reference_x[i], length);
     const double dy = grains.y[i] - reference_y[i];
-    if (dx * dx + dy * dy > limit2) return true;
+    return dx * dx + dy * dy > limit2;
+  };
+  const std::size_t n = grains.size();
+  if (team) {
+    std::atomic<bool> any{false};
+    team->run(n, [&](int, std::size_t begin, std::size_t end) {
+      for (std::size_t i = begin; i < end; ++i)
+        if (moved(i)) {
+          any.store(true, std::memory_order_relaxed);
+          return;
+        }
+    });
+    return any.load();
   }
+  for (std::size_t i = 0; i < n; ++i)
+    if (moved(i)) return true;
   return false;
 }
 

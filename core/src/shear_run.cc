@@ -106,6 +106,7 @@ void ShearRun::save(std::ostream& out) const {
 
 std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& in) {
   std::unique_ptr<ShearRun> run(new ShearRun(def, Simulation::load(in)));
+  run->sim_->set_threads(def.simulation.numerics.threads);  // not part of the state
   char magic[8];
   if (in.read(magic, sizeof magic) && std::equal(magic, magic + 8, kRunnerMagic)) {
     in.read(reinterpret_cast<char*>(&run->next_time_sample_), sizeof run->next_time_sample_);

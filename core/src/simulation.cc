@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "shearcell/core/plane_shear.h"
+#include "thread_team.h"
 
 namespace shearcell {
 
@@ -20,6 +21,40 @@ namespace {
 constexpr double kGearC0 = 19.0 / 90.0;
 constexpr double kGearC1 = 5.0 / 6.0;
 constexpr double kGearC3 = 1.0 / 3.0;
+
+// The integrators' loops over one range of grains. Plain functions with every constant a
+// by-value parameter: inside a lambda whose address escapes to the thread team, the
+// compiler must reload each captured constant after every store and gives up vectorising.
+void gear_predict(double* __restrict q, double* __restrict v, double* __restrict a,
+                  const double* __restrict j, std::size_t begin, std::size_t end, double dt,
+                  double half_dt2, double sixth_dt3) {
+  for (std::size_t i = begin; i < end; ++i) {
+    q[i] += dt * v[i] + half_dt2 * a[i] + sixth_dt3 * j[i];
+    v[i] += dt * a[i] + half_dt2 * j[i];
+    a[i] += dt * j[i];
+  }
+}
+
+void verlet_predict(double* __restrict q, double* __restrict v, const double* __restrict a,
+                    std::size_t begin, std::size_t end, double dt, double half_dt2) {
+  for (std::size_t i = begin; i < end; ++i) {
+    q[i] += dt * v[i] + half_dt2 * a[i];
+    v[i] += dt * a[i];
+  }
+}
+
+void correct_range(double* __restrict q, double* __restrict v, double* __restrict a,
+                   double* __restrict jerk, const double* __restrict f,
+                   const double* __restrict inv, std::size_t begin, std::size_t end,
+                   double body_acceleration, double c_position, double c_velocity, double c_jerk) {
+  for (std::size_t i = begin; i < end; ++i) {
+    const double delta = f[i] * inv[i] + body_acceleration - a[i];
+    q[i] += c_position * delta;
+    v[i] += c_velocity * delta;
+    a[i] += delta;
+    jerk[i] += c_jerk * delta;
+  }
+}
 
 double wrap(double x, double length) {
   if (x < 0) return x + length;
@@ -56,11 +91,13 @@ Simulation::Simulation(const SystemSetup& setup) {
 void Simulation::init_from_setup(const SystemSetup& setup) {
   material_ = setup.material;
   numerics_ = setup.numerics;
+  set_threads(setup.numerics.threads);
   integrator_ = setup.numerics.integrator;
   length_ = setup.length;
   normal_stiffness_ = material_.kappa * setup.reference_pressure;
-  contact_ = ContactConstants::make(normal_stiffness_, material_.stiffness_ratio, material_.friction,
-                                    material_.restitution, material_.clip_attractive_normal_force);
+  contact_ =
+      ContactConstants::make(normal_stiffness_, material_.stiffness_ratio, material_.friction,
+                             material_.restitution, material_.clip_attractive_normal_force);
   friction_enabled_ = material_.friction > 0;
   // Units: the mean grain mass m = 1.
   tau_c_ = shearcell::collision_time(0.5, normal_stiffness_, material_.restitution);
@@ -145,11 +182,9 @@ void Simulation::predict() {
     const double sixth_dt3 = dt * dt * dt / 6.0;
     auto predict_axis = [&](std::vector<double>& q, std::vector<double>& v, std::vector<double>& a,
                             std::vector<double>& j) {
-      for (std::size_t i = 0; i < n; ++i) {
-        q[i] += dt * v[i] + half_dt2 * a[i] + sixth_dt3 * j[i];
-        v[i] += dt * a[i] + half_dt2 * j[i];
-        a[i] += dt * j[i];
-      }
+      detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
+        gear_predict(q.data(), v.data(), a.data(), j.data(), begin, end, dt, half_dt2, sixth_dt3);
+      });
     };
     predict_axis(g.x, g.vx, g.ax, g.jerk_x);
     predict_axis(g.y, g.vy, g.ay, g.jerk_y);
@@ -157,11 +192,11 @@ void Simulation::predict() {
   } else {
     // Velocity Verlet: x(t+dt) = x + v dt + a dt^2/2; v is predicted to v + a dt for the
     // velocity-dependent forces and corrected with the new acceleration (see correct()).
-    auto predict_axis = [&](std::vector<double>& q, std::vector<double>& v, std::vector<double>& a) {
-      for (std::size_t i = 0; i < n; ++i) {
-        q[i] += dt * v[i] + half_dt2 * a[i];
-        v[i] += dt * a[i];
-      }
+    auto predict_axis = [&](std::vector<double>& q, std::vector<double>& v,
+                            std::vector<double>& a) {
+      detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
+        verlet_predict(q.data(), v.data(), a.data(), begin, end, dt, half_dt2);
+      });
     };
     predict_axis(g.x, g.vx, g.ax);
     predict_axis(g.y, g.vy, g.ay);
@@ -184,84 +219,20 @@ void Simulation::move_walls() {
 }
 
 void Simulation::update_neighbors() {
-  if (pairs_.needs_rebuild(grains_, length_)) pairs_.build(grains_, length_, numerics_.skin);
+  if (pairs_.needs_rebuild(grains_, length_, team_.get()))
+    pairs_.build(grains_, length_, numerics_.skin);
 }
 
-void Simulation::compute_forces() {
-  std::fill(grains_.fx.begin(), grains_.fx.end(), 0.0);
-  std::fill(grains_.fy.begin(), grains_.fy.end(), 0.0);
-  std::fill(grains_.torque.begin(), grains_.torque.end(), 0.0);
-  // No friction work at all when mu = 0 or while friction is off (dense compaction).
-  if (friction_enabled_)
-    compute_contact_forces<true>();
-  else
-    compute_contact_forces<false>();
+Simulation::Simulation() = default;
+Simulation::~Simulation() = default;
 
-  auto sum = [&](const std::vector<double>& f, std::size_t begin, std::size_t end) {
-    double s = 0;
-    for (std::size_t i = begin; i < end; ++i) s += f[i];
-    return s;
-  };
-  walls_.bottom_force_x = sum(grains_.fx, grains_.bottom_begin, grains_.top_begin);
-  walls_.bottom_force_y = sum(grains_.fy, grains_.bottom_begin, grains_.top_begin);
-  walls_.top_force_x = sum(grains_.fx, grains_.top_begin, grains_.size());
-  walls_.top_force_y = sum(grains_.fy, grains_.top_begin, grains_.size());
+void Simulation::set_threads(int threads) {
+  if (threads < 1) throw std::invalid_argument("numerics.threads: must be >= 1");
+  if (threads == this->threads()) return;
+  team_ = threads > 1 ? std::make_unique<detail::ThreadTeam>(threads) : nullptr;
 }
 
-template <bool kFriction>
-void Simulation::compute_contact_forces() {
-  GrainState& g = grains_;
-  const std::size_t pair_count = pairs_.size();
-  const std::uint32_t* first = pairs_.first.data();
-  const std::uint32_t* second = pairs_.second.data();
-  double* history = pairs_.tangential_displacement.data();
-  const double length = length_, dt = dt_;
-  std::size_t contacts = 0;
-  double max_overlap = 0, top_wall_damping = 0;
-  const std::size_t top_begin = g.top_begin;
-  ContactForce force{};
-  for (std::size_t p = 0; p < pair_count; ++p) {
-    const std::uint32_t i = first[p], j = second[p];
-    const double dx = periodic_dx(g.x[j] - g.x[i], length);
-    const double dy = g.y[j] - g.y[i];
-    const double contact_distance = g.radius[i] + g.radius[j];
-    const double distance2 = dx * dx + dy * dy;
-    if (distance2 >= contact_distance * contact_distance) {
-      if constexpr (kFriction) history[p] = 0.0;  // an open contact forgets its history
-      continue;
-    }
-    const double distance = std::sqrt(distance2);
-    const double nx = dx / distance, ny = dy / distance;  // n_ij, from i to j
-    const double tx = -ny, ty = nx;                       // (n, t) positively oriented
-    const double overlap = contact_distance - distance;   // h_ij
-    // Relative velocity at contact, V_ij = v_i - v_j + (d_i w_i + d_j w_j)/2 t_ij.
-    const double dvx = g.vx[i] - g.vx[j], dvy = g.vy[i] - g.vy[j];
-    const double overlap_rate = nx * dvx + ny * dvy;      // dh/dt = V^N
-    const double reduced_mass = 1.0 / (g.inv_mass[i] + g.inv_mass[j]);
-    normal_force(contact_, overlap, overlap_rate, reduced_mass, force);
-    // d(force on the top wall along y)/d(dH/dt), for the implicit pressure control.
-    if (j >= top_begin && force.normal != 0.0) top_wall_damping += force.damping * ny * ny;
-    double fx = force.normal * nx, fy = force.normal * ny;
-    if constexpr (kFriction) {
-      const double vt = tx * dvx + ty * dvy + g.radius[i] * g.omega[i] + g.radius[j] * g.omega[j];
-      tangential_force(contact_, vt, dt, history[p], force);
-      fx += force.tangential * tx;
-      fy += force.tangential * ty;
-      // Torque of F_ij = N n + T t on j (applied at -r_j n) and of -F_ij on i (at r_i n).
-      g.torque[i] -= g.radius[i] * force.tangential;
-      g.torque[j] -= g.radius[j] * force.tangential;
-    }
-    g.fx[j] += fx;
-    g.fy[j] += fy;
-    g.fx[i] -= fx;
-    g.fy[i] -= fy;
-    ++contacts;
-    max_overlap = std::max(max_overlap, overlap / contact_distance);
-  }
-  contacts_ = contacts;
-  max_overlap_ = max_overlap;
-  top_wall_damping_ = top_wall_damping;
-}
+int Simulation::threads() const { return team_ ? team_->size() : 1; }
 
 void Simulation::correct() {
   GrainState& g = grains_;
@@ -275,13 +246,10 @@ void Simulation::correct() {
   auto correct_axis = [&](std::vector<double>& q, std::vector<double>& v, std::vector<double>& a,
                           std::vector<double>& jerk, const std::vector<double>& f,
                           const std::vector<double>& inv, double body_acceleration) {
-    for (std::size_t i = 0; i < n; ++i) {
-      const double delta = f[i] * inv[i] + body_acceleration - a[i];
-      q[i] += c_position * delta;
-      v[i] += c_velocity * delta;
-      a[i] += delta;
-      jerk[i] += c_jerk * delta;
-    }
+    detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
+      correct_range(q.data(), v.data(), a.data(), jerk.data(), f.data(), inv.data(), begin, end,
+                    body_acceleration, c_position, c_velocity, c_jerk);
+    });
   };
   correct_axis(g.x, g.vx, g.ax, g.jerk_x, g.fx, g.inv_mass, 0.0);
   correct_axis(g.y, g.vy, g.ay, g.jerk_y, g.fy, g.inv_mass, -gravity);
@@ -309,7 +277,8 @@ void Simulation::control_pressure() {
 
 void Simulation::run_protocol() {
   if (prep_.phase == Phase::shear) {
-    if (walls_.has_top && walls_.height > 0) prep_.shear_strain += walls_.velocity / walls_.height * dt_;
+    if (walls_.has_top && walls_.height > 0)
+      prep_.shear_strain += walls_.velocity / walls_.height * dt_;
     return;
   }
   const double pressure = setpoints_.pressure;
@@ -444,7 +413,8 @@ void Simulation::guard() {
   if (step_ % 16 != 0) return;
   const GrainState& g = grains_;
   double sum = walls_.height + walls_.height_rate;
-  for (std::size_t i = 0; i < g.flowing; ++i) sum += g.x[i] + g.y[i] + g.vx[i] + g.vy[i] + g.omega[i];
+  for (std::size_t i = 0; i < g.flowing; ++i)
+    sum += g.x[i] + g.y[i] + g.vx[i] + g.vy[i] + g.omega[i];
   if (!std::isfinite(sum)) blow_up("a position or velocity is no longer finite");
   if (walls_.has_top && walls_.has_bottom) {
     for (std::size_t i = 0; i < g.flowing; ++i)
@@ -473,7 +443,8 @@ std::uint64_t Simulation::state_hash() const {
   for (const auto* column : grains_.columns()) mix(column->data(), column->size() * sizeof(double));
   mix(pairs_.first.data(), pairs_.first.size() * sizeof(std::uint32_t));
   mix(pairs_.second.data(), pairs_.second.size() * sizeof(std::uint32_t));
-  mix(pairs_.tangential_displacement.data(), pairs_.tangential_displacement.size() * sizeof(double));
+  mix(pairs_.tangential_displacement.data(),
+      pairs_.tangential_displacement.size() * sizeof(double));
   const double walls[] = {walls_.height, walls_.height_rate, walls_.offset, walls_.velocity};
   mix(walls, sizeof walls);
   mix(&time_, sizeof time_);

@@ -283,6 +283,7 @@ void read_numerics(const Reader& r, NumericsDef& n) {
   r.number("skin", n.skin, Range::open_closed(0, 2));
   r.number("pressure_damping", n.pressure_damping, Range::above(0));
   r.number("max_overlap", n.max_overlap, Range::open(0, 1));
+  r.integer("threads", n.threads, Range::closed(1, 256));
 }
 
 void read_run(const Reader& r, RunDef& run) {
@@ -364,7 +365,8 @@ bool same(const PreparationDef& a, const PreparationDef& b) {
 }
 bool same(const NumericsDef& a, const NumericsDef& b) {
   return a.integrator == b.integrator && a.time_step == b.time_step && a.skin == b.skin &&
-         a.pressure_damping == b.pressure_damping && a.max_overlap == b.max_overlap;
+         a.pressure_damping == b.pressure_damping && a.max_overlap == b.max_overlap &&
+         a.threads == b.threads;
 }
 bool same(const ObservablesDef& a, const ObservablesDef& b) {
   return a.profiles == b.profiles && a.network == b.network && a.bin_width == b.bin_width &&
@@ -408,7 +410,7 @@ Scene parse_scene(const json& j) {
                                                 "window", "max_time", "affine_start"}),
                    sim.preparation);
   read_numerics(root.section("numerics", {"integrator", "time_step", "skin", "pressure_damping",
-                                          "max_overlap"}),
+                                          "max_overlap", "threads"}),
                 sim.numerics);
   read_run(root.section("run", {"shear_strain", "steady_strain", "sample_every_strain",
                                 "sample_every_time", "max_wall_seconds"}),
@@ -496,6 +498,7 @@ json scene_to_json(const Scene& s) {
            {"skin", sim.numerics.skin},
            {"pressure_damping", sim.numerics.pressure_damping},
            {"max_overlap", sim.numerics.max_overlap},
+           {"threads", sim.numerics.threads},
        }},
       {"run",
        {

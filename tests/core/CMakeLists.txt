@@ -12,6 +12,7 @@ set(SHEARCELL_CORE_TESTS
   test_steady_state
   test_observables
   test_shear_run
+  test_threads
 )
 foreach(name IN LISTS SHEARCELL_CORE_TESTS)
   add_executable(${name} ${name}.cc)

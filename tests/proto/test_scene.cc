@@ -223,7 +223,7 @@ Scene every_field_changed() {
   sim.control.inertial_number = 0.0123;
   sim.control.gravity = 0.75;
   sim.preparation = {PreparationKind::dense, 0.45, 0.002, 0.01, 7.5, 1234.5};
-  sim.numerics = {IntegratorKind::velocity_verlet, 0.02, 0.4, 1.5, 0.15};
+  sim.numerics = {IntegratorKind::velocity_verlet, 0.02, 0.4, 1.5, 0.15, 3};
   s.run = {12.5, 0.01, 0.25, 3600};
   return s;
 }
@@ -258,6 +258,7 @@ TEST(SceneRoundTrip, EqualityNoticesEachSection) {
       [](Scene& s) { s.simulation.control.inertial_number = 0.2; },
       [](Scene& s) { s.simulation.preparation.max_time = 10; },
       [](Scene& s) { s.simulation.numerics.max_overlap = 0.3; },
+      [](Scene& s) { s.simulation.numerics.threads = 2; },
       [](Scene& s) { s.run.max_wall_seconds = 1; },
   };
   for (std::size_t i = 0; i < changes.size(); ++i) {
@@ -349,6 +350,8 @@ TEST(SceneErrors, OtherRanges) {
   expect_error({{"cell", {{"length", 9.5}}}}, "cell.length", "cell.length: must be >= 10, got 9.5");
   expect_error({{"numerics", {{"max_overlap", 1}}}}, "numerics.max_overlap",
                "numerics.max_overlap: must be in (0, 1), got 1");
+  expect_error({{"numerics", {{"threads", 0}}}}, "numerics.threads",
+               "numerics.threads: must be in [1, 256], got 0");
   expect_error({{"material", {{"kappa", 5}}}}, "material.kappa",
                "material.kappa: must be >= 10, got 5");
 }
@@ -555,7 +558,7 @@ TEST(SceneSchema, DefaultsMatchDefaultScene) {
     EXPECT_EQ(prop.at("default"), emitted.at(pointer(p)));
     ++compared;
   });
-  EXPECT_EQ(compared, 41);
+  EXPECT_EQ(compared, 42);
 }
 
 TEST(SceneSchema, ClosedAndDocumentedEverywhere) {

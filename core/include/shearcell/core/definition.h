@@ -59,6 +59,8 @@ struct NumericsDef {
   double skin = 0.3;              ///< Verlet skin, in d
   double pressure_damping = 1.0;  ///< g_p / sqrt(m k_n)
   double max_overlap = 0.2;       ///< blow-up guard: largest h / ((d_i + d_j)/2) tolerated
+  /// Threads of one simulation's step (OpenMP). Changes the speed, never the trajectory.
+  int threads = 1;
 };
 
 /// Everything a plane-shear run needs; a seed fixes the whole trajectory.

@@ -15,16 +15,21 @@
 
 namespace shearcell {
 
+namespace detail {
+class ThreadTeam;  // core/src/thread_team.h
+}
+
 class NeighborList {
  public:
   /// Rebuilds the pair list. Pairs of two wall grains are never listed.
   void build(const GrainState& grains, double length, double skin);
-  /// True when some grain moved more than skin/2 since the last build.
-  bool needs_rebuild(const GrainState& grains, double length) const;
+  /// True when some grain moved more than skin/2 since the last build (checked on `threads`).
+  bool needs_rebuild(const GrainState& grains, double length,
+                     detail::ThreadTeam* team = nullptr) const;
 
   std::size_t size() const { return first.size(); }
 
-  std::vector<std::uint32_t> first, second;  // first < second
+  std::vector<std::uint32_t> first, second;     // first < second
   std::vector<double> tangential_displacement;  // delta^e of eq. (T2), zero when not in contact
   // Positions at the last build, for the displacement trigger.
   std::vector<double> reference_x, reference_y;

@@ -22,6 +22,10 @@
 
 namespace shearcell {
 
+namespace detail {
+class ThreadTeam;  // core/src/thread_team.h
+}
+
 /// Thrown by the blow-up guard; the message names the likely cause.
 class SimulationError : public std::runtime_error {
  public:
@@ -45,17 +49,17 @@ struct WallGrainSpec {
 struct SystemSetup {
   MaterialDef material;
   NumericsDef numerics;
-  double length = 40;               ///< periodic length L along x
-  double reference_pressure = 1;    ///< k_n = kappa * reference_pressure
-  double areal_density = 1;         ///< grain mass = areal_density * pi d^2 / 4
-  double pressure = 1;              ///< prescribed P on the top wall
-  double wall_velocity = 0;         ///< V of the top wall
-  double gravity = 0;               ///< g along -y
+  double length = 40;             ///< periodic length L along x
+  double reference_pressure = 1;  ///< k_n = kappa * reference_pressure
+  double areal_density = 1;       ///< grain mass = areal_density * pi d^2 / 4
+  double pressure = 1;            ///< prescribed P on the top wall
+  double wall_velocity = 0;       ///< V of the top wall
+  double gravity = 0;             ///< g along -y
   std::vector<GrainSpec> grains;
   std::vector<WallGrainSpec> bottom_wall;  ///< at y = 0; empty: no bottom wall
   std::vector<WallGrainSpec> top_wall;     ///< at y = top_wall_height; empty: no top wall
   double top_wall_height = 0;
-  bool pressure_control = true;     ///< top wall moves along y under eq. of Sec. II.A
+  bool pressure_control = true;  ///< top wall moves along y under eq. of Sec. II.A
 };
 
 enum class Phase : std::uint8_t {
@@ -66,10 +70,10 @@ enum class Phase : std::uint8_t {
 /// The state of both walls. Forces are those exerted by the flowing grains on the wall.
 struct WallState {
   bool has_bottom = false, has_top = false;
-  double height = 0;          ///< H: y of the top wall's grain centres
-  double height_rate = 0;     ///< dH/dt from pressure control
-  double offset = 0;          ///< displacement of the top wall along x since the start
-  double velocity = 0;        ///< V
+  double height = 0;       ///< H: y of the top wall's grain centres
+  double height_rate = 0;  ///< dH/dt from pressure control
+  double offset = 0;       ///< displacement of the top wall along x since the start
+  double velocity = 0;     ///< V
   double top_force_x = 0, top_force_y = 0;
   double bottom_force_x = 0, bottom_force_y = 0;
 };
@@ -100,6 +104,9 @@ class Simulation {
   explicit Simulation(const SimulationDef& def);
   /// Explicit system, starts directly in the shear phase.
   explicit Simulation(const SystemSetup& setup);
+  ~Simulation();
+  Simulation(const Simulation&) = delete;
+  Simulation& operator=(const Simulation&) = delete;
 
   /// Advances one time step. Throws SimulationError when the blow-up guard fires.
   void step();
@@ -129,10 +136,14 @@ class Simulation {
   double length() const { return length_; }
   const ContactConstants& contact_constants() const { return contact_; }
   IntegratorKind integrator() const { return integrator_; }
+  /// Threads of the step (numerics.threads). The trajectory is the same for any number.
+  int threads() const;
+  /// >= 1 (std::invalid_argument otherwise). Not part of the state, nor of checkpoints.
+  void set_threads(int threads);
 
   // Instantaneous measurements (from the last force evaluation).
-  double wall_pressure() const { return walls_.top_force_y / length_; }         ///< P_w
-  double wall_shear_stress() const { return -walls_.top_force_x / length_; }     ///< S at the wall
+  double wall_pressure() const { return walls_.top_force_y / length_; }       ///< P_w
+  double wall_shear_stress() const { return -walls_.top_force_x / length_; }  ///< S at the wall
   std::size_t contact_count() const { return contacts_; }
   double max_overlap() const { return max_overlap_; }  ///< largest h/((d_i+d_j)/2) last step
   double kinetic_energy() const;                       ///< translation + rotation, flowing grains
@@ -149,14 +160,18 @@ class Simulation {
   static std::unique_ptr<Simulation> load(std::istream& in);
 
  private:
-  Simulation() = default;
+  Simulation();
   void init_from_setup(const SystemSetup& setup);
   void predict();
   void move_walls();
   void update_neighbors();
+  // The force stage (contact_forces.cc): one pass, or the threaded two-pass form.
+  void compute_forces();
   template <bool kFriction>
   void compute_contact_forces();
-  void compute_forces();
+  template <bool kFriction>
+  void compute_contact_forces_threaded();
+  void index_pairs_by_grain();
   void correct();
   void control_pressure();
   void run_protocol();
@@ -189,6 +204,19 @@ class Simulation {
   double max_overlap_ = 0;
   double top_wall_damping_ = 0;  // sum of zeta n_y^2 over the top wall's contacts
   std::uint64_t seed_ = 0;
+
+  std::unique_ptr<detail::ThreadTeam> team_;  // none: one thread, no team at all
+  // Scratch of the threaded force stage, indexed again after each neighbour rebuild.
+  struct PairForces {
+    std::vector<double> fx, fy, tangential, wall_damping;  // per pair
+    std::vector<std::uint8_t> flags;                       // 1: in contact; 2: damps the top wall
+    std::vector<std::uint32_t> start, cursor;              // per grain, into entries
+    std::vector<std::uint32_t> entries;       // 2 p + (1 when the grain is the pair's first)
+    std::vector<std::uint32_t> top_pairs;     // pairs with a top-wall grain, ascending
+    std::vector<std::size_t> chunk_contacts;  // per thread
+    std::vector<double> chunk_max_overlap;
+    std::uint64_t indexed_build = ~std::uint64_t{0};
+  } pair_forces_;
 
   friend struct CheckpointAccess;
 };

@@ -1,0 +1,228 @@
+// The force stage: contact forces of every listed pair (da Cruz et al. 2005, Sec. II.B),
+// summed on the grains, then on the walls.
+//
+// One thread: a single pass over the pairs that adds each pair's force to both grains.
+// Several threads: the pairs are split among threads, each pair's force stored in its own
+// slot; then each grain gathers its pairs' forces in ascending pair order, the order in which
+// the single pass adds them. Floating-point sums in the same order give the same bits, so a
+// run's trajectory (and state_hash) does not depend on the number of threads.
+#include <algorithm>
+#include <cmath>
+
+#include "shearcell/core/simulation.h"
+#include "thread_team.h"
+
+namespace shearcell {
+
+namespace {
+
+/// One pair's contribution, as both paths apply it.
+struct PairContribution {
+  double fx, fy;            // F_ij on grain j (-F_ij on i)
+  double tangential;        // T, for the torques -r T on both grains
+  double wall_damping;      // zeta n_y^2 when j is a top-wall grain and N != 0, else 0
+  double relative_overlap;  // h / (r_i + r_j)
+  bool damps_wall;
+};
+
+/// The contact law on pair (i, j): false when the grains do not touch (an open contact
+/// forgets its tangential history).
+template <bool kFriction>
+[[gnu::always_inline]] inline bool pair_contribution(const GrainState& g, std::uint32_t i,
+                                                     std::uint32_t j, double length, double dt,
+                                                     std::size_t top_begin,
+                                                     const ContactConstants& law, double& history,
+                                                     PairContribution& out) {
+  const double dx = periodic_dx(g.x[j] - g.x[i], length);
+  const double dy = g.y[j] - g.y[i];
+  const double contact_distance = g.radius[i] + g.radius[j];
+  const double distance2 = dx * dx + dy * dy;
+  if (distance2 >= contact_distance * contact_distance) {
+    if constexpr (kFriction) history = 0.0;
+    return false;
+  }
+  const double distance = std::sqrt(distance2);
+  const double nx = dx / distance, ny = dy / distance;  // n_ij, from i to j
+  const double tx = -ny, ty = nx;                       // (n, t) positively oriented
+  const double overlap = contact_distance - distance;   // h_ij
+  // Relative velocity at contact, V_ij = v_i - v_j + (d_i w_i + d_j w_j)/2 t_ij.
+  const double dvx = g.vx[i] - g.vx[j], dvy = g.vy[i] - g.vy[j];
+  const double overlap_rate = nx * dvx + ny * dvy;  // dh/dt = V^N
+  const double reduced_mass = 1.0 / (g.inv_mass[i] + g.inv_mass[j]);
+  ContactForce force;  // every field used below is set by the law
+  normal_force(law, overlap, overlap_rate, reduced_mass, force);  // eqs. (Ne), (Nv)
+  // d(force on the top wall along y)/d(dH/dt), for the implicit pressure control.
+  out.damps_wall = j >= top_begin && force.normal != 0.0;
+  out.wall_damping = out.damps_wall ? force.damping * ny * ny : 0.0;
+  out.fx = force.normal * nx;
+  out.fy = force.normal * ny;
+  out.tangential = 0.0;
+  if constexpr (kFriction) {
+    const double vt = tx * dvx + ty * dvy + g.radius[i] * g.omega[i] + g.radius[j] * g.omega[j];
+    tangential_force(law, vt, dt, history, force);  // eqs. (T1)-(T3)
+    out.fx += force.tangential * tx;
+    out.fy += force.tangential * ty;
+    out.tangential = force.tangential;
+  }
+  out.relative_overlap = overlap / contact_distance;
+  return true;
+}
+
+}  // namespace
+
+void Simulation::compute_forces() {
+  // No friction work at all when mu = 0 or while friction is off (dense compaction).
+  if (team_) {
+    if (friction_enabled_)
+      compute_contact_forces_threaded<true>();
+    else
+      compute_contact_forces_threaded<false>();
+  } else {
+    if (friction_enabled_)
+      compute_contact_forces<true>();
+    else
+      compute_contact_forces<false>();
+  }
+  auto sum = [&](const std::vector<double>& f, std::size_t begin, std::size_t end) {
+    double s = 0;
+    for (std::size_t i = begin; i < end; ++i) s += f[i];
+    return s;
+  };
+  walls_.bottom_force_x = sum(grains_.fx, grains_.bottom_begin, grains_.top_begin);
+  walls_.bottom_force_y = sum(grains_.fy, grains_.bottom_begin, grains_.top_begin);
+  walls_.top_force_x = sum(grains_.fx, grains_.top_begin, grains_.size());
+  walls_.top_force_y = sum(grains_.fy, grains_.top_begin, grains_.size());
+}
+
+template <bool kFriction>
+void Simulation::compute_contact_forces() {
+  GrainState& g = grains_;
+  std::fill(g.fx.begin(), g.fx.end(), 0.0);
+  std::fill(g.fy.begin(), g.fy.end(), 0.0);
+  std::fill(g.torque.begin(), g.torque.end(), 0.0);
+  const std::size_t pair_count = pairs_.size();
+  const std::uint32_t* first = pairs_.first.data();
+  const std::uint32_t* second = pairs_.second.data();
+  double* history = pairs_.tangential_displacement.data();
+  // Locals, not members: the stores into the force columns could otherwise alias them and
+  // force a reload of every constant at each pair.
+  const ContactConstants law = contact_;
+  const double length = length_, dt = dt_;
+  const std::size_t top_begin = g.top_begin;
+  std::size_t contacts = 0;
+  double max_overlap = 0, top_wall_damping = 0;
+  PairContribution c;
+  for (std::size_t p = 0; p < pair_count; ++p) {
+    const std::uint32_t i = first[p], j = second[p];
+    if (!pair_contribution<kFriction>(g, i, j, length, dt, top_begin, law, history[p], c)) continue;
+    if (c.damps_wall) top_wall_damping += c.wall_damping;
+    if constexpr (kFriction) {
+      // Torque of F_ij = N n + T t on j (applied at -r_j n) and of -F_ij on i (at r_i n).
+      g.torque[i] -= g.radius[i] * c.tangential;
+      g.torque[j] -= g.radius[j] * c.tangential;
+    }
+    g.fx[j] += c.fx;
+    g.fy[j] += c.fy;
+    g.fx[i] -= c.fx;
+    g.fy[i] -= c.fy;
+    ++contacts;
+    max_overlap = std::max(max_overlap, c.relative_overlap);
+  }
+  contacts_ = contacts;
+  max_overlap_ = max_overlap;
+  top_wall_damping_ = top_wall_damping;
+}
+
+void Simulation::index_pairs_by_grain() {
+  PairForces& s = pair_forces_;
+  const std::size_t n = grains_.size(), m = pairs_.size();
+  s.fx.resize(m), s.fy.resize(m), s.tangential.resize(m), s.wall_damping.resize(m);
+  s.flags.resize(m);
+  // Counting sort of the pairs' ends by grain; filling in ascending pair order keeps each
+  // grain's list in the single pass's order.
+  s.start.assign(n + 1, 0);
+  for (std::size_t p = 0; p < m; ++p)
+    ++s.start[pairs_.first[p] + 1], ++s.start[pairs_.second[p] + 1];
+  for (std::size_t k = 0; k < n; ++k) s.start[k + 1] += s.start[k];
+  s.entries.resize(2 * m);
+  s.cursor.assign(s.start.begin(), s.start.end() - 1);
+  s.top_pairs.clear();
+  for (std::size_t p = 0; p < m; ++p) {
+    const auto code = static_cast<std::uint32_t>(2 * p);
+    s.entries[s.cursor[pairs_.first[p]]++] = code | 1u;  // grain i: the force with a minus
+    s.entries[s.cursor[pairs_.second[p]]++] = code;
+    if (pairs_.second[p] >= grains_.top_begin) s.top_pairs.push_back(static_cast<std::uint32_t>(p));
+  }
+  s.indexed_build = pairs_.builds;
+}
+
+template <bool kFriction>
+void Simulation::compute_contact_forces_threaded() {
+  if (pair_forces_.indexed_build != pairs_.builds || pair_forces_.flags.size() != pairs_.size())
+    index_pairs_by_grain();
+  PairForces& s = pair_forces_;
+  GrainState& g = grains_;
+  const std::uint32_t* first = pairs_.first.data();
+  const std::uint32_t* second = pairs_.second.data();
+  double* history = pairs_.tangential_displacement.data();
+  const double length = length_, dt = dt_;
+  const std::size_t top_begin = g.top_begin;
+  const ContactConstants law = contact_;
+  // 1. Each pair's force in its own slot. Integer sums and maxima do not depend on order.
+  s.chunk_contacts.assign(team_->size(), 0);
+  s.chunk_max_overlap.assign(team_->size(), 0.0);
+  team_->run(pairs_.size(), [&](int chunk, std::size_t begin, std::size_t end) {
+    std::size_t contacts = 0;
+    double max_overlap = 0;
+    for (std::size_t p = begin; p < end; ++p) {
+      PairContribution c;
+      if (!pair_contribution<kFriction>(g, first[p], second[p], length, dt, top_begin, law,
+                                        history[p], c)) {
+        s.flags[p] = 0;
+        continue;
+      }
+      s.fx[p] = c.fx, s.fy[p] = c.fy, s.tangential[p] = c.tangential;
+      s.wall_damping[p] = c.wall_damping;
+      s.flags[p] = c.damps_wall ? 3 : 1;
+      ++contacts;
+      max_overlap = std::max(max_overlap, c.relative_overlap);
+    }
+    s.chunk_contacts[chunk] = contacts;
+    s.chunk_max_overlap[chunk] = max_overlap;
+  });
+  std::size_t contacts = 0;
+  double max_overlap = 0;
+  for (int k = 0; k < team_->size(); ++k) {
+    contacts += s.chunk_contacts[k];
+    max_overlap = std::max(max_overlap, s.chunk_max_overlap[k]);
+  }
+  // 2. Each grain gathers its pairs in ascending order, exactly as the single pass adds them.
+  detail::parallel_ranges(team_.get(), g.size(), [&](std::size_t begin, std::size_t end) {
+    for (std::size_t k = begin; k < end; ++k) {
+      double fx = 0.0, fy = 0.0, torque = 0.0;
+      const double radius = g.radius[k];
+      for (std::uint32_t e = s.start[k]; e < s.start[k + 1]; ++e) {
+        const std::uint32_t code = s.entries[e], p = code >> 1;
+        if (!s.flags[p]) continue;
+        if constexpr (kFriction) torque -= radius * s.tangential[p];
+        if (code & 1u) {
+          fx -= s.fx[p];
+          fy -= s.fy[p];
+        } else {
+          fx += s.fx[p];
+          fy += s.fy[p];
+        }
+      }
+      g.fx[k] = fx, g.fy[k] = fy, g.torque[k] = torque;
+    }
+  });
+  // 3. The top wall's damping, summed in pair order as well.
+  double top_wall_damping = 0;
+  for (const std::uint32_t p : s.top_pairs)
+    if (s.flags[p] & 2) top_wall_damping += s.wall_damping[p];
+  contacts_ = contacts;
+  max_overlap_ = max_overlap;
+  top_wall_damping_ = top_wall_damping;
+}
+
+}  // namespace shearcell

@@ -1,0 +1,66 @@
+// A fork-join team for the stages of one simulation's step: `threads - 1` workers plus the
+// calling thread, each taking one contiguous chunk of [0, count). Chunk k of n items is the
+// same for any run, so work split this way is deterministic; results that must not depend
+// on the thread count are written per item (see contact_forces.cc).
+//
+// Why not OpenMP: its workers spin between regions, which on a shared machine (a daemon
+// next to other runs, a loaded 2-core box) makes every region wait for a descheduled thread;
+// and its wait policy is read from the environment once per process. Here a worker spins
+// briefly (a step has several stages in quick succession), then sleeps on a futex
+// (std::atomic::wait), so an idle or starved team costs nothing.
+#pragma once
+
+#include <atomic>
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <thread>
+#include <vector>
+
+namespace shearcell::detail {
+
+class ThreadTeam {
+ public:
+  explicit ThreadTeam(int threads);
+  ~ThreadTeam();
+  ThreadTeam(const ThreadTeam&) = delete;
+  ThreadTeam& operator=(const ThreadTeam&) = delete;
+
+  int size() const { return static_cast<int>(workers_.size()) + 1; }
+
+  /// Runs body(chunk, begin, end) for the `size()` chunks of [0, count); returns when all
+  /// are done. Not reentrant.
+  void run(std::size_t count, const std::function<void(int, std::size_t, std::size_t)>& body);
+
+  /// Chunk k of [0, count) split in `chunks` parts.
+  static std::pair<std::size_t, std::size_t> chunk(std::size_t count, int chunks, int k) {
+    const std::size_t base = count / chunks, extra = count % chunks;
+    const std::size_t kk = static_cast<std::size_t>(k);
+    const std::size_t begin = kk * base + std::min(kk, extra);
+    return {begin, begin + base + (kk < extra ? 1 : 0)};
+  }
+
+ private:
+  void work(int index);
+
+  std::vector<std::thread> workers_;
+  const std::function<void(int, std::size_t, std::size_t)>* body_ = nullptr;
+  std::size_t count_ = 0;
+  std::atomic<std::uint32_t> generation_{0};  // bumped to start a round
+  std::atomic<int> pending_{0};               // workers still busy in this round
+  std::atomic<bool> stopping_{false};
+};
+
+/// body(begin, end) over chunks of [0, count): on `team` when there is one, else once over
+/// the whole range (a single-threaded run enters no team at all). The body loops itself, so
+/// that its loop stays a plain, vectorisable one.
+template <typename Body>
+inline void parallel_ranges(ThreadTeam* team, std::size_t count, Body&& body) {
+  if (!team) {
+    body(std::size_t{0}, count);
+    return;
+  }
+  team->run(count, [&](int, std::size_t begin, std::size_t end) { body(begin, end); });
+}
+
+}  // namespace shearcell::detail

@@ -3,6 +3,11 @@ find_package(benchmark CONFIG QUIET)
 if(benchmark_FOUND)
   add_executable(bench_observables bench_observables.cc)
   target_link_libraries(bench_observables PRIVATE shearcell::core benchmark::benchmark)
+  # The stages of one step, one by one.
+  add_executable(bench_stages bench_stages.cc)
+  target_link_libraries(bench_stages PRIVATE shearcell::core shearcell::proto benchmark::benchmark)
+  target_compile_definitions(bench_stages PRIVATE
+    SHEARCELL_EXAMPLES_DIR="${PROJECT_SOURCE_DIR}/examples")
 endif()
 
 # The daemon measured end to end (not a test, no Google Benchmark): control latency, stream
@@ -19,3 +24,11 @@ target_compile_definitions(daemon_measure PRIVATE
 # The daemon as a child process: tests/server/daemon_process.h (its layer without Google Test).
 target_include_directories(daemon_measure PRIVATE ${PROJECT_SOURCE_DIR}/tests/server)
 add_dependencies(daemon_measure shearcelld shearcell)
+
+
+# Whole-scene throughput against n, integrator, diagnostics and threads (bench_scene.cc).
+add_executable(bench_scene bench_scene.cc)
+target_link_libraries(bench_scene PRIVATE shearcell::core shearcell::proto CLI11::CLI11
+  nlohmann_json::nlohmann_json)
+target_compile_definitions(bench_scene PRIVATE
+  SHEARCELL_EXAMPLES_DIR="${PROJECT_SOURCE_DIR}/examples")

@@ -78,7 +78,7 @@ std::uint64_t fnv1a(const std::string& bytes) {
 // Both directions list the fields once, in the same order.
 struct CheckpointAccess {
   template <typename Sim>
-  static void fields(Sim& s, auto&& io) {
+  static void fields(Sim& s, std::uint32_t version, auto&& io) {
     auto& m = s.material_;
     io(m.friction), io(m.restitution), io(m.stiffness_ratio), io(m.kappa),
         io(m.clip_attractive_normal_force);
@@ -93,9 +93,8 @@ struct CheckpointAccess {
     auto& p = s.prep_;
     io(p.def.kind), io(p.def.deposit_solid_fraction), io(p.def.shear_inertial_number),
         io(p.def.pressure_tolerance), io(p.def.window), io(p.def.max_time), io(p.def.affine_start),
-        io(p.phase),
-        io(p.window_pressure_sum), io(p.window_steps), io(p.shear_start_time), io(p.shear_strain),
-        io(p.converged);
+        io(p.phase), io(p.window_pressure_sum), io(p.window_steps), io(p.shear_start_time),
+        io(p.shear_strain), io(p.converged);
     auto& sp = s.setpoints_;
     io(sp.pressure), io(sp.wall_velocity), io(sp.gravity), io(sp.inertial_number_target),
         io(sp.inertial_number);
@@ -109,12 +108,13 @@ struct CheckpointAccess {
     auto& l = s.pairs_;
     io(l.first), io(l.second), io(l.tangential_displacement), io(l.reference_x), io(l.reference_y),
         io(l.skin), io(l.builds);
+    if (version >= 2) io(l.reference_offset), io(l.reference_height), io(l.max_contact_distance);
   }
 };
 
 void Simulation::save(std::ostream& out) const {
   Writer w;
-  CheckpointAccess::fields(*this, [&](const auto& v) { w.put(v); });
+  CheckpointAccess::fields(*this, kCheckpointVersion, [&](const auto& v) { w.put(v); });
   const std::string& payload = w.bytes();
   const std::uint32_t version = kCheckpointVersion;
   const std::uint64_t size = payload.size(), checksum = fnv1a(payload);
@@ -134,7 +134,7 @@ std::unique_ptr<Simulation> Simulation::load(std::istream& in) {
   if (!in || std::memcmp(magic, kMagic, sizeof kMagic) != 0)
     throw CheckpointError("not a shearcell checkpoint (bad magic)");
   in.read(reinterpret_cast<char*>(&version), sizeof version);
-  if (!in || version != kCheckpointVersion)
+  if (!in || version < kOldestCheckpointVersion || version > kCheckpointVersion)
     throw CheckpointError("checkpoint format version " + std::to_string(version) +
                           " is not supported (this build reads version " +
                           std::to_string(kCheckpointVersion) + ")");
@@ -144,12 +144,14 @@ std::unique_ptr<Simulation> Simulation::load(std::istream& in) {
   in.read(payload.data(), static_cast<std::streamsize>(size));
   in.read(reinterpret_cast<char*>(&checksum), sizeof checksum);
   if (!in) throw CheckpointError("checkpoint is truncated");
-  if (fnv1a(payload) != checksum) throw CheckpointError("checkpoint is corrupt (checksum mismatch)");
+  if (fnv1a(payload) != checksum)
+    throw CheckpointError("checkpoint is corrupt (checksum mismatch)");
 
   std::unique_ptr<Simulation> sim(new Simulation());
   Reader r(payload);
-  CheckpointAccess::fields(*sim, [&](auto& v) { r.get(v); });
+  CheckpointAccess::fields(*sim, version, [&](auto& v) { r.get(v); });
   if (!r.at_end()) throw CheckpointError("checkpoint has trailing bytes");
+  if (version < 2) sim->pairs_.reference_x.clear();  // no build offset: rebuild at once
   return sim;
 }
 

@@ -156,67 +156,94 @@ void Simulation::index_pairs_by_grain() {
   s.indexed_build = pairs_.builds;
 }
 
+namespace {
+
+/// Pass 1 of the threaded stage over pairs [begin, end): each pair's force into its slot.
+/// A plain function with by-value constants (see gear_predict in simulation.cc for why).
+template <bool kFriction>
+void pair_forces_range(const GrainState& g, const std::uint32_t* __restrict first,
+                       const std::uint32_t* __restrict second, double* __restrict history,
+                       double* __restrict fx, double* __restrict fy, double* __restrict tangential,
+                       double* __restrict wall_damping, std::uint8_t* __restrict flags,
+                       std::size_t begin, std::size_t end, double length, double dt,
+                       std::size_t top_begin, const ContactConstants law, std::size_t& contacts,
+                       double& max_overlap) {
+  std::size_t count = 0;
+  double largest = 0;
+  PairContribution c;
+  for (std::size_t p = begin; p < end; ++p) {
+    if (!pair_contribution<kFriction>(g, first[p], second[p], length, dt, top_begin, law,
+                                      history[p], c)) {
+      flags[p] = 0;
+      continue;
+    }
+    fx[p] = c.fx, fy[p] = c.fy, tangential[p] = c.tangential, wall_damping[p] = c.wall_damping;
+    flags[p] = c.damps_wall ? 3 : 1;
+    ++count;
+    largest = std::max(largest, c.relative_overlap);
+  }
+  contacts = count;
+  max_overlap = largest;
+}
+
+/// Pass 2 over grains [begin, end): each gathers its pairs in ascending pair order, the
+/// order in which the single pass adds them, so the sums are the same bits.
+template <bool kFriction>
+void gather_range(const std::uint32_t* __restrict start, const std::uint32_t* __restrict entries,
+                  const std::uint8_t* __restrict flags, const double* __restrict pair_fx,
+                  const double* __restrict pair_fy, const double* __restrict tangential,
+                  const double* __restrict radius, double* __restrict fx, double* __restrict fy,
+                  double* __restrict torque, std::size_t begin, std::size_t end) {
+  for (std::size_t k = begin; k < end; ++k) {
+    double sx = 0.0, sy = 0.0, st = 0.0;
+    const double r = radius[k];
+    for (std::uint32_t e = start[k]; e < start[k + 1]; ++e) {
+      const std::uint32_t code = entries[e], p = code >> 1;
+      if (!flags[p]) continue;
+      if constexpr (kFriction) st -= r * tangential[p];
+      if (code & 1u) {
+        sx -= pair_fx[p];
+        sy -= pair_fy[p];
+      } else {
+        sx += pair_fx[p];
+        sy += pair_fy[p];
+      }
+    }
+    fx[k] = sx, fy[k] = sy, torque[k] = st;
+  }
+}
+
+}  // namespace
+
 template <bool kFriction>
 void Simulation::compute_contact_forces_threaded() {
   if (pair_forces_.indexed_build != pairs_.builds || pair_forces_.flags.size() != pairs_.size())
     index_pairs_by_grain();
   PairForces& s = pair_forces_;
   GrainState& g = grains_;
-  const std::uint32_t* first = pairs_.first.data();
-  const std::uint32_t* second = pairs_.second.data();
-  double* history = pairs_.tangential_displacement.data();
-  const double length = length_, dt = dt_;
-  const std::size_t top_begin = g.top_begin;
-  const ContactConstants law = contact_;
-  // 1. Each pair's force in its own slot. Integer sums and maxima do not depend on order.
-  s.chunk_contacts.assign(team_->size(), 0);
-  s.chunk_max_overlap.assign(team_->size(), 0.0);
+  const int chunks = team_->size();
+  s.chunk_contacts.assign(chunks, 0);
+  s.chunk_max_overlap.assign(chunks, 0.0);
   team_->run(pairs_.size(), [&](int chunk, std::size_t begin, std::size_t end) {
-    std::size_t contacts = 0;
-    double max_overlap = 0;
-    for (std::size_t p = begin; p < end; ++p) {
-      PairContribution c;
-      if (!pair_contribution<kFriction>(g, first[p], second[p], length, dt, top_begin, law,
-                                        history[p], c)) {
-        s.flags[p] = 0;
-        continue;
-      }
-      s.fx[p] = c.fx, s.fy[p] = c.fy, s.tangential[p] = c.tangential;
-      s.wall_damping[p] = c.wall_damping;
-      s.flags[p] = c.damps_wall ? 3 : 1;
-      ++contacts;
-      max_overlap = std::max(max_overlap, c.relative_overlap);
-    }
-    s.chunk_contacts[chunk] = contacts;
-    s.chunk_max_overlap[chunk] = max_overlap;
+    pair_forces_range<kFriction>(g, pairs_.first.data(), pairs_.second.data(),
+                                 pairs_.tangential_displacement.data(), s.fx.data(), s.fy.data(),
+                                 s.tangential.data(), s.wall_damping.data(), s.flags.data(), begin,
+                                 end, length_, dt_, g.top_begin, contact_, s.chunk_contacts[chunk],
+                                 s.chunk_max_overlap[chunk]);
   });
+  // Integer sums and maxima do not depend on the order.
   std::size_t contacts = 0;
   double max_overlap = 0;
-  for (int k = 0; k < team_->size(); ++k) {
+  for (int k = 0; k < chunks; ++k) {
     contacts += s.chunk_contacts[k];
     max_overlap = std::max(max_overlap, s.chunk_max_overlap[k]);
   }
-  // 2. Each grain gathers its pairs in ascending order, exactly as the single pass adds them.
-  detail::parallel_ranges(team_.get(), g.size(), [&](std::size_t begin, std::size_t end) {
-    for (std::size_t k = begin; k < end; ++k) {
-      double fx = 0.0, fy = 0.0, torque = 0.0;
-      const double radius = g.radius[k];
-      for (std::uint32_t e = s.start[k]; e < s.start[k + 1]; ++e) {
-        const std::uint32_t code = s.entries[e], p = code >> 1;
-        if (!s.flags[p]) continue;
-        if constexpr (kFriction) torque -= radius * s.tangential[p];
-        if (code & 1u) {
-          fx -= s.fx[p];
-          fy -= s.fy[p];
-        } else {
-          fx += s.fx[p];
-          fy += s.fy[p];
-        }
-      }
-      g.fx[k] = fx, g.fy[k] = fy, g.torque[k] = torque;
-    }
+  team_->run(g.size(), [&](int, std::size_t begin, std::size_t end) {
+    gather_range<kFriction>(s.start.data(), s.entries.data(), s.flags.data(), s.fx.data(),
+                            s.fy.data(), s.tangential.data(), g.radius.data(), g.fx.data(),
+                            g.fy.data(), g.torque.data(), begin, end);
   });
-  // 3. The top wall's damping, summed in pair order as well.
+  // The top wall's damping, summed in pair order as well.
   double top_wall_damping = 0;
   for (const std::uint32_t p : s.top_pairs)
     if (s.flags[p] & 2) top_wall_damping += s.wall_damping[p];

@@ -11,8 +11,11 @@
 
 namespace shearcell {
 
-void NeighborList::build(const GrainState& grains, double length, double skin_width) {
+void NeighborList::build(const GrainState& grains, double length, double skin_width,
+                         double shear_offset, double height) {
   skin = skin_width;
+  reference_offset = shear_offset;
+  reference_height = height;
   const std::size_t n = grains.size();
   if (n == 0) {
     first.clear(), second.clear(), tangential_displacement.clear();
@@ -26,6 +29,7 @@ void NeighborList::build(const GrainState& grains, double length, double skin_wi
     y_min = std::min(y_min, grains.y[i]);
     y_max = std::max(y_max, grains.y[i]);
   }
+  max_contact_distance = 2 * max_radius;
   // A cell at least as wide as the longest pair cutoff: neighbours lie in adjacent cells.
   const double cutoff = 2 * max_radius + skin;
   const int nx = static_cast<int>(std::floor(length / cutoff));
@@ -112,12 +116,19 @@ void NeighborList::build(const GrainState& grains, double length, double skin_wi
   ++builds;
 }
 
-bool NeighborList::needs_rebuild(const GrainState& grains, double length,
+bool NeighborList::needs_rebuild(const GrainState& grains, double length, double shear_offset,
                                  detail::ThreadTeam* team) const {
   if (reference_x.size() != grains.size()) return true;
-  const double limit2 = 0.25 * skin * skin;
+  // The affine shear since the build, u = gamma y along x.
+  const double gamma = reference_height > 0
+                           ? periodic_dx(shear_offset - reference_offset, length) / reference_height
+                           : 0.0;
+  const double shrink = 1.0 - (std::sqrt(1.0 + 0.25 * gamma * gamma) - 0.5 * std::abs(gamma));
+  const double margin = skin - shrink * (max_contact_distance + skin);
+  if (margin <= 0) return true;
+  const double limit2 = 0.25 * margin * margin;
   const auto moved = [&](std::size_t i) {
-    const double dx = periodic_dx(grains.x[i] - reference_x[i], length);
+    const double dx = periodic_dx(grains.x[i] - reference_x[i] - gamma * reference_y[i], length);
     const double dy = grains.y[i] - reference_y[i];
     return dx * dx + dy * dy > limit2;
   };

@@ -148,7 +148,8 @@ void Simulation::init_from_setup(const SystemSetup& setup) {
   walls_.has_bottom = nb > 0;
   walls_.has_top = nt > 0;
   walls_.height = setup.top_wall_height;
-  pairs_.build(grains_, length_, numerics_.skin);
+  pairs_.build(grains_, length_, numerics_.skin, walls_.offset,
+               walls_.has_top && walls_.has_bottom ? walls_.height : 0.0);
   compute_forces();  // accelerations of the initial state, for the first predictor
   for (std::size_t i = 0; i < nf; ++i) {
     grains_.ax[i] = grains_.fx[i] * grains_.inv_mass[i];
@@ -219,8 +220,11 @@ void Simulation::move_walls() {
 }
 
 void Simulation::update_neighbors() {
-  if (pairs_.needs_rebuild(grains_, length_, team_.get()))
-    pairs_.build(grains_, length_, numerics_.skin);
+  // The mean shear flow moves neighbours together: measured from the top wall's offset.
+  const bool sheared = walls_.has_top && walls_.has_bottom;
+  const double offset = sheared ? walls_.offset : 0.0, height = sheared ? walls_.height : 0.0;
+  if (pairs_.needs_rebuild(grains_, length_, offset, team_.get()))
+    pairs_.build(grains_, length_, numerics_.skin, offset, height);
 }
 
 Simulation::Simulation() = default;

@@ -2,6 +2,8 @@
 // bit for bit, as never stopping; damaged files are refused, never half-read.
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <cstring>
 #include <sstream>
 
 #include "shearcell/core/checkpoint.h"
@@ -101,6 +103,37 @@ TEST(Checkpoint, RefusesCorruptTruncatedAndForeignFiles) {
 
   std::istringstream not_a_checkpoint(std::string("{\"json\": true}"));
   EXPECT_THROW(Simulation::load(not_a_checkpoint), CheckpointError);
+}
+
+TEST(Checkpoint, VersionOneStillLoadsAndRebuildsItsNeighbourList) {
+  // A version 1 checkpoint (written before the list kept its build's wall offset, height
+  // and largest contact distance: three doubles at the end of the payload) loads; its list
+  // is rebuilt at the first step, and the run goes on from the same grains.
+  Simulation sim(small_run(IntegratorKind::gear3, PreparationKind::loose));
+  sim.advance(300);
+  const std::string v2 = save(sim);
+  // Layout: magic (8), version (4), payload size (8), payload, FNV-1a 64 of the payload (8).
+  std::uint64_t size = 0;
+  std::memcpy(&size, v2.data() + 12, 8);
+  const std::string payload = v2.substr(20, size - 24);
+  std::uint64_t hash = 1469598103934665603ull;
+  for (const unsigned char c : payload) hash = (hash ^ c) * 1099511628211ull;
+  const std::uint32_t one = 1;
+  const std::uint64_t v1_size = payload.size();
+  std::string v1 = v2.substr(0, 8);
+  v1.append(reinterpret_cast<const char*>(&one), 4);
+  v1.append(reinterpret_cast<const char*>(&v1_size), 8);
+  v1 += payload;
+  v1.append(reinterpret_cast<const char*>(&hash), 8);
+  std::istringstream in(v1);
+  const auto loaded = Simulation::load(in);
+  EXPECT_EQ(loaded->grains().x, sim.grains().x);
+  EXPECT_EQ(loaded->pairs().tangential_displacement, sim.pairs().tangential_displacement);
+  const std::uint64_t builds = loaded->pairs().builds;
+  loaded->step();
+  EXPECT_EQ(loaded->pairs().builds, builds + 1) << "rebuilt at once";
+  loaded->advance(200);
+  EXPECT_TRUE(std::isfinite(loaded->kinetic_energy()));
 }
 
 TEST(Determinism, SameSeedSameTrajectoryOtherSeedOther) {

@@ -3,8 +3,9 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
-#include <random>
 #include <map>
+#include <numbers>
+#include <random>
 #include <set>
 
 #include "shearcell/core/neighbor_list.h"
@@ -29,7 +30,7 @@ GrainState random_grains(std::size_t flowing, std::size_t walls, double length, 
 }
 
 std::set<std::pair<std::uint32_t, std::uint32_t>> brute_force(const GrainState& g, double length,
-                                                               double skin) {
+                                                              double skin) {
   std::set<std::pair<std::uint32_t, std::uint32_t>> pairs;
   for (std::uint32_t i = 0; i < g.size(); ++i)
     for (std::uint32_t j = i + 1; j < g.size(); ++j) {
@@ -96,6 +97,63 @@ TEST(NeighborList, RebuildTriggeredByHalfSkinDisplacement) {
   EXPECT_FALSE(list.needs_rebuild(g, length));
   g.x[7] = std::fmod(g.x[7] + 0.002, length);
   EXPECT_TRUE(list.needs_rebuild(g, length));
+}
+
+TEST(NeighborList, AffineShearAloneNeedsNoRebuildUntilItsOwnBound) {
+  // Every grain carried by the mean flow u = gamma y x (the top wall moved gamma H): no pair
+  // changes its distance by more than the pure shear of its separation, so the list holds
+  // until (1 - s(gamma)) (c_max + skin) reaches the skin, s(g) = sqrt(1 + g^2/4) - g/2.
+  const double length = 20, height = 10, skin = 0.3;
+  const GrainState start = random_grains(150, 0, length, height, 11);
+  NeighborList list;
+  list.build(start, length, skin, /*shear_offset=*/3.0, height);
+  const double c_max = list.max_contact_distance;
+  const auto sheared = [&](double gamma) {
+    GrainState g = start;
+    for (std::size_t i = 0; i < g.size(); ++i) g.x[i] = std::fmod(g.x[i] + gamma * g.y[i], length);
+    return g;
+  };
+  // The largest strain the bound allows: 1 - s(gamma) = skin / (c_max + skin).
+  double lo = 0, hi = 1;
+  for (int k = 0; k < 60; ++k) {
+    const double g = 0.5 * (lo + hi);
+    (1 - (std::sqrt(1 + 0.25 * g * g) - 0.5 * g)) * (c_max + skin) < skin ? lo = g : hi = g;
+  }
+  EXPECT_GT(lo, 0.15) << "far beyond what skin/2 of plain displacement allows: 0.15 / H";
+  EXPECT_FALSE(list.needs_rebuild(sheared(0.99 * lo), length, 3.0 + 0.99 * lo * height));
+  EXPECT_TRUE(list.needs_rebuild(sheared(1.01 * lo), length, 3.0 + 1.01 * lo * height));
+  // Without the wall's offset, the same displacements are plain motion: rebuild.
+  EXPECT_TRUE(list.needs_rebuild(sheared(0.5 * lo), length, 3.0));
+}
+
+TEST(NeighborList, NoPairLeftOutTouchesWhileTheShearedListHolds) {
+  // The guarantee itself: random packings, sheared by random strains plus random non-affine
+  // displacements; whenever needs_rebuild says the list holds, every touching pair (brute
+  // force) is in the list.
+  const double length = 15, height = 12, skin = 0.3;
+  std::mt19937_64 rng(3);
+  int held = 0;
+  for (int trial = 0; trial < 300; ++trial) {
+    const GrainState start = random_grains(120, 0, length, height, 100 + trial);
+    NeighborList list;
+    list.build(start, length, skin, 0.0, height);
+    std::set<std::pair<std::uint32_t, std::uint32_t>> listed;
+    for (std::size_t p = 0; p < list.size(); ++p) listed.insert({list.first[p], list.second[p]});
+    const double gamma = 0.3 * (2 * draw_unit(rng) - 1);
+    const double wiggle = 0.15 * draw_unit(rng);
+    GrainState g = start;
+    for (std::size_t i = 0; i < g.size(); ++i) {
+      const double angle = 2 * std::numbers::pi * draw_unit(rng), r = wiggle * draw_unit(rng);
+      g.x[i] = std::fmod(g.x[i] + gamma * g.y[i] + r * std::cos(angle) + 2 * length, length);
+      g.y[i] += r * std::sin(angle);
+    }
+    if (list.needs_rebuild(g, length, gamma * height)) continue;
+    ++held;
+    for (const auto& pair : brute_force(g, length, 0.0))
+      EXPECT_TRUE(listed.count(pair)) << "trial " << trial << ": pair " << pair.first << ","
+                                      << pair.second << " touches but was left out";
+  }
+  EXPECT_GT(held, 50) << "enough trials where the list held";
 }
 
 }  // namespace

@@ -1,7 +1,9 @@
 // Checkpoint format: "SHEARCKP", format version (u32), payload, FNV-1a 64 of the payload.
 // All numbers little-endian, doubles as their IEEE-754 bits, so restoring reproduces the
 // run bit for bit. Simulation::save / Simulation::load are the entry points; a file that is
-// truncated, corrupt or of another version is refused with CheckpointError.
+// truncated, corrupt or of an unknown version is refused with CheckpointError.
+// Version 2 adds the wall offset and height of the neighbour list's last build; a version 1
+// checkpoint still loads, and its list is rebuilt at the first step.
 #pragma once
 
 #include <cstdint>
@@ -9,7 +11,8 @@
 
 namespace shearcell {
 
-inline constexpr std::uint32_t kCheckpointVersion = 1;
+inline constexpr std::uint32_t kCheckpointVersion = 2;
+inline constexpr std::uint32_t kOldestCheckpointVersion = 1;
 
 class CheckpointError : public std::runtime_error {
  public:

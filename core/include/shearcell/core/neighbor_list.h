@@ -1,8 +1,18 @@
 // Verlet list of candidate contacts built from cell lists, with the tangential contact
 // history stored next to each pair (flat, contiguous, sorted by (first, second)).
 //
-// A pair is kept when its gap is below `skin`; the list stays valid until some grain has
-// moved by more than skin/2 since the build (then no new contact can have appeared).
+// A pair is kept when its gap is below `skin`. The list stays valid while no pair left out
+// can have closed its gap. In plane shear most of each grain's displacement is the mean
+// flow, which moves neighbours together: the check (needs_rebuild) subtracts the affine
+// shear u = gamma y x (gamma = the top wall's displacement since the build over H), which
+// two grains in contact share up to a pure shear of their separation, and bounds what is
+// left. A pure shear of strain gamma shrinks a separation by at most the factor
+// s(gamma) = sqrt(1 + gamma^2/4) - gamma/2 (the smaller singular value of [[1, g], [0, 1]]),
+// so a pair at least c + skin apart at the build (c <= c_max, the largest contact distance)
+// stays apart while 2 max_i |dr_i - u_i| < skin - (1 - s(gamma)) (c_max + skin). Without
+// shear (gamma = 0) this is the usual rule, every displacement below skin/2. In the standard
+// scene's packing sheared at I_g = 0.1 it spaces builds 1250 steps apart instead of 208 at
+// H = 26 d, and instead of 53 at H = 104 d, where the mean flow is 4 times faster.
 // Rebuilding carries each surviving pair's elastic tangential displacement over by a merge
 // on the sorted keys, so contact history survives rebuilds and the periodic boundary (pairs
 // are identified by grain rows, never by image).
@@ -21,10 +31,13 @@ class ThreadTeam;  // core/src/thread_team.h
 
 class NeighborList {
  public:
-  /// Rebuilds the pair list. Pairs of two wall grains are never listed.
-  void build(const GrainState& grains, double length, double skin);
-  /// True when some grain moved more than skin/2 since the last build (checked on `threads`).
-  bool needs_rebuild(const GrainState& grains, double length,
+  /// Rebuilds the pair list. Pairs of two wall grains are never listed. `shear_offset` and
+  /// `height`: the top wall's x offset and H now (0 and 0 without shearing walls).
+  void build(const GrainState& grains, double length, double skin, double shear_offset = 0,
+             double height = 0);
+  /// True when a pair left out may have come into contact since the last build (see above);
+  /// `shear_offset` the top wall's offset now. The check runs on `team` when given.
+  bool needs_rebuild(const GrainState& grains, double length, double shear_offset = 0,
                      detail::ThreadTeam* team = nullptr) const;
 
   std::size_t size() const { return first.size(); }
@@ -33,6 +46,8 @@ class NeighborList {
   std::vector<double> tangential_displacement;  // delta^e of eq. (T2), zero when not in contact
   // Positions at the last build, for the displacement trigger.
   std::vector<double> reference_x, reference_y;
+  double reference_offset = 0, reference_height = 0;  // of the walls at the last build
+  double max_contact_distance = 0;                    // c_max: twice the largest radius
   double skin = 0;
   std::uint64_t builds = 0;
 

@@ -219,6 +219,7 @@ class Simulation {
   } pair_forces_;
 
   friend struct CheckpointAccess;
+  friend struct StageAccess;  // bench/bench_stages.cc times the stages one by one
 };
 
 }  // namespace shearcell

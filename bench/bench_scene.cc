@@ -1,0 +1,123 @@
+// Whole-scene throughput: particle-steps per second of the standard scene's sheared packing
+// at n = 1000 k^2 grains (bench/tiled_packing.h), for each integrator, with and without the
+// optional diagnostics (profiles and contact network recorded every 0.05 of strain, as a
+// run does), on 1 or more threads. The cost per particle-step against n shows what the
+// memory hierarchy costs; threads on the same n give the scaling.
+//
+//   build/bench/bench_scene [--grains 1000,4000,16000,64000] [--threads 1,2]
+//       [--integrators gear3,velocity_verlet] [--diagnostics off,on] [--seconds 2]
+//       [--repeats 3] [--json FILE]
+//
+// Each configuration: a warm-up of 500 steps (the tiling's seams relax, the caches fill),
+// then `repeats` timed runs of about `seconds` each; the median is printed. On a shared
+// machine compare within one invocation, never across invocations.
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "shearcell/core/observables.h"
+#include "tiled_packing.h"
+
+namespace {
+
+using namespace shearcell;
+using Clock = std::chrono::steady_clock;
+
+double median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
+}
+
+/// Particle-steps per second of `sim` over about `seconds`, recording diagnostics every
+/// `sample_steps` steps when `recorder` is given.
+double throughput(Simulation& sim, double seconds, ObservablesRecorder* recorder,
+                  std::uint64_t sample_steps) {
+  const auto start = Clock::now();
+  std::uint64_t steps = 0;
+  double elapsed = 0;
+  while (elapsed < seconds) {
+    for (int s = 0; s < 100; ++s) {
+      sim.step();
+      if (recorder && ++steps % sample_steps == 0) recorder->record(sim);
+    }
+    if (!recorder) steps += 100;
+    elapsed = std::chrono::duration<double>(Clock::now() - start).count();
+  }
+  return static_cast<double>(steps) * static_cast<double>(sim.grains().flowing) / elapsed;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"Whole-scene throughput of the standard scene's packing"};
+  std::vector<int> grains = {1000, 4000, 16000, 64000}, threads = {1};
+  std::vector<std::string> integrators = {"gear3", "velocity_verlet"}, diagnostics = {"off", "on"};
+  double seconds = 2;
+  int repeats = 3;
+  std::string json_path, scene = std::string(SHEARCELL_EXAMPLES_DIR) + "/standard.json";
+  std::string cache = "build/bench-cache";
+  app.add_option("--grains", grains, "Sizes, each 1000 k^2")->delimiter(',');
+  app.add_option("--threads", threads, "Thread counts")->delimiter(',');
+  app.add_option("--integrators", integrators)->delimiter(',');
+  app.add_option("--diagnostics", diagnostics, "off, on")->delimiter(',');
+  app.add_option("--seconds", seconds, "Length of one timed run");
+  app.add_option("--repeats", repeats, "Timed runs per configuration (the median is kept)");
+  app.add_option("--json", json_path, "Also write the results here");
+  app.add_option("--scene", scene, "The scene whose sheared state is tiled");
+  app.add_option("--cache", cache, "Where the prepared scene is kept between invocations");
+  CLI11_PARSE(app, argc, argv);
+
+  const SimulationDef def = bench::standard_def(scene);
+  const auto base = bench::prepared_standard(scene, cache);
+  nlohmann::json results = nlohmann::json::array();
+  std::printf("%7s %-16s %-5s %7s %14s %12s %s\n", "grains", "integrator", "diag", "threads",
+              "particle-st/s", "ns/part-st", "runs");
+  for (const int n : grains) {
+    const int k = static_cast<int>(std::lround(std::sqrt(n / 1000.0)));
+    if (k < 1 || 1000 * k * k != n) {
+      std::fprintf(stderr, "--grains: %d is not 1000 k^2\n", n);
+      return 2;
+    }
+    for (const std::string& name : integrators) {
+      const IntegratorKind kind =
+          name == "gear3" ? IntegratorKind::gear3 : IntegratorKind::velocity_verlet;
+      for (const std::string& diag : diagnostics) {
+        for (const int t : threads) {
+          auto sim = bench::tiled(*base, def, k, kind, t);
+          sim->advance(500);
+          ObservablesRecorder recorder(ObservablesDef{});
+          const double rate = sim->walls().velocity / sim->walls().height;  // shear rate
+          const auto sample_steps =
+              static_cast<std::uint64_t>(std::max(1.0, 0.05 / (rate * sim->time_step())));
+          std::vector<double> rates;
+          for (int r = 0; r < repeats; ++r)
+            rates.push_back(
+                throughput(*sim, seconds, diag == "on" ? &recorder : nullptr, sample_steps));
+          const double m = median(rates);
+          std::string runs;
+          for (double x : rates)
+            runs += (runs.empty() ? "" : " ") + std::to_string(x / 1e6).substr(0, 5);
+          std::printf("%7zu %-16s %-5s %7d %14.4g %12.2f %s (M/s)\n", sim->grains().flowing,
+                      name.c_str(), diag.c_str(), t, m, 1e9 / m, runs.c_str());
+          std::fflush(stdout);
+          results.push_back({{"grains", sim->grains().flowing},
+                             {"integrator", name},
+                             {"diagnostics", diag == "on"},
+                             {"threads", t},
+                             {"particle_steps_per_second", m},
+                             {"runs", rates},
+                             {"pairs", sim->pairs().size()},
+                             {"contacts", sim->contact_count()}});
+        }
+      }
+    }
+  }
+  if (!json_path.empty()) std::ofstream(json_path) << results.dump(2) << "\n";
+  return 0;
+}

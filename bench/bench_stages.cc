@@ -9,6 +9,7 @@
 
 #include <map>
 #include <memory>
+#include <sstream>
 
 #include "shearcell/core/observables.h"
 #include "tiled_packing.h"
@@ -32,17 +33,25 @@ struct StageAccess {
 
 namespace {
 
-/// One sheared packing per (k, threads), made once.
-Simulation& packing(int k, int threads = 1) {
-  static std::map<std::pair<int, int>, std::unique_ptr<Simulation>> made;
-  auto& slot = made[{k, threads}];
-  if (!slot) {
+/// A fresh copy of the sheared packing of size k (made once, then loaded from its
+/// checkpoint): a stage timed alone (a predictor without its corrector) spoils the state,
+/// so no benchmark inherits another's.
+std::unique_ptr<Simulation> packing(int k, int threads = 1) {
+  static std::map<int, std::string> made;
+  std::string& bytes = made[k];
+  if (bytes.empty()) {
     const std::string scene = std::string(SHEARCELL_EXAMPLES_DIR) + "/standard.json";
     static const auto base = bench::prepared_standard(scene, "build/bench-cache");
-    slot = bench::tiled(*base, bench::standard_def(scene), k, IntegratorKind::gear3, threads);
-    slot->advance(500);
+    auto sim = bench::tiled(*base, bench::standard_def(scene), k, IntegratorKind::gear3, 1);
+    sim->advance(500);
+    std::ostringstream out;
+    sim->save(out);
+    bytes = out.str();
   }
-  return *slot;
+  std::istringstream in(bytes);
+  auto sim = Simulation::load(in);
+  sim->set_threads(threads);
+  return sim;
 }
 
 void per_particle(benchmark::State& state, const Simulation& sim) {
@@ -51,21 +60,24 @@ void per_particle(benchmark::State& state, const Simulation& sim) {
 }
 
 void NeighbourBuild(benchmark::State& state) {
-  Simulation& sim = packing(static_cast<int>(state.range(0)));
+  const auto owned = packing(static_cast<int>(state.range(0)));
+  Simulation& sim = *owned;
   for (auto _ : state) StageAccess::rebuild(sim);
   per_particle(state, sim);
 }
 BENCHMARK(NeighbourBuild)->Arg(1)->Arg(4);
 
 void NeighbourCheck(benchmark::State& state) {
-  Simulation& sim = packing(static_cast<int>(state.range(0)));
+  const auto owned = packing(static_cast<int>(state.range(0)));
+  Simulation& sim = *owned;
   for (auto _ : state) benchmark::DoNotOptimize(StageAccess::check(sim));
   per_particle(state, sim);
 }
 BENCHMARK(NeighbourCheck)->Arg(1)->Arg(4);
 
 void Forces(benchmark::State& state) {
-  Simulation& sim = packing(static_cast<int>(state.range(0)), static_cast<int>(state.range(2)));
+  const auto owned = packing(static_cast<int>(state.range(0)), static_cast<int>(state.range(2)));
+  Simulation& sim = *owned;
   StageAccess::friction(sim, state.range(1) != 0);
   for (auto _ : state) StageAccess::forces(sim);
   StageAccess::friction(sim, true);
@@ -77,28 +89,32 @@ BENCHMARK(Forces)->Args({1, 1, 1})->Args({1, 0, 1})->Args({4, 1, 1})->Args({4, 0
                                                                                              2});
 
 void Predict(benchmark::State& state) {
-  Simulation& sim = packing(static_cast<int>(state.range(0)));
+  const auto owned = packing(static_cast<int>(state.range(0)));
+  Simulation& sim = *owned;
   for (auto _ : state) StageAccess::predict(sim);
   per_particle(state, sim);
 }
 BENCHMARK(Predict)->Arg(1)->Arg(4);
 
 void Correct(benchmark::State& state) {
-  Simulation& sim = packing(static_cast<int>(state.range(0)));
+  const auto owned = packing(static_cast<int>(state.range(0)));
+  Simulation& sim = *owned;
   for (auto _ : state) StageAccess::correct(sim);
   per_particle(state, sim);
 }
 BENCHMARK(Correct)->Arg(1)->Arg(4);
 
 void PressureControl(benchmark::State& state) {
-  Simulation& sim = packing(static_cast<int>(state.range(0)));
+  const auto owned = packing(static_cast<int>(state.range(0)));
+  Simulation& sim = *owned;
   for (auto _ : state) StageAccess::pressure(sim);
   per_particle(state, sim);
 }
 BENCHMARK(PressureControl)->Arg(1)->Arg(4);
 
 void ObservablesRecord(benchmark::State& state) {
-  Simulation& sim = packing(static_cast<int>(state.range(0)));
+  const auto owned = packing(static_cast<int>(state.range(0)));
+  Simulation& sim = *owned;
   ObservablesRecorder recorder{ObservablesDef{}};
   for (auto _ : state) benchmark::DoNotOptimize(recorder.record(sim));
   per_particle(state, sim);
@@ -106,7 +122,8 @@ void ObservablesRecord(benchmark::State& state) {
 BENCHMARK(ObservablesRecord)->Arg(1)->Arg(4);
 
 void WholeStep(benchmark::State& state) {
-  Simulation& sim = packing(static_cast<int>(state.range(0)), static_cast<int>(state.range(1)));
+  const auto owned = packing(static_cast<int>(state.range(0)), static_cast<int>(state.range(1)));
+  Simulation& sim = *owned;
   for (auto _ : state) sim.step();
   per_particle(state, sim);
 }

@@ -1,5 +1,4 @@
 #include "shearcell/proto/scene.h"
-#include "json_text.h"
 
 #include <array>
 #include <cerrno>
@@ -16,6 +15,8 @@
 #include <system_error>
 #include <utility>
 #include <vector>
+
+#include "json_text.h"
 
 namespace shearcell::proto {
 
@@ -56,6 +57,13 @@ using EnumTable = std::initializer_list<std::pair<std::string_view, E>>;
 const EnumTable<PreparationKind> kPreparationKinds = {
     {"loose", PreparationKind::loose},
     {"dense", PreparationKind::dense},
+};
+
+const EnumTable<AccuracyPreset> kAccuracyPresets = {
+    {"custom", AccuracyPreset::custom},
+    {"fast", AccuracyPreset::fast},
+    {"balanced", AccuracyPreset::balanced},
+    {"paper", AccuracyPreset::paper},
 };
 
 const EnumTable<IntegratorKind> kIntegratorKinds = {
@@ -262,8 +270,9 @@ void read_control(const Reader& r, ControlDef& c) {
   r.optional_number("wall_velocity", wall_velocity, Range::any());
   r.optional_number("inertial_number", inertial_number, Range::open_closed(0, 10));
   c.wall_velocity = wall_velocity;
-  c.inertial_number = wall_velocity ? std::nullopt
-                                    : std::optional(inertial_number.value_or(kDefaultInertialNumber));
+  c.inertial_number = wall_velocity
+                          ? std::nullopt
+                          : std::optional(inertial_number.value_or(kDefaultInertialNumber));
   r.number("gravity", c.gravity, Range::at_least(0));
 }
 
@@ -317,7 +326,8 @@ void read_schema(const Reader& r, std::string& schema) {
   if (given != kSceneFormat) {
     const bool ours = given.starts_with("shearcell/scene/");
     r.fail("schema", std::string(ours ? "unsupported scene format version " : "unknown format ") +
-                         json_quoted(given) + "; this build reads " + json_quoted(kSceneFormat) + " only");
+                         json_quoted(given) + "; this build reads " + json_quoted(kSceneFormat) +
+                         " only");
   }
   schema = given;
 }
@@ -382,21 +392,49 @@ bool same(const SimulationDef& a, const SimulationDef& b) {
 }  // namespace
 
 bool operator==(const Scene& a, const Scene& b) {
-  return a.schema == b.schema && a.name == b.name && same(a.simulation, b.simulation) &&
-         a.run == b.run && same(a.observables, b.observables) && a.steady_state == b.steady_state;
+  return a.schema == b.schema && a.name == b.name && a.accuracy == b.accuracy &&
+         same(a.simulation, b.simulation) && a.run == b.run && same(a.observables, b.observables) &&
+         a.steady_state == b.steady_state;
 }
 
 // ---------------------------------------------------------------------------------------------
 
+void apply_accuracy_preset(AccuracyPreset preset, Scene& s) {
+  // Each preset's cost and error at I_g = 0.01, 0.1 and 0.3: docs/accuracy.md.
+  NumericsDef& n = s.simulation.numerics;
+  switch (preset) {
+    case AccuracyPreset::custom:
+      return;
+    case AccuracyPreset::fast:
+      n.integrator = IntegratorKind::velocity_verlet, n.time_step = 0.05;
+      s.run.steady_strain = 2.5;
+      s.observables.profiles = s.observables.network = false;
+      return;
+    case AccuracyPreset::balanced:
+      n.integrator = IntegratorKind::gear3, n.time_step = 0.02;
+      s.run.steady_strain = 5;
+      s.observables.profiles = true, s.observables.network = false;
+      return;
+    case AccuracyPreset::paper:  // Sec. II.C: Gear's order three, dt = tau_c / 100
+      n.integrator = IntegratorKind::gear3, n.time_step = 0.01;
+      s.run.steady_strain = 10;
+      s.observables.profiles = s.observables.network = true;
+      return;
+  }
+}
+
 Scene parse_scene(const json& j) {
   const Reader root(j, "",
-                    {"schema", "name", "seed", "grains", "cell", "material", "control",
+                    {"schema", "name", "accuracy", "seed", "grains", "cell", "material", "control",
                      "preparation", "numerics", "run", "observables", "steady_state"});
   Scene s;
   SimulationDef& sim = s.simulation;
 
   read_schema(root, s.schema);
   root.string("name", s.name, 128);
+  // The preset first: the sections' own keys then override it.
+  root.enumeration("accuracy", s.accuracy, kAccuracyPresets);
+  apply_accuracy_preset(s.accuracy, s);
   root.integer("seed", sim.seed, Range::at_least(0));
   read_grains(root.section("grains", {"count", "polydispersity"}), sim.grains);
   read_cell(root.section("cell", {"length"}), sim.cell);
@@ -405,10 +443,10 @@ Scene parse_scene(const json& j) {
                 sim.material);
   read_control(root.section("control", {"pressure", "wall_velocity", "inertial_number", "gravity"}),
                sim.control);
-  read_preparation(root.section("preparation", {"kind", "deposit_solid_fraction",
-                                                "shear_inertial_number", "pressure_tolerance",
-                                                "window", "max_time", "affine_start"}),
-                   sim.preparation);
+  read_preparation(
+      root.section("preparation", {"kind", "deposit_solid_fraction", "shear_inertial_number",
+                                   "pressure_tolerance", "window", "max_time", "affine_start"}),
+      sim.preparation);
   read_numerics(root.section("numerics", {"integrator", "time_step", "skin", "pressure_damping",
                                           "max_overlap", "threads"}),
                 sim.numerics);
@@ -465,6 +503,7 @@ json scene_to_json(const Scene& s) {
   return {
       {"schema", s.schema},
       {"name", s.name},
+      {"accuracy", enum_name(s.accuracy, kAccuracyPresets)},
       {"seed", sim.seed},
       {"grains",
        {

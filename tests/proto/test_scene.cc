@@ -1,7 +1,5 @@
 // Tests of the scene format: defaults, examples, error messages, round trips, and agreement
 // between proto/scene.schema.json and the C++ reader/writer.
-#include "shearcell/proto/scene.h"
-
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -16,6 +14,8 @@
 #include <string>
 #include <vector>
 
+#include "shearcell/proto/scene.h"
+
 namespace shearcell::proto {
 // Readable failure output for EXPECT_EQ on scenes.
 void PrintTo(const Scene& s, std::ostream* os) { *os << scene_to_json(s).dump(); }
@@ -27,6 +27,7 @@ using nlohmann::json;
 using shearcell::IntegratorKind;
 using shearcell::PreparationKind;
 using shearcell::SimulationDef;
+using shearcell::proto::AccuracyPreset;
 using shearcell::proto::load_scene_file;
 using shearcell::proto::parse_scene;
 using shearcell::proto::RunDef;
@@ -214,6 +215,7 @@ TEST(SceneExamples, EveryExampleRoundTrips) {
 Scene every_field_changed() {
   Scene s;
   s.name = "everything";
+  s.accuracy = AccuracyPreset::balanced;  // every key it sets is overridden below
   auto& sim = s.simulation;
   sim.seed = (std::uint64_t{1} << 63) + 12345;
   sim.grains = {2345, 0.35};
@@ -235,6 +237,36 @@ TEST(SceneRoundTrip, EveryFieldChanged) {
   EXPECT_NE(s, Scene{});
   EXPECT_EQ(parse_scene(scene_to_json(s)), s);
   EXPECT_EQ(parse_scene(json::parse(scene_to_json(s).dump())), s);
+}
+
+TEST(AccuracyPresets, SetTheirKeysAndTheScenesOwnKeysOverrideThem) {
+  const Scene fast = parse_scene({{"accuracy", "fast"}});
+  EXPECT_EQ(fast.accuracy, AccuracyPreset::fast);
+  EXPECT_EQ(fast.simulation.numerics.integrator, IntegratorKind::velocity_verlet);
+  EXPECT_EQ(fast.simulation.numerics.time_step, 0.05);
+  EXPECT_EQ(fast.run.steady_strain, 2.5);
+  EXPECT_FALSE(fast.observables.profiles);
+  EXPECT_FALSE(fast.observables.network);
+  const Scene paper = parse_scene({{"accuracy", "paper"}});
+  EXPECT_EQ(paper.simulation.numerics.integrator, IntegratorKind::gear3);
+  EXPECT_EQ(paper.simulation.numerics.time_step, 0.01);  // Sec. II.C: tau_c / 100
+  EXPECT_EQ(paper.run.steady_strain, 10);
+  EXPECT_TRUE(paper.observables.network);
+  const Scene balanced = parse_scene({{"accuracy", "balanced"}});
+  EXPECT_LT(paper.simulation.numerics.time_step, balanced.simulation.numerics.time_step);
+  EXPECT_LT(balanced.simulation.numerics.time_step, fast.simulation.numerics.time_step);
+  // An explicit key wins, whatever the order of the keys in the document.
+  const Scene mixed = parse_scene({{"numerics", {{"time_step", 0.003}}}, {"accuracy", "fast"}});
+  EXPECT_EQ(mixed.simulation.numerics.time_step, 0.003);
+  EXPECT_EQ(mixed.simulation.numerics.integrator, IntegratorKind::velocity_verlet);
+  // The default is no preset: the defaults of each key.
+  EXPECT_EQ(parse_scene(json::object()).accuracy, AccuracyPreset::custom);
+  EXPECT_EQ(parse_scene(json::object()), Scene{});
+  // And the preset round-trips with the values it set.
+  EXPECT_EQ(parse_scene(scene_to_json(fast)), fast);
+  expect_error({{"accuracy", "quick"}}, "accuracy",
+               "accuracy: expected one of \"custom\", \"fast\", \"balanced\", \"paper\", got "
+               "\"quick\"");
 }
 
 TEST(SceneRoundTrip, WallVelocity) {
@@ -259,6 +291,7 @@ TEST(SceneRoundTrip, EqualityNoticesEachSection) {
       [](Scene& s) { s.simulation.preparation.max_time = 10; },
       [](Scene& s) { s.simulation.numerics.max_overlap = 0.3; },
       [](Scene& s) { s.simulation.numerics.threads = 2; },
+      [](Scene& s) { s.accuracy = AccuracyPreset::fast; },
       [](Scene& s) { s.run.max_wall_seconds = 1; },
   };
   for (std::size_t i = 0; i < changes.size(); ++i) {
@@ -273,9 +306,10 @@ TEST(SceneRoundTrip, EqualityNoticesEachSection) {
 // Errors
 
 TEST(SceneErrors, UnknownTopLevelKey) {
-  expect_error({{"frobnicate", 1}}, "frobnicate",
-               "frobnicate: unknown key; known keys: schema, name, seed, grains, cell, material, "
-               "control, preparation, numerics, run, observables, steady_state");
+  expect_error(
+      {{"frobnicate", 1}}, "frobnicate",
+      "frobnicate: unknown key; known keys: schema, name, accuracy, seed, grains, cell, material, "
+      "control, preparation, numerics, run, observables, steady_state");
 }
 
 TEST(SceneErrors, UnknownNestedKey) {
@@ -447,8 +481,7 @@ TEST(SceneFiles, SyntaxErrorNamesFileAndBytePosition) {
   } catch (const SceneError& e) {
     const std::string what = e.what();
     EXPECT_EQ(what.rfind(path + ": ", 0), 0U) << what;
-    EXPECT_NE(what.find("syntax error at byte " + std::to_string(byte)), std::string::npos)
-        << what;
+    EXPECT_NE(what.find("syntax error at byte " + std::to_string(byte)), std::string::npos) << what;
   }
 }
 
@@ -459,8 +492,7 @@ TEST(SceneFiles, InvalidSceneNamesFileAndKey) {
     load_scene_file(path);
     FAIL() << "no error";
   } catch (const SceneError& e) {
-    EXPECT_EQ(std::string(e.what()),
-              path + ": material.restitution: must be in (0, 1], got 1.5");
+    EXPECT_EQ(std::string(e.what()), path + ": material.restitution: must be in (0, 1], got 1.5");
     EXPECT_EQ(e.key_path(), "material.restitution");
   }
 }
@@ -558,7 +590,7 @@ TEST(SceneSchema, DefaultsMatchDefaultScene) {
     EXPECT_EQ(prop.at("default"), emitted.at(pointer(p)));
     ++compared;
   });
-  EXPECT_EQ(compared, 42);
+  EXPECT_EQ(compared, 43);
 }
 
 TEST(SceneSchema, ClosedAndDocumentedEverywhere) {

@@ -7,11 +7,10 @@
 // by the number given to control.pressure (sqrt(m/P) is the inertial time).
 #pragma once
 
+#include <nlohmann/json.hpp>
 #include <stdexcept>
 #include <string>
 #include <string_view>
-
-#include <nlohmann/json.hpp>
 
 #include "shearcell/core/definition.h"
 #include "shearcell/core/observables.h"
@@ -27,25 +26,25 @@ inline constexpr double kDefaultInertialNumber = 0.1;
 
 /// How long to run, and how often to sample.
 struct RunDef {
-  double shear_strain = 10.0;         ///< stop when the shear strain since shearing began reaches this
+  double shear_strain = 10.0;  ///< stop when the shear strain since shearing began reaches this
   /// > 0: stop earlier, once the run has been steady over this much shear strain.
   double steady_strain = 0.0;
   /// Sampling interval while shearing, in shear strain (time series, observables, monitor):
   /// 200 samples over the paper's steady period of strain 10 (Sec. IV.A).
   double sample_every_strain = 0.05;
-  double sample_every_time = 0.5;     ///< sampling interval during preparation, in sqrt(m/P)
-  double max_wall_seconds = 0;        ///< wall-clock budget in seconds; 0 = no limit
+  double sample_every_time = 0.5;  ///< sampling interval during preparation, in sqrt(m/P)
+  double max_wall_seconds = 0;     ///< wall-clock budget in seconds; 0 = no limit
 
   bool operator==(const RunDef&) const = default;
 };
 
 /// The steady-state monitor's settings (core/steady_state.h). It watches H, mu*, nu and E_c.
 struct SteadyStateDef {
-  double block_strain = 0.5;         ///< block of the monitor and of the time error bars
-  double window_strain = 4.0;        ///< tested window
-  double z = 3.0;                    ///< drift allowed, in standard errors
-  double relative_tolerance = 0.005; ///< drifts below this fraction of the mean always pass
-  double burn_in_strain = 1.0;       ///< strain after shear start never tested (relaxation)
+  double block_strain = 0.5;          ///< block of the monitor and of the time error bars
+  double window_strain = 4.0;         ///< tested window
+  double z = 3.0;                     ///< drift allowed, in standard errors
+  double relative_tolerance = 0.005;  ///< drifts below this fraction of the mean always pass
+  double burn_in_strain = 1.0;        ///< strain after shear start never tested (relaxation)
 
   bool operator==(const SteadyStateDef&) const = default;
 };
@@ -60,9 +59,19 @@ inline SimulationDef default_scene_simulation() {
 
 /// A complete scene. A default-constructed Scene equals parse_scene({}): in particular its
 /// control.inertial_number is kDefaultInertialNumber (the core default leaves it empty).
+/// Named points of the speed/accuracy trade, measured in docs/accuracy.md. A preset sets
+/// numerics.integrator, numerics.time_step, run.steady_strain, observables.profiles and
+/// observables.network; any of those keys given in the scene overrides it. custom: none.
+enum class AccuracyPreset : std::uint8_t { custom, fast, balanced, paper };
+
+struct Scene;
+/// Sets the preset's keys on `scene` (custom changes nothing).
+void apply_accuracy_preset(AccuracyPreset preset, Scene& scene);
+
 struct Scene {
   std::string schema{kSceneFormat};
   std::string name = "unnamed";
+  AccuracyPreset accuracy = AccuracyPreset::custom;
   SimulationDef simulation = default_scene_simulation();
   RunDef run;
   ObservablesDef observables;  ///< block_strain is steady_state.block_strain

@@ -28,7 +28,7 @@ deps:
 	@$(call install-missing,$(PACKAGES))
 
 build: deps
-	cmake -S . -B $(BUILD_DIR) -DCMAKE_BUILD_TYPE=Release
+	cmake -S . -B $(BUILD_DIR) -DCMAKE_BUILD_TYPE=Release $(CMAKE_ARGS)
 	cmake --build $(BUILD_DIR) -j $(JOBS)
 
 # `make run`: shearcelld on loopback (free ports, a scratch data root), SCENE submitted with the

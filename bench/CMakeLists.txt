@@ -25,6 +25,10 @@ target_compile_definitions(daemon_measure PRIVATE
 target_include_directories(daemon_measure PRIVATE ${PROJECT_SOURCE_DIR}/tests/server)
 add_dependencies(daemon_measure shearcelld shearcell)
 
+# Side by side with LAMMPS (not a test): the same prepared state written as a LAMMPS data
+# file and input, and continued by shearcell. bench/vs_lammps.sh builds and runs it.
+add_executable(lammps_scene lammps_scene.cc)
+target_link_libraries(lammps_scene PRIVATE shearcell::core shearcell::proto CLI11::CLI11)
 
 # Whole-scene throughput against n, integrator, diagnostics and threads (bench_scene.cc).
 add_executable(bench_scene bench_scene.cc)

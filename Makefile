@@ -9,7 +9,7 @@ OUT ?= out/standard
 PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libspdlog-dev
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: all deps build run run-offline test clean validation validation-quick
+.PHONY: bench vs-lammps accuracy stability all deps build run run-offline test clean validation validation-quick
 
 # $(call install-missing,PACKAGES): installs the Debian packages of the list that are missing.
 install-missing = missing=""; for p in $(1); do \
@@ -80,3 +80,23 @@ validation-quick: build
 	@$(call install-missing,$(VALIDATION_PACKAGES))
 	$(VALIDATION_PYTHON) validation/sweep.py --quick
 	$(VALIDATION_PYTHON) validation/analyze.py validation/out/quick/results.json --doc docs/validation-quick.md --figures docs/figures/validation-quick
+
+# Speed (bench/, docs/performance.md) and the trade against accuracy (docs/accuracy.md) and
+# stability (docs/stability.md): measurements, not tests.
+BENCH_PACKAGES := libbenchmark-dev
+bench: deps
+	@$(call install-missing,$(BENCH_PACKAGES))
+	cmake -S . -B $(BUILD_DIR) -DCMAKE_BUILD_TYPE=Release $(CMAKE_ARGS)
+	cmake --build $(BUILD_DIR) -j $(JOBS) --target bench_scene bench_stages
+	$(BUILD_DIR)/bench/bench_stages --benchmark_repetitions=3 --benchmark_report_aggregates_only=true
+	$(BUILD_DIR)/bench/bench_scene --threads 1,2 --json $(BUILD_DIR)/bench-scene.json
+
+vs-lammps:
+	bench/vs_lammps.sh --physics
+
+accuracy: build
+	@$(call install-missing,$(VALIDATION_PACKAGES))
+	$(VALIDATION_PYTHON) validation/accuracy.py
+
+stability: build
+	$(VALIDATION_PYTHON) validation/stability.py --binary $(BUILD_DIR)/client/shearcell

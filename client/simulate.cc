@@ -93,8 +93,10 @@ void print_result(const proto::Scene& scene, const ShearRun& run, const char* st
       std::printf("  network: Z = %.3f, M = %.3f, fabric mu* = %.4f\n", o.coordination.value,
                   o.mobilization.value, o.fabric_friction.value);
   }
-  std::printf("  wrote %s/{summary.json,timeseries.csv,profiles.csv,angular.csv,snapshot.vtk,"
-              "checkpoint.bin}\n", out.c_str());
+  std::printf(
+      "  wrote %s/{summary.json,timeseries.csv,profiles.csv,angular.csv,snapshot.vtk,"
+      "checkpoint.bin}\n",
+      out.c_str());
 }
 
 }  // namespace
@@ -202,9 +204,13 @@ int run_simulate(const SimulateOptions& options) {
     else
       write_file_atomically(series_path, series);
     write_json(out / "summary.json", summary);
-    if (observed.has_bulk) write_file_atomically(out / "profiles.csv", proto::profiles_csv(observed));
-    if (observed.has_network) write_file_atomically(out / "angular.csv", proto::angular_csv(observed));
-    write_file_atomically(out / "snapshot.vtk", proto::vtk_snapshot(run->simulation()));
+    if (observed.has_bulk)
+      write_file_atomically(out / "profiles.csv", proto::profiles_csv(observed));
+    if (observed.has_network)
+      write_file_atomically(out / "angular.csv", proto::angular_csv(observed));
+    // A run stopped by the guard may hold non-finite grains: no snapshot of those.
+    if (run->simulation().state_is_finite())
+      write_file_atomically(out / "snapshot.vtk", proto::vtk_snapshot(run->simulation()));
   } catch (const std::exception& e) {
     std::fprintf(stderr, "error: %s\n", e.what());
     return 4;

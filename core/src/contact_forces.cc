@@ -111,6 +111,7 @@ void Simulation::compute_contact_forces() {
   const std::size_t top_begin = g.top_begin;
   std::size_t contacts = 0;
   double max_overlap = 0, top_wall_damping = 0;
+  bool nan_overlap = false;
   PairContribution c;
   for (std::size_t p = 0; p < pair_count; ++p) {
     const std::uint32_t i = first[p], j = second[p];
@@ -126,8 +127,11 @@ void Simulation::compute_contact_forces() {
     g.fx[i] -= c.fx;
     g.fy[i] -= c.fy;
     ++contacts;
-    max_overlap = std::max(max_overlap, c.relative_overlap);
+    // Not std::max, which drops a NaN: a NaN overlap must reach the guard.
+    if (!(c.relative_overlap <= max_overlap)) max_overlap = c.relative_overlap;
+    if (std::isnan(max_overlap)) nan_overlap = true;
   }
+  if (nan_overlap) max_overlap = std::nan("");
   contacts_ = contacts;
   max_overlap_ = max_overlap;
   top_wall_damping_ = top_wall_damping;
@@ -170,6 +174,7 @@ void pair_forces_range(const GrainState& g, const std::uint32_t* __restrict firs
                        double& max_overlap) {
   std::size_t count = 0;
   double largest = 0;
+  bool nan_overlap = false;
   PairContribution c;
   for (std::size_t p = begin; p < end; ++p) {
     if (!pair_contribution<kFriction>(g, first[p], second[p], length, dt, top_begin, law,
@@ -180,10 +185,11 @@ void pair_forces_range(const GrainState& g, const std::uint32_t* __restrict firs
     fx[p] = c.fx, fy[p] = c.fy, tangential[p] = c.tangential, wall_damping[p] = c.wall_damping;
     flags[p] = c.damps_wall ? 3 : 1;
     ++count;
-    largest = std::max(largest, c.relative_overlap);
+    if (!(c.relative_overlap <= largest)) largest = c.relative_overlap;  // keeps a NaN
+    if (std::isnan(largest)) nan_overlap = true;
   }
   contacts = count;
-  max_overlap = largest;
+  max_overlap = nan_overlap ? std::nan("") : largest;
 }
 
 /// Pass 2 over grains [begin, end): each gathers its pairs in ascending pair order, the
@@ -234,10 +240,16 @@ void Simulation::compute_contact_forces_threaded() {
   // Integer sums and maxima do not depend on the order.
   std::size_t contacts = 0;
   double max_overlap = 0;
+  bool nan_overlap = false;
   for (int k = 0; k < chunks; ++k) {
     contacts += s.chunk_contacts[k];
-    max_overlap = std::max(max_overlap, s.chunk_max_overlap[k]);
+    const double m = s.chunk_max_overlap[k];
+    if (std::isnan(m))
+      nan_overlap = true;
+    else
+      max_overlap = std::max(max_overlap, m);
   }
+  if (nan_overlap) max_overlap = std::nan("");
   team_->run(g.size(), [&](int, std::size_t begin, std::size_t end) {
     gather_range<kFriction>(s.start.data(), s.entries.data(), s.flags.data(), s.fx.data(),
                             s.fy.data(), s.tangential.data(), g.radius.data(), g.fx.data(),

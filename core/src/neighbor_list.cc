@@ -29,6 +29,9 @@ void NeighborList::build(const GrainState& grains, double length, double skin_wi
     y_min = std::min(y_min, grains.y[i]);
     y_max = std::max(y_max, grains.y[i]);
   }
+  if (!std::isfinite(y_min) || !std::isfinite(y_max) || y_max - y_min > 1e3 * length + 1e6)
+    throw std::range_error("grains are spread over y in [" + std::to_string(y_min) + ", " +
+                           std::to_string(y_max) + "], too far apart for a neighbour grid");
   max_contact_distance = 2 * max_radius;
   // A cell at least as wide as the longest pair cutoff: neighbours lie in adjacent cells.
   const double cutoff = 2 * max_radius + skin;

@@ -70,6 +70,11 @@ RunSample ShearRun::take_sample() {
   s.kinetic_energy = sim.kinetic_energy();
   s.solid_fraction = sim.solid_fraction();
   s.contacts = sim.contact_count();
+  // A sample never carries a non-finite value into the outputs or the monitor: the guard
+  // checks the state every 16 steps, a sample may come in between.
+  for (const double v :
+       {s.height, s.wall_pressure, s.wall_shear_stress, s.kinetic_energy, s.solid_fraction})
+    if (!std::isfinite(v)) throw sim.blow_up_error("a measured value is no longer finite");
   if (s.phase == Phase::shear) {
     const InstantObservables now = recorder_.record(sim);
     const double values[] = {now.height, now.friction, now.solid_fraction, now.kinetic_energy};
@@ -90,8 +95,8 @@ RunSample ShearRun::take_sample() {
 Observables ShearRun::observables(bool* steady) const {
   const auto since = monitor_.steady_since();
   if (steady) *steady = since.has_value();
-  const double from = since ? *since
-                            : std::max(0.0, sim_->shear_strain() - def_.monitor.window_strain);
+  const double from =
+      since ? *since : std::max(0.0, sim_->shear_strain() - def_.monitor.window_strain);
   return recorder_.derive(from);
 }
 

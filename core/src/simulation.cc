@@ -223,8 +223,12 @@ void Simulation::update_neighbors() {
   // The mean shear flow moves neighbours together: measured from the top wall's offset.
   const bool sheared = walls_.has_top && walls_.has_bottom;
   const double offset = sheared ? walls_.offset : 0.0, height = sheared ? walls_.height : 0.0;
-  if (pairs_.needs_rebuild(grains_, length_, offset, team_.get()))
+  if (!pairs_.needs_rebuild(grains_, length_, offset, team_.get())) return;
+  try {
     pairs_.build(grains_, length_, numerics_.skin, offset, height);
+  } catch (const std::range_error& e) {  // grains flung out of any sensible grid
+    blow_up(e.what());
+  }
 }
 
 Simulation::Simulation() = default;
@@ -407,19 +411,29 @@ double Simulation::solid_fraction() const {
 // ---------------------------------------------------------------------------------------
 // Blow-up guard.
 
+bool Simulation::state_is_finite() const {
+  const GrainState& g = grains_;
+  double sum = walls_.height + walls_.height_rate + walls_.offset;
+  // Squares: a finite sum of huge terms of both signs could otherwise hide an overflow.
+  for (std::size_t i = 0; i < g.flowing; ++i)
+    sum += g.x[i] * g.x[i] + g.y[i] * g.y[i] + g.vx[i] * g.vx[i] + g.vy[i] * g.vy[i] +
+           g.omega[i] * g.omega[i];
+  return std::isfinite(sum);
+}
+
 void Simulation::guard() {
-  if (max_overlap_ > numerics_.max_overlap) {
+  if (!(max_overlap_ <= numerics_.max_overlap)) {  // also NaN
     std::ostringstream what;
-    what << "an overlap reached " << max_overlap_ << " of the mean diameter of the pair (limit "
-         << numerics_.max_overlap << ")";
+    if (std::isnan(max_overlap_))
+      what << "an overlap is no longer a number";
+    else
+      what << "an overlap reached " << max_overlap_ << " of the mean diameter of the pair (limit "
+           << numerics_.max_overlap << ")";
     blow_up(what.str());
   }
   if (step_ % 16 != 0) return;
+  if (!state_is_finite()) blow_up("a position or velocity is no longer finite");
   const GrainState& g = grains_;
-  double sum = walls_.height + walls_.height_rate;
-  for (std::size_t i = 0; i < g.flowing; ++i)
-    sum += g.x[i] + g.y[i] + g.vx[i] + g.vy[i] + g.omega[i];
-  if (!std::isfinite(sum)) blow_up("a position or velocity is no longer finite");
   if (walls_.has_top && walls_.has_bottom) {
     for (std::size_t i = 0; i < g.flowing; ++i)
       if (g.y[i] < 0.0 || g.y[i] > walls_.height)
@@ -427,7 +441,7 @@ void Simulation::guard() {
   }
 }
 
-void Simulation::blow_up(const std::string& what) const {
+SimulationError Simulation::blow_up_error(const std::string& what) const {
   std::ostringstream message;
   message << "simulation blew up at step " << step_ << " (t = " << time_ << "): " << what
           << ". Likely cause: the time step dt = " << numerics_.time_step
@@ -435,8 +449,10 @@ void Simulation::blow_up(const std::string& what) const {
           << " and e = " << material_.restitution
           << " (each collision must span many steps); lower numerics.time_step, or raise "
              "kappa (stiffer grains, smaller overlaps).";
-  throw SimulationError(message.str());
+  return SimulationError(message.str());
 }
+
+void Simulation::blow_up(const std::string& what) const { throw blow_up_error(what); }
 
 std::uint64_t Simulation::state_hash() const {
   std::uint64_t hash = 1469598103934665603ull;

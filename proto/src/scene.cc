@@ -405,12 +405,12 @@ void apply_accuracy_preset(AccuracyPreset preset, Scene& s) {
   switch (preset) {
     case AccuracyPreset::custom:
       return;
-    case AccuracyPreset::fast:
-      n.integrator = IntegratorKind::velocity_verlet, n.time_step = 0.05;
+    case AccuracyPreset::fast:  // below Verlet's smallest stability limit (e = 0.01: 0.0425)
+      n.integrator = IntegratorKind::velocity_verlet, n.time_step = 0.04;
       s.run.steady_strain = 2.5;
-      s.observables.profiles = s.observables.network = false;
+      s.observables.profiles = true, s.observables.network = false;  // bulk values need bins
       return;
-    case AccuracyPreset::balanced:
+    case AccuracyPreset::balanced:  // below gear3's smallest stability limit (0.0238)
       n.integrator = IntegratorKind::gear3, n.time_step = 0.02;
       s.run.steady_strain = 5;
       s.observables.profiles = true, s.observables.network = false;

@@ -2,16 +2,16 @@
 // leaves a summary, a time series, a snapshot and a checkpoint; bad input gets exit code 2
 // and a message naming the key; --resume continues the same run.
 #include <gtest/gtest.h>
-
 #include <sys/wait.h>
 
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
+#include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
-
-#include <nlohmann/json.hpp>
+#include <vector>
 
 #include "cli_process.h"
 
@@ -100,13 +100,14 @@ TEST(Simulate, RunsSceneAndWritesAllOutputs) {
 TEST(Simulate, ResumeContinuesToHigherStrain) {
   const fs::path dir = scratch("resume");
   const fs::path out = dir / "out";
-  ASSERT_EQ(run("simulate " + write_scene(dir, small_scene(0.5)).string() + " -q --out " + out.string())
-                .exit_code,
-            0);
+  ASSERT_EQ(
+      run("simulate " + write_scene(dir, small_scene(0.5)).string() + " -q --out " + out.string())
+          .exit_code,
+      0);
   const nlohmann::json first = read_json(out / "summary.json");
   const auto steps_first = first["steps"].get<std::uint64_t>();
-  const Result r = run("simulate " + write_scene(dir, small_scene(1.0)).string() + " -q --resume --out " +
-                       out.string());
+  const Result r = run("simulate " + write_scene(dir, small_scene(1.0)).string() +
+                       " -q --resume --out " + out.string());
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const nlohmann::json summary = read_json(out / "summary.json");
   EXPECT_GE(summary["shear_strain"].get<double>(), 1.0);
@@ -125,8 +126,8 @@ TEST(Simulate, StopsOnceSteadyForTheRequestedStrain) {
   scene["run"]["steady_strain"] = 1.0;
   scene["steady_state"] = {{"block_strain", 0.25}, {"window_strain", 1.0}};
   scene["observables"] = {{"profiles", false}, {"network", false}};
-  const Result r = run("simulate " + write_scene(dir, scene).string() + " -q --out " +
-                       (dir / "out").string());
+  const Result r =
+      run("simulate " + write_scene(dir, scene).string() + " -q --out " + (dir / "out").string());
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const nlohmann::json summary = read_json(dir / "out" / "summary.json");
   EXPECT_EQ(summary["stop_reason"], "steady_strain");
@@ -147,7 +148,8 @@ TEST(Simulate, BadSceneExitsTwoNamingTheKey) {
   const fs::path dir = scratch("bad");
   nlohmann::json scene = small_scene(1.0);
   scene["material"] = {{"restitution", 1.5}};
-  const Result r = run("simulate " + write_scene(dir, scene).string() + " --out " + (dir / "out").string());
+  const Result r =
+      run("simulate " + write_scene(dir, scene).string() + " --out " + (dir / "out").string());
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.output.find("material.restitution"), std::string::npos) << r.output;
   EXPECT_FALSE(fs::exists(dir / "out" / "summary.json"));
@@ -158,12 +160,55 @@ TEST(Simulate, BlowUpExitsThreeWithTheCauseInSummary) {
   const fs::path dir = scratch("blowup");
   nlohmann::json scene = small_scene(1.0);
   scene["numerics"] = {{"time_step", 1.0}};
-  const Result r = run("simulate " + write_scene(dir, scene).string() + " -q --out " + (dir / "out").string());
+  const Result r =
+      run("simulate " + write_scene(dir, scene).string() + " -q --out " + (dir / "out").string());
   EXPECT_EQ(r.exit_code, 3) << r.output;
   const nlohmann::json summary = read_json(dir / "out" / "summary.json");
   EXPECT_EQ(summary["status"], "failed");
   EXPECT_NE(summary["error"].get<std::string>().find("time step"), std::string::npos);
   fs::remove_all(dir);
+}
+
+TEST(Simulate, ValidButAbsurdInputsEndWithTheGuardAndNoInfiniteOutput) {
+  // Values the schema accepts but no grain survives: an enormous body force, a pressure
+  // whose stresses overflow, a massless wall. Each must end as a failed run with the guard's
+  // message (exit 3), never a crash, and no infinite number or NaN outside the cells the
+  // format leaves undefined (the central-layer columns during preparation) may be written.
+  const std::vector<nlohmann::json> extremes = {
+      {{"control", {{"gravity", 1e300}}}},
+      {{"control", {{"pressure", 1e300}}}},
+      {{"numerics", {{"pressure_damping", 1e-300}}}},
+  };
+  for (const nlohmann::json& extreme : extremes) {
+    SCOPED_TRACE(extreme.dump());
+    const fs::path dir = scratch("extreme");
+    nlohmann::json scene = small_scene(0.3);
+    for (const auto& [section, values] : extreme.items())
+      for (const auto& [key, value] : values.items()) scene[section][key] = value;
+    const Result r =
+        run("simulate " + write_scene(dir, scene).string() + " -q --out " + (dir / "out").string());
+    EXPECT_EQ(r.exit_code, 3) << r.output;
+    EXPECT_NE(r.output.find("simulation blew up at step"), std::string::npos) << r.output;
+    EXPECT_EQ(read_json(dir / "out" / "summary.json")["status"], "failed");
+    std::ifstream series(dir / "out" / "timeseries.csv");
+    std::string line;
+    std::getline(series, line);
+    while (std::getline(series, line)) {
+      EXPECT_EQ(line.find("inf"), std::string::npos) << line;
+      // step .. contacts (the first ten columns) are always defined.
+      std::stringstream cells(line);
+      std::string cell;
+      for (int k = 0; k < 10 && std::getline(cells, cell, ','); ++k)
+        EXPECT_NE(cell, "nan") << "column " << k << ": " << line;
+    }
+    if (fs::exists(dir / "out" / "snapshot.vtk")) {
+      std::ifstream vtk(dir / "out" / "snapshot.vtk");
+      const std::string text((std::istreambuf_iterator<char>(vtk)), {});
+      EXPECT_EQ(text.find("nan"), std::string::npos);
+      EXPECT_EQ(text.find("inf"), std::string::npos);
+    }
+    fs::remove_all(dir);
+  }
 }
 
 TEST(Simulate, ShippedExamplesAreValidScenes) {

@@ -13,6 +13,7 @@ set(SHEARCELL_CORE_TESTS
   test_observables
   test_shear_run
   test_threads
+  test_stability_extremes
 )
 foreach(name IN LISTS SHEARCELL_CORE_TESTS)
   add_executable(${name} ${name}.cc)

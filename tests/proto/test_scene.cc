@@ -243,9 +243,9 @@ TEST(AccuracyPresets, SetTheirKeysAndTheScenesOwnKeysOverrideThem) {
   const Scene fast = parse_scene({{"accuracy", "fast"}});
   EXPECT_EQ(fast.accuracy, AccuracyPreset::fast);
   EXPECT_EQ(fast.simulation.numerics.integrator, IntegratorKind::velocity_verlet);
-  EXPECT_EQ(fast.simulation.numerics.time_step, 0.05);
+  EXPECT_EQ(fast.simulation.numerics.time_step, 0.04);
   EXPECT_EQ(fast.run.steady_strain, 2.5);
-  EXPECT_FALSE(fast.observables.profiles);
+  EXPECT_TRUE(fast.observables.profiles) << "the bulk values are measured in the bins";
   EXPECT_FALSE(fast.observables.network);
   const Scene paper = parse_scene({{"accuracy", "paper"}});
   EXPECT_EQ(paper.simulation.numerics.integrator, IntegratorKind::gear3);

@@ -152,6 +152,11 @@ class Simulation {
   /// Fraction of the strip 0 <= y <= H covered by grains (wall grains count half).
   double solid_fraction() const;
   double shear_strain() const { return prep_.shear_strain; }
+  /// Whether every position, velocity and the walls are finite numbers.
+  bool state_is_finite() const;
+  /// The blow-up guard's error for `what` went wrong, with the step, time and likely cause;
+  /// for checks made outside the step (a run's samples).
+  SimulationError blow_up_error(const std::string& what) const;
   /// FNV-1a hash of every state column, walls and clocks: equal hashes, equal trajectories.
   std::uint64_t state_hash() const;
 
@@ -201,7 +206,7 @@ class Simulation {
   bool friction_enabled_ = true;  // off during dense compaction
 
   std::size_t contacts_ = 0;
-  double max_overlap_ = 0;
+  double max_overlap_ = 0;       // NaN when an overlap was: the guard must see it
   double top_wall_damping_ = 0;  // sum of zeta n_y^2 over the top wall's contacts
   std::uint64_t seed_ = 0;
 

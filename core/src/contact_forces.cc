@@ -31,8 +31,8 @@ template <bool kFriction>
 [[gnu::always_inline]] inline bool pair_contribution(const GrainState& g, std::uint32_t i,
                                                      std::uint32_t j, double length, double dt,
                                                      std::size_t top_begin,
-                                                     const ContactConstants& law, double& history,
-                                                     PairContribution& out) {
+                                                     const ContactConstants& law, double damping,
+                                                     double& history, PairContribution& out) {
   const double dx = periodic_dx(g.x[j] - g.x[i], length);
   const double dy = g.y[j] - g.y[i];
   const double contact_distance = g.radius[i] + g.radius[j];
@@ -48,9 +48,8 @@ template <bool kFriction>
   // Relative velocity at contact, V_ij = v_i - v_j + (d_i w_i + d_j w_j)/2 t_ij.
   const double dvx = g.vx[i] - g.vx[j], dvy = g.vy[i] - g.vy[j];
   const double overlap_rate = nx * dvx + ny * dvy;  // dh/dt = V^N
-  const double reduced_mass = 1.0 / (g.inv_mass[i] + g.inv_mass[j]);
-  ContactForce force;  // every field used below is set by the law
-  normal_force(law, overlap, overlap_rate, reduced_mass, force);  // eqs. (Ne), (Nv)
+  ContactForce force;                               // every field used below is set by the law
+  normal_force_damped(law, overlap, overlap_rate, damping, force);  // eqs. (Ne), (Nv)
   // d(force on the top wall along y)/d(dH/dt), for the implicit pressure control.
   out.damps_wall = j >= top_begin && force.normal != 0.0;
   out.wall_damping = out.damps_wall ? force.damping * ny * ny : 0.0;
@@ -70,7 +69,20 @@ template <bool kFriction>
 
 }  // namespace
 
+void Simulation::refresh_pair_damping() {
+  // zeta_ij depends on the pair's masses only: once per neighbour build, not per step.
+  const GrainState& g = grains_;
+  pair_damping_.resize(pairs_.size());
+  for (std::size_t p = 0; p < pairs_.size(); ++p) {
+    const std::uint32_t i = pairs_.first[p], j = pairs_.second[p];
+    pair_damping_[p] = pair_damping(contact_, 1.0 / (g.inv_mass[i] + g.inv_mass[j]));
+  }
+  damping_build_ = pairs_.builds;
+}
+
 void Simulation::compute_forces() {
+  if (damping_build_ != pairs_.builds || pair_damping_.size() != pairs_.size())
+    refresh_pair_damping();
   // No friction work at all when mu = 0 or while friction is off (dense compaction).
   if (team_) {
     if (friction_enabled_)
@@ -104,18 +116,20 @@ void Simulation::compute_contact_forces() {
   const std::uint32_t* first = pairs_.first.data();
   const std::uint32_t* second = pairs_.second.data();
   double* history = pairs_.tangential_displacement.data();
+  const double* damping = pair_damping_.data();
   // Locals, not members: the stores into the force columns could otherwise alias them and
   // force a reload of every constant at each pair.
   const ContactConstants law = contact_;
   const double length = length_, dt = dt_;
   const std::size_t top_begin = g.top_begin;
   std::size_t contacts = 0;
-  double max_overlap = 0, top_wall_damping = 0;
-  bool nan_overlap = false;
+  double max_overlap = 0, top_wall_damping = 0, overlap_sum = 0;
   PairContribution c;
   for (std::size_t p = 0; p < pair_count; ++p) {
     const std::uint32_t i = first[p], j = second[p];
-    if (!pair_contribution<kFriction>(g, i, j, length, dt, top_begin, law, history[p], c)) continue;
+    if (!pair_contribution<kFriction>(g, i, j, length, dt, top_begin, law, damping[p], history[p],
+                                      c))
+      continue;
     if (c.damps_wall) top_wall_damping += c.wall_damping;
     if constexpr (kFriction) {
       // Torque of F_ij = N n + T t on j (applied at -r_j n) and of -F_ij on i (at r_i n).
@@ -127,11 +141,10 @@ void Simulation::compute_contact_forces() {
     g.fx[i] -= c.fx;
     g.fy[i] -= c.fy;
     ++contacts;
-    // Not std::max, which drops a NaN: a NaN overlap must reach the guard.
-    if (!(c.relative_overlap <= max_overlap)) max_overlap = c.relative_overlap;
-    if (std::isnan(max_overlap)) nan_overlap = true;
+    max_overlap = std::max(max_overlap, c.relative_overlap);
+    overlap_sum += c.relative_overlap;  // std::max drops a NaN, a sum keeps it for the guard
   }
-  if (nan_overlap) max_overlap = std::nan("");
+  if (std::isnan(overlap_sum)) max_overlap = overlap_sum;
   contacts_ = contacts;
   max_overlap_ = max_overlap;
   top_wall_damping_ = top_wall_damping;
@@ -166,30 +179,29 @@ namespace {
 /// A plain function with by-value constants (see gear_predict in simulation.cc for why).
 template <bool kFriction>
 void pair_forces_range(const GrainState& g, const std::uint32_t* __restrict first,
-                       const std::uint32_t* __restrict second, double* __restrict history,
-                       double* __restrict fx, double* __restrict fy, double* __restrict tangential,
-                       double* __restrict wall_damping, std::uint8_t* __restrict flags,
-                       std::size_t begin, std::size_t end, double length, double dt,
-                       std::size_t top_begin, const ContactConstants law, std::size_t& contacts,
-                       double& max_overlap) {
+                       const std::uint32_t* __restrict second, const double* __restrict damping,
+                       double* __restrict history, double* __restrict fx, double* __restrict fy,
+                       double* __restrict tangential, double* __restrict wall_damping,
+                       std::uint8_t* __restrict flags, std::size_t begin, std::size_t end,
+                       double length, double dt, std::size_t top_begin, const ContactConstants law,
+                       std::size_t& contacts, double& max_overlap) {
   std::size_t count = 0;
-  double largest = 0;
-  bool nan_overlap = false;
+  double largest = 0, overlap_sum = 0;
   PairContribution c;
   for (std::size_t p = begin; p < end; ++p) {
     if (!pair_contribution<kFriction>(g, first[p], second[p], length, dt, top_begin, law,
-                                      history[p], c)) {
+                                      damping[p], history[p], c)) {
       flags[p] = 0;
       continue;
     }
     fx[p] = c.fx, fy[p] = c.fy, tangential[p] = c.tangential, wall_damping[p] = c.wall_damping;
     flags[p] = c.damps_wall ? 3 : 1;
     ++count;
-    if (!(c.relative_overlap <= largest)) largest = c.relative_overlap;  // keeps a NaN
-    if (std::isnan(largest)) nan_overlap = true;
+    largest = std::max(largest, c.relative_overlap);
+    overlap_sum += c.relative_overlap;  // keeps a NaN for the guard
   }
   contacts = count;
-  max_overlap = nan_overlap ? std::nan("") : largest;
+  max_overlap = std::isnan(overlap_sum) ? overlap_sum : largest;
 }
 
 /// Pass 2 over grains [begin, end): each gathers its pairs in ascending pair order, the
@@ -231,7 +243,7 @@ void Simulation::compute_contact_forces_threaded() {
   s.chunk_contacts.assign(chunks, 0);
   s.chunk_max_overlap.assign(chunks, 0.0);
   team_->run(pairs_.size(), [&](int chunk, std::size_t begin, std::size_t end) {
-    pair_forces_range<kFriction>(g, pairs_.first.data(), pairs_.second.data(),
+    pair_forces_range<kFriction>(g, pairs_.first.data(), pairs_.second.data(), pair_damping_.data(),
                                  pairs_.tangential_displacement.data(), s.fx.data(), s.fy.data(),
                                  s.tangential.data(), s.wall_damping.data(), s.flags.data(), begin,
                                  end, length_, dt_, g.top_begin, contact_, s.chunk_contacts[chunk],

@@ -20,11 +20,10 @@ struct ContactConstants {
   double normal_stiffness = 0;      // k_n
   double tangential_stiffness = 0;  // k_t
   double friction = 0;              // mu
-  double damping_factor = 0;        // -2 ln e / sqrt(pi^2 + ln^2 e); zeta_ij = factor sqrt(m_ij k_n)
+  double damping_factor = 0;  // -2 ln e / sqrt(pi^2 + ln^2 e); zeta_ij = factor sqrt(m_ij k_n)
   bool clip_attractive = false;
 
-  static ContactConstants make(double k_n, double stiffness_ratio, double mu, double e,
-                               bool clip) {
+  static ContactConstants make(double k_n, double stiffness_ratio, double mu, double e, bool clip) {
     const double log_e = std::log(e);
     return {k_n, stiffness_ratio * k_n, mu,
             -2.0 * log_e / std::sqrt(std::numbers::pi * std::numbers::pi + log_e * log_e), clip};
@@ -39,20 +38,31 @@ inline double collision_time(double reduced_mass, double k_n, double e) {
 }
 
 struct ContactForce {
-  double normal;        // N = N^e + N^v, on grain j along n_ij (positive = repulsive)
+  double normal;          // N = N^e + N^v, on grain j along n_ij (positive = repulsive)
   double normal_elastic;  // N^e
-  double damping;       // zeta_ij of eq. (restit)
-  double tangential;    // T, on grain j along t_ij
-  bool sliding;         // |T| = mu N^e (Coulomb limit reached)
+  double damping;         // zeta_ij of eq. (restit)
+  double tangential;      // T, on grain j along t_ij
+  bool sliding;           // |T| = mu N^e (Coulomb limit reached)
 };
 
-/// Normal part: eq. (Ne) N^e = k_n h and eq. (Nv) N^v = zeta_ij dh/dt.
-inline void normal_force(const ContactConstants& c, double overlap, double overlap_rate,
-                         double reduced_mass, ContactForce& out) {
+/// zeta_ij of eq. (restit) for a pair of reduced mass m_ij: a constant of the pair.
+inline double pair_damping(const ContactConstants& c, double reduced_mass) {
+  return c.damping_factor * std::sqrt(reduced_mass * c.normal_stiffness);
+}
+
+/// Normal part: eq. (Ne) N^e = k_n h and eq. (Nv) N^v = zeta_ij dh/dt, with zeta_ij given
+/// (pair_damping, computed once per pair: the hot loop then needs no square root for it).
+inline void normal_force_damped(const ContactConstants& c, double overlap, double overlap_rate,
+                                double damping, ContactForce& out) {
   out.normal_elastic = c.normal_stiffness * overlap;
-  out.damping = c.damping_factor * std::sqrt(reduced_mass * c.normal_stiffness);
+  out.damping = damping;
   out.normal = out.normal_elastic + out.damping * overlap_rate;
   if (c.clip_attractive && out.normal < 0.0) out.normal = 0.0, out.damping = 0.0;
+}
+
+inline void normal_force(const ContactConstants& c, double overlap, double overlap_rate,
+                         double reduced_mass, ContactForce& out) {
+  normal_force_damped(c, overlap, overlap_rate, pair_damping(c, reduced_mass), out);
 }
 
 /// Tangential part, eqs. (T1)-(T3): T = k_t delta^e with |T| <= mu N^e, applied with the

@@ -177,6 +177,7 @@ class Simulation {
   template <bool kFriction>
   void compute_contact_forces_threaded();
   void index_pairs_by_grain();
+  void refresh_pair_damping();
   void correct();
   void control_pressure();
   void run_protocol();
@@ -211,6 +212,8 @@ class Simulation {
   std::uint64_t seed_ = 0;
 
   std::unique_ptr<detail::ThreadTeam> team_;  // none: one thread, no team at all
+  std::vector<double> pair_damping_;          // zeta_ij of each listed pair (eq. restit)
+  std::uint64_t damping_build_ = ~std::uint64_t{0};
   // Scratch of the threaded force stage, indexed again after each neighbour rebuild.
   struct PairForces {
     std::vector<double> fx, fy, tangential, wall_damping;  // per pair

@@ -239,6 +239,31 @@ def write_doc(rows, windows, wall_seconds, figure, failures):
     for f in failures:
         lines.append(f"| {f['inertial_number']:g} | {changed(f['setting'])} | — | — | "
                      f"failed: {f['message'][:160]} | | | |")
+    # Seed scatter: the same setting from other random deposits.
+    groups = {}
+    for r in rows:
+        key = (r["inertial_number"], json.dumps({k: v for k, v in r["setting"].items()
+                                                 if k != "seed"}, sort_keys=True))
+        groups.setdefault(key, []).append(r)
+    scatter = [(k, g) for k, g in groups.items() if len(g) >= 3]
+    if scatter:
+        lines += ["", "## Seed scatter", "",
+                  "The same setting from three random deposits (seeds 1-3): the spread a "
+                  "deviation above must exceed to mean anything. It is several times the "
+                  "jackknife error of one run, which misses the slow excursions of a 26 d layer.",
+                  "", "| I_g | setting | mu* (three seeds) | sd mu* | nu | sd nu |",
+                  "|---|---|---|---|---|---|"]
+        for (i, _), g in sorted(scatter):
+            mus = [r["friction"] for r in g if r["friction"] is not None]
+            nus = [r["solid_fraction"] for r in g if r["solid_fraction"] is not None]
+            setting_text = changed(dict(g[0]["setting"], seed=1))
+            lines.append(f"| {i:g} | {setting_text} | {', '.join(f'{m:.4f}' for m in mus)} | "
+                         f"{statistics.stdev(mus):.4f} | {statistics.fmean(nus):.4f} | "
+                         f"{statistics.stdev(nus):.4f} |")
+    findings = os.path.join(os.path.dirname(os.path.abspath(__file__)), "accuracy_findings.md")
+    if os.path.exists(findings):
+        with open(findings) as f:
+            lines += ["", f.read().rstrip()]
     lines += ["", "## Averaging strain", "",
               "The rms deviation of means over shorter steady windows from the reference run's "
               "whole steady mean (disjoint windows of the time series' instantaneous central-layer "

@@ -153,49 +153,58 @@ void Simulation::compute_contact_forces() {
 void Simulation::index_pairs_by_grain() {
   PairForces& s = pair_forces_;
   const std::size_t n = grains_.size(), m = pairs_.size();
-  s.fx.resize(m), s.fy.resize(m), s.tangential.resize(m), s.wall_damping.resize(m);
-  s.flags.resize(m);
-  // Counting sort of the pairs' ends by grain; filling in ascending pair order keeps each
-  // grain's list in the single pass's order.
+  // Each grain's slots, one per pair it belongs to, in ascending pair order (a counting sort
+  // of the pairs' ends filled in pair order): the order in which the single pass adds them.
   s.start.assign(n + 1, 0);
   for (std::size_t p = 0; p < m; ++p)
     ++s.start[pairs_.first[p] + 1], ++s.start[pairs_.second[p] + 1];
   for (std::size_t k = 0; k < n; ++k) s.start[k + 1] += s.start[k];
-  s.entries.resize(2 * m);
   s.cursor.assign(s.start.begin(), s.start.end() - 1);
+  s.slot_first.resize(m), s.slot_second.resize(m);
   s.top_pairs.clear();
   for (std::size_t p = 0; p < m; ++p) {
-    const auto code = static_cast<std::uint32_t>(2 * p);
-    s.entries[s.cursor[pairs_.first[p]]++] = code | 1u;  // grain i: the force with a minus
-    s.entries[s.cursor[pairs_.second[p]]++] = code;
+    s.slot_first[p] = s.cursor[pairs_.first[p]]++;
+    s.slot_second[p] = s.cursor[pairs_.second[p]]++;
     if (pairs_.second[p] >= grains_.top_begin) s.top_pairs.push_back(static_cast<std::uint32_t>(p));
   }
+  s.fx.resize(2 * m), s.fy.resize(2 * m), s.torque.resize(2 * m), s.wall_damping.resize(m);
   s.indexed_build = pairs_.builds;
 }
 
 namespace {
 
-/// Pass 1 of the threaded stage over pairs [begin, end): each pair's force into its slot.
-/// A plain function with by-value constants (see gear_predict in simulation.cc for why).
+/// Pass 1 of the threaded stage over pairs [begin, end): each pair writes what it adds to
+/// each of its two grains into that grain's slot, exactly as the single pass adds it
+/// (x - y is x + (-y) in IEEE arithmetic), and zeros when the grains do not touch: a sum that
+/// starts at +0 is unchanged by adding +0 or -0. A plain function with by-value constants
+/// (see gear_predict in simulation.cc for why).
 template <bool kFriction>
 void pair_forces_range(const GrainState& g, const std::uint32_t* __restrict first,
                        const std::uint32_t* __restrict second, const double* __restrict damping,
-                       double* __restrict history, double* __restrict fx, double* __restrict fy,
-                       double* __restrict tangential, double* __restrict wall_damping,
-                       std::uint8_t* __restrict flags, std::size_t begin, std::size_t end,
+                       double* __restrict history, const std::uint32_t* __restrict slot_first,
+                       const std::uint32_t* __restrict slot_second, double* __restrict fx,
+                       double* __restrict fy, double* __restrict torque,
+                       double* __restrict wall_damping, std::size_t begin, std::size_t end,
                        double length, double dt, std::size_t top_begin, const ContactConstants law,
                        std::size_t& contacts, double& max_overlap) {
   std::size_t count = 0;
   double largest = 0, overlap_sum = 0;
   PairContribution c;
   for (std::size_t p = begin; p < end; ++p) {
-    if (!pair_contribution<kFriction>(g, first[p], second[p], length, dt, top_begin, law,
-                                      damping[p], history[p], c)) {
-      flags[p] = 0;
+    const std::uint32_t i = first[p], j = second[p], si = slot_first[p], sj = slot_second[p];
+    if (!pair_contribution<kFriction>(g, i, j, length, dt, top_begin, law, damping[p], history[p],
+                                      c)) {
+      fx[si] = fx[sj] = fy[si] = fy[sj] = torque[si] = torque[sj] = wall_damping[p] = 0.0;
       continue;
     }
-    fx[p] = c.fx, fy[p] = c.fy, tangential[p] = c.tangential, wall_damping[p] = c.wall_damping;
-    flags[p] = c.damps_wall ? 3 : 1;
+    fx[si] = -c.fx, fy[si] = -c.fy, fx[sj] = c.fx, fy[sj] = c.fy;
+    if constexpr (kFriction) {
+      torque[si] = -(g.radius[i] * c.tangential);
+      torque[sj] = -(g.radius[j] * c.tangential);
+    } else {
+      torque[si] = torque[sj] = 0.0;
+    }
+    wall_damping[p] = c.wall_damping;  // 0 unless damps_wall: adds nothing to the sum
     ++count;
     largest = std::max(largest, c.relative_overlap);
     overlap_sum += c.relative_overlap;  // keeps a NaN for the guard
@@ -204,28 +213,18 @@ void pair_forces_range(const GrainState& g, const std::uint32_t* __restrict firs
   max_overlap = std::isnan(overlap_sum) ? overlap_sum : largest;
 }
 
-/// Pass 2 over grains [begin, end): each gathers its pairs in ascending pair order, the
-/// order in which the single pass adds them, so the sums are the same bits.
+/// Pass 2 over grains [begin, end): each sums its slots, contiguous and in pair order.
 template <bool kFriction>
-void gather_range(const std::uint32_t* __restrict start, const std::uint32_t* __restrict entries,
-                  const std::uint8_t* __restrict flags, const double* __restrict pair_fx,
-                  const double* __restrict pair_fy, const double* __restrict tangential,
-                  const double* __restrict radius, double* __restrict fx, double* __restrict fy,
-                  double* __restrict torque, std::size_t begin, std::size_t end) {
+void gather_range(const std::uint32_t* __restrict start, const double* __restrict slot_fx,
+                  const double* __restrict slot_fy, const double* __restrict slot_torque,
+                  double* __restrict fx, double* __restrict fy, double* __restrict torque,
+                  std::size_t begin, std::size_t end) {
   for (std::size_t k = begin; k < end; ++k) {
     double sx = 0.0, sy = 0.0, st = 0.0;
-    const double r = radius[k];
     for (std::uint32_t e = start[k]; e < start[k + 1]; ++e) {
-      const std::uint32_t code = entries[e], p = code >> 1;
-      if (!flags[p]) continue;
-      if constexpr (kFriction) st -= r * tangential[p];
-      if (code & 1u) {
-        sx -= pair_fx[p];
-        sy -= pair_fy[p];
-      } else {
-        sx += pair_fx[p];
-        sy += pair_fy[p];
-      }
+      sx += slot_fx[e];
+      sy += slot_fy[e];
+      if constexpr (kFriction) st += slot_torque[e];
     }
     fx[k] = sx, fy[k] = sy, torque[k] = st;
   }
@@ -235,7 +234,8 @@ void gather_range(const std::uint32_t* __restrict start, const std::uint32_t* __
 
 template <bool kFriction>
 void Simulation::compute_contact_forces_threaded() {
-  if (pair_forces_.indexed_build != pairs_.builds || pair_forces_.flags.size() != pairs_.size())
+  if (pair_forces_.indexed_build != pairs_.builds ||
+      pair_forces_.slot_first.size() != pairs_.size())
     index_pairs_by_grain();
   PairForces& s = pair_forces_;
   GrainState& g = grains_;
@@ -244,10 +244,10 @@ void Simulation::compute_contact_forces_threaded() {
   s.chunk_max_overlap.assign(chunks, 0.0);
   team_->run(pairs_.size(), [&](int chunk, std::size_t begin, std::size_t end) {
     pair_forces_range<kFriction>(g, pairs_.first.data(), pairs_.second.data(), pair_damping_.data(),
-                                 pairs_.tangential_displacement.data(), s.fx.data(), s.fy.data(),
-                                 s.tangential.data(), s.wall_damping.data(), s.flags.data(), begin,
-                                 end, length_, dt_, g.top_begin, contact_, s.chunk_contacts[chunk],
-                                 s.chunk_max_overlap[chunk]);
+                                 pairs_.tangential_displacement.data(), s.slot_first.data(),
+                                 s.slot_second.data(), s.fx.data(), s.fy.data(), s.torque.data(),
+                                 s.wall_damping.data(), begin, end, length_, dt_, g.top_begin,
+                                 contact_, s.chunk_contacts[chunk], s.chunk_max_overlap[chunk]);
   });
   // Integer sums and maxima do not depend on the order.
   std::size_t contacts = 0;
@@ -263,14 +263,12 @@ void Simulation::compute_contact_forces_threaded() {
   }
   if (nan_overlap) max_overlap = std::nan("");
   team_->run(g.size(), [&](int, std::size_t begin, std::size_t end) {
-    gather_range<kFriction>(s.start.data(), s.entries.data(), s.flags.data(), s.fx.data(),
-                            s.fy.data(), s.tangential.data(), g.radius.data(), g.fx.data(),
+    gather_range<kFriction>(s.start.data(), s.fx.data(), s.fy.data(), s.torque.data(), g.fx.data(),
                             g.fy.data(), g.torque.data(), begin, end);
   });
   // The top wall's damping, summed in pair order as well.
   double top_wall_damping = 0;
-  for (const std::uint32_t p : s.top_pairs)
-    if (s.flags[p] & 2) top_wall_damping += s.wall_damping[p];
+  for (const std::uint32_t p : s.top_pairs) top_wall_damping += s.wall_damping[p];
   contacts_ = contacts;
   max_overlap_ = max_overlap;
   top_wall_damping_ = top_wall_damping;

@@ -1,18 +1,40 @@
 #include "thread_team.h"
 
+#include <chrono>
+
 namespace shearcell::detail {
 
 namespace {
 
-// A few microseconds of spinning: enough to catch the next stage of the same step without a
-// system call on an idle machine, short enough not to steal the time slice of the thread
-// being waited for on a loaded one (4000 spins made test_threads 8x slower on a loaded 2-core box).
+// Waiting for the next stage: a few microseconds of pure spinning, then up to kYieldFor of
+// spinning that yields the core at each turn, then sleep on the futex. On an idle machine
+// yield returns at once, so the team catches the stages of a step without a system call (a
+// futex wake-up costs tens of microseconds in a VM: 15% of a 64000-grain step with 8
+// stages when the team slept between them). On a loaded one, yield hands the core to the
+// thread being waited for instead of burning its time slice (4000 pure spins made
+// test_threads 8 times slower on a loaded 2-core box).
 constexpr int kSpins = 200;
+constexpr auto kYieldFor = std::chrono::microseconds(200);
 
 inline void relax() {
 #if defined(__x86_64__) || defined(__i386__)
   __builtin_ia32_pause();
 #endif
+}
+
+/// Spins, then yields, until ready() or kYieldFor has passed; ready() at the end.
+template <typename Ready>
+bool spin_then_yield(Ready&& ready) {
+  for (int spin = 0; spin < kSpins; ++spin) {
+    if (ready()) return true;
+    relax();
+  }
+  const auto until = std::chrono::steady_clock::now() + kYieldFor;
+  while (std::chrono::steady_clock::now() < until) {
+    if (ready()) return true;
+    std::this_thread::yield();
+  }
+  return ready();
 }
 
 }  // namespace
@@ -37,10 +59,7 @@ void ThreadTeam::run(std::size_t count,
   generation_.notify_all();
   const auto [begin, end] = chunk(count, size(), 0);
   body(0, begin, end);
-  for (int spin = 0; spin < kSpins; ++spin) {
-    if (pending_.load(std::memory_order_acquire) == 0) return;
-    relax();
-  }
+  if (spin_then_yield([&] { return pending_.load(std::memory_order_acquire) == 0; })) return;
   for (int left = pending_.load(std::memory_order_acquire); left != 0;
        left = pending_.load(std::memory_order_acquire))
     pending_.wait(left, std::memory_order_acquire);
@@ -49,11 +68,8 @@ void ThreadTeam::run(std::size_t count,
 void ThreadTeam::work(int index) {
   std::uint32_t seen = 0;
   for (;;) {
-    std::uint32_t now = generation_.load(std::memory_order_acquire);
-    for (int spin = 0; now == seen && spin < kSpins; ++spin) {
-      relax();
-      now = generation_.load(std::memory_order_acquire);
-    }
+    std::uint32_t now = seen;
+    spin_then_yield([&] { return (now = generation_.load(std::memory_order_acquire)) != seen; });
     while (now == seen) {
       generation_.wait(seen, std::memory_order_acquire);
       now = generation_.load(std::memory_order_acquire);

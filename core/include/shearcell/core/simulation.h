@@ -216,10 +216,10 @@ class Simulation {
   std::uint64_t damping_build_ = ~std::uint64_t{0};
   // Scratch of the threaded force stage, indexed again after each neighbour rebuild.
   struct PairForces {
-    std::vector<double> fx, fy, tangential, wall_damping;  // per pair
-    std::vector<std::uint8_t> flags;                       // 1: in contact; 2: damps the top wall
-    std::vector<std::uint32_t> start, cursor;              // per grain, into entries
-    std::vector<std::uint32_t> entries;       // 2 p + (1 when the grain is the pair's first)
+    std::vector<std::uint32_t> start, cursor;  // per grain: its slots [start[k], start[k+1])
+    std::vector<std::uint32_t> slot_first, slot_second;  // per pair: its two grains' slots
+    std::vector<double> fx, fy, torque;       // per slot: what the pair adds to the grain
+    std::vector<double> wall_damping;         // per pair
     std::vector<std::uint32_t> top_pairs;     // pairs with a top-wall grain, ascending
     std::vector<std::size_t> chunk_contacts;  // per thread
     std::vector<double> chunk_max_overlap;

@@ -47,6 +47,16 @@ PLAN = [
     (0.3, {"time_step": 0.05}),
     (0.01, {}),
     (0.01, {"time_step": 0.05}),
+] + [
+    # The other settings at the other I_g too, and the thickest layer (H ~ 78 d).
+    (0.01, {"integrator": "velocity_verlet", "time_step": 0.01}),
+    (0.01, {"kappa": 1e3, "time_step": 0.01}),
+    (0.3, {"integrator": "velocity_verlet", "time_step": 0.01}),
+    (0.3, {"kappa": 1e3, "time_step": 0.01}),
+    (0.3, {"kappa": 1e5, "time_step": 0.01}),
+    (0.3, {"grains": 160, "length": 16, "time_step": 0.01}),
+    (0.3, {"grains": 4000, "length": 80, "time_step": 0.01}),
+    (0.1, {"grains": 9000, "length": 120, "time_step": 0.01}),  # H ~ 78 d
 ] + [(i, {"preset": p}) for p in ("fast", "balanced", "paper") for i in (0.01, 0.1, 0.3)] + [
     # Other seeds of the same settings: the run-to-run scatter that a deviation must exceed
     # to mean anything (the jackknife errors miss the slow excursions of a 26 d layer).

@@ -50,15 +50,15 @@ ThreadTeam::~ThreadTeam() {
   for (std::thread& t : workers_) t.join();
 }
 
-void ThreadTeam::run(std::size_t count,
-                     const std::function<void(int, std::size_t, std::size_t)>& body) {
-  body_ = &body;
+void ThreadTeam::run_erased(std::size_t count, const void* body, Erased call) {
+  body_ = body;
+  call_ = call;
   count_ = count;
   pending_.store(static_cast<int>(workers_.size()), std::memory_order_relaxed);
   generation_.fetch_add(1, std::memory_order_release);  // publishes body_ and count_
   generation_.notify_all();
   const auto [begin, end] = chunk(count, size(), 0);
-  body(0, begin, end);
+  call(body, 0, begin, end);
   if (spin_then_yield([&] { return pending_.load(std::memory_order_acquire) == 0; })) return;
   for (int left = pending_.load(std::memory_order_acquire); left != 0;
        left = pending_.load(std::memory_order_acquire))
@@ -77,7 +77,7 @@ void ThreadTeam::work(int index) {
     seen = now;
     if (stopping_.load()) return;
     const auto [begin, end] = chunk(count_, size(), index);
-    (*body_)(index, begin, end);
+    call_(body_, index, begin, end);
     if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) pending_.notify_one();
   }
 }

@@ -13,8 +13,8 @@
 #include <atomic>
 #include <cstddef>
 #include <cstdint>
-#include <functional>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 namespace shearcell::detail {
@@ -29,8 +29,16 @@ class ThreadTeam {
   int size() const { return static_cast<int>(workers_.size()) + 1; }
 
   /// Runs body(chunk, begin, end) for the `size()` chunks of [0, count); returns when all
-  /// are done. Not reentrant.
-  void run(std::size_t count, const std::function<void(int, std::size_t, std::size_t)>& body);
+  /// are done. Not reentrant. The body is called through a plain function pointer, never
+  /// copied: no allocation per call (std::function would allocate for most lambdas).
+  template <typename Body>
+  void run(std::size_t count, Body&& body) {
+    using B = std::remove_reference_t<Body>;
+    run_erased(count, static_cast<const void*>(&body),
+               [](const void* b, int chunk, std::size_t begin, std::size_t end) {
+                 (*static_cast<B*>(const_cast<void*>(b)))(chunk, begin, end);
+               });
+  }
 
   /// Chunk k of [0, count) split in `chunks` parts.
   static std::pair<std::size_t, std::size_t> chunk(std::size_t count, int chunks, int k) {
@@ -41,10 +49,13 @@ class ThreadTeam {
   }
 
  private:
+  using Erased = void (*)(const void*, int, std::size_t, std::size_t);
+  void run_erased(std::size_t count, const void* body, Erased call);
   void work(int index);
 
   std::vector<std::thread> workers_;
-  const std::function<void(int, std::size_t, std::size_t)>* body_ = nullptr;
+  const void* body_ = nullptr;
+  Erased call_ = nullptr;
   std::size_t count_ = 0;
   std::atomic<std::uint32_t> generation_{0};  // bumped to start a round
   std::atomic<int> pending_{0};               // workers still busy in this round

@@ -46,7 +46,8 @@ std::string cell(const json& value) {
 /// "wall_pressure[m/tau^2]" -> "wall_pressure".
 std::string bare_name(const std::string& header) { return header.substr(0, header.find('[')); }
 
-std::vector<std::string> split_header(std::string line) {
+/// The cells of one CSV line (the formats quote nothing).
+std::vector<std::string> split_csv_line(std::string line) {
   while (!line.empty() && (line.back() == '\n' || line.back() == '\r')) line.pop_back();
   std::vector<std::string> out;
   std::stringstream in(line);
@@ -58,7 +59,7 @@ std::vector<std::string> split_header(std::string line) {
 std::string profiles_csv(const json& profile) {
   const std::string header = proto::profiles_csv(Observables{});  // the header line alone
   std::string out = header;
-  const std::vector<std::string> names = split_header(header);
+  const std::vector<std::string> names = split_csv_line(header);
   const std::size_t rows = profile.value("y", json::array()).size();
   for (std::size_t i = 0; i < rows; ++i) {
     std::string line;
@@ -85,8 +86,8 @@ json last_sample(const std::string& series) {
   std::string last = series.substr(header_end + 1);
   while (!last.empty() && last.back() == '\n') last.pop_back();
   last = last.substr(last.rfind('\n') == std::string::npos ? 0 : last.rfind('\n') + 1);
-  const std::vector<std::string> names = split_header(series.substr(0, header_end));
-  const std::vector<std::string> cells = split_header(last);
+  const std::vector<std::string> names = split_csv_line(series.substr(0, header_end));
+  const std::vector<std::string> cells = split_csv_line(last);
   if (last.empty() || cells.size() != names.size()) return out;
   for (std::size_t k = 0; k < names.size(); ++k) {
     const std::string name = bare_name(names[k]);

@@ -1062,11 +1062,13 @@ std::vector<std::string> RunEngine::served_files() {
 }
 
 std::optional<std::string> RunEngine::file(const std::string& id, const std::string& name) {
-  if (std::find(std::begin(kServedFiles), std::end(kServedFiles), name) == std::end(kServedFiles))
+  if (std::find(std::begin(kServedFiles), std::end(kServedFiles), name) == std::end(kServedFiles)) {
+    std::string names;
+    for (const char* served : kServedFiles)
+      names += (names.empty() ? "" : ", ") + std::string(served);
     throw ProtoError(ErrorCode::invalid_argument,
-                     "file: expected timeseries.csv, profiles.csv, angular.csv, summary.json or "
-                     "snapshot.vtk, got \"" +
-                         name + "\"");
+                     "file: expected one of " + names + ", got \"" + name + "\"");
+  }
   std::shared_ptr<Active> active;
   std::optional<proto::Run> run;
   {

@@ -580,9 +580,10 @@ std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, cons
   if (r.type == "get_file/v1") {
     require_known_keys(r, {"name"});
     if (!r.body.contains("name") || !r.body["name"].is_string()) {
-      throw ProtoError(ErrorCode::invalid_argument,
-                       "name: required, a file name (timeseries.csv, profiles.csv, angular.csv, "
-                       "summary.json or snapshot.vtk)");
+      std::string names;
+      for (const std::string& served : RunEngine::served_files())
+        names += (names.empty() ? "" : ", ") + served;
+      throw ProtoError(ErrorCode::invalid_argument, "name: required, one of " + names);
     }
     const proto::Run run = require_run(r);
     const RunFile file = run_file(engine, run, r.body["name"].get<std::string>());

@@ -85,36 +85,27 @@ def point_name(inertial_number, s):
 
 
 def scene(inertial_number, s, base_seed):
-    seed = base_seed + s["seed"] - 1
-    # At small I_g the steady state needs as much strain but 10x the steps per strain: a
-    # shorter window there keeps the map affordable (its error bars say so).
-    steady = STEADY_STRAIN if inertial_number >= 0.05 else 4
-    if s["preset"]:  # the preset alone decides the numerics, the averaging and diagnostics
-        return {
-            "schema": "shearcell/scene/v1", "name": point_name(inertial_number, s),
-            "accuracy": s["preset"], "seed": seed,
-            "grains": {"count": s["grains"], "polydispersity": 0.2},
-            "cell": {"length": s["length"]},
-            "material": {"friction": 0.4, "restitution": 0.1, "kappa": s["kappa"]},
-            "control": {"pressure": 1, "inertial_number": inertial_number},
-            "preparation": {"kind": "loose"},
-            "run": {"shear_strain": MAX_STRAIN if inertial_number >= 0.05 else 12,
-                    "sample_every_strain": 0.05},
-        }
-    return {
+    point = {
         "schema": "shearcell/scene/v1",
         "name": point_name(inertial_number, s),
-        "seed": seed,
+        "seed": base_seed + s["seed"] - 1,
         "grains": {"count": s["grains"], "polydispersity": 0.2},
         "cell": {"length": s["length"]},
         "material": {"friction": 0.4, "restitution": 0.1, "kappa": s["kappa"]},
         "control": {"pressure": 1, "inertial_number": inertial_number},
         "preparation": {"kind": "loose"},
-        "numerics": {"integrator": s["integrator"], "time_step": s["time_step"]},
         "run": {"shear_strain": MAX_STRAIN if inertial_number >= 0.05 else 12,
-                "steady_strain": steady, "sample_every_strain": 0.05},
-        "observables": {"profiles": s["diagnostics"], "network": s["diagnostics"]},
+                "sample_every_strain": 0.05},
     }
+    if s["preset"]:  # the preset alone decides the numerics, the averaging and diagnostics
+        point["accuracy"] = s["preset"]
+        return point
+    point["numerics"] = {"integrator": s["integrator"], "time_step": s["time_step"]}
+    # At small I_g the steady state needs as much strain but 10x the steps per strain: a
+    # shorter window there keeps the map affordable (its error bars say so).
+    point["run"]["steady_strain"] = STEADY_STRAIN if inertial_number >= 0.05 else 4
+    point["observables"] = {"profiles": s["diagnostics"], "network": s["diagnostics"]}
+    return point
 
 
 def bulk(summary, key, wall=False):

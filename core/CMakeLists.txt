@@ -19,7 +19,7 @@ target_compile_features(shearcell_core PUBLIC cxx_std_20)
 # the same arithmetic.
 find_package(Threads REQUIRED)
 target_link_libraries(shearcell_core PRIVATE Threads::Threads)
-target_compile_options(shearcell_core PRIVATE -ffp-contract=off)
+target_compile_options(shearcell_core PRIVATE -ffp-contract=off -fno-math-errno -fopenmp-simd)
 
 # The hot loops vectorise to the machine's widest units (AVX2 where there is one: +21% on the
 # standard scene). The arithmetic is the same IEEE operations in the same order (FMA

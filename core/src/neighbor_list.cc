@@ -1,7 +1,6 @@
 #include "shearcell/core/neighbor_list.h"
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
 #include <numeric>
 #include <stdexcept>
@@ -119,6 +118,30 @@ void NeighborList::build(const GrainState& grains, double length, double skin_wi
   ++builds;
 }
 
+namespace {
+
+/// The largest squared displacement over grains [begin, end), net of the affine shear gamma y
+/// along x. Branch-free (periodic_dx as selects, no early exit) so that it vectorises: with
+/// an early exit the check was 8% of a step. A plain function with by-value constants: in a
+/// lambda capturing by reference the loop reloaded them and spilled its maximum every pass.
+double largest_displacement2(const double* __restrict x, const double* __restrict y,
+                             const double* __restrict x0, const double* __restrict y0,
+                             std::size_t begin, std::size_t end, double gamma, double length) {
+  const double half_length = 0.5 * length;
+  double largest = 0;
+#pragma omp simd reduction(max : largest)
+  for (std::size_t i = begin; i < end; ++i) {
+    double dx = x[i] - x0[i] - gamma * y0[i];
+    dx = dx > half_length ? dx - length : dx;
+    dx = dx < -half_length ? dx + length : dx;
+    const double dy = y[i] - y0[i];
+    largest = std::max(largest, dx * dx + dy * dy);  // a NaN is left to the guard
+  }
+  return largest;
+}
+
+}  // namespace
+
 bool NeighborList::needs_rebuild(const GrainState& grains, double length, double shear_offset,
                                  detail::ThreadTeam* team) const {
   if (reference_x.size() != grains.size()) return true;
@@ -130,26 +153,20 @@ bool NeighborList::needs_rebuild(const GrainState& grains, double length, double
   const double margin = skin - shrink * (max_contact_distance + skin);
   if (margin <= 0) return true;
   const double limit2 = 0.25 * margin * margin;
-  const auto moved = [&](std::size_t i) {
-    const double dx = periodic_dx(grains.x[i] - reference_x[i] - gamma * reference_y[i], length);
-    const double dy = grains.y[i] - reference_y[i];
-    return dx * dx + dy * dy > limit2;
-  };
   const std::size_t n = grains.size();
+  const auto largest_move2 = [&](std::size_t begin, std::size_t end) {
+    return largest_displacement2(grains.x.data(), grains.y.data(), reference_x.data(),
+                                 reference_y.data(), begin, end, gamma, length);
+  };
   if (team) {
-    std::atomic<bool> any{false};
-    team->run(n, [&](int, std::size_t begin, std::size_t end) {
-      for (std::size_t i = begin; i < end; ++i)
-        if (moved(i)) {
-          any.store(true, std::memory_order_relaxed);
-          return;
-        }
+    std::vector<double>& largest = chunk_largest_move2_;
+    largest.assign(team->size(), 0.0);
+    team->run(n, [&](int chunk, std::size_t begin, std::size_t end) {
+      largest[chunk] = largest_move2(begin, end);
     });
-    return any.load();
+    return *std::max_element(largest.begin(), largest.end()) > limit2;
   }
-  for (std::size_t i = 0; i < n; ++i)
-    if (moved(i)) return true;
-  return false;
+  return largest_move2(0, n) > limit2;
 }
 
 }  // namespace shearcell

@@ -57,6 +57,7 @@ class NeighborList {
   std::vector<std::uint64_t> keys_, old_keys_;
   std::vector<std::uint32_t> order_;
   std::vector<double> old_history_;
+  mutable std::vector<double> chunk_largest_move2_;  // needs_rebuild's per-thread maxima
 };
 
 /// Minimum-image separation along the periodic x direction.

@@ -28,14 +28,14 @@ struct PairContribution {
 /// The contact law on pair (i, j): false when the grains do not touch (an open contact
 /// forgets its tangential history).
 template <bool kFriction>
-[[gnu::always_inline]] inline bool pair_contribution(const GrainState& g, std::uint32_t i,
-                                                     std::uint32_t j, double length, double dt,
-                                                     std::size_t top_begin,
-                                                     const ContactConstants& law, double damping,
-                                                     double& history, PairContribution& out) {
-  const double dx = periodic_dx(g.x[j] - g.x[i], length);
-  const double dy = g.y[j] - g.y[i];
-  const double contact_distance = g.radius[i] + g.radius[j];
+[[gnu::always_inline]] inline bool pair_contribution(
+    const double* __restrict x, const double* __restrict y, const double* __restrict vx,
+    const double* __restrict vy, const double* __restrict omega, const double* __restrict radius,
+    std::uint32_t i, std::uint32_t j, double length, double dt, std::size_t top_begin,
+    const ContactConstants& law, double damping, double& history, PairContribution& out) {
+  const double dx = periodic_dx(x[j] - x[i], length);
+  const double dy = y[j] - y[i];
+  const double contact_distance = radius[i] + radius[j];
   const double distance2 = dx * dx + dy * dy;
   if (distance2 >= contact_distance * contact_distance) {
     if constexpr (kFriction) history = 0.0;
@@ -46,7 +46,7 @@ template <bool kFriction>
   const double tx = -ny, ty = nx;                       // (n, t) positively oriented
   const double overlap = contact_distance - distance;   // h_ij
   // Relative velocity at contact, V_ij = v_i - v_j + (d_i w_i + d_j w_j)/2 t_ij.
-  const double dvx = g.vx[i] - g.vx[j], dvy = g.vy[i] - g.vy[j];
+  const double dvx = vx[i] - vx[j], dvy = vy[i] - vy[j];
   const double overlap_rate = nx * dvx + ny * dvy;  // dh/dt = V^N
   ContactForce force;                               // every field used below is set by the law
   normal_force_damped(law, overlap, overlap_rate, damping, force);  // eqs. (Ne), (Nv)
@@ -57,7 +57,7 @@ template <bool kFriction>
   out.fy = force.normal * ny;
   out.tangential = 0.0;
   if constexpr (kFriction) {
-    const double vt = tx * dvx + ty * dvy + g.radius[i] * g.omega[i] + g.radius[j] * g.omega[j];
+    const double vt = tx * dvx + ty * dvy + radius[i] * omega[i] + radius[j] * omega[j];
     tangential_force(law, vt, dt, history, force);  // eqs. (T1)-(T3)
     out.fx += force.tangential * tx;
     out.fy += force.tangential * ty;
@@ -106,48 +106,60 @@ void Simulation::compute_forces() {
   walls_.top_force_y = sum(grains_.fy, grains_.top_begin, grains_.size());
 }
 
+namespace {
+
+/// The single pass over all pairs: each pair's force added to both grains at once. A plain
+/// function with __restrict columns and by-value constants: in the member function the
+/// compiler had to assume that the force columns alias everything else.
+template <bool kFriction>
+void contact_forces_single_pass(
+    const double* __restrict x, const double* __restrict y, const double* __restrict vx,
+    const double* __restrict vy, const double* __restrict omega, const double* __restrict radius,
+    double* __restrict fx, double* __restrict fy, double* __restrict torque,
+    const std::uint32_t* __restrict first, const std::uint32_t* __restrict second,
+    const double* __restrict damping, double* __restrict history, std::size_t pair_count,
+    double length, double dt, std::size_t top_begin, const ContactConstants law,
+    std::size_t& contacts_out, double& max_overlap_out, double& top_wall_damping_out) {
+  std::size_t contacts = 0;
+  double max_overlap = 0, top_wall_damping = 0, overlap_sum = 0;
+  PairContribution c;
+  for (std::size_t p = 0; p < pair_count; ++p) {
+    const std::uint32_t i = first[p], j = second[p];
+    if (!pair_contribution<kFriction>(x, y, vx, vy, omega, radius, i, j, length, dt, top_begin,
+                                      law, damping[p], history[p], c))
+      continue;
+    if (c.damps_wall) top_wall_damping += c.wall_damping;
+    if constexpr (kFriction) {
+      // Torque of F_ij = N n + T t on j (applied at -r_j n) and of -F_ij on i (at r_i n).
+      torque[i] -= radius[i] * c.tangential;
+      torque[j] -= radius[j] * c.tangential;
+    }
+    fx[j] += c.fx;
+    fy[j] += c.fy;
+    fx[i] -= c.fx;
+    fy[i] -= c.fy;
+    ++contacts;
+    max_overlap = std::max(max_overlap, c.relative_overlap);
+    overlap_sum += c.relative_overlap;  // std::max drops a NaN, a sum keeps it for the guard
+  }
+  contacts_out = contacts;
+  max_overlap_out = std::isnan(overlap_sum) ? overlap_sum : max_overlap;
+  top_wall_damping_out = top_wall_damping;
+}
+
+}  // namespace
+
 template <bool kFriction>
 void Simulation::compute_contact_forces() {
   GrainState& g = grains_;
   std::fill(g.fx.begin(), g.fx.end(), 0.0);
   std::fill(g.fy.begin(), g.fy.end(), 0.0);
   std::fill(g.torque.begin(), g.torque.end(), 0.0);
-  const std::size_t pair_count = pairs_.size();
-  const std::uint32_t* first = pairs_.first.data();
-  const std::uint32_t* second = pairs_.second.data();
-  double* history = pairs_.tangential_displacement.data();
-  const double* damping = pair_damping_.data();
-  // Locals, not members: the stores into the force columns could otherwise alias them and
-  // force a reload of every constant at each pair.
-  const ContactConstants law = contact_;
-  const double length = length_, dt = dt_;
-  const std::size_t top_begin = g.top_begin;
-  std::size_t contacts = 0;
-  double max_overlap = 0, top_wall_damping = 0, overlap_sum = 0;
-  PairContribution c;
-  for (std::size_t p = 0; p < pair_count; ++p) {
-    const std::uint32_t i = first[p], j = second[p];
-    if (!pair_contribution<kFriction>(g, i, j, length, dt, top_begin, law, damping[p], history[p],
-                                      c))
-      continue;
-    if (c.damps_wall) top_wall_damping += c.wall_damping;
-    if constexpr (kFriction) {
-      // Torque of F_ij = N n + T t on j (applied at -r_j n) and of -F_ij on i (at r_i n).
-      g.torque[i] -= g.radius[i] * c.tangential;
-      g.torque[j] -= g.radius[j] * c.tangential;
-    }
-    g.fx[j] += c.fx;
-    g.fy[j] += c.fy;
-    g.fx[i] -= c.fx;
-    g.fy[i] -= c.fy;
-    ++contacts;
-    max_overlap = std::max(max_overlap, c.relative_overlap);
-    overlap_sum += c.relative_overlap;  // std::max drops a NaN, a sum keeps it for the guard
-  }
-  if (std::isnan(overlap_sum)) max_overlap = overlap_sum;
-  contacts_ = contacts;
-  max_overlap_ = max_overlap;
-  top_wall_damping_ = top_wall_damping;
+  contact_forces_single_pass<kFriction>(
+      g.x.data(), g.y.data(), g.vx.data(), g.vy.data(), g.omega.data(), g.radius.data(),
+      g.fx.data(), g.fy.data(), g.torque.data(), pairs_.first.data(), pairs_.second.data(),
+      pair_damping_.data(), pairs_.tangential_displacement.data(), pairs_.size(), length_, dt_,
+      g.top_begin, contact_, contacts_, max_overlap_, top_wall_damping_);
 }
 
 void Simulation::index_pairs_by_grain() {
@@ -192,8 +204,9 @@ void pair_forces_range(const GrainState& g, const std::uint32_t* __restrict firs
   PairContribution c;
   for (std::size_t p = begin; p < end; ++p) {
     const std::uint32_t i = first[p], j = second[p], si = slot_first[p], sj = slot_second[p];
-    if (!pair_contribution<kFriction>(g, i, j, length, dt, top_begin, law, damping[p], history[p],
-                                      c)) {
+    if (!pair_contribution<kFriction>(g.x.data(), g.y.data(), g.vx.data(), g.vy.data(),
+                                      g.omega.data(), g.radius.data(), i, j, length, dt,
+                                      top_begin, law, damping[p], history[p], c)) {
       fx[si] = fx[sj] = fy[si] = fy[sj] = torque[si] = torque[sj] = wall_damping[p] = 0.0;
       continue;
     }

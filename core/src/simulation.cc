@@ -181,27 +181,23 @@ void Simulation::predict() {
   if (integrator_ == IntegratorKind::gear3) {
     // Taylor (Pascal triangle) predictor on x, v, a, da/dt.
     const double sixth_dt3 = dt * dt * dt / 6.0;
-    auto predict_axis = [&](std::vector<double>& q, std::vector<double>& v, std::vector<double>& a,
-                            std::vector<double>& j) {
-      detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
-        gear_predict(q.data(), v.data(), a.data(), j.data(), begin, end, dt, half_dt2, sixth_dt3);
-      });
-    };
-    predict_axis(g.x, g.vx, g.ax, g.jerk_x);
-    predict_axis(g.y, g.vy, g.ay, g.jerk_y);
-    predict_axis(g.theta, g.omega, g.alpha, g.jerk_theta);
+    // The three axes in one parallel region: each join of the team costs microseconds.
+    detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
+      gear_predict(g.x.data(), g.vx.data(), g.ax.data(), g.jerk_x.data(), begin, end, dt,
+                   half_dt2, sixth_dt3);
+      gear_predict(g.y.data(), g.vy.data(), g.ay.data(), g.jerk_y.data(), begin, end, dt,
+                   half_dt2, sixth_dt3);
+      gear_predict(g.theta.data(), g.omega.data(), g.alpha.data(), g.jerk_theta.data(), begin,
+                   end, dt, half_dt2, sixth_dt3);
+    });
   } else {
     // Velocity Verlet: x(t+dt) = x + v dt + a dt^2/2; v is predicted to v + a dt for the
     // velocity-dependent forces and corrected with the new acceleration (see correct()).
-    auto predict_axis = [&](std::vector<double>& q, std::vector<double>& v,
-                            std::vector<double>& a) {
-      detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
-        verlet_predict(q.data(), v.data(), a.data(), begin, end, dt, half_dt2);
-      });
-    };
-    predict_axis(g.x, g.vx, g.ax);
-    predict_axis(g.y, g.vy, g.ay);
-    predict_axis(g.theta, g.omega, g.alpha);
+    detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
+      verlet_predict(g.x.data(), g.vx.data(), g.ax.data(), begin, end, dt, half_dt2);
+      verlet_predict(g.y.data(), g.vy.data(), g.ay.data(), begin, end, dt, half_dt2);
+      verlet_predict(g.theta.data(), g.omega.data(), g.alpha.data(), begin, end, dt, half_dt2);
+    });
   }
   for (std::size_t i = 0; i < n; ++i) g.x[i] = wrap(g.x[i], length_);
 }
@@ -251,17 +247,16 @@ void Simulation::correct() {
   const double c_position = gear ? kGearC0 * 0.5 * dt * dt : 0.0;
   const double c_velocity = gear ? kGearC1 * 0.5 * dt : 0.5 * dt;
   const double c_jerk = gear ? kGearC3 * 3.0 / dt : 0.0;
-  auto correct_axis = [&](std::vector<double>& q, std::vector<double>& v, std::vector<double>& a,
-                          std::vector<double>& jerk, const std::vector<double>& f,
-                          const std::vector<double>& inv, double body_acceleration) {
-    detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
-      correct_range(q.data(), v.data(), a.data(), jerk.data(), f.data(), inv.data(), begin, end,
-                    body_acceleration, c_position, c_velocity, c_jerk);
-    });
-  };
-  correct_axis(g.x, g.vx, g.ax, g.jerk_x, g.fx, g.inv_mass, 0.0);
-  correct_axis(g.y, g.vy, g.ay, g.jerk_y, g.fy, g.inv_mass, -gravity);
-  correct_axis(g.theta, g.omega, g.alpha, g.jerk_theta, g.torque, g.inv_inertia, 0.0);
+  // The three axes in one parallel region, as in predict().
+  detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
+    correct_range(g.x.data(), g.vx.data(), g.ax.data(), g.jerk_x.data(), g.fx.data(),
+                  g.inv_mass.data(), begin, end, 0.0, c_position, c_velocity, c_jerk);
+    correct_range(g.y.data(), g.vy.data(), g.ay.data(), g.jerk_y.data(), g.fy.data(),
+                  g.inv_mass.data(), begin, end, -gravity, c_position, c_velocity, c_jerk);
+    correct_range(g.theta.data(), g.omega.data(), g.alpha.data(), g.jerk_theta.data(),
+                  g.torque.data(), g.inv_inertia.data(), begin, end, 0.0, c_position, c_velocity,
+                  c_jerk);
+  });
   if (gear)
     for (std::size_t i = 0; i < n; ++i) g.x[i] = wrap(g.x[i], length_);
 }

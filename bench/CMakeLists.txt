@@ -36,3 +36,8 @@ target_link_libraries(bench_scene PRIVATE shearcell::core shearcell::proto CLI11
   nlohmann_json::nlohmann_json)
 target_compile_definitions(bench_scene PRIVATE
   SHEARCELL_EXAMPLES_DIR="${PROJECT_SOURCE_DIR}/examples")
+
+# What a second thread pays to talk to the first (core_latency.cc): docs/performance.md, Threads.
+add_executable(core_latency core_latency.cc)
+target_link_libraries(core_latency PRIVATE shearcell::core CLI11::CLI11 Threads::Threads)
+target_include_directories(core_latency PRIVATE ${PROJECT_SOURCE_DIR}/core/src)

@@ -57,11 +57,24 @@ PLAN = [
     (0.3, {"grains": 160, "length": 16, "time_step": 0.01}),
     (0.3, {"grains": 4000, "length": 80, "time_step": 0.01}),
     (0.1, {"grains": 9000, "length": 120, "time_step": 0.01}),  # H ~ 78 d
-] + [(i, {"preset": p}) for p in ("fast", "balanced", "paper") for i in (0.01, 0.1, 0.3)] + [
+] + [
+    # Every setting at every I_g: kappa 1e2 to 1e5, diagnostics off, H ~ 10, 52 and 78 d, and
+    # the largest stable time step of velocity Verlet (docs/stability.md: 0.0875 tau_c).
+    (0.01, {"kappa": 1e2, "time_step": 0.01}),
+    (0.01, {"kappa": 1e5, "time_step": 0.01}),
+    (0.3, {"kappa": 1e2, "time_step": 0.01}),
+    (0.01, {"diagnostics": False, "time_step": 0.01}),
+    (0.3, {"diagnostics": False, "time_step": 0.01}),
+    (0.01, {"grains": 160, "length": 16, "time_step": 0.01}),
+    (0.01, {"grains": 4000, "length": 80, "time_step": 0.01}),
+    (0.01, {"grains": 9000, "length": 120, "time_step": 0.01}),
+    (0.3, {"grains": 9000, "length": 120, "time_step": 0.01}),
+] + [(i, {"integrator": "velocity_verlet", "time_step": 0.08}) for i in (0.01, 0.1, 0.3)] + [
+    (i, {"preset": p}) for p in ("fast", "balanced", "paper") for i in (0.01, 0.1, 0.3)] + [
     # Other seeds of the same settings: the run-to-run scatter that a deviation must exceed
     # to mean anything (the jackknife errors miss the slow excursions of a 26 d layer).
-    (i, {"seed": k, **c}) for k in (2, 3) for i, c in ((0.1, {}), (0.1, {"time_step": 0.01}),
-                                                        (0.3, {}))]
+    (i, {"seed": k, **c}) for k in (2, 3) for i, c in ((0.01, {}), (0.1, {}),
+                                                        (0.1, {"time_step": 0.01}), (0.3, {}))]
 STEADY_STRAIN = 10
 MAX_STRAIN = 30
 WINDOWS = [1, 2.5, 5]  # averaging strains read off the reference runs

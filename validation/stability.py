@@ -657,9 +657,10 @@ def markdown(results, command, cpu, wall, binary):
         "(and the seed); the phase in which that run was stopped (compression = preparation); "
         "the guard's message for it: step, time, what it saw. Every message goes on with "
         "\"Likely cause: the time step dt = ... tau_c is too large for kappa = ... and e = ... "
-        "(each collision must span many steps); lower numerics.time_step, or raise kappa\" "
-        "(in full in the JSON). \"also unstable at\": smaller steps where a run was stopped "
-        "too.")
+        "(each collision must span many steps): lower numerics.time_step\", and for kappa "
+        "below 1e3 with the advice to raise kappa, since soft grains can reach the overlap "
+        "limit at any time step (in full in the JSON; runs made before this wording show the "
+        "older one). \"also unstable at\": smaller steps where a run was stopped too.")
     add("")
     add("| setting | mu | e | kappa | I_g | p | integrator | largest stable | first unstable (seed) | phase | guard message at the first unstable |")
     add("|---|---|---|---|---|---|---|---|---|---|---|")

@@ -442,8 +442,14 @@ SimulationError Simulation::blow_up_error(const std::string& what) const {
           << ". Likely cause: the time step dt = " << numerics_.time_step
           << " tau_c is too large for kappa = " << material_.kappa
           << " and e = " << material_.restitution
-          << " (each collision must span many steps); lower numerics.time_step, or raise "
-             "kappa (stiffer grains, smaller overlaps).";
+          << " (each collision must span many steps): lower numerics.time_step.";
+  // dt is in units of tau_c, so a stiffer material does not shorten it relative to the
+  // collisions; but soft grains can reach the overlap limit in fast collisions at any dt
+  // (docs/stability.md: kappa = 1e2 at I_g = 0.5).
+  if (material_.kappa < 1e3)
+    message << " Grains as soft as kappa = " << material_.kappa
+            << " may also overlap that far in the collisions themselves, whatever the time "
+               "step: then raise kappa.";
   return SimulationError(message.str());
 }
 

@@ -1,6 +1,7 @@
 // Numerical stability at the extremes of the parameter space (see docs/stability.md):
 //  * at an absurd time step (dt = 2 tau_c) the blow-up guard stops the run with an error that
-//    names the time step, before a non-finite value reaches the grain state;
+//    names the time step (and advises stiffer grains only when they are soft), before a
+//    non-finite value reaches the grain state;
 //  * at the default dt = 0.01 tau_c the extreme but valid corners, e = 0.01 and 0.99, mu = 0
 //    and 10, kappa = 1e2 and 1e6, integrate stably with both integrators, each checked
 //    against a physical fact that an unstable integration would break.
@@ -71,6 +72,9 @@ TEST(StabilityExtremes, AbsurdTimeStepStopsWithTheTimeStepNamedAndFiniteState) {
         EXPECT_NE(message.find("numerics.time_step"), std::string::npos) << message;
         EXPECT_NE(message.find("at step " + std::to_string(sim.step_index())), std::string::npos)
             << message;
+        // dt is in tau_c units: stiffer grains do not shorten it against the collisions, so
+        // raising kappa is advised only for grains soft enough to overlap by themselves.
+        EXPECT_EQ(message.find("raise kappa") != std::string::npos, m.kappa < 1e3) << message;
       }
       EXPECT_TRUE(stopped) << "no blow-up detected with dt = 2 tau_c";
       EXPECT_TRUE(state_is_finite(sim)) << "a non-finite value reached the state before the guard";

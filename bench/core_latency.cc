@@ -91,9 +91,11 @@ int main(int argc, char** argv) {
                  std::thread::hardware_concurrency());
     return 2;
   }
+  // The team first: its worker inherits the creating thread's affinity, which the latency
+  // measurement then pins.
+  std::printf("thread team of 2, one fork-join of an empty stage: %.0f ns (median of %d)\n",
+              team_join_ns(rounds / 10, repeats), repeats);
   std::printf("one-way cache-line latency, core %d <-> core %d: %.0f ns (median of %d)\n",
               cores[0], cores[1], one_way_latency_ns(cores[0], cores[1], rounds, repeats),
               repeats);
-  std::printf("thread team of 2, one fork-join of an empty stage: %.0f ns (median of %d)\n",
-              team_join_ns(rounds / 10, repeats), repeats);
 }

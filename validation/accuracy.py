@@ -63,6 +63,7 @@ PLAN = [
     (0.01, {"kappa": 1e2, "time_step": 0.01}),
     (0.01, {"kappa": 1e5, "time_step": 0.01}),
     (0.3, {"kappa": 1e2, "time_step": 0.01}),
+    (0.01, {"time_step": 0.01}),
     (0.01, {"diagnostics": False, "time_step": 0.01}),
     (0.3, {"diagnostics": False, "time_step": 0.01}),
     (0.01, {"grains": 160, "length": 16, "time_step": 0.01}),
@@ -387,7 +388,13 @@ def main():
                 print(f"{name:>40}: {summary['steady_state']['verdict']:>9} "
                       f"strain {summary['shear_strain']:5.1f}  mu* = {mu}  "
                       f"{summary['cpu_seconds']:.0f} s CPU", flush=True)
-    wall = time.time() - started
+    wall = 0 if args.analyze_only else time.time() - started
+    if args.analyze_only or args.resume:  # the runs kept from before took their time too
+        try:
+            with open("docs/accuracy-results.json") as f:
+                wall += json.load(f).get("wall_seconds", 0)
+        except (OSError, ValueError):
+            pass
     rows, windows = analyze(points, wall)
     os.makedirs("docs/figures", exist_ok=True)
     figure = "figures/accuracy.png" if plot(rows, "docs/figures/accuracy.png") else None

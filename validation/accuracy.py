@@ -253,7 +253,7 @@ def write_doc(rows, windows, wall_seconds, figure, failures):
                      f"{fmt(r['solid_fraction'], r['solid_fraction_error'])} | {dev_nu} |")
     for f in failures:
         lines.append(f"| {f['inertial_number']:g} | {changed(f['setting'])} | — | — | "
-                     f"failed: {f['message'][:160]} | | | |")
+                     f"failed: {f['message'].split('. Likely cause')[0]} (the guard) | | | |")
     # Seed scatter: the same setting from other random deposits.
     groups = {}
     for r in rows:

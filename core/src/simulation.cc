@@ -181,7 +181,7 @@ void Simulation::predict() {
   if (integrator_ == IntegratorKind::gear3) {
     // Taylor (Pascal triangle) predictor on x, v, a, da/dt.
     const double sixth_dt3 = dt * dt * dt / 6.0;
-    // The three axes in one parallel region: each join of the team costs microseconds.
+    // The three axes in one parallel region: one join of the team instead of three.
     detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
       gear_predict(g.x.data(), g.vx.data(), g.ax.data(), g.jerk_x.data(), begin, end, dt,
                    half_dt2, sixth_dt3);

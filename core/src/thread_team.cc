@@ -50,41 +50,35 @@ ThreadTeam::~ThreadTeam() {
   for (std::thread& t : workers_) t.join();
 }
 
-// A futex wake-up is a system call even when nobody sleeps: it is made only when a thread
-// has said it sleeps (sleepers_, caller_sleeps_). Each side writes its own flag then reads the
-// other's (all sequentially consistent), so one of the two always sees the other: no wake-up
-// is lost. Without this a join of two threads cost 11 us on this project's VM.
-
 void ThreadTeam::run_erased(std::size_t count, const void* body, Erased call) {
   body_ = body;
   call_ = call;
   count_ = count;
   pending_.store(static_cast<int>(workers_.size()), std::memory_order_relaxed);
-  generation_.fetch_add(1);  // publishes body_ and count_
-  if (sleepers_.load() > 0) generation_.notify_all();
+  generation_.fetch_add(1, std::memory_order_release);  // publishes body_ and count_
+  generation_.notify_all();
   const auto [begin, end] = chunk(count, size(), 0);
   call(body, 0, begin, end);
   if (spin_then_yield([&] { return pending_.load(std::memory_order_acquire) == 0; })) return;
-  caller_sleeps_.store(true);
-  for (int left = pending_.load(); left != 0; left = pending_.load()) pending_.wait(left);
-  caller_sleeps_.store(false, std::memory_order_relaxed);
+  for (int left = pending_.load(std::memory_order_acquire); left != 0;
+       left = pending_.load(std::memory_order_acquire))
+    pending_.wait(left, std::memory_order_acquire);
 }
 
 void ThreadTeam::work(int index) {
   std::uint32_t seen = 0;
   for (;;) {
     std::uint32_t now = seen;
-    if (!spin_then_yield(
-            [&] { return (now = generation_.load(std::memory_order_acquire)) != seen; })) {
-      sleepers_.fetch_add(1);
-      while ((now = generation_.load()) == seen) generation_.wait(seen);
-      sleepers_.fetch_sub(1);
+    spin_then_yield([&] { return (now = generation_.load(std::memory_order_acquire)) != seen; });
+    while (now == seen) {
+      generation_.wait(seen, std::memory_order_acquire);
+      now = generation_.load(std::memory_order_acquire);
     }
     seen = now;
     if (stopping_.load()) return;
     const auto [begin, end] = chunk(count_, size(), index);
     call_(body_, index, begin, end);
-    if (pending_.fetch_sub(1) == 1 && caller_sleeps_.load()) pending_.notify_one();
+    if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) pending_.notify_one();
   }
 }
 

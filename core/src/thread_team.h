@@ -60,8 +60,6 @@ class ThreadTeam {
   std::atomic<std::uint32_t> generation_{0};  // bumped to start a round
   std::atomic<int> pending_{0};               // workers still busy in this round
   std::atomic<bool> stopping_{false};
-  std::atomic<int> sleepers_{0};          // workers asleep on generation_
-  std::atomic<bool> caller_sleeps_{false};  // the caller asleep on pending_
 };
 
 /// body(begin, end) over chunks of [0, count): on `team` when there is one, else once over

@@ -47,19 +47,25 @@ void PrintTo(const Material& m, std::ostream* os) {
   *os << "mu = " << m.friction << ", e = " << m.restitution << ", kappa = " << m.kappa;
 }
 
+/// A scene of `grains` grains in a cell of `length` d, of material m, on `integrator`.
+SimulationDef scene_of(const Material& m, IntegratorKind integrator, int grains, double length) {
+  SimulationDef def;
+  def.grains.count = grains;
+  def.cell.length = length;
+  def.material.friction = m.friction;
+  def.material.restitution = m.restitution;
+  def.material.kappa = m.kappa;
+  def.numerics.integrator = integrator;
+  return def;
+}
+
 TEST(StabilityExtremes, AbsurdTimeStepStopsWithTheTimeStepNamedAndFiniteState) {
   for (const IntegratorKind integrator : kIntegrators)
     for (const Material m : {Material{0.4, 0.1, 1e4}, Material{0.0, 0.99, 1e4},
                              Material{10.0, 0.01, 1e2}, Material{0.4, 0.5, 1e6}}) {
       SCOPED_TRACE(std::string(name_of(integrator)) + " mu = " + std::to_string(m.friction) +
                    " e = " + std::to_string(m.restitution) + " kappa = " + std::to_string(m.kappa));
-      SimulationDef def;
-      def.grains.count = 200;
-      def.cell.length = 15;
-      def.material.friction = m.friction;
-      def.material.restitution = m.restitution;
-      def.material.kappa = m.kappa;
-      def.numerics.integrator = integrator;
+      SimulationDef def = scene_of(m, integrator, 200, 15);
       def.numerics.time_step = 2.0;
       Simulation sim(def);
       bool stopped = false;
@@ -324,15 +330,9 @@ TEST(StabilityExtremes, ShearAtTheCornersStaysBoundedAtTheDefaultTimeStep) {
                              Material{0.0, 0.99, 1e4}, Material{10.0, 0.99, 1e4}}) {
       SCOPED_TRACE(std::string(name_of(integrator)) + " mu = " + std::to_string(m.friction) +
                    " e = " + std::to_string(m.restitution));
-      SimulationDef def;
+      SimulationDef def = scene_of(m, integrator, 60, 10);
       def.seed = 5;
-      def.grains.count = 60;
-      def.cell.length = 10;
       def.preparation.deposit_solid_fraction = 0.6;
-      def.material.friction = m.friction;
-      def.material.restitution = m.restitution;
-      def.material.kappa = m.kappa;
-      def.numerics.integrator = integrator;
       def.control.inertial_number = 0.1;
       Simulation sim(def);
       while (sim.phase() == Phase::compression) sim.step();

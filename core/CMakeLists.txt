@@ -6,6 +6,7 @@ add_library(shearcell_core
   src/thread_team.cc
   src/checkpoint.cc
   src/contact_measurement.cc
+  src/statistics.cc
   src/steady_state.cc
   src/observables_record.cc
   src/observables_derive.cc

@@ -1,0 +1,127 @@
+#include "shearcell/core/statistics.h"
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+#include <vector>
+
+namespace shearcell::stats {
+
+namespace {
+
+// A variance below this fraction of the squared mean is rounding (a constant series whose
+// samples differ in the last bits): its correlation would be an arbitrary number.
+constexpr double kRoundingFloor = 1e-24;
+
+// The largest relative noise the one-standard-error rule accepts: beyond it every candidate
+// would tie with the best and the rule would keep even a large transient.
+constexpr double kMaxRuleTolerance = 0.5;
+
+}  // namespace
+
+double Inefficiency::error() const {
+  return effective_samples > 0 ? std::sqrt(variance / effective_samples) : 0.0;
+}
+
+double Inefficiency::relative_uncertainty(std::size_t n) const {
+  if (n == 0) return 0;
+  return std::sqrt(2.0 * (2.0 * static_cast<double>(window) + 1.0) / static_cast<double>(n));
+}
+
+Inefficiency statistical_inefficiency(std::span<const double> x, double min_effective_samples) {
+  Inefficiency out;
+  const std::size_t n = x.size();
+  if (n == 0) return out;
+  double mean = 0;
+  for (double v : x) mean += v;
+  mean /= static_cast<double>(n);
+  out.mean = mean;
+  std::vector<double> d(n);
+  double c0 = 0;
+  for (std::size_t i = 0; i < n; ++i) d[i] = x[i] - mean, c0 += d[i] * d[i];
+  c0 /= static_cast<double>(n);
+  out.variance = c0;
+  const double nd = static_cast<double>(n);
+  if (c0 <= kRoundingFloor * mean * mean || n < 4) {
+    out.effective_samples = nd;
+    out.reliable = n >= 4 && nd >= min_effective_samples;
+    return out;
+  }
+  const auto autocovariance = [&](std::size_t lag) {
+    double s = 0;
+    const double* a = d.data();
+    const double* b = d.data() + lag;
+    for (std::size_t i = 0, m = n - lag; i < m; ++i) s += a[i] * b[i];
+    return s / nd;
+  };
+  // Geyer's initial monotone sequence, lags up to n / 2 (beyond, C(t) has no meaning).
+  const std::size_t max_lag = n / 2;
+  double previous = c0 + autocovariance(1);
+  double sum = std::max(previous, 0.0);  // anticorrelated at lag one: Gamma_0 alone
+  std::size_t last_lag = 1;
+  bool cut = previous <= 0;
+  for (std::size_t m = 1; !cut && 2 * m + 1 <= max_lag; ++m) {
+    double gamma = autocovariance(2 * m) + autocovariance(2 * m + 1);
+    if (gamma <= 0) {
+      cut = true;
+      break;
+    }
+    gamma = std::min(gamma, previous);
+    sum += gamma;
+    previous = gamma;
+    last_lag = 2 * m + 1;
+  }
+  // -C(0) + 2 sum Gamma_m is the sum of C(t) over all lags; Wolff's factor for the bias.
+  const double g =
+      (2 * sum - c0) / c0 * (1.0 + (2.0 * static_cast<double>(last_lag) + 1.0) / nd);
+  out.g = std::max(g, 1.0 / nd);
+  out.window = last_lag;
+  out.effective_samples = nd / out.g;
+  out.reliable = cut && out.effective_samples >= min_effective_samples;
+  return out;
+}
+
+WarmUp detect_warm_up(std::span<const double> x, std::span<const std::size_t> candidates,
+                      std::size_t min_tail, double min_effective_samples) {
+  const std::size_t n = x.size();
+  struct Tried {
+    std::size_t start;
+    Inefficiency after;
+  };
+  std::vector<Tried> tried;
+  for (std::size_t t : candidates) {
+    if (t >= n || n - t < std::max<std::size_t>(min_tail, 4)) continue;
+    tried.push_back({t, statistical_inefficiency(x.subspan(t), min_effective_samples)});
+  }
+  if (tried.empty()) return {n, {}};
+  const auto best = std::max_element(tried.begin(), tried.end(), [](const Tried& a, const Tried& b) {
+    return a.after.effective_samples < b.after.effective_samples;
+  });
+  const double tolerance =
+      std::min(kMaxRuleTolerance, best->after.relative_uncertainty(n - best->start));
+  const double good_enough = best->after.effective_samples * (1 - tolerance);
+  for (const Tried& t : tried)
+    if (t.after.effective_samples >= good_enough) return {t.start, t.after};
+  return {best->start, best->after};  // not reached: best itself qualifies
+}
+
+double cusum_average_run_length(double h, double k) {
+  if (!(k > 0)) throw std::invalid_argument("cusum allowance k must be positive");
+  const double b = h + 1.166;
+  const double a = 2 * k * b;
+  return (std::exp(a) - a - 1) / (2 * k * k);
+}
+
+double cusum_threshold(double run_length, double k) {
+  if (!(run_length >= 1) || !std::isfinite(run_length))
+    throw std::invalid_argument("cusum run length must be a finite number >= 1");
+  double lo = -1.166, hi = 1;
+  while (cusum_average_run_length(hi, k) < run_length) lo = hi, hi *= 2;
+  for (int i = 0; i < 200 && hi - lo > 1e-12 * std::max(1.0, hi); ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (cusum_average_run_length(mid, k) < run_length ? lo : hi) = mid;
+  }
+  return std::max(0.0, 0.5 * (lo + hi));
+}
+
+}  // namespace shearcell::stats

@@ -1,0 +1,154 @@
+// The error of a correlated mean, the warm-up's end and the CUSUM threshold (core/statistics.h),
+// checked on series whose statistics are known exactly.
+#include "shearcell/core/statistics.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+#include <vector>
+
+namespace shearcell::stats {
+namespace {
+
+// AR(1) with unit variance and correlation exp(-t / tau): C(t) = phi^t.
+std::vector<double> ar1(std::size_t n, double tau, std::uint32_t seed, double mean = 0) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> noise;
+  const double phi = std::exp(-1 / tau), kick = std::sqrt(1 - phi * phi);
+  std::vector<double> x(n);
+  double v = noise(rng);
+  for (double& xi : x) xi = mean + v, v = phi * v + kick * noise(rng);
+  return x;
+}
+
+// Exact standard deviation of the mean of n samples of that AR(1).
+double ar1_error(std::size_t n, double tau) {
+  const double phi = std::exp(-1 / tau), nd = static_cast<double>(n);
+  const double g = (1 + phi) / (1 - phi) -
+                   2 * phi * (1 - std::pow(phi, nd)) / (nd * (1 - phi) * (1 - phi));
+  return std::sqrt(g / nd);
+}
+
+// The reported error of each single series lies within 20% of the exact one for correlation
+// times of 1 to 100 samples (series 2000 tau long: the estimate's own scatter is about 4%, so
+// the bound fails for a bias or a wrong formula, not for noise), and the mean over seeds within
+// 7% (a bias of the estimator larger than that fails).
+TEST(StatisticalInefficiency, ErrorOfAnAr1MeanIsWithinTwentyPercentOfTheExactOne) {
+  for (double tau : {1.0, 3.0, 10.0, 30.0, 100.0}) {
+    const std::size_t n = static_cast<std::size_t>(2000 * tau);
+    const double exact = ar1_error(n, tau);
+    double ratio_sum = 0;
+    const int seeds = 6;
+    for (int seed = 1; seed <= seeds; ++seed) {
+      const std::vector<double> x = ar1(n, tau, 1000 * seed + static_cast<std::uint32_t>(tau));
+      const Inefficiency e = statistical_inefficiency(x);
+      EXPECT_TRUE(e.reliable) << "tau " << tau;
+      const double ratio = e.error() / exact;
+      EXPECT_NEAR(ratio, 1.0, 0.2) << "tau " << tau << " seed " << seed;
+      ratio_sum += ratio;
+    }
+    EXPECT_NEAR(ratio_sum / seeds, 1.0, 0.07) << "tau " << tau;
+  }
+}
+
+// White noise: g is 1 within its scatter, so the error is the familiar sigma / sqrt(n).
+TEST(StatisticalInefficiency, WhiteNoiseHasInefficiencyOne) {
+  std::mt19937_64 rng(3);
+  std::normal_distribution<double> noise(5.0, 2.0);
+  std::vector<double> x(20000);
+  for (double& v : x) v = noise(rng);
+  const Inefficiency e = statistical_inefficiency(x);
+  EXPECT_NEAR(e.g, 1.0, 0.1);
+  EXPECT_NEAR(e.mean, 5.0, 0.05);
+  EXPECT_NEAR(e.variance, 4.0, 0.15);
+  EXPECT_TRUE(e.reliable);
+}
+
+// A series only four correlation times long (about two effectively independent samples)
+// cannot estimate its own error: at most 10% of such series claim a reliable one (6% measured
+// over these 400 seeds; a criterion without the minimum of effective samples passes them all).
+TEST(StatisticalInefficiency, ASeriesFewCorrelationTimesLongIsNotReliable) {
+  int reliable = 0;
+  for (std::uint32_t seed = 1; seed <= 400; ++seed)
+    reliable += statistical_inefficiency(ar1(200, 50, seed)).reliable;
+  EXPECT_LE(reliable, 40);
+}
+
+TEST(StatisticalInefficiency, ConstantSeriesHasZeroErrorAndEveryStep) {
+  const std::vector<double> x(100, 2.5);
+  const Inefficiency e = statistical_inefficiency(x);
+  EXPECT_EQ(e.error(), 0.0);
+  EXPECT_EQ(e.effective_samples, 100.0);
+  EXPECT_TRUE(e.reliable);
+}
+
+std::vector<std::size_t> grid(std::size_t n, std::size_t every) {
+  std::vector<std::size_t> c;
+  for (std::size_t t = 0; t < n; t += every) c.push_back(t);
+  return c;
+}
+
+// Stationary data: the warm-up detection discards little (on average below 10% over seeds,
+// never more than half): the one-standard-error rule keeps noise in g from throwing data away.
+TEST(WarmUp, StationaryDataIsKeptAlmostWhole) {
+  double discarded = 0;
+  const int seeds = 20;
+  for (int seed = 1; seed <= seeds; ++seed) {
+    const std::vector<double> x = ar1(2000, 5, static_cast<std::uint32_t>(seed));
+    const WarmUp w = detect_warm_up(x, grid(x.size(), 20));
+    EXPECT_LT(w.start, 1000u) << "seed " << seed;
+    discarded += static_cast<double>(w.start) / 2000.0;
+  }
+  EXPECT_LT(discarded / seeds, 0.1);
+}
+
+// A relaxation of 10 standard deviations decaying over 200 samples (down to 0.5 sigma after
+// 600) is cut: the start lies after most of it and the mean after it is unbiased.
+TEST(WarmUp, ARelaxationIsLeftOut) {
+  for (int seed = 1; seed <= 10; ++seed) {
+    std::vector<double> x = ar1(4000, 5, 50u + static_cast<std::uint32_t>(seed));
+    for (std::size_t i = 0; i < x.size(); ++i) x[i] += 10 * std::exp(-static_cast<double>(i) / 200);
+    const WarmUp w = detect_warm_up(x, grid(x.size(), 20));
+    EXPECT_GE(w.start, 300u) << "seed " << seed;
+    EXPECT_LE(w.start, 2000u) << "seed " << seed;
+    EXPECT_LT(std::abs(w.after.mean), 4 * w.after.error()) << "seed " << seed;
+  }
+}
+
+TEST(WarmUp, NoCandidateLeavesEnoughSamples) {
+  const std::vector<double> x = ar1(10, 1, 1);
+  const std::size_t candidates[] = {0, 5};
+  const WarmUp w = detect_warm_up(x, candidates, 16);
+  EXPECT_EQ(w.start, x.size());
+}
+
+TEST(Cusum, ThresholdInvertsTheRunLength) {
+  for (double arl : {10.0, 500.0, 1e6})
+    EXPECT_NEAR(cusum_average_run_length(cusum_threshold(arl, 0.5), 0.5) / arl, 1.0, 1e-9);
+  EXPECT_THROW(cusum_threshold(0.5, 0.5), std::invalid_argument);
+}
+
+// Siegmund's approximation, which sets the monitor's false-alarm rate, holds: on independent
+// Gaussian data the mean run length of a one-sided CUSUM designed for 500 lies within 10% of
+// 500 (2000 alarms: the mean's own scatter is 2%).
+TEST(Cusum, MeanRunLengthOnGaussianNoiseIsTheDesignedOne) {
+  const double k = 0.5, h = cusum_threshold(500, k);
+  std::mt19937_64 rng(11);
+  std::normal_distribution<double> noise;
+  double total = 0;
+  const int alarms = 2000;
+  for (int a = 0; a < alarms; ++a) {
+    double s = 0;
+    int length = 0;
+    do {
+      s = std::max(0.0, s + noise(rng) - k);
+      ++length;
+    } while (s <= h);
+    total += length;
+  }
+  EXPECT_NEAR(total / alarms / 500, 1.0, 0.1);
+}
+
+}  // namespace
+}  // namespace shearcell::stats

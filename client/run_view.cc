@@ -69,7 +69,9 @@ bool utf8_terminal() {
 
 std::string with_error(std::optional<double> value, std::optional<double> error) {
   if (!value) return "-";
-  if (!error || !(*error > 0)) return format("%.4g", *value);
+  // No error: too few effectively independent samples to estimate one (null in JSON).
+  if (!error) return format("%.4g", *value) + (utf8_terminal() ? " ± ?" : " +- ?");
+  if (!(*error > 0)) return format("%.4g", *value);
   const int decimals = std::clamp(1 - static_cast<int>(std::floor(std::log10(*error))), 0, 9);
   char buf[96];
   std::snprintf(buf, sizeof buf, "%.*f %s %.*f", decimals, *value, utf8_terminal() ? "±" : "+-",
@@ -219,6 +221,31 @@ std::vector<std::string> run_table_row(const json& run, bool wide) {
   return row;
 }
 
+std::string precision_text(const json& status) {
+  const json* precision = nullptr;
+  if (status.is_object() && status.contains("statistics") && status["statistics"].is_object() &&
+      status["statistics"].contains("precision"))
+    precision = &status["statistics"]["precision"];
+  if (!precision || !precision->is_object()) return "";
+  const json targets = precision->value("targets", json::object());
+  if (!targets.is_object() || targets.empty()) return "";
+  std::string line = "target errors:";
+  for (const auto& [name, t] : targets.items()) {
+    line += " " + name + " " + number_text(number_at(t, "error"), "%.2g") + " / " +
+            number_text(number_at(t, "target"), "%.2g") +
+            (t.value("reached", false) ? " (reached)" : "") + ",";
+  }
+  line.pop_back();
+  if (precision->value("reached", false)) {
+    line += "; all reached";
+  } else if (const auto needed = number_at(*precision, "strain_needed")) {
+    line += "; about " + number_text(needed, "%.1f") + " strain to go";
+  } else {
+    line += "; strain to go not yet estimable (not steady, or errors not yet estimable)";
+  }
+  return line;
+}
+
 std::string run_result_text(const json& run) {
   const json& status = run.contains("status") ? run["status"] : json();
   std::ostringstream out;
@@ -253,6 +280,7 @@ std::string run_result_text(const json& run) {
     }
     out << "\n";
   }
+  if (const std::string line = precision_text(status); !line.empty()) out << "  " << line << "\n";
 
   const json& obs =
       status.is_object() && status.contains("observables") ? status["observables"] : json();

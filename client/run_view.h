@@ -39,6 +39,9 @@ std::string sparkline(const std::vector<double>& values, std::size_t width, bool
 nlohmann::json steady_condition(const nlohmann::json& status);
 /// "2.50" (True: the strain where the steady part began), "transient" (False), "-" (Unknown).
 std::string steady_since_text(const nlohmann::json& status);
+/// "target errors: friction 0.0061 / 0.005, ...; about 7.3 strain to go", from a run status's
+/// statistics.precision; empty without run.target_error.
+std::string precision_text(const nlohmann::json& status);
 
 /// Left-aligned columns separated by two spaces, the header first (kubectl's style).
 std::string render_table(const std::vector<std::string>& header,

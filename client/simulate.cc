@@ -69,6 +69,22 @@ std::string read_file(const fs::path& path) {
   return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
 }
 
+std::string format_error(double e) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.2g", e);
+  return buf;
+}
+
+// "0.3778 +- 0.0023", or "0.3778 +- ?" where the error cannot be estimated.
+std::string bulk_text(const BulkValue& v) {
+  char buf[64];
+  if (std::isfinite(v.error))
+    std::snprintf(buf, sizeof buf, "%.4f +- %.4f", v.value, v.error);
+  else
+    std::snprintf(buf, sizeof buf, "%.4f +- ?", v.value);
+  return buf;
+}
+
 void print_result(const proto::Scene& scene, const ShearRun& run, const char* status,
                   double wall_seconds, double rate, const fs::path& out) {
   const Simulation& sim = run.simulation();
@@ -76,19 +92,34 @@ void print_result(const proto::Scene& scene, const ShearRun& run, const char* st
               scene.name.c_str(), status, static_cast<unsigned long long>(sim.step_index()),
               sim.shear_strain(), wall_seconds, rate);
   const auto since = run.monitor().steady_since();
-  if (since)
+  if (since) {
     std::printf("  steady state: steady since strain %.2f\n", *since);
-  else
-    std::printf("  steady state: %s\n", proto::verdict_name(run.monitor().verdict()));
+  } else {
+    std::string names;
+    for (const std::string& n : run.monitor().drifting_series())
+      names += (names.empty() ? "" : ", ") + n;
+    std::printf("  steady state: %s%s%s\n", proto::verdict_name(run.monitor().verdict()),
+                names.empty() ? "" : " (too few effective samples or shifting: ",
+                names.empty() ? "" : (names + ")").c_str());
+  }
   const Observables o = run.observables();
   if (o.samples > 0) {
     std::printf("  over strain %.2f-%.2f (%llu samples): H = %.3f d, P_w = %.4f, mu*_w = %.4f\n",
                 o.from_strain, o.to_strain, static_cast<unsigned long long>(o.samples),
                 o.height.value, o.wall_pressure.value, o.wall_friction.value);
-    if (o.has_bulk)
-      std::printf("  bulk: I = %.4f +- %.4f, mu* = %.4f +- %.4f, nu = %.4f +- %.4f\n",
-                  o.inertial_number.value, o.inertial_number.error, o.friction.value,
-                  o.friction.error, o.solid_fraction.value, o.solid_fraction.error);
+    if (o.has_bulk) {
+      std::printf("  bulk: I = %s, mu* = %s, nu = %s\n", bulk_text(o.inertial_number).c_str(),
+                  bulk_text(o.friction).c_str(), bulk_text(o.solid_fraction).c_str());
+      if (!std::isfinite(o.friction.error))
+        std::printf("  errors: ? where the averaged part is too short to estimate them (mu*: "
+                    "%.0f effective samples; an error needs 10 and about 50 correlation "
+                    "times); shear longer or set run.target_error\n",
+                    o.friction.effective_samples);
+    }
+    for (const Precision::Target& t : run.precision().targets)
+      std::printf("  target error of %s: %s (wanted %.3g)%s\n", t.observable.c_str(),
+                  std::isfinite(t.error) ? format_error(t.error).c_str() : "not yet estimable",
+                  t.target, t.reached ? ", reached" : "");
     if (o.has_network)
       std::printf("  network: Z = %.3f, M = %.3f, fabric mu* = %.4f\n", o.coordination.value,
                   o.mobilization.value, o.fabric_friction.value);

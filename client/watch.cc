@@ -199,6 +199,13 @@ std::vector<std::string> frame_lines(const View& v, bool unicode) {
     verdict += ": " + steady.value("message", std::string());
   }
   lines.push_back(verdict);
+  // run.target_error: the errors reached so far on the steady part and the strain still needed.
+  if (std::string line = precision_text(status); !line.empty()) {
+    const auto needed = number_at(status, "statistics.precision.strain_needed");
+    if (needed && *needed > 0)
+      if (const auto left = v.eta.seconds_to(strain + *needed)) line += " (" + duration_text(*left) + ")";
+    lines.push_back(line);
+  }
   lines.push_back("");
 
   std::string range = "history";
@@ -207,7 +214,8 @@ std::vector<std::string> frame_lines(const View& v, bool unicode) {
         " (last " + std::to_string(std::min(v.friction.values.size(), kSparkWidth)) + " samples)";
   std::snprintf(buf, sizeof buf, "  %-7s %10s   %-22s %s", "", "now", "average", range.c_str());
   // "now": the last sample (I from the strain rate V/H between the last two); "average":
-  // the run's statistics since the steady part began (or over its last window).
+  // the run's statistics since the steady part began (or since the best start so far), with
+  // "± ?" where the error cannot be estimated yet.
   lines.push_back(buf);
   const auto row = [&](const char* label, std::optional<double> now, const std::string& average,
                        const Series& series) {

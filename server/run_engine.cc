@@ -137,21 +137,29 @@ proto::Condition steady_condition(const ShearRun& run, const proto::Condition* p
     c.since_strain = monitor.steady_since();
     c.reason = "Stationary";
     c.message =
-        "height, friction, solid_fraction and kinetic_energy stationary over the last "
-        "window of strain " +
-        format_number(monitor.config().window_strain);
+        "height, friction, solid_fraction and kinetic_energy steady since strain " +
+        format_number(*monitor.steady_since()) + "; no change detected (false alarms at most " +
+        format_number(monitor.config().false_alarm_rate) + " per 100 strain)";
   } else if (monitor.verdict() == SteadyVerdict::transient) {
     c.status = "False";
-    c.reason = "Drifting";
     std::string names;
     for (const std::string& n : monitor.drifting_series()) names += (names.empty() ? "" : ", ") + n;
-    c.message = "drifting: " + (names.empty() ? std::string("the last window") : names);
+    const auto& change = monitor.last_change();
+    if (change && monitor.detection_start() == change->change_strain) {
+      c.reason = "ChangeDetected";
+      c.message = "a change of " + change->series + " detected at strain " +
+                  format_number(change->alarm_strain) + " (began near " +
+                  format_number(change->change_strain) + "); warming up again: " +
+                  (names.empty() ? std::string("too few samples") : names);
+    } else {
+      c.reason = "WarmingUp";
+      c.message = "not yet steady: " + (names.empty() ? std::string("too few samples") : names);
+    }
   } else {
     c.status = "Unknown";
-    c.reason = "TooFewBlocks";
-    c.message = std::to_string(monitor.blocks_seen()) + " of " +
-                std::to_string(monitor.window_blocks()) +
-                " blocks of strain since shear start or the last setpoint change";
+    c.reason = "TooFewSamples";
+    c.message = "too few samples since strain " + format_number(monitor.detection_start()) +
+                " (shear start, a setpoint change or a detected change, after the burn-in)";
   }
   c.last_transition_time =
       previous && previous->status == c.status && !previous->last_transition_time.empty()
@@ -314,7 +322,8 @@ class RunEngine::Worker {
     if (const auto bytes = store_.read_file(id_, "checkpoint.bin")) {
       std::istringstream in(*bytes);
       run_ = ShearRun::load(def, in);
-      run_->set_targets(scene_.run.shear_strain, scene_.run.steady_strain);
+      run_->set_targets(scene_.run.shear_strain, scene_.run.steady_strain,
+                        scene_.run.target_error);
       resumed_ = true;
       const auto stored = store_.read_file(id_, "timeseries.csv");
       const Simulation& sim = run_->simulation();
@@ -469,7 +478,7 @@ class RunEngine::Worker {
     else if (c.inertial_number)
       sim.set_inertial_number(*c.inertial_number);
     sim.set_gravity(c.gravity);
-    if (restart) run_->restart_statistics();
+    if (restart) run_->restart_statistics("control change, generation " + std::to_string(generation));
     control_ = c;
     status_.observed_generation = generation;
     record_control();
@@ -538,6 +547,12 @@ class RunEngine::Worker {
     status_.observables = sim.phase() == Phase::shear && run_->recorder().samples() > 0
                               ? proto::observables_to_json(run_->observables())
                               : json();
+    status_.statistics =
+        sim.phase() == Phase::shear
+            ? json{{"steady_state", proto::steady_state_json(run_->monitor(), sim.shear_strain(),
+                                                             run_->last_restart())},
+                   {"precision", proto::precision_json(run_->precision())}}
+            : json();
   }
 
   void write_status(bool publish = true) {

@@ -176,7 +176,7 @@ def make_scene(name, params, integrator, time_step, seed):
         "run": {"shear_strain": strain, "sample_every_strain": strain / 20,
                 "max_wall_seconds": RUN_TIMEOUT_S - 60},
         "observables": {"wall_exclusion": 2.0},
-        "steady_state": {"block_strain": strain / 5, "window_strain": strain * 0.6,
+        "steady_state": {"block_strain": strain / 5,
                          "burn_in_strain": 0},
     }
 

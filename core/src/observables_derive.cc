@@ -1,5 +1,6 @@
 // Derivation side of the recorder: bulk values, profiles and distributions from block sums,
-// with the in-layer dispersion (1 d slabs) and the jackknife error over time blocks.
+// with the in-layer dispersion (1 d slabs) and the error of the time average from the
+// jackknife's pseudo-values over time blocks and their statistical inefficiency.
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -7,6 +8,7 @@
 #include <numbers>
 
 #include "shearcell/core/observables.h"
+#include "shearcell/core/statistics.h"
 
 namespace shearcell {
 
@@ -156,25 +158,40 @@ Scalars compute(const Block& b, double y0, double y1, double dy, const Observabl
   return s;
 }
 
+// The jackknife's pseudo-values, one per block: n theta - (n - 1) theta_without_block, the
+// linearised contribution of each block to theta (NaN where a value is undefined).
+std::vector<Scalars> pseudo_values(const Scalars& value, const std::vector<Scalars>& without) {
+  const double n = static_cast<double>(without.size());
+  std::vector<Scalars> pseudo(without.size());
+  for (std::size_t b = 0; b < without.size(); ++b)
+    for (int k = 0; k < kScalarCount; ++k) pseudo[b][k] = n * value[k] - (n - 1) * without[b][k];
+  return pseudo;
+}
+
 BulkValue bulk(const Scalars& value, const std::vector<Scalars>& slabs,
-               const std::vector<Scalars>& jackknife, int k) {
-  BulkValue out{value[k], kNaN, kNaN};
-  auto spread = [&](const std::vector<Scalars>& set, double scale) {
+               const std::vector<Scalars>& pseudo, double block_strain, int k) {
+  BulkValue out{value[k], kNaN, kNaN, 0, kNaN};
+  if (slabs.size() >= 2) {
     double mean = 0, count = 0;
-    for (const Scalars& s : set)
+    for (const Scalars& s : slabs)
       if (std::isfinite(s[k])) mean += s[k], count += 1;
-    if (count < 2) return kNaN;
-    mean /= count;
-    double sq = 0;
-    for (const Scalars& s : set)
-      if (std::isfinite(s[k])) sq += (s[k] - mean) * (s[k] - mean);
-    return std::sqrt(scale * sq / (count - (scale == 1 ? 1 : 0)));
-  };
-  if (!slabs.empty()) out.dispersion = spread(slabs, 1.0);
-  if (jackknife.size() >= 2) {
-    const double nb = static_cast<double>(jackknife.size());
-    // Jackknife variance: (B - 1) / B sum (theta_k - theta_mean)^2.
-    out.error = spread(jackknife, (nb - 1) / nb);
+    if (count >= 2) {
+      mean /= count;
+      double sq = 0;
+      for (const Scalars& s : slabs)
+        if (std::isfinite(s[k])) sq += (s[k] - mean) * (s[k] - mean);
+      out.dispersion = std::sqrt(sq / (count - 1));
+    }
+  }
+  std::vector<double> series;
+  series.reserve(pseudo.size());
+  for (const Scalars& p : pseudo)
+    if (std::isfinite(p[k])) series.push_back(p[k]);
+  if (series.size() >= 2) {
+    const stats::Inefficiency e = stats::statistical_inefficiency(series);
+    out.effective_samples = e.effective_samples;
+    out.correlation_strain = 0.5 * e.g * block_strain;
+    if (e.reliable) out.error = e.error();
   }
   return out;
 }
@@ -204,18 +221,19 @@ Observables ObservablesRecorder::derive(double from_strain) const {
   if (def_.profiles)
     for (double y = o.central_from; y + 1.0 <= o.central_to + 1e-9; y += 1.0)
       slabs.push_back(compute(total, y, y + 1.0, dy, def_));
-  std::vector<Scalars> jackknife;
+  // Leave-one-out by subtraction: O(n) sums, not O(n^2).
+  std::vector<Scalars> without;
   if (used.size() >= 2) {
-    for (std::size_t leave = 0; leave < used.size(); ++leave) {
-      Block rest;
-      for (std::size_t k = 0; k < used.size(); ++k)
-        if (k != leave) rest.add(*used[k]);
-      jackknife.push_back(compute(rest, o.central_from, o.central_to, dy, def_));
+    for (const Block* b : used) {
+      Block rest = total;
+      rest.subtract(*b);
+      without.push_back(compute(rest, o.central_from, o.central_to, dy, def_));
     }
   }
+  const std::vector<Scalars> pseudo = pseudo_values(value, without);
   const std::vector<Scalars> none;
-  auto layer = [&](int k) { return bulk(value, none, jackknife, k); };
-  auto central = [&](int k) { return bulk(value, slabs, jackknife, k); };
+  auto layer = [&](int k) { return bulk(value, none, pseudo, block_strain_, k); };
+  auto central = [&](int k) { return bulk(value, slabs, pseudo, block_strain_, k); };
 
   o.height = layer(kHeight);
   o.kinetic_energy = layer(kEnergy);
@@ -312,6 +330,36 @@ Observables ObservablesRecorder::derive(double from_strain) const {
     }
   }
   return o;
+}
+
+namespace {
+
+constexpr NamedBulkValue kBulkValueNames[] = {
+    {"inertial_number", &Observables::inertial_number},
+    {"friction", &Observables::friction},
+    {"solid_fraction", &Observables::solid_fraction},
+    {"pressure", &Observables::pressure},
+    {"shear_stress", &Observables::shear_stress},
+    {"shear_rate", &Observables::shear_rate},
+    {"sigma_xx", &Observables::sigma_xx},
+    {"sigma_yy", &Observables::sigma_yy},
+    {"sigma_xy", &Observables::sigma_xy},
+    {"sigma_yx", &Observables::sigma_yx},
+    {"kinetic_pressure", &Observables::kinetic_pressure},
+    {"normal_stress_ratio", &Observables::normal_stress_ratio},
+    {"rotation_ratio", &Observables::rotation_ratio},
+    {"velocity_fluctuation_ratio", &Observables::velocity_fluctuation_ratio},
+    {"rotation_fluctuation_ratio", &Observables::rotation_fluctuation_ratio},
+};
+
+}  // namespace
+
+std::span<const NamedBulkValue> bulk_value_names() { return kBulkValueNames; }
+
+const BulkValue* find_bulk_value(const Observables& o, std::string_view name) {
+  for (const NamedBulkValue& n : kBulkValueNames)
+    if (name == n.name) return &(o.*n.member);
+  return nullptr;
 }
 
 }  // namespace shearcell

@@ -13,7 +13,9 @@ namespace shearcell {
 
 namespace {
 
-constexpr std::size_t kMaxBlocks = 64;  // then pairs merge: memory stays bounded
+// Then pairs merge: memory stays bounded (about 16 kB a block at H = 26 d), and the error
+// analysis keeps 128 to 256 blocks of a long steady part to estimate their correlation.
+constexpr std::size_t kMaxBlocks = 256;
 
 // Area of a disk of radius r centred at 0 below the line y = u r (u clipped to [-1, 1]).
 double disk_area_below(double y, double r) {
@@ -51,6 +53,24 @@ void ObservablesRecorder::Block::add(const Block& other) {
   add_columns(angle_count, other.angle_count);
   add_columns(angle_normal, other.angle_normal);
   add_columns(angle_tangential, other.angle_tangential);
+}
+
+void ObservablesRecorder::Block::subtract(const Block& other) {
+  samples -= other.samples;
+  height -= other.height, height2 -= other.height2;
+  energy -= other.energy, energy2 -= other.energy2;
+  top_fx -= other.top_fx, top_fy -= other.top_fy;
+  bottom_fx -= other.bottom_fx, bottom_fy -= other.bottom_fy;
+  auto subtract_columns = [](std::vector<double>& from, const std::vector<double>& what) {
+    for (std::size_t k = 0; k < what.size() && k < from.size(); ++k) from[k] -= what[k];
+  };
+  subtract_columns(bins, other.bins);
+  grains -= other.grains, contact_ends -= other.contact_ends, sliding_ends -= other.sliding_ends;
+  normal_sum -= other.normal_sum, normal_sin2 -= other.normal_sin2;
+  tangential_sum -= other.tangential_sum, tangential_cos2 -= other.tangential_cos2;
+  subtract_columns(angle_count, other.angle_count);
+  subtract_columns(angle_normal, other.angle_normal);
+  subtract_columns(angle_tangential, other.angle_tangential);
 }
 
 ObservablesRecorder::ObservablesRecorder(const ObservablesDef& def) : def_(def) {

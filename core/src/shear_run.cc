@@ -1,8 +1,11 @@
 #include "shearcell/core/shear_run.h"
 
+#include "shearcell/core/checkpoint.h"
+
 #include <algorithm>
 #include <cmath>
 #include <istream>
+#include <limits>
 #include <ostream>
 
 namespace shearcell {
@@ -10,20 +13,22 @@ namespace shearcell {
 namespace {
 
 // After the simulation's own checkpoint, so one file (one rename) keeps them consistent.
-constexpr char kRunnerMagic[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'E', 'R'};
+// "SCRUNNR3": monitor v3 and the statistics' restart; an older runner part is not read.
+constexpr char kRunnerMagic[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '3'};
 
 }  // namespace
 
-SteadyStateConfig shear_monitor_config(double block_strain, double window_strain, double z,
-                                       double relative_tolerance, double burn_in_strain) {
+SteadyStateConfig shear_monitor_config(double block_strain, double relative_tolerance,
+                                       double burn_in_strain, double min_effective_samples,
+                                       double false_alarm_rate) {
   SteadyStateConfig c;
   // Sec. IV.A: steady means constant time-averaged H, mu*, nu and E_c.
   for (const char* name : {"height", "friction", "solid_fraction", "kinetic_energy"})
     c.series.push_back({name, relative_tolerance});
   c.block_strain = block_strain;
-  c.window_strain = window_strain;
-  c.z = z;
   c.burn_in_strain = burn_in_strain;
+  c.min_effective_samples = min_effective_samples;
+  c.false_alarm_rate = false_alarm_rate;
   return c;
 }
 
@@ -36,6 +41,8 @@ ShearRun::ShearRun(const ShearRunDef& def, std::unique_ptr<Simulation> sim)
   next_strain_sample_ = sim_->shear_strain();
   monitor_.reset(sim_->shear_strain());  // the recorder's block grid, from this strain
   recorder_.reset(sim_->shear_strain());
+  restart_ = {sim_->step_index(), sim_->shear_strain(), "start"};
+  update_precision();
 }
 
 StopReason ShearRun::stop_reason() const {
@@ -44,17 +51,56 @@ StopReason ShearRun::stop_reason() const {
   const auto since = monitor_.steady_since();
   if (def_.steady_strain > 0 && since && sim_->shear_strain() - *since >= def_.steady_strain)
     return StopReason::steady_strain;
+  if (!def_.target_error.empty() && precision_.reached) return StopReason::target_error;
   return StopReason::none;
 }
 
-void ShearRun::set_targets(double shear_strain, double steady_strain) {
+void ShearRun::set_targets(double shear_strain, double steady_strain,
+                           const std::vector<TargetError>& target_error) {
   def_.shear_strain = shear_strain;
   def_.steady_strain = steady_strain;
+  def_.target_error = target_error;
+  precision_blocks_ = ~std::uint64_t{0};
+  update_precision();
 }
 
-void ShearRun::restart_statistics() {
+void ShearRun::restart_statistics(const std::string& reason) {
   recorder_.reset(sim_->shear_strain());
   monitor_.reset(sim_->shear_strain());
+  restart_ = {sim_->step_index(), sim_->shear_strain(), reason};
+  update_precision();
+}
+
+void ShearRun::update_precision() {
+  // Once per closed monitor block: the errors need the whole steady part re-derived.
+  if (monitor_.blocks_seen() == precision_blocks_) return;
+  precision_blocks_ = monitor_.blocks_seen();
+  Precision p;
+  const auto since = monitor_.steady_since();
+  const double nan = std::nan("");
+  Observables o;
+  if (since && !def_.target_error.empty()) o = recorder_.derive(*since);
+  bool all = since.has_value() && o.has_bulk;
+  double needed = 0;
+  const double steady_strain = since ? sim_->shear_strain() - *since : 0.0;
+  for (const TargetError& t : def_.target_error) {
+    Precision::Target out{t.observable, t.error, nan, 0, false};
+    if (const BulkValue* v = o.has_bulk ? find_bulk_value(o, t.observable) : nullptr) {
+      out.error = v->error;
+      out.effective_samples = v->effective_samples;
+      out.reached = std::isfinite(v->error) && v->error <= t.error;
+      // error^2 ~ 1 / steady strain: the steady strain that reaches the target.
+      const double ratio = v->error / t.error;
+      needed = std::isfinite(ratio) ? std::max(needed, steady_strain * (ratio * ratio - 1)) : nan;
+    } else {
+      needed = nan;
+    }
+    all = all && out.reached;
+    p.targets.push_back(std::move(out));
+  }
+  p.reached = all;
+  p.strain_needed = all ? 0.0 : (since ? needed : nan);
+  precision_ = std::move(p);
 }
 
 RunSample ShearRun::take_sample() {
@@ -79,6 +125,7 @@ RunSample ShearRun::take_sample() {
     const InstantObservables now = recorder_.record(sim);
     const double values[] = {now.height, now.friction, now.solid_fraction, now.kinetic_energy};
     monitor_.add(now.strain, values);
+    update_precision();
     s.instant = now;
     s.verdict = monitor_.verdict();
     // Samples stay on the grid k * interval, so they are evenly spread in strain.
@@ -95,9 +142,13 @@ RunSample ShearRun::take_sample() {
 Observables ShearRun::observables(bool* steady) const {
   const auto since = monitor_.steady_since();
   if (steady) *steady = since.has_value();
-  const double from =
-      since ? *since : std::max(0.0, sim_->shear_strain() - def_.monitor.window_strain);
-  return recorder_.derive(from);
+  if (since) return recorder_.derive(*since);
+  // Not steady: from the best start so far; where that holds no block yet, from where
+  // detection began, and within the burn-in from the first block.
+  Observables o = recorder_.derive(monitor_.best_start().value_or(monitor_.detection_start()));
+  if (o.samples == 0) o = recorder_.derive(monitor_.detection_start());
+  if (o.samples == 0) o = recorder_.derive(-std::numeric_limits<double>::infinity());
+  return o;
 }
 
 void ShearRun::save(std::ostream& out) const {
@@ -107,6 +158,11 @@ void ShearRun::save(std::ostream& out) const {
   out.write(reinterpret_cast<const char*>(&next_strain_sample_), sizeof next_strain_sample_);
   recorder_.save(out);
   monitor_.save(out);
+  out.write(reinterpret_cast<const char*>(&restart_.step), sizeof restart_.step);
+  out.write(reinterpret_cast<const char*>(&restart_.strain), sizeof restart_.strain);
+  const std::uint64_t length = restart_.reason.size();
+  out.write(reinterpret_cast<const char*>(&length), sizeof length);
+  out.write(restart_.reason.data(), static_cast<std::streamsize>(length));
 }
 
 std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& in) {
@@ -118,7 +174,19 @@ std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& i
     in.read(reinterpret_cast<char*>(&run->next_strain_sample_), sizeof run->next_strain_sample_);
     run->recorder_ = ObservablesRecorder::load(in);
     run->monitor_ = SteadyStateMonitor::load(in);
+    StatisticsRestart& r = run->restart_;
+    std::uint64_t length = 0;
+    in.read(reinterpret_cast<char*>(&r.step), sizeof r.step);
+    in.read(reinterpret_cast<char*>(&r.strain), sizeof r.strain);
+    in.read(reinterpret_cast<char*>(&length), sizeof length);
+    if (!in || length > 4096) throw CheckpointError("runner checkpoint is truncated or corrupt");
+    r.reason.resize(length);
+    in.read(r.reason.data(), static_cast<std::streamsize>(length));
+    if (!in) throw CheckpointError("runner checkpoint is truncated");
   }
+  // The precision of the loaded state, so that a resumed run stops where it would have.
+  run->precision_blocks_ = ~std::uint64_t{0};
+  run->update_precision();
   return run;
 }
 

@@ -13,6 +13,10 @@ namespace {
 // samples differ in the last bits): its correlation would be an arbitrary number.
 constexpr double kRoundingFloor = 1e-24;
 
+// A g known to worse than +-50% is no estimate: a series shorter than about 16 correlation
+// windows looks less correlated than it is (its far lags are cut by noise).
+constexpr double kMaxRelativeUncertainty = 0.5;
+
 // The largest relative noise the one-standard-error rule accepts: beyond it every candidate
 // would tie with the best and the rule would keep even a large transient.
 constexpr double kMaxRuleTolerance = 0.5;
@@ -44,6 +48,7 @@ Inefficiency statistical_inefficiency(std::span<const double> x, double min_effe
   const double nd = static_cast<double>(n);
   if (c0 <= kRoundingFloor * mean * mean || n < 4) {
     out.effective_samples = nd;
+    out.resolved = n >= 4;
     out.reliable = n >= 4 && nd >= min_effective_samples;
     return out;
   }
@@ -77,7 +82,9 @@ Inefficiency statistical_inefficiency(std::span<const double> x, double min_effe
   out.g = std::max(g, 1.0 / nd);
   out.window = last_lag;
   out.effective_samples = nd / out.g;
-  out.reliable = cut && out.effective_samples >= min_effective_samples;
+  out.resolved = cut;
+  out.reliable = cut && out.effective_samples >= min_effective_samples &&
+                 out.relative_uncertainty(n) <= kMaxRelativeUncertainty;
   return out;
 }
 

@@ -13,86 +13,25 @@
 #include <unordered_set>
 
 #include "shearcell/core/checkpoint.h"
+#include "shearcell/core/statistics.h"
 
 namespace shearcell {
 
 namespace {
 
 constexpr char kMagic[8] = {'S', 'H', 'S', 'T', 'E', 'A', 'D', 'Y'};
-constexpr std::uint32_t kFormatVersion = 2;  // 2: burn_in_strain
-constexpr std::size_t kMaxWindowBlocks = 100000;  // bounds memory and the checkpoint size
+constexpr std::uint32_t kFormatVersion = 3;  // 3: warm-up detection and CUSUM
 constexpr std::uint64_t kMaxPayload = std::uint64_t{1} << 32;
-// A drift below this fraction of the series' magnitude is rounding: a constant series whose
-// block means differ in the last bits has a residual scatter of the same size, so its
-// drift / standard error would be an arbitrary O(1) number.
+// A standard deviation below this fraction of the series' magnitude is rounding: a constant
+// series whose samples differ in the last bits would otherwise alarm on arbitrary z.
 constexpr double kRoundingFloor = 1e-12;
-
-// --- Student-t quantile -----------------------------------------------------------------------
-
-// Continued fraction of the regularized incomplete beta function (modified Lentz).
-double beta_fraction(double a, double b, double x) {
-  constexpr double kTiny = 1e-300, kEps = 1e-16;
-  const double qab = a + b, qap = a + 1, qam = a - 1;
-  double c = 1, d = 1 - qab * x / qap;
-  if (std::abs(d) < kTiny) d = kTiny;
-  d = 1 / d;
-  double h = d;
-  for (int m = 1; m <= 100000; ++m) {
-    const double m2 = 2.0 * m;
-    double aa = m * (b - m) * x / ((qam + m2) * (a + m2));
-    d = 1 + aa * d;
-    if (std::abs(d) < kTiny) d = kTiny;
-    c = 1 + aa / c;
-    if (std::abs(c) < kTiny) c = kTiny;
-    d = 1 / d;
-    h *= d * c;
-    aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2));
-    d = 1 + aa * d;
-    if (std::abs(d) < kTiny) d = kTiny;
-    c = 1 + aa / c;
-    if (std::abs(c) < kTiny) c = kTiny;
-    d = 1 / d;
-    const double step = d * c;
-    h *= step;
-    if (std::abs(step - 1) < kEps) break;
-  }
-  return h;
-}
-
-// I_x(a, b), with 1 - x passed separately so that x close to 1 keeps its precision.
-double incomplete_beta(double a, double b, double x, double one_minus_x) {
-  if (x <= 0) return 0;
-  if (one_minus_x <= 0) return 1;
-  // lgamma_r, not std::lgamma: the latter writes glibc's global signgam, a data race when
-  // two daemon workers build monitors at once (all arguments here are positive).
-  const auto log_gamma = [](double v) {
-    int sign = 0;
-    return ::lgamma_r(v, &sign);
-  };
-  const double log_front = log_gamma(a + b) - log_gamma(a) - log_gamma(b) + a * std::log(x) +
-                           b * std::log(one_minus_x);
-  if (x < (a + 1) / (a + b + 2)) return std::exp(log_front) * beta_fraction(a, b, x) / a;
-  return 1 - std::exp(log_front) * beta_fraction(b, a, one_minus_x) / b;
-}
-
-// P(|T| > t) for Student's t with `dof` degrees of freedom.
-double student_two_sided_tail(double t, double dof) {
-  const double t2 = t * t;
-  return incomplete_beta(0.5 * dof, 0.5, dof / (dof + t2), t2 / (dof + t2));
-}
-
-// The t with P(|T| > t) = P(|Z| > z) for a standard Gaussian Z: z standard errors at the
-// confidence a Gaussian would give them. Bisection: the tail decreases with t, and t >= z.
-double student_critical_value(double z, double dof) {
-  const double alpha = std::erfc(z / std::sqrt(2.0));
-  double lo = 0, hi = z;
-  while (student_two_sided_tail(hi, dof) > alpha) lo = hi, hi *= 2;
-  for (int i = 0; i < 200 && hi - lo > 1e-14 * hi; ++i) {
-    const double mid = 0.5 * (lo + hi);
-    (student_two_sided_tail(mid, dof) > alpha ? lo : hi) = mid;
-  }
-  return 0.5 * (lo + hi);
-}
+// Warm-up candidates per test, and the fewest stored samples a candidate leaves after it.
+constexpr std::size_t kCandidates = 32;
+constexpr std::size_t kMinTail = 16;
+// The onset's shift test: the halves after a start may differ by this many standard errors.
+// A stationary series fails it 5% of the time, which only delays the verdict by a block.
+constexpr double kOnsetShift = 2.0;
+constexpr double kOnsetBlocks = 8;
 
 // --- Little-endian byte streams ----------------------------------------------------------------
 
@@ -121,6 +60,7 @@ class ByteWriter {
     unsigned_le(values.size(), 8);
     for (const T& v : values) (*this)(v);
   }
+  void variable(const std::vector<double>& values, std::uint64_t) { (*this)(values); }
   std::string& bytes() { return bytes_; }
 
  private:
@@ -163,6 +103,14 @@ class ByteReader {
       throw CheckpointError("steady-state checkpoint does not match its configuration");
     for (T& v : values) (*this)(v);
   }
+  // A vector whose length is state, not configuration: at most `max` elements.
+  void variable(std::vector<double>& values, std::uint64_t max) {
+    const std::uint64_t n = unsigned_le(8);
+    if (n > max || n * 8 > bytes_.size() - offset_)
+      throw CheckpointError("steady-state checkpoint is corrupt (stored samples)");
+    values.resize(static_cast<std::size_t>(n));
+    for (double& v : values) (*this)(v);
+  }
   bool at_end() const { return offset_ == bytes_.size(); }
 
  private:
@@ -170,19 +118,28 @@ class ByteReader {
   std::size_t offset_ = 0;
 };
 
+// Residuals of x about its least-squares line against the sample index.
+std::vector<double> detrended(std::span<const double> x) {
+  const double n = static_cast<double>(x.size()), centre = 0.5 * (n - 1);
+  double mean = 0, sxy = 0, sxx = 0;
+  for (double v : x) mean += v;
+  mean /= n;
+  for (std::size_t i = 0; i < x.size(); ++i) {
+    const double d = static_cast<double>(i) - centre;
+    sxy += d * (x[i] - mean), sxx += d * d;
+  }
+  const double slope = sxx > 0 ? sxy / sxx : 0.0;
+  std::vector<double> r(x.size());
+  for (std::size_t i = 0; i < x.size(); ++i)
+    r[i] = x[i] - mean - slope * (static_cast<double>(i) - centre);
+  return r;
+}
+
 std::string config_error(const std::string& field, const std::string& what) {
   return "SteadyStateConfig." + field + " " + what;
 }
 
 }  // namespace
-
-double SeriesDrift::excess() const {
-  const auto ratio = [](double drift, double threshold) {
-    if (drift == 0) return 0.0;
-    return threshold > 0 ? std::abs(drift) / threshold : std::numeric_limits<double>::infinity();
-  };
-  return std::max(ratio(trend, trend_threshold), ratio(shift, shift_threshold));
-}
 
 SteadyStateMonitor::SteadyStateMonitor(SteadyStateConfig config) : config_(std::move(config)) {
   const SteadyStateConfig& c = config_;
@@ -204,37 +161,24 @@ SteadyStateMonitor::SteadyStateMonitor(SteadyStateConfig config) : config_(std::
   if (!std::isfinite(c.block_strain) || c.block_strain <= 0)
     throw std::invalid_argument(config_error(
         "block_strain", "must be finite and > 0 (got " + std::to_string(c.block_strain) + ")"));
-  if (!std::isfinite(c.window_strain) || c.window_strain <= 0)
-    throw std::invalid_argument(config_error(
-        "window_strain", "must be finite and > 0 (got " + std::to_string(c.window_strain) + ")"));
-  const double blocks = c.window_strain / c.block_strain;
-  if (blocks < 3 - 1e-9)
-    throw std::invalid_argument(config_error(
-        "window_strain",
-        "must span at least 3 blocks of block_strain (got " + std::to_string(blocks) + ")"));
-  if (blocks > static_cast<double>(kMaxWindowBlocks))
-    throw std::invalid_argument(config_error(
-        "window_strain", "spans more than " + std::to_string(kMaxWindowBlocks) + " blocks"));
-  const double whole = std::round(blocks);
-  if (std::abs(blocks - whole) > 1e-9 * whole)
-    throw std::invalid_argument(config_error(
-        "window_strain",
-        "must be a whole number of block_strain (got " + std::to_string(blocks) + " blocks)"));
-  if (!(c.z > 0 && c.z <= 20)) throw std::invalid_argument(config_error("z", "must be in (0, 20]"));
   if (!(c.burn_in_strain >= 0 && std::isfinite(c.burn_in_strain)))
     throw std::invalid_argument(config_error("burn_in_strain", "must be finite and >= 0"));
+  if (!(c.min_effective_samples >= 4 && c.min_effective_samples <= 1e6))
+    throw std::invalid_argument(config_error("min_effective_samples", "must be in [4, 1e6]"));
+  if (!(c.false_alarm_rate > 0 && c.false_alarm_rate < 1))
+    throw std::invalid_argument(config_error("false_alarm_rate", "must be in (0, 1)"));
 
   series_count_ = c.series.size();
-  window_blocks_ = static_cast<std::size_t>(whole);
-  critical_value_ = student_critical_value(c.z, static_cast<double>(window_blocks_ - 2));
+  // One-sided charts: 2 K of them, 100 / block_strain blocks per 100 strain.
+  const double charts = 2.0 * static_cast<double>(series_count_);
+  const double run_length = charts * (100.0 / c.block_strain) / c.false_alarm_rate;
+  threshold_ = stats::cusum_threshold(std::max(1.0, run_length), kAllowance);
   open_sums_.assign(series_count_, 0.0);
-  ring_first_strain_.assign(window_blocks_, 0.0);
-  ring_strain_sum_.assign(window_blocks_, 0.0);
-  ring_count_.assign(window_blocks_, 0);
-  ring_sums_.assign(window_blocks_ * series_count_, 0.0);
-  steady_sums_.assign(series_count_, 0.0);
-  steady_block_mean_.assign(series_count_, 0.0);
-  steady_block_m2_.assign(series_count_, 0.0);
+  pending_sums_.assign(series_count_, 0.0);
+  cusum_high_.assign(series_count_, 0.0);
+  cusum_low_.assign(series_count_, 0.0);
+  excursion_high_.assign(series_count_, 0.0);
+  excursion_low_.assign(series_count_, 0.0);
 }
 
 void SteadyStateMonitor::add(double strain, std::span<const double> values) {
@@ -252,17 +196,13 @@ void SteadyStateMonitor::add(double strain, std::span<const double> values) {
                                 " goes backwards (last strain " + std::to_string(last_strain_) +
                                 ")");
   const double origin = started_ ? origin_ : strain;
-  if (strain < origin + config_.burn_in_strain) {  // the relaxation after a start or reset
-    started_ = true;
-    origin_ = origin;
-    last_strain_ = strain;
-    return;
-  }
   const double index = std::floor((strain - origin) / config_.block_strain);
   if (index > 0x1p62) throw std::invalid_argument("sample strain is too far from the block origin");
+  if (!started_) floor_strain_ = origin + config_.burn_in_strain;
   started_ = true;
   origin_ = origin;
   last_strain_ = strain;
+  if (strain < origin + config_.burn_in_strain) return;  // the relaxation after a start or reset
 
   const auto block = static_cast<std::int64_t>(index);
   if (open_count_ > 0 && block != open_index_) close_block();
@@ -271,23 +211,79 @@ void SteadyStateMonitor::add(double strain, std::span<const double> values) {
     open_first_strain_ = strain;
   }
   ++open_count_;
-  open_strain_sum_ += strain;
   for (std::size_t s = 0; s < series_count_; ++s) open_sums_[s] += values[s];
+  store(strain, values, 1);
+}
+
+void SteadyStateMonitor::store(double strain, std::span<const double> values,
+                               std::uint64_t count) {
+  pending_count_ += count;
+  pending_strain_ += strain * static_cast<double>(count);
+  for (std::size_t s = 0; s < series_count_; ++s)
+    pending_sums_[s] += values[s] * static_cast<double>(count);
+  if (pending_count_ < stride_) return;
+  const double n = static_cast<double>(pending_count_);
+  strain_.push_back(pending_strain_ / n);
+  for (std::size_t s = 0; s < series_count_; ++s) values_.push_back(pending_sums_[s] / n);
+  pending_count_ = 0;
+  pending_strain_ = 0;
+  std::fill(pending_sums_.begin(), pending_sums_.end(), 0.0);
+  if (strain_.size() >= kMaxStoredSamples) coarsen();
+}
+
+void SteadyStateMonitor::coarsen() {
+  const std::size_t k = series_count_, pairs = strain_.size() / 2;
+  for (std::size_t i = 0; i < pairs; ++i) {
+    strain_[i] = 0.5 * (strain_[2 * i] + strain_[2 * i + 1]);
+    for (std::size_t s = 0; s < k; ++s)
+      values_[i * k + s] = 0.5 * (values_[2 * i * k + s] + values_[(2 * i + 1) * k + s]);
+  }
+  const bool odd = strain_.size() % 2 == 1;
+  const double last_strain = strain_.back();
+  std::vector<double> last(values_.end() - static_cast<std::ptrdiff_t>(k), values_.end());
+  strain_.resize(pairs);
+  values_.resize(pairs * k);
+  const std::uint64_t old_stride = stride_;
+  stride_ *= 2;
+  if (odd) store(last_strain, last, old_stride);  // half of a new stored sample
+}
+
+std::size_t SteadyStateMonitor::index_at(double strain) const {
+  return static_cast<std::size_t>(std::lower_bound(strain_.begin(), strain_.end(), strain) -
+                                  strain_.begin());
+}
+
+std::span<const double> SteadyStateMonitor::column(std::size_t series, std::size_t from,
+                                                   std::size_t to) {
+  scratch_.resize(to - from);
+  for (std::size_t i = from; i < to; ++i)
+    scratch_[i - from] = values_[i * series_count_ + series];
+  return scratch_;
+}
+
+double SteadyStateMonitor::sample_spacing(std::size_t from, std::size_t to) const {
+  if (to < from + 2) return 0;
+  return (strain_[to - 1] - strain_[from]) / static_cast<double>(to - from - 1);
 }
 
 void SteadyStateMonitor::reset(double strain) {
   if (!std::isfinite(strain)) throw std::invalid_argument("reset strain is not finite");
   SteadyStateMonitor fresh(config_);
-  fresh.critical_value_ = critical_value_;  // as loaded, so a resumed run stays bit for bit
   fresh.started_ = true;
   fresh.origin_ = strain;
   fresh.last_strain_ = strain;
+  fresh.floor_strain_ = strain + config_.burn_in_strain;
   *this = std::move(fresh);
 }
 
 std::optional<double> SteadyStateMonitor::steady_since() const {
   if (!steady()) return std::nullopt;
   return steady_since_;
+}
+
+std::optional<double> SteadyStateMonitor::best_start() const {
+  if (!has_best_start_) return std::nullopt;
+  return best_start_;
 }
 
 bool SteadyStateMonitor::in_steady_part(double strain) const {
@@ -297,183 +293,234 @@ bool SteadyStateMonitor::in_steady_part(double strain) const {
 std::vector<std::string> SteadyStateMonitor::drifting_series() const {
   std::vector<std::string> names;
   if (verdict_ != SteadyVerdict::transient) return names;
-  for (std::size_t s = 0; s < series_count_; ++s)
-    if (!drift_[s].stationary) names.push_back(config_.series[s].name);
+  for (std::size_t s = 0; s < status_.size(); ++s)
+    if (!status_[s].enough || !status_[s].stationary) names.push_back(config_.series[s].name);
+  if (names.empty() && last_change_) names.push_back(last_change_->series);
   return names;
 }
 
-SteadyAverage SteadyStateMonitor::steady_average() const {
-  SteadyAverage average;
-  average.mean.assign(series_count_, 0.0);
-  average.standard_error.assign(series_count_, 0.0);
-  if (!steady()) return average;
-  average.samples = steady_samples_ + open_count_;
-  average.blocks = steady_blocks_;
-  const double n = static_cast<double>(steady_blocks_);
-  for (std::size_t s = 0; s < series_count_; ++s) {
-    average.mean[s] = (steady_sums_[s] + open_sums_[s]) / static_cast<double>(average.samples);
-    if (steady_blocks_ >= 2)
-      average.standard_error[s] = std::sqrt(steady_block_m2_[s] / (n - 1) / n);
-  }
-  return average;
-}
-
-std::size_t SteadyStateMonitor::slot(std::size_t age) const {
-  return (ring_head_ + age) % window_blocks_;
-}
-
 void SteadyStateMonitor::close_block() {
-  std::size_t s;
-  if (ring_size_ < window_blocks_) {
-    s = slot(ring_size_);
-    ++ring_size_;
-  } else {
-    s = ring_head_;  // the oldest block leaves the window
-    ring_head_ = slot(1);
-  }
-  ring_first_strain_[s] = open_first_strain_;
-  ring_strain_sum_[s] = open_strain_sum_;
-  ring_count_[s] = open_count_;
-  std::copy(open_sums_.begin(), open_sums_.end(), ring_sums_.begin() + s * series_count_);
+  std::vector<double> mean(series_count_);
+  for (std::size_t s = 0; s < series_count_; ++s)
+    mean[s] = open_sums_[s] / static_cast<double>(open_count_);
+  const std::uint64_t count = open_count_;
+  const double first = open_first_strain_;
   open_count_ = 0;
-  open_strain_sum_ = 0;
   std::fill(open_sums_.begin(), open_sums_.end(), 0.0);
   ++blocks_seen_;
-  if (ring_size_ == window_blocks_) test_window();
+  if (steady())
+    follow_steady_state(mean, count, first);
+  else
+    find_steady_start();
 }
 
-void SteadyStateMonitor::test_window() {
-  const std::size_t m = window_blocks_, k = series_count_;
-  const std::size_t first_half = m / 2, second_half = m - first_half;
-  const double dof = static_cast<double>(m - 2);
-  const auto block_mean = [&](std::size_t age, std::size_t s) {
-    const std::size_t b = slot(age);
-    return ring_sums_[b * k + s] / static_cast<double>(ring_count_[b]);
-  };
-  const auto block_strain = [&](std::size_t age) {
-    const std::size_t b = slot(age);
-    return ring_strain_sum_[b] / static_cast<double>(ring_count_[b]);
-  };
-
-  double strain_mean = 0;
-  for (std::size_t i = 0; i < m; ++i) strain_mean += block_strain(i);
-  strain_mean /= static_cast<double>(m);
-  double sxx = 0;
-  for (std::size_t i = 0; i < m; ++i)
-    sxx += (block_strain(i) - strain_mean) * (block_strain(i) - strain_mean);
-
-  drift_.assign(k, SeriesDrift{});
-  bool all_stationary = true;
-  for (std::size_t s = 0; s < k; ++s) {
-    double mean = 0, mean1 = 0, mean2 = 0, magnitude = 0;
-    for (std::size_t i = 0; i < m; ++i) {
-      const double y = block_mean(i, s);
-      mean += y;
-      (i < first_half ? mean1 : mean2) += y;
-      magnitude = std::max(magnitude, std::abs(y));
-    }
-    mean /= static_cast<double>(m);
-    mean1 /= static_cast<double>(first_half);
-    mean2 /= static_cast<double>(second_half);
-    double sxy = 0;
-    for (std::size_t i = 0; i < m; ++i)
-      sxy += (block_strain(i) - strain_mean) * (block_mean(i, s) - mean);
-    const double slope = sxx > 0 ? sxy / sxx : 0.0;
-    double residual2 = 0, within2 = 0;
-    for (std::size_t i = 0; i < m; ++i) {
-      const double y = block_mean(i, s);
-      const double r = y - mean - slope * (block_strain(i) - strain_mean);
-      const double w = y - (i < first_half ? mean1 : mean2);
-      residual2 += r * r;
-      within2 += w * w;
-    }
-    const double trend_error =
-        sxx > 0 ? std::sqrt(residual2 / dof / sxx) * config_.window_strain : 0.0;
-    const double shift_error =
-        std::sqrt(within2 / dof *
-                  (1.0 / static_cast<double>(first_half) + 1.0 / static_cast<double>(second_half)));
-    const double accepted =
-        std::max(config_.series[s].relative_tolerance * std::abs(mean), kRoundingFloor * magnitude);
-    SeriesDrift& d = drift_[s];
-    d.mean = mean;
-    d.trend = slope * config_.window_strain;
-    d.trend_threshold = std::max(critical_value_ * trend_error, accepted);
-    d.shift = mean2 - mean1;
-    d.shift_threshold = std::max(critical_value_ * shift_error, accepted);
-    d.stationary = std::abs(d.trend) <= d.trend_threshold && std::abs(d.shift) <= d.shift_threshold;
-    all_stationary = all_stationary && d.stationary;
+void SteadyStateMonitor::find_steady_start() {
+  const std::size_t lo = index_at(floor_strain_), n = strain_.size();
+  if (n < lo + kMinTail) return;  // verdict stays as it is (unknown at first)
+  // Candidates on a fixed grid of strain from the floor (block_strain doubled until at most
+  // kCandidates fit), so that a start found stays a candidate as the run goes on.
+  const double last_start = strain_[n - kMinTail];
+  double every = config_.block_strain;
+  while ((last_start - floor_strain_) / every >= static_cast<double>(kCandidates)) every *= 2;
+  std::vector<std::size_t> candidates;
+  // A verdict rests on at least kOnsetBlocks blocks: shorter stretches of correlated data
+  // look stationary and uncorrelated by chance (statistics.h).
+  const double latest = std::min(last_start, last_strain_ - kOnsetBlocks * config_.block_strain);
+  for (double c = floor_strain_; c <= latest; c += every) {
+    const std::size_t t = index_at(c) - lo;
+    if (candidates.empty() || t != candidates.back()) candidates.push_back(t);
   }
-
-  if (!all_stationary) {
-    verdict_ = SteadyVerdict::transient;
-    steady_samples_ = steady_blocks_ = 0;
-    std::fill(steady_sums_.begin(), steady_sums_.end(), 0.0);
-    std::fill(steady_block_mean_.begin(), steady_block_mean_.end(), 0.0);
-    std::fill(steady_block_m2_.begin(), steady_block_m2_.end(), 0.0);
-  } else if (steady()) {
-    add_block_to_steady_average(slot(m - 1));  // the block that just closed
-  } else {
-    verdict_ = SteadyVerdict::steady;
-    steady_since_ = ring_first_strain_[slot(0)];
-    start_steady_average();
-  }
-}
-
-void SteadyStateMonitor::start_steady_average() {
-  steady_samples_ = steady_blocks_ = 0;
-  std::fill(steady_sums_.begin(), steady_sums_.end(), 0.0);
-  std::fill(steady_block_mean_.begin(), steady_block_mean_.end(), 0.0);
-  std::fill(steady_block_m2_.begin(), steady_block_m2_.end(), 0.0);
-  for (std::size_t age = 0; age < ring_size_; ++age) add_block_to_steady_average(slot(age));
-}
-
-void SteadyStateMonitor::add_block_to_steady_average(std::size_t b) {
-  const double count = static_cast<double>(ring_count_[b]);
-  steady_samples_ += ring_count_[b];
-  ++steady_blocks_;
-  const double n = static_cast<double>(steady_blocks_);
+  if (candidates.empty()) return;  // not yet kOnsetBlocks since the floor
+  std::size_t start = 0;
   for (std::size_t s = 0; s < series_count_; ++s) {
-    const double sum = ring_sums_[b * series_count_ + s];
-    steady_sums_[s] += sum;
-    const double y = sum / count, delta = y - steady_block_mean_[s];  // Welford
-    steady_block_mean_[s] += delta / n;
-    steady_block_m2_[s] += delta * (y - steady_block_mean_[s]);
+    const stats::WarmUp w = stats::detect_warm_up(column(s, lo, n), candidates, kMinTail,
+                                                  config_.min_effective_samples);
+    start = std::max(start, w.start);
   }
+  // The first candidate from the warm-up's start on after which every series has enough
+  // effective samples and no shift between the halves of what follows it.
+  const double spacing = sample_spacing(lo + start, n);
+  bool found = false;
+  std::vector<SeriesStatus> first;
+  for (const std::size_t t : candidates) {
+    if (t < start) continue;
+    const std::size_t from = lo + t;
+    std::vector<SeriesStatus> status(series_count_);
+    bool all = true;
+    for (std::size_t s = 0; s < series_count_; ++s) {
+      const std::size_t half = from + (n - from) / 2;
+      const stats::Inefficiency e =
+          stats::statistical_inefficiency(column(s, from, n), config_.min_effective_samples);
+      double mean1 = 0, mean2 = 0;
+      for (std::size_t i = from; i < half; ++i) mean1 += values_[i * series_count_ + s];
+      for (std::size_t i = half; i < n; ++i) mean2 += values_[i * series_count_ + s];
+      mean1 /= static_cast<double>(half - from);
+      mean2 /= static_cast<double>(n - half);
+      const double long_run = e.variance * e.g;
+      const double se = std::sqrt(long_run * (1.0 / static_cast<double>(half - from) +
+                                              1.0 / static_cast<double>(n - half)));
+      const double shift = mean2 - mean1;
+      const double accepted = std::max(config_.series[s].relative_tolerance * std::abs(e.mean),
+                                       kRoundingFloor * std::abs(e.mean));
+      SeriesStatus& st = status[s];
+      st.start_strain = strain_[from];
+      st.mean = e.mean;
+      st.error = e.error();
+      st.effective_samples = e.effective_samples;
+      st.correlation_strain = 0.5 * e.g * spacing;
+      st.shift = se > 0 ? shift / se : 0.0;
+      st.reliable = e.reliable;
+      st.stationary = std::abs(shift) <= std::max(kOnsetShift * se, accepted);
+      // Steady needs the samples, not yet an error known to +-50% (that takes about 48
+      // correlation times; the CUSUM bounds g for itself meanwhile).
+      st.enough = e.resolved && e.effective_samples >= config_.min_effective_samples;
+      all = all && st.enough && st.stationary;
+    }
+    if (first.empty()) first = status;
+    if (all) {
+      status_ = std::move(status);
+      found = true;
+      break;
+    }
+  }
+  if (!found) status_ = std::move(first);
+  has_best_start_ = true;
+  best_start_ = status_[0].start_strain;
+  if (!found) {
+    verdict_ = SteadyVerdict::transient;
+    return;
+  }
+  verdict_ = SteadyVerdict::steady;
+  steady_since_ = best_start_;
+  std::fill(cusum_high_.begin(), cusum_high_.end(), 0.0);
+  std::fill(cusum_low_.begin(), cusum_low_.end(), 0.0);
+}
+
+void SteadyStateMonitor::follow_steady_state(const std::vector<double>& block_mean,
+                                             std::uint64_t block_count,
+                                             double block_first_strain) {
+  const std::size_t s0 = index_at(steady_since_), n = strain_.size();
+  const double spacing = sample_spacing(s0, n);
+  std::size_t worst = series_count_;
+  double worst_excess = 1;
+  for (std::size_t s = 0; s < series_count_; ++s) {
+    SeriesStatus& st = status_[s];
+    // The steady part before this block is the reference. Its mean's error persists from
+    // block to block, so it adds to the CUSUM's drift: with var_ref <= var_block / 64 it adds
+    // at most 0.125 sd a block (against k = 0.5). Only then is a running excursion left out of
+    // the reference, which would otherwise be pulled towards a new state and hide it.
+    struct Reference {
+      double mean = 0, var_block = 0, var_ref = 0;
+      bool ok = false;
+    };
+    const auto reference = [&](double end) {
+      Reference r;
+      const std::size_t b0 = index_at(end);
+      if (b0 < s0 + kMinTail) return r;
+      // The noise is measured about the reference's least-squares line: a slow drift would
+      // otherwise count as noise (it makes the samples look strongly correlated) and widen the
+      // detector's standard deviation until it could never see that drift.
+      const stats::Inefficiency ref = stats::statistical_inefficiency(detrended(column(s, s0, b0)), 0);
+      double mean = 0;
+      for (double v : scratch_) mean += v;
+      mean /= static_cast<double>(scratch_.size());
+      // A short reference underestimates g (statistics.h): its upper two-sigma bound is used,
+      // which tends to g itself as the steady part grows.
+      const double g_bound = ref.g * (1 + 2 * ref.relative_uncertainty(b0 - s0));
+      const double long_run = ref.variance * g_bound * static_cast<double>(stride_);  // a sample
+      r.mean = mean;
+      r.var_block = long_run / static_cast<double>(block_count);
+      r.var_ref = ref.variance * g_bound / static_cast<double>(b0 - s0);
+      r.ok = true;
+      return r;
+    };
+    Reference ref = reference(block_first_strain);
+    double excursion = block_first_strain;
+    if (cusum_high_[s] > 0) excursion = std::min(excursion, excursion_high_[s]);
+    if (cusum_low_[s] > 0) excursion = std::min(excursion, excursion_low_[s]);
+    if (ref.ok && excursion < block_first_strain && ref.var_ref <= ref.var_block / 64) {
+      const Reference before = reference(excursion);
+      if (before.ok && before.var_ref <= before.var_block / 64) ref = before;
+    }
+    if (ref.ok) {
+      const double sd = std::sqrt(ref.var_block + ref.var_ref);
+      const double magnitude = std::max(std::abs(ref.mean), std::abs(block_mean[s]));
+      if (sd > kRoundingFloor * magnitude) {
+        const double z = (block_mean[s] - ref.mean) / sd;
+        const double k = std::max(
+            kAllowance, config_.series[s].relative_tolerance * std::abs(ref.mean) / sd);
+        if (cusum_high_[s] == 0 && z - k > 0) excursion_high_[s] = block_first_strain;
+        if (cusum_low_[s] == 0 && -z - k > 0) excursion_low_[s] = block_first_strain;
+        cusum_high_[s] = std::max(0.0, cusum_high_[s] + z - k);
+        cusum_low_[s] = std::max(0.0, cusum_low_[s] - z - k);
+      }
+    }
+    st.cusum = std::max(cusum_high_[s], cusum_low_[s]);
+    st.stationary = st.cusum <= threshold_;
+    const stats::Inefficiency all =
+        stats::statistical_inefficiency(column(s, s0, n), config_.min_effective_samples);
+    st.start_strain = steady_since_;
+    st.mean = all.mean;
+    st.error = all.error();
+    st.effective_samples = all.effective_samples;
+    st.correlation_strain = 0.5 * all.g * spacing;
+    st.reliable = all.reliable;
+    st.enough = all.resolved && all.effective_samples >= config_.min_effective_samples;
+    if (st.cusum / threshold_ > worst_excess) worst = s, worst_excess = st.cusum / threshold_;
+  }
+  if (worst == series_count_) return;
+
+  // A change: what follows its estimated start is a new state to detect.
+  const double change =
+      cusum_high_[worst] >= cusum_low_[worst] ? excursion_high_[worst] : excursion_low_[worst];
+  last_change_ = SteadyChange{block_first_strain, change, config_.series[worst].name};
+  ++changes_;
+  floor_strain_ = change;
+  verdict_ = SteadyVerdict::transient;
+  has_best_start_ = false;
+  std::fill(cusum_high_.begin(), cusum_high_.end(), 0.0);
+  std::fill(cusum_low_.begin(), cusum_low_.end(), 0.0);
+  find_steady_start();
 }
 
 // Both directions list the state once, in the same order (the configuration goes first and
 // is read separately, since it sizes the vectors).
 template <typename Monitor, typename Io>
 void SteadyStateMonitor::fields(Monitor& m, Io&& io) {
-  io(m.critical_value_);
+  io(m.threshold_);
   io(m.started_), io(m.origin_), io(m.last_strain_);
-  io(m.open_index_), io(m.open_count_), io(m.open_first_strain_), io(m.open_strain_sum_),
-      io(m.open_sums_);
-  io(m.ring_first_strain_), io(m.ring_strain_sum_), io(m.ring_sums_), io(m.ring_count_);
-  auto ring_head = static_cast<std::uint64_t>(m.ring_head_);
-  auto ring_size = static_cast<std::uint64_t>(m.ring_size_);
-  io(ring_head), io(ring_size);
+  io(m.open_index_), io(m.open_count_), io(m.open_first_strain_), io(m.open_sums_);
+  io.variable(m.strain_, kMaxStoredSamples);
+  io.variable(m.values_, kMaxStoredSamples * m.series_count_);
   if constexpr (!std::is_const_v<Monitor>) {
-    if (ring_head >= m.window_blocks_ || ring_size > m.window_blocks_)
-      throw CheckpointError("steady-state checkpoint has an invalid ring buffer");
-    m.ring_head_ = static_cast<std::size_t>(ring_head);
-    m.ring_size_ = static_cast<std::size_t>(ring_size);
+    if (m.values_.size() != m.strain_.size() * m.series_count_)
+      throw CheckpointError("steady-state checkpoint is corrupt (stored samples)");
   }
-  io(m.blocks_seen_), io(m.verdict_), io(m.steady_since_);
-  bool tested = !m.drift_.empty();
+  io(m.stride_), io(m.pending_count_), io(m.pending_strain_), io(m.pending_sums_);
+  io(m.blocks_seen_), io(m.verdict_), io(m.floor_strain_), io(m.steady_since_);
+  io(m.has_best_start_), io(m.best_start_);
+  bool tested = !m.status_.empty();
   io(tested);
-  if constexpr (!std::is_const_v<Monitor>) m.drift_.assign(tested ? m.series_count_ : 0, {});
-  for (auto& d : m.drift_)
-    io(d.mean), io(d.trend), io(d.trend_threshold), io(d.shift), io(d.shift_threshold),
-        io(d.stationary);
-  io(m.steady_samples_), io(m.steady_blocks_), io(m.steady_sums_), io(m.steady_block_mean_),
-      io(m.steady_block_m2_);
+  if constexpr (!std::is_const_v<Monitor>) m.status_.assign(tested ? m.series_count_ : 0, {});
+  for (auto& st : m.status_)
+    io(st.start_strain), io(st.mean), io(st.error), io(st.effective_samples),
+        io(st.correlation_strain), io(st.shift), io(st.reliable), io(st.enough), io(st.stationary),
+        io(st.cusum);
+  io(m.cusum_high_), io(m.cusum_low_), io(m.excursion_high_), io(m.excursion_low_);
+  bool changed = m.last_change_.has_value();
+  io(changed);
+  if constexpr (!std::is_const_v<Monitor>) {
+    if (changed) m.last_change_.emplace();
+  }
+  if (changed)
+    io(m.last_change_->alarm_strain), io(m.last_change_->change_strain), io(m.last_change_->series);
+  io(m.changes_);
 }
 
 void SteadyStateMonitor::save(std::ostream& out) const {
   ByteWriter payload;
-  payload(config_.block_strain), payload(config_.window_strain), payload(config_.z);
-  payload(config_.burn_in_strain);
+  payload(config_.block_strain), payload(config_.burn_in_strain);
+  payload(config_.min_effective_samples), payload(config_.false_alarm_rate);
   payload.unsigned_le(config_.series.size(), 8);
   for (const SteadySeriesDef& s : config_.series) payload(s.name), payload(s.relative_tolerance);
   fields(*this, payload);
@@ -513,8 +560,8 @@ SteadyStateMonitor SteadyStateMonitor::load(std::istream& in) {
 
   ByteReader r(payload);
   SteadyStateConfig config;
-  r(config.block_strain), r(config.window_strain), r(config.z);
-  r(config.burn_in_strain);
+  r(config.block_strain), r(config.burn_in_strain);
+  r(config.min_effective_samples), r(config.false_alarm_rate);
   const std::uint64_t series = r.unsigned_le(8);
   if (series > payload.size()) throw CheckpointError("steady-state checkpoint is truncated");
   config.series.resize(series);

@@ -9,8 +9,14 @@ namespace {
 
 nlohmann::json number(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
 
+// error is null where the steady part is too short to estimate it; effective_samples and
+// correlation_strain say what it rests on.
 nlohmann::json bulk(const BulkValue& v) {
-  return {{"value", number(v.value)}, {"dispersion", number(v.dispersion)}, {"error", number(v.error)}};
+  return {{"value", number(v.value)},
+          {"dispersion", number(v.dispersion)},
+          {"error", number(v.error)},
+          {"effective_samples", number(v.effective_samples)},
+          {"correlation_strain", number(v.correlation_strain)}};
 }
 
 std::string format_row(std::initializer_list<double> values) {
@@ -52,21 +58,8 @@ nlohmann::json observables_to_json(const Observables& o) {
       {"gravity", nullptr},
   };
   if (o.has_bulk) {
-    j["bulk"] = {{"inertial_number", bulk(o.inertial_number)},
-                 {"friction", bulk(o.friction)},
-                 {"solid_fraction", bulk(o.solid_fraction)},
-                 {"pressure", bulk(o.pressure)},
-                 {"shear_stress", bulk(o.shear_stress)},
-                 {"shear_rate", bulk(o.shear_rate)},
-                 {"sigma_xx", bulk(o.sigma_xx)},
-                 {"sigma_yy", bulk(o.sigma_yy)},
-                 {"sigma_xy", bulk(o.sigma_xy)},
-                 {"sigma_yx", bulk(o.sigma_yx)},
-                 {"kinetic_pressure", bulk(o.kinetic_pressure)},
-                 {"normal_stress_ratio", bulk(o.normal_stress_ratio)},
-                 {"rotation_ratio", bulk(o.rotation_ratio)},
-                 {"velocity_fluctuation_ratio", bulk(o.velocity_fluctuation_ratio)},
-                 {"rotation_fluctuation_ratio", bulk(o.rotation_fluctuation_ratio)}};
+    j["bulk"] = nlohmann::json::object();
+    for (const NamedBulkValue& n : bulk_value_names()) j["bulk"][n.name] = bulk(o.*n.member);
   }
   if (o.has_network) {
     j["network"] = {{"coordination", bulk(o.coordination)},

@@ -331,7 +331,7 @@ RunStatus read_status(const json& j, const std::string& path) {
   const Object o(
       j, path,
       {"state", "phase", "step", "time", "strain", "observed_generation", "steps_per_second",
-       "conditions", "observables", "error", "start_time", "end_time"});
+       "conditions", "observables", "statistics", "error", "start_time", "end_time"});
   RunStatus s;
   {
     const std::string name = o.string("state");
@@ -371,6 +371,11 @@ RunStatus read_status(const json& j, const std::string& path) {
       fail(o.path_of("observables"), "expected an object or null, got " + type_description(*obs));
     }
     s.observables = *obs;
+  }
+  if (const json* stats = o.find("statistics")) {
+    if (!stats->is_object() && !stats->is_null())
+      fail(o.path_of("statistics"), "expected an object or null, got " + type_description(*stats));
+    s.statistics = *stats;
   }
   s.error = o.optional_string("error");
   s.start_time = timestamp(o, "start_time", false);
@@ -532,6 +537,7 @@ json status_to_json(const RunStatus& s) {
       {"conditions", std::move(conditions)},
       {"observables", s.observables.is_object() ? s.observables : json(nullptr)},
   };
+  if (s.statistics.is_object()) j["statistics"] = s.statistics;
   if (!s.error.empty()) j["error"] = s.error;
   if (!s.start_time.empty()) j["start_time"] = s.start_time;
   if (!s.end_time.empty()) j["end_time"] = s.end_time;

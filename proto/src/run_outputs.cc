@@ -12,10 +12,11 @@ ShearRunDef shear_run_def(const Scene& scene) {
   def.simulation = scene.simulation;
   def.observables = scene.observables;
   const SteadyStateDef& s = scene.steady_state;
-  def.monitor = shear_monitor_config(s.block_strain, s.window_strain, s.z, s.relative_tolerance,
-                                     s.burn_in_strain);
+  def.monitor = shear_monitor_config(s.block_strain, s.relative_tolerance, s.burn_in_strain,
+                                     s.min_effective_samples, s.false_alarm_rate);
   def.shear_strain = scene.run.shear_strain;
   def.steady_strain = scene.run.steady_strain;
+  def.target_error = scene.run.target_error;
   def.sample_every_strain = scene.run.sample_every_strain;
   def.sample_every_time = scene.run.sample_every_time;
   return def;
@@ -33,26 +34,62 @@ const char* stop_reason_name(StopReason r) {
   switch (r) {
     case StopReason::shear_strain: return "shear_strain";
     case StopReason::steady_strain: return "steady_strain";
+    case StopReason::target_error: return "target_error";
     default: return "none";
   }
 }
 
-nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strain) {
-  nlohmann::json drift = nlohmann::json::object();
-  const auto& tests = monitor.drift();
-  for (std::size_t k = 0; k < tests.size(); ++k)
-    drift[monitor.config().series[k].name] = {{"mean", tests[k].mean},
-                                              {"trend", tests[k].trend},
-                                              {"trend_threshold", tests[k].trend_threshold},
-                                              {"shift", tests[k].shift},
-                                              {"shift_threshold", tests[k].shift_threshold},
-                                              {"stationary", tests[k].stationary}};
+namespace {
+
+nlohmann::json finite(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
+
+}  // namespace
+
+nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strain,
+                                 const StatisticsRestart& restart) {
+  nlohmann::json series = nlohmann::json::object();
+  const auto& status = monitor.series_status();
+  for (std::size_t k = 0; k < status.size(); ++k) {
+    const SeriesStatus& s = status[k];
+    series[monitor.config().series[k].name] = {
+        {"start_strain", s.start_strain},
+        {"mean", s.mean},
+        {"error", s.reliable ? finite(s.error) : nlohmann::json()},
+        {"effective_samples", s.effective_samples},
+        {"correlation_strain", s.correlation_strain},
+        {"cusum", s.cusum},
+        {"stationary", s.stationary}};
+  }
   const auto since = monitor.steady_since();
+  nlohmann::json change;
+  if (const auto& c = monitor.last_change())
+    change = {{"alarm_strain", c->alarm_strain},
+              {"change_strain", c->change_strain},
+              {"series", c->series}};
   return {{"verdict", verdict_name(monitor.verdict())},
           {"steady_since", since ? nlohmann::json(*since) : nlohmann::json()},
           {"steady_strain", since ? nlohmann::json(strain - *since) : nlohmann::json()},
           {"drifting", monitor.drifting_series()},
-          {"drift", drift}};
+          {"detection",
+           {{"started_at_strain", restart.strain},
+            {"started_at_step", restart.step},
+            {"reason", restart.reason},
+            {"floor_strain", monitor.detection_start()}}},
+          {"changes_detected", monitor.changes_detected()},
+          {"last_change", change},
+          {"cusum_threshold", monitor.threshold()},
+          {"false_alarm_rate", monitor.config().false_alarm_rate},
+          {"series", series}};
+}
+
+nlohmann::json precision_json(const Precision& p) {
+  nlohmann::json targets = nlohmann::json::object();
+  for (const Precision::Target& t : p.targets)
+    targets[t.observable] = {{"target", t.target},
+                             {"error", finite(t.error)},
+                             {"effective_samples", t.effective_samples},
+                             {"reached", t.reached}};
+  return {{"targets", targets}, {"reached", p.reached}, {"strain_needed", finite(p.strain_needed)}};
 }
 
 std::string time_series_header() {
@@ -83,7 +120,8 @@ nlohmann::json summary_json(const Scene& scene, const ShearRun& run, const RunOu
   bool steady = false;
   const Observables observed = run.observables(&steady);
   nlohmann::json observables = observables_to_json(observed);
-  observables["averaged_over"] = steady ? "steady" : "last_window";
+  // Not steady: from the monitor's best start so far (or where detection began).
+  observables["averaged_over"] = steady ? "steady" : "provisional";
   nlohmann::json summary = {
       {"schema", kSummaryFormat},
       {"status", outcome.status},
@@ -107,7 +145,8 @@ nlohmann::json summary_json(const Scene& scene, const ShearRun& run, const RunOu
         {"wall_shear_stress", sim.wall_shear_stress()},
         {"wall_velocity", sim.walls().velocity},
         {"contacts", sim.contact_count()}}},
-      {"steady_state", steady_state_json(run.monitor(), sim.shear_strain())},
+      {"steady_state", steady_state_json(run.monitor(), sim.shear_strain(), run.last_restart())},
+      {"precision", precision_json(run.precision())},
       {"observables", observables},
   };
   if (!outcome.error.empty()) summary["error"] = outcome.error;

@@ -188,6 +188,26 @@ class Reader {
     fail(key, "expected one of " + choices + ", got " + json_quoted(s));
   }
 
+  /// run.target_error: an object from bulk value name (observables.bulk) to the absolute
+  /// error wanted, > 0.
+  void target_errors(std::string_view key, std::vector<TargetError>& out) const {
+    const json* v = find(key);
+    if (!v) return;
+    if (!v->is_object()) fail(key, "expected an object from bulk value name to absolute error, got " +
+                                        type_description(*v));
+    std::string names;
+    for (const NamedBulkValue& n : bulk_value_names())
+      names += (names.empty() ? "" : ", ") + std::string(n.name);
+    out.clear();
+    for (const auto& item : v->items()) {
+      const std::string entry = std::string(key) + "." + item.key();
+      bool known = false;
+      for (const NamedBulkValue& n : bulk_value_names()) known = known || item.key() == n.name;
+      if (!known) fail(entry, "not a bulk value of summary.json observables.bulk; known: " + names);
+      out.push_back({item.key(), checked_number(entry, item.value(), Range::above(0))});
+    }
+  }
+
   /// Dotted path of this object ("material"; empty for the document itself).
   const std::string& path() const { return path_; }
 
@@ -298,6 +318,7 @@ void read_numerics(const Reader& r, NumericsDef& n) {
 void read_run(const Reader& r, RunDef& run) {
   r.number("shear_strain", run.shear_strain, Range::above(0));
   r.number("steady_strain", run.steady_strain, Range::at_least(0));
+  r.target_errors("target_error", run.target_error);
   r.number("sample_every_strain", run.sample_every_strain, Range::above(0));
   r.number("sample_every_time", run.sample_every_time, Range::above(0));
   r.number("max_wall_seconds", run.max_wall_seconds, Range::at_least(0));
@@ -313,10 +334,10 @@ void read_observables(const Reader& r, ObservablesDef& o) {
 
 void read_steady_state(const Reader& r, SteadyStateDef& s) {
   r.number("block_strain", s.block_strain, Range::above(0));
-  r.number("window_strain", s.window_strain, Range::above(0));
-  r.number("z", s.z, Range::open_closed(0, 20));
   r.number("relative_tolerance", s.relative_tolerance, Range::closed(0, 1));
   r.number("burn_in_strain", s.burn_in_strain, Range::at_least(0));
+  r.number("min_effective_samples", s.min_effective_samples, Range::closed(4, 1e6));
+  r.number("false_alarm_rate", s.false_alarm_rate, Range::open(0, 1));
 }
 
 void read_schema(const Reader& r, std::string& schema) {
@@ -341,13 +362,6 @@ void check_consistency(const Scene& s) {
                          ") for cell.length " + l + ": need at least " + l +
                          " so the layer is at least one grain thick",
                      "grains.count");
-  }
-  const SteadyStateDef& steady = s.steady_state;
-  if (steady.window_strain < 3 * steady.block_strain * (1 - 1e-12)) {
-    throw SceneError("steady_state.window_strain: too few blocks: the window (" +
-                         format_number(steady.window_strain) + ") must hold at least 3 blocks of " +
-                         "steady_state.block_strain (" + format_number(steady.block_strain) + ")",
-                     "steady_state.window_strain");
   }
 }
 
@@ -450,16 +464,25 @@ Scene parse_scene(const json& j) {
   read_numerics(root.section("numerics", {"integrator", "time_step", "skin", "pressure_damping",
                                           "max_overlap", "threads"}),
                 sim.numerics);
-  read_run(root.section("run", {"shear_strain", "steady_strain", "sample_every_strain",
+  read_run(root.section("run", {"shear_strain", "steady_strain", "target_error", "sample_every_strain",
                                 "sample_every_time", "max_wall_seconds"}),
            s.run);
   read_observables(root.section("observables", {"profiles", "network", "bin_width",
                                                 "wall_exclusion", "angle_bins"}),
                    s.observables);
-  read_steady_state(root.section("steady_state", {"block_strain", "window_strain", "z",
-                                                  "relative_tolerance", "burn_in_strain"}),
+  const json* steady = j.is_object() && j.contains("steady_state") ? &j["steady_state"] : nullptr;
+  for (const char* gone : {"window_strain", "z"})
+    if (steady && steady->is_object() && steady->contains(gone))
+      throw SceneError(std::string("steady_state.") + gone +
+                           ": no longer a key: the monitor has no fixed window since it detects "
+                           "the warm-up's end and changes itself (core/steady_state.h); its "
+                           "false alarms are set by steady_state.false_alarm_rate, the data a "
+                           "verdict needs by steady_state.min_effective_samples",
+                       std::string("steady_state.") + gone);
+  read_steady_state(root.section("steady_state", {"block_strain", "relative_tolerance",
+                                                  "burn_in_strain", "min_effective_samples",
+                                                  "false_alarm_rate"}),
                     s.steady_state);
-  s.observables.block_strain = s.steady_state.block_strain;
 
   check_consistency(s);
   return s;
@@ -490,6 +513,16 @@ Scene load_scene_file(const std::string& path) {
     throw SceneError(path + ": " + e.what(), e.key_path());
   }
 }
+
+namespace {
+
+json target_errors_json(const std::vector<TargetError>& targets) {
+  json j = json::object();
+  for (const TargetError& t : targets) j[t.observable] = t.error;
+  return j;
+}
+
+}  // namespace
 
 json scene_to_json(const Scene& s) {
   const SimulationDef& sim = s.simulation;
@@ -543,6 +576,7 @@ json scene_to_json(const Scene& s) {
        {
            {"shear_strain", s.run.shear_strain},
            {"steady_strain", s.run.steady_strain},
+           {"target_error", target_errors_json(s.run.target_error)},
            {"sample_every_strain", s.run.sample_every_strain},
            {"sample_every_time", s.run.sample_every_time},
            {"max_wall_seconds", s.run.max_wall_seconds},
@@ -558,10 +592,10 @@ json scene_to_json(const Scene& s) {
       {"steady_state",
        {
            {"block_strain", s.steady_state.block_strain},
-           {"window_strain", s.steady_state.window_strain},
-           {"z", s.steady_state.z},
            {"relative_tolerance", s.steady_state.relative_tolerance},
            {"burn_in_strain", s.steady_state.burn_in_strain},
+           {"min_effective_samples", s.steady_state.min_effective_samples},
+           {"false_alarm_rate", s.steady_state.false_alarm_rate},
        }},
   };
 }

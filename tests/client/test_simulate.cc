@@ -65,7 +65,9 @@ TEST(Simulate, RunsSceneAndWritesAllOutputs) {
   const double friction = observed["bulk"]["friction"]["value"].get<double>();
   EXPECT_GT(friction, 0.1);
   EXPECT_LT(friction, 0.7);
-  EXPECT_TRUE(observed["bulk"]["friction"]["error"].is_number());
+  // One strain is far too short to estimate the error of a time average: it says so.
+  EXPECT_TRUE(observed["bulk"]["friction"]["error"].is_null());
+  EXPECT_TRUE(observed["bulk"]["friction"]["effective_samples"].is_number());
   EXPECT_TRUE(observed["network"]["coordination"]["value"].is_number());
   EXPECT_TRUE(summary["steady_state"]["verdict"].is_string());
   EXPECT_EQ(summary["stop_reason"], "shear_strain");
@@ -101,22 +103,22 @@ TEST(Simulate, ResumeContinuesToHigherStrain) {
   const fs::path dir = scratch("resume");
   const fs::path out = dir / "out";
   ASSERT_EQ(
-      run("simulate " + write_scene(dir, small_scene(0.5)).string() + " -q --out " + out.string())
+      run("simulate " + write_scene(dir, small_scene(2.0)).string() + " -q --out " + out.string())
           .exit_code,
       0);
   const nlohmann::json first = read_json(out / "summary.json");
   const auto steps_first = first["steps"].get<std::uint64_t>();
-  const Result r = run("simulate " + write_scene(dir, small_scene(1.0)).string() +
+  const Result r = run("simulate " + write_scene(dir, small_scene(3.0)).string() +
                        " -q --resume --out " + out.string());
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const nlohmann::json summary = read_json(out / "summary.json");
-  EXPECT_GE(summary["shear_strain"].get<double>(), 1.0);
+  EXPECT_GE(summary["shear_strain"].get<double>(), 3.0);
   EXPECT_GT(summary["steps"].get<std::uint64_t>(), steps_first);
   // The observables' sums survive the resume: samples of both parts are averaged (the run is
-  // shorter than one steady-state window, so everything is in the last window).
-  EXPECT_EQ(summary["observables"]["averaged_over"], "last_window");
+  // too short to be steady, so everything after the burn-in is, provisionally).
+  EXPECT_EQ(summary["observables"]["averaged_over"], "provisional");
   EXPECT_GE(summary["observables"]["samples"].get<int>(),
-            first["observables"]["samples"].get<int>() + 9);
+            first["observables"]["samples"].get<int>() + 19);
   fs::remove_all(dir);
 }
 
@@ -124,7 +126,7 @@ TEST(Simulate, StopsOnceSteadyForTheRequestedStrain) {
   const fs::path dir = scratch("steady");
   nlohmann::json scene = small_scene(30.0);
   scene["run"]["steady_strain"] = 1.0;
-  scene["steady_state"] = {{"block_strain", 0.25}, {"window_strain", 1.0}};
+  scene["steady_state"] = {{"block_strain", 0.25}};
   scene["observables"] = {{"profiles", false}, {"network", false}};
   const Result r =
       run("simulate " + write_scene(dir, scene).string() + " -q --out " + (dir / "out").string());

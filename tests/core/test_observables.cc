@@ -121,15 +121,25 @@ TEST(SteadyShear, BulkStressEqualsTheWallForces) {
   EXPECT_LT(o.friction.value, 0.6);
 }
 
-TEST(SteadyShear, ErrorBarsAreFiniteAndSmallerThanTheValue) {
+// Six strain of a 500-grain layer: the error bars say what they rest on, and none is printed
+// on fewer than 10 effectively independent blocks (statistics.h: fewer cannot estimate their
+// own error); one that is printed is positive and small against the value.
+TEST(SteadyShear, ErrorBarsArePrintedOnlyWhereTheyCanBeEstimated) {
   const Observables& o = frictional().observed;
   for (const BulkValue& v : {o.friction, o.solid_fraction, o.inertial_number, o.pressure}) {
-    EXPECT_TRUE(std::isfinite(v.error));
     EXPECT_TRUE(std::isfinite(v.dispersion));
-    EXPECT_GT(v.error, 0.0);
-    EXPECT_LT(v.error, 0.2 * std::abs(v.value));
+    EXPECT_GT(v.effective_samples, 0.0);
+    EXPECT_GT(v.correlation_strain, 0.0);
+    if (v.effective_samples < 10) {
+      EXPECT_TRUE(std::isnan(v.error)) << v.effective_samples;
+    }
+    if (std::isfinite(v.error)) {
+      EXPECT_GE(v.effective_samples, 10.0);
+      EXPECT_GT(v.error, 0.0);
+      EXPECT_LT(v.error, 0.2 * std::abs(v.value));
+    }
   }
-  EXPECT_GE(o.blocks, 10u);
+  EXPECT_GE(o.blocks, 50u);  // blocks of 0.1 strain
 }
 
 TEST(ContactNetwork, AngularDistributionsAreNormalised) {
@@ -187,7 +197,9 @@ TEST(Recorder, SaveAndLoadGiveTheSameObservables) {
   const Observables a = recorder.derive(0.0), b = loaded.derive(0.0);
   EXPECT_EQ(a.samples, b.samples);
   EXPECT_EQ(a.friction.value, b.friction.value);
-  EXPECT_EQ(a.friction.error, b.friction.error);
+  EXPECT_TRUE(a.friction.error == b.friction.error ||
+              (std::isnan(a.friction.error) && std::isnan(b.friction.error)));
+  EXPECT_EQ(a.friction.effective_samples, b.friction.effective_samples);
   EXPECT_EQ(a.profile.size(), b.profile.size());
   std::stringstream garbage("not a recorder");
   EXPECT_THROW(ObservablesRecorder::load(garbage), std::exception);
@@ -196,7 +208,7 @@ TEST(Recorder, SaveAndLoadGiveTheSameObservables) {
 TEST(Recorder, LongRunsMergeBlocksAndKeepEverySample) {
   Simulation sim(small_cell(0.4));
   ObservablesDef def;
-  def.profiles = false, def.network = false, def.block_strain = 0.001;
+  def.profiles = false, def.network = false, def.block_strain = 0.00001;
   ObservablesRecorder recorder(def);
   while (sim.phase() != Phase::shear) sim.step();
   recorder.reset(sim.shear_strain());
@@ -204,7 +216,7 @@ TEST(Recorder, LongRunsMergeBlocksAndKeepEverySample) {
     sim.advance(10);
     recorder.record(sim);
   }
-  EXPECT_LE(recorder.block_count(), 64u);
+  EXPECT_LE(recorder.block_count(), 256u);
   EXPECT_EQ(recorder.samples(), 400u);
   EXPECT_GT(recorder.block_strain(), def.block_strain);
 }

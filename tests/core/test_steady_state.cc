@@ -1,14 +1,12 @@
-// The steady-state monitor on synthetic series whose truth is known: stationary noise (white
-// and correlated) is called steady from the first window, drifts and relaxations are called
-// transient until the drift is below the noise, the false-alarm rate matches the level the
-// Student-t critical value promises, memory stays bounded, and a checkpoint resumes exactly.
+// The steady-state monitor on synthetic series whose truth is known: stationary correlated
+// noise is called steady and stays steady (the false-alarm rate is the one designed, or
+// below), its error is the exact one, a step change is detected within a stated number of
+// blocks and the steady part restarts after it, a relaxation is left out, a blip does not
+// discard the average, memory stays bounded and a checkpoint resumes exactly.
 #include <gtest/gtest.h>
 
 #include <array>
-#include <chrono>
 #include <cmath>
-#include <cstdio>
-#include <optional>
 #include <random>
 #include <sstream>
 #include <stdexcept>
@@ -21,7 +19,8 @@
 namespace shearcell {
 namespace {
 
-constexpr double kStrainStep = 0.01;  // 50 samples per default block of 0.5
+constexpr double kStrainStep = 0.05;             // the runs' default sampling
+constexpr int kSamplesPerBlock = 10;             // default block of 0.5
 
 SteadyStateConfig config_for(std::vector<std::string> names) {
   SteadyStateConfig config;
@@ -29,314 +28,236 @@ SteadyStateConfig config_for(std::vector<std::string> names) {
   return config;
 }
 
-// Correlated noise with <x(g) x(g + d)> = sigma^2 exp(-d / correlation_strain), sampled
-// every kStrainStep of strain.
-class Ar1Noise {
+// Unit-variance AR(1) with correlation exp(-t / tau), t in samples.
+class Ar1 {
  public:
-  Ar1Noise(double sigma, double correlation_strain)
-      : phi_(std::exp(-kStrainStep / correlation_strain)), sigma_(sigma) {}
-  double next(std::mt19937_64& rng) {
-    value_ = phi_ * value_ + std::sqrt(1 - phi_ * phi_) * sigma_ * normal_(rng);
-    return value_;
+  Ar1(double tau, std::uint64_t seed)
+      : phi_(std::exp(-1 / tau)), rng_(seed), value_(normal_(rng_)) {}
+  double next() {
+    const double v = value_;
+    value_ = phi_ * value_ + std::sqrt(1 - phi_ * phi_) * normal_(rng_);
+    return v;
   }
-  void start(std::mt19937_64& rng) { value_ = sigma_ * normal_(rng); }
 
  private:
-  double phi_, sigma_, value_ = 0;
+  double phi_;
+  std::mt19937_64 rng_;
   std::normal_distribution<double> normal_;
+  double value_;
 };
 
-// Feeds samples at strains first, first + step, ... below `until`; returns the next strain.
-template <typename Values>
-double feed(SteadyStateMonitor& monitor, double first, double until, Values&& values) {
-  long n = 0;
-  double strain = first;
-  for (; strain < until; strain = first + static_cast<double>(++n) * kStrainStep) {
-    const auto v = values(strain);
-    monitor.add(strain, v);
-  }
-  return strain;
+// Exact variance of the mean of m consecutive samples of that AR(1).
+double ar1_mean_variance(double tau, double m) {
+  const double phi = std::exp(-1 / tau);
+  return ((1 + phi) / (1 - phi) - 2 * phi * (1 - std::pow(phi, m)) / (m * (1 - phi) * (1 - phi))) /
+         m;
 }
 
-// A window of three stationary series is called transient with probability about 2% (three
-// times the per-window false-alarm rate), so this holds for 98% of seeds; the seed is fixed.
-TEST(SteadyState, StationarySeriesAreSteadyFromTheFirstFullWindow) {
-  SteadyStateMonitor monitor(config_for({"white", "quiet", "correlated"}));
-  ASSERT_EQ(monitor.window_blocks(), 8u);
-  std::mt19937_64 rng(11);
-  std::normal_distribution<double> normal;
-  Ar1Noise correlated(0.5, 0.1);
-  correlated.start(rng);
-  std::vector<std::array<double, 4>> samples;  // strain, values
-  auto values = [&](double strain) {
-    std::array<double, 3> v{5 + normal(rng), -2 + 0.3 * normal(rng), 1 + correlated.next(rng)};
-    samples.push_back({strain, v[0], v[1], v[2]});
-    return v;
-  };
-  // Blocks start at the first sample (0.01); the 8th block closes with the sample at 4.01.
-  double next = feed(monitor, 0.01, 4.0, values);
-  EXPECT_EQ(monitor.verdict(), SteadyVerdict::unknown);
-  EXPECT_EQ(monitor.blocks_seen(), 7u);
-  EXPECT_FALSE(monitor.steady_since());
-  next = feed(monitor, next, 4.015, values);
-  EXPECT_EQ(monitor.blocks_seen(), 8u);
-  ASSERT_EQ(monitor.verdict(), SteadyVerdict::steady);
-  EXPECT_EQ(monitor.steady_since(), 0.01);
-  EXPECT_TRUE(monitor.drifting_series().empty());
-  for (const SeriesDrift& d : monitor.drift()) EXPECT_LE(d.excess(), 1.0);
-
-  // The steady average is the plain mean of the samples at strain >= steady_since.
-  feed(monitor, next, 10.0, values);
-  ASSERT_TRUE(monitor.steady());
-  const SteadyAverage average = monitor.steady_average();
-  std::array<double, 3> sum{};
-  std::uint64_t count = 0;
-  for (const auto& s : samples) {
-    if (!monitor.in_steady_part(s[0])) continue;
-    ++count;
-    for (int k = 0; k < 3; ++k) sum[k] += s[k + 1];
-  }
-  EXPECT_EQ(average.samples, count);
-  const std::array<double, 3> truth{5, -2, 1};
-  for (int k = 0; k < 3; ++k) {
-    EXPECT_NEAR(average.mean[k], sum[k] / static_cast<double>(count), 1e-12);
-    EXPECT_GT(average.standard_error[k], 0.0);
-    EXPECT_NEAR(average.mean[k], truth[k], 4 * average.standard_error[k]);
-  }
+// Feeds samples number first .. last - 1 of `value(i)` at strain i * kStrainStep.
+template <typename Value>
+void feed(SteadyStateMonitor& monitor, long first, long last, Value&& value) {
+  for (long i = first; i < last; ++i)
+    monitor.add(static_cast<double>(i) * kStrainStep, std::array<double, 1>{value(i)});
 }
 
-TEST(SteadyState, LinearDriftIsTransientAndTheDriftingSeriesIsNamed) {
-  // "H" drifts by 2 noise standard deviations per window (about 11 standard errors of the
-  // fitted trend); "nu" is stationary.
-  SteadyStateMonitor monitor(config_for({"H", "nu"}));
-  std::mt19937_64 rng(12);
-  std::normal_distribution<double> normal;
-  const double rate = 2.0 / monitor.config().window_strain;
-  int windows = 0, nu_named = 0;
-  double strain = 0;
-  for (long n = 0; strain < 30; strain = static_cast<double>(++n) * kStrainStep) {
-    const std::uint64_t before = monitor.blocks_seen();
-    monitor.add(strain, std::array<double, 2>{10 + rate * strain + normal(rng), 0.8 + normal(rng)});
-    if (monitor.blocks_seen() == before || monitor.blocks_seen() < monitor.window_blocks())
-      continue;
-    ++windows;
-    ASSERT_EQ(monitor.verdict(), SteadyVerdict::transient) << "at strain " << strain;
-    const std::vector<std::string> drifting = monitor.drifting_series();
-    ASSERT_FALSE(drifting.empty());
-    EXPECT_EQ(drifting.front(), "H") << "at strain " << strain;
-    nu_named += drifting.size() > 1;
-    EXPECT_FALSE(monitor.steady_since());
-    EXPECT_GT(monitor.drift()[0].excess(), 1.0);
-    // The fitted trend has a standard error of about 0.17 sigma here.
-    EXPECT_NEAR(monitor.drift()[0].trend, 2.0, 0.9);
-  }
-  EXPECT_GE(windows, 50);
-  // "nu" is named only by false alarms: about 0.5% of windows.
-  EXPECT_LE(nu_named, 3);
-}
-
-TEST(SteadyState, ExponentialRelaxationBecomesSteadyOnceBelowTheNoise) {
-  // x = x_inf + A exp(-strain / 2) + noise, A = 20 sigma: the decay per window falls below the
-  // trend's noise threshold (about 0.9 sigma here) near strain 6.
-  SteadyStateMonitor monitor(config_for({"mu_star"}));
-  std::mt19937_64 rng(13);
-  std::normal_distribution<double> normal;
-  std::optional<double> first_steady_since;
-  bool first_window_seen = false;
-  double strain = 0;
-  for (long n = 0; strain < 30; strain = static_cast<double>(++n) * kStrainStep) {
-    const std::uint64_t before = monitor.blocks_seen();
-    monitor.add(strain, std::array<double, 1>{0.3 + 20 * std::exp(-strain / 2) + normal(rng)});
-    if (monitor.blocks_seen() == before) continue;
-    if (monitor.blocks_seen() == monitor.window_blocks()) {
-      first_window_seen = true;
-      EXPECT_EQ(monitor.verdict(), SteadyVerdict::transient);
-      EXPECT_EQ(monitor.drifting_series(), std::vector<std::string>{"mu_star"});
-    }
-    if (monitor.steady() && !first_steady_since) first_steady_since = monitor.steady_since();
-  }
-  EXPECT_TRUE(first_window_seen);
-  ASSERT_TRUE(first_steady_since);
-  std::printf("relaxation: steady since strain %.2f\n", *first_steady_since);
-  EXPECT_GE(*first_steady_since, 3.0);
-  EXPECT_LE(*first_steady_since, 12.0);
-  EXPECT_TRUE(monitor.steady());
-}
-
-TEST(SteadyState, ResetAfterAStepChangeForgetsThePastAndFindsTheNewSteadyState) {
-  SteadyStateMonitor kept(config_for({"E_c"}));
-  SteadyStateMonitor reset(config_for({"E_c"}));
-  std::mt19937_64 rng(14);
-  std::normal_distribution<double> normal;
-  double strain = 0;
-  long n = 0;
-  for (; strain < 10; strain = static_cast<double>(++n) * kStrainStep) {
-    const std::array<double, 1> v{normal(rng)};
-    kept.add(strain, v);
-    reset.add(strain, v);
-  }
-  ASSERT_TRUE(kept.steady());
-  ASSERT_TRUE(reset.steady());
-
-  // The setpoint changes at strain 10: the mean jumps by 3 sigma (about 20 standard errors).
-  const double step_strain = strain;
-  reset.reset(step_strain);
-  EXPECT_EQ(reset.verdict(), SteadyVerdict::unknown);
-  EXPECT_EQ(reset.blocks_seen(), 0u);
-  EXPECT_EQ(reset.buffered_blocks(), 0u);
-  EXPECT_TRUE(reset.drift().empty());
-  EXPECT_FALSE(reset.steady_since());
-  EXPECT_EQ(reset.steady_average().samples, 0u);
-  EXPECT_THROW(reset.add(step_strain - 0.5, std::array<double, 1>{3.0}), std::invalid_argument);
-
-  bool kept_saw_transient = false;
-  std::optional<double> first_steady_since;
-  for (; strain < 30; strain = static_cast<double>(++n) * kStrainStep) {
-    const std::array<double, 1> v{3 + normal(rng)};
-    kept.add(strain, v);
-    reset.add(strain, v);
-    kept_saw_transient = kept_saw_transient || kept.verdict() == SteadyVerdict::transient;
-    if (strain < step_strain + 4) {
-      EXPECT_EQ(reset.verdict(), SteadyVerdict::unknown);
-    }
-    if (reset.steady() && !first_steady_since) first_steady_since = reset.steady_since();
-    if (reset.steady()) {
-      EXPECT_GE(*reset.steady_since(), step_strain);
-    }
-  }
-  // Without the reset the step shows as a transient; with it, the new state is steady from
-  // the reset on (a later false alarm, 0.5% per window, may move steady_since forward).
-  EXPECT_TRUE(kept_saw_transient);
-  EXPECT_EQ(first_steady_since, step_strain);
-  ASSERT_TRUE(reset.steady());
-  EXPECT_NEAR(reset.steady_average().mean[0], 3.0, 0.1);
-}
-
-TEST(SteadyState, MemoryStaysAtOneWindowOfBlocksWhateverTheRunLength) {
-  SteadyStateMonitor monitor(config_for({"H", "mu_star", "nu", "E_c"}));
-  std::mt19937_64 rng(15);
-  std::normal_distribution<double> normal;
-  constexpr long kSamples = 1000000;
-  constexpr double kStep = 1e-3;  // 500 samples per block, 2000 blocks
-  std::vector<std::array<double, 4>> values(kSamples);
-  for (auto& v : values) v = {20 + normal(rng), 0.4 + normal(rng), 0.8 + normal(rng), normal(rng)};
-  std::size_t largest = 0;
-  const auto start = std::chrono::steady_clock::now();
-  for (long n = 0; n < kSamples; ++n) {
-    monitor.add(static_cast<double>(n) * kStep, values[n]);
-    largest = std::max(largest, monitor.buffered_blocks());
-  }
-  const double seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  std::printf("1e6 samples of 4 series: %.1f ns per sample\n", seconds / kSamples * 1e9);
-  EXPECT_EQ(monitor.blocks_seen(), 1999u);  // the last block is still open
-  EXPECT_EQ(monitor.buffered_blocks(), monitor.window_blocks());
-  EXPECT_EQ(largest, monitor.window_blocks());
-}
-
-// Fraction of windows called transient on stationary series with 8 blocks, z = 3. Each test
-// (trend, shift) has false-alarm probability 2 (1 - Phi(3)) = 0.27% on independent Gaussian
-// block means, so a window has at most 0.54% (union bound).
-double false_alarm_rate(bool correlated, int series, int windows_per_series, std::uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<double> normal;
-  long windows = 0, transient = 0;
-  for (int i = 0; i < series; ++i) {
+// 10,000 blocks (5000 strain) of stationary AR(1) noise with correlation times of 1, 5 and
+// 20 samples (0.05 to 1 strain): the monitor turns steady within the first 40 strain and
+// never raises an alarm. The default false_alarm_rate (1e-3 per 100 strain) predicts 0.05
+// alarms per series here, so a run with one fails; the rate measured at a higher design rate
+// is below (next test).
+TEST(SteadyState, StationaryNoiseStaysSteadyOverTenThousandBlocks) {
+  for (const double tau : {1.0, 5.0, 20.0}) {
     SteadyStateMonitor monitor(config_for({"x"}));
-    Ar1Noise ar1(1.0, 0.1);
-    ar1.start(rng);
-    const std::uint64_t last_block = monitor.window_blocks() + windows_per_series - 1;
-    double strain = 0;
-    for (long n = 0; monitor.blocks_seen() < last_block;
-         strain = static_cast<double>(++n) * kStrainStep) {
-      const std::uint64_t before = monitor.blocks_seen();
-      monitor.add(strain, std::array<double, 1>{correlated ? ar1.next(rng) : normal(rng)});
-      if (monitor.blocks_seen() == before || monitor.blocks_seen() < monitor.window_blocks())
-        continue;
-      ++windows;
-      if (monitor.verdict() == SteadyVerdict::transient) ++transient;
+    Ar1 noise(tau, 7);
+    feed(monitor, 0, 40 * 20, [&](long) { return noise.next(); });
+    ASSERT_TRUE(monitor.steady()) << "tau " << tau;
+    feed(monitor, 40 * 20, 10000 * kSamplesPerBlock, [&](long) { return noise.next(); });
+    EXPECT_TRUE(monitor.steady()) << "tau " << tau;
+    EXPECT_EQ(monitor.changes_detected(), 0u) << "tau " << tau;
+    EXPECT_LE(monitor.stored_samples(), SteadyStateMonitor::kMaxStoredSamples);
+  }
+}
+
+// The false-alarm rate, measured where it is large enough to count: designed for 0.5 alarms
+// per 100 strain (h = 4.8), 100,000 blocks give about 240 expected alarms. Measured: 35
+// (tau = 1), 27 (tau = 5), 9 (tau = 20): the rate is at most the designed one (the bound on g
+// and the reference's error make the detector conservative); it fails if the measured count
+// exceeds the design's Poisson 99.9% upper quantile (about 290).
+TEST(SteadyState, MeasuredFalseAlarmRateIsAtMostTheDesignedOne) {
+  SteadyStateConfig config = config_for({"x"});
+  config.false_alarm_rate = 0.5;
+  for (const double tau : {1.0, 5.0}) {
+    SteadyStateMonitor monitor(config);
+    Ar1 noise(tau, 3);
+    long steady_blocks = 0;
+    for (long i = 0; i < 100000L * kSamplesPerBlock; ++i) {
+      monitor.add(static_cast<double>(i) * kStrainStep, std::array<double, 1>{noise.next()});
+      if (i % kSamplesPerBlock == 0 && monitor.steady()) ++steady_blocks;
+    }
+    const double expected = static_cast<double>(steady_blocks) * config.false_alarm_rate / 200;
+    EXPECT_GT(steady_blocks, 90000) << "tau " << tau;
+    EXPECT_LT(static_cast<double>(monitor.changes_detected()), expected + 3.1 * std::sqrt(expected))
+        << "tau " << tau << ": " << monitor.changes_detected() << " alarms, " << expected
+        << " designed";
+  }
+}
+
+// The steady mean's error is the exact error of the mean of that many AR(1) samples, within
+// 20%, for correlation times of 1 to 100 samples (series 4000 tau long, so that the
+// estimate's own scatter, about 5%, is well inside the bound).
+TEST(SteadyState, ErrorOfTheSteadyMeanIsTheExactOne) {
+  for (const double tau : {1.0, 10.0, 100.0}) {
+    SteadyStateMonitor monitor(config_for({"x"}));
+    Ar1 noise(tau, 11);
+    const long n = static_cast<long>(4000 * tau);
+    feed(monitor, 0, n, [&](long) { return noise.next(); });
+    ASSERT_TRUE(monitor.steady()) << "tau " << tau;
+    const SeriesStatus& s = monitor.series_status()[0];
+    ASSERT_TRUE(s.reliable);
+    // The stored series may be coarsened (pairs averaged beyond 8192): compare with the exact
+    // error of the raw samples after the start, which is what it estimates.
+    const double kept = (static_cast<double>(n) * kStrainStep - s.start_strain) / kStrainStep;
+    const double exact = std::sqrt(ar1_mean_variance(tau, kept));
+    EXPECT_NEAR(s.error / exact, 1.0, 0.2) << "tau " << tau;
+    // tau itself, resolved down to the stored samples' spacing (pairs averaged beyond 8192).
+    const double resolution = kStrainStep * static_cast<double>(n / 8192 + 1);
+    EXPECT_GE(s.correlation_strain, 0.8 * tau * kStrainStep) << "tau " << tau;
+    EXPECT_LE(s.correlation_strain, 1.2 * tau * kStrainStep + resolution) << "tau " << tau;
+  }
+}
+
+// A step of 3 standard deviations of a block mean (at the long-run variance, which is what
+// correlated blocks are judged by) after 100 strain of steady noise is detected within 12
+// blocks (mean delay designed (h + 1.17) / (3 - 0.5) = 4.9 blocks for independent blocks;
+// measured 5.7 at tau = 1 and 8.5 at tau = 5 over 100 seeds, at most 11 and 18), the change
+// point is put within 5 strain of the truth (the alarming excursion may have begun a few
+// blocks before the change by chance: 0.7 to 1.1 strain off on average), and the steady part
+// then restarts after it.
+TEST(SteadyState, AStepOfThreeStandardDeviationsIsDetectedAndTheSteadyPartRestarts) {
+  for (const double tau : {1.0, 5.0}) {
+    for (std::uint64_t seed = 1; seed <= 5; ++seed) {
+      SteadyStateMonitor monitor(config_for({"x"}));
+      Ar1 noise(tau, seed);
+      const long change = 200 * kSamplesPerBlock;
+      const double phi = std::exp(-1 / tau);
+      const double step = 3 * std::sqrt((1 + phi) / (1 - phi) / kSamplesPerBlock);
+      feed(monitor, 0, change, [&](long) { return noise.next(); });
+      ASSERT_TRUE(monitor.steady());
+      long detected_at = -1;
+      for (long i = change; i < change + 40 * kSamplesPerBlock && detected_at < 0; ++i) {
+        monitor.add(static_cast<double>(i) * kStrainStep, std::array<double, 1>{noise.next() + step});
+        if (monitor.changes_detected() > 0) detected_at = i;
+      }
+      ASSERT_GE(detected_at, 0) << "tau " << tau << " seed " << seed;
+      EXPECT_LE(detected_at - change, 12 * kSamplesPerBlock) << "tau " << tau << " seed " << seed;
+      ASSERT_TRUE(monitor.last_change());
+      EXPECT_NEAR(monitor.last_change()->change_strain, change * kStrainStep, 5.0);
+      EXPECT_EQ(monitor.last_change()->series, "x");
+      // The steady part never reaches back before the estimated change.
+      if (monitor.steady()) EXPECT_GE(*monitor.steady_since(), monitor.last_change()->change_strain);
+      const long end = change + 200 * kSamplesPerBlock;
+      feed(monitor, detected_at + 1, end, [&](long) { return noise.next() + step; });
+      ASSERT_TRUE(monitor.steady());
+      EXPECT_GE(*monitor.steady_since(), monitor.last_change()->change_strain);
+      EXPECT_NEAR(monitor.series_status()[0].mean, step, 4 * monitor.series_status()[0].error);
     }
   }
-  EXPECT_EQ(windows, static_cast<long>(series) * windows_per_series);
-  return static_cast<double>(transient) / static_cast<double>(windows);
 }
 
-TEST(SteadyState, FalseAlarmRateOnWhiteNoiseIsWithinTheStudentBound) {
-  // 1000 series x 41 windows (the first plus 40 more blocks). Overlapping windows are
-  // correlated, so the count has a spread of about 0.1% around its mean; 1% leaves room
-  // above the 0.54% union bound and would catch a test at the raw z (3.9% per window when
-  // measured over 820000 windows).
-  const double rate = false_alarm_rate(false, 1000, 41, 16);
-  std::printf("false-alarm rate, white noise: %.3f%%\n", 100 * rate);
-  EXPECT_LT(rate, 0.01);
+// One block 5 standard deviations off (a collision burst) raises the CUSUM by 4.5 of its 11:
+// no alarm, the steady part and its average are kept.
+TEST(SteadyState, ASingleBlockBlipDoesNotDiscardTheAverage) {
+  SteadyStateMonitor monitor(config_for({"x"}));
+  Ar1 noise(1.0, 5);
+  const double blip = 5 * std::sqrt(ar1_mean_variance(1.0, kSamplesPerBlock));
+  feed(monitor, 0, 2000, [&](long) { return noise.next(); });
+  ASSERT_TRUE(monitor.steady());
+  const double since = *monitor.steady_since();
+  feed(monitor, 2000, 2010, [&](long) { return noise.next() + blip; });
+  feed(monitor, 2010, 3000, [&](long) { return noise.next(); });
+  EXPECT_TRUE(monitor.steady());
+  EXPECT_EQ(*monitor.steady_since(), since);
+  EXPECT_EQ(monitor.changes_detected(), 0u);
 }
 
-TEST(SteadyState, FalseAlarmRateOnCorrelatedNoiseStaysSmall) {
-  // AR(1) noise with correlation strain 0.1 = block / 5: adjacent block means keep a
-  // correlation of about 0.1, which the tests do not model, so allow 2%.
-  const double rate = false_alarm_rate(true, 1000, 41, 17);
-  std::printf("false-alarm rate, correlated noise: %.3f%%\n", 100 * rate);
-  EXPECT_LT(rate, 0.02);
-}
-
-TEST(SteadyState, CriticalValueIsTheStudentQuantileAtTheGaussianLevelOfZ) {
-  // References: Student-t tables (two-sided 95%: 12.7062 for 1 dof, 2.44691 for 6 dof), and
-  // 4.90406 for 6 dof at the 3-sigma level (mpmath betainc).
-  SteadyStateConfig config = config_for({"x"});
-  config.z = 1.959963984540054;
-  EXPECT_NEAR(SteadyStateMonitor(config).critical_value(), 2.446912, 1e-5);
-  config.window_strain = 1.5;  // 3 blocks, 1 dof
-  EXPECT_NEAR(SteadyStateMonitor(config).critical_value(), 12.706205, 1e-5);
-  config.z = 3;
-  config.window_strain = 4;
-  EXPECT_NEAR(SteadyStateMonitor(config).critical_value(), 4.904065, 1e-5);
-  config.window_strain = 500;  // 1000 blocks: almost Gaussian
-  EXPECT_NEAR(SteadyStateMonitor(config).critical_value(), 3.007532, 1e-5);
-}
-
-TEST(SteadyState, RelativeToleranceAcceptsAPhysicallyIrrelevantDrift) {
-  // H = 100 drifting by 0.01 (1e-4 relative) per window with noise 1e-4: many standard errors,
-  // yet below a 1e-3 relative tolerance.
-  SteadyStateConfig strict = config_for({"H"});
-  SteadyStateConfig tolerant = strict;
-  tolerant.series[0].relative_tolerance = 1e-3;
-  SteadyStateMonitor strict_monitor(strict), tolerant_monitor(tolerant);
-  std::mt19937_64 rng(18);
-  std::normal_distribution<double> normal;
-  double strain = 0;
-  for (long n = 0; strain < 12; strain = static_cast<double>(++n) * kStrainStep) {
-    const std::array<double, 1> v{100 + 0.01 * strain / 4 + 1e-4 * normal(rng)};
-    strict_monitor.add(strain, v);
-    tolerant_monitor.add(strain, v);
+// A relaxation of 10 standard deviations with a decay strain of 2 is left out of the steady
+// part as far as it biases the mean: the steady mean is the stationary one within 4 of its
+// errors, and some of the start is left out (the start measured 1.5 to 7 over these seeds: a
+// relaxation that the onset's 8 blocks cannot resolve from the noise may be left in, as a
+// bias below the error).
+TEST(SteadyState, ARelaxationIsLeftOutOfTheSteadyPart) {
+  for (std::uint64_t seed = 1; seed <= 5; ++seed) {
+    SteadyStateMonitor monitor(config_for({"x"}));
+    Ar1 noise(5.0, 20 + seed);
+    feed(monitor, 0, 3000, [&](long i) {
+      return noise.next() + 10 * std::exp(-static_cast<double>(i) * kStrainStep / 2);
+    });
+    ASSERT_TRUE(monitor.steady()) << "seed " << seed;
+    EXPECT_GT(*monitor.steady_since(), 0.5) << "seed " << seed;
+    const SeriesStatus& s = monitor.series_status()[0];
+    EXPECT_LT(std::abs(s.mean), 4 * s.error) << "seed " << seed;
   }
-  EXPECT_EQ(strict_monitor.verdict(), SteadyVerdict::transient);
-  EXPECT_EQ(tolerant_monitor.verdict(), SteadyVerdict::steady);
-  EXPECT_NEAR(tolerant_monitor.drift()[0].trend_threshold, 0.1, 1e-3);
+}
+
+// A series still drifting (a ramp of 0.2 sd a strain, 10 sd over the run) is reported as a
+// sequence of changes naming it: at least two over 50 strain, and no steady part longer than
+// 25 strain (the CUSUM of a drift against the mean before it needs 10 to 23 strain here to
+// gather h).
+TEST(SteadyState, ALinearDriftIsReportedAsChangesOfThatSeries) {
+  SteadyStateConfig config = config_for({"drifting", "H"});
+  SteadyStateMonitor monitor(config);
+  Ar1 a(5.0, 1), b(5.0, 2);
+  double longest = 0;
+  for (long i = 0; i < 1000; ++i) {
+    const double strain = static_cast<double>(i) * kStrainStep;
+    monitor.add(strain, std::array<double, 2>{a.next() + 10 * strain / 50, 3 + b.next()});
+    if (monitor.steady()) longest = std::max(longest, strain - *monitor.steady_since());
+  }
+  EXPECT_GE(monitor.changes_detected(), 2u);
+  EXPECT_LE(longest, 25.0);
+  ASSERT_TRUE(monitor.last_change());
+  EXPECT_EQ(monitor.last_change()->series, "drifting");
+}
+
+TEST(SteadyState, ResetForgetsEverythingAndRestartsDetectionAfterTheBurnIn) {
+  SteadyStateConfig config = config_for({"x"});
+  config.burn_in_strain = 1.0;
+  SteadyStateMonitor monitor(config);
+  Ar1 noise(1.0, 9);
+  feed(monitor, 0, 2000, [&](long) { return noise.next(); });
+  ASSERT_TRUE(monitor.steady());
+  monitor.reset(100.0);
+  EXPECT_EQ(monitor.verdict(), SteadyVerdict::unknown);
+  EXPECT_EQ(monitor.stored_samples(), 0u);
+  EXPECT_EQ(monitor.detection_start(), 101.0);
+  EXPECT_TRUE(monitor.series_status().empty());
+  EXPECT_THROW(monitor.add(99.0, std::array<double, 1>{0.0}), std::invalid_argument);
+  feed(monitor, 2000, 4000, [&](long) { return 3 + noise.next(); });
+  ASSERT_TRUE(monitor.steady());
+  EXPECT_GE(*monitor.steady_since(), 101.0);
+  EXPECT_NEAR(monitor.series_status()[0].mean, 3.0, 0.2);
+}
+
+// A 0.01% drift of a very quiet series is physically irrelevant: relative_tolerance keeps it
+// from being a change (and without it, it is one).
+TEST(SteadyState, RelativeToleranceIgnoresAnIrrelevantShift) {
+  for (const double tolerance : {0.0, 1e-3}) {
+    SteadyStateConfig config;
+    config.series.push_back({"H", tolerance});
+    SteadyStateMonitor monitor(config);
+    Ar1 noise(1.0, 4);
+    feed(monitor, 0, 2000, [&](long) { return 30 + 1e-4 * noise.next(); });
+    ASSERT_TRUE(monitor.steady());
+    feed(monitor, 2000, 4000, [&](long) { return 30.003 + 1e-4 * noise.next(); });
+    EXPECT_EQ(monitor.changes_detected(), tolerance > 0 ? 0u : 1u) << "tolerance " << tolerance;
+  }
 }
 
 TEST(SteadyState, ConstantSeriesIsSteady) {
-  // Block means of a constant differ only by rounding; that is not a drift.
-  SteadyStateMonitor monitor(config_for({"nu", "zero"}));
-  double strain = 0;
-  for (long n = 0; strain < 6; strain = static_cast<double>(++n) * kStrainStep)
-    monitor.add(strain, std::array<double, 2>{0.1, 0.0});
+  SteadyStateMonitor monitor(config_for({"x"}));
+  feed(monitor, 0, 400, [](long) { return 0.25; });
   EXPECT_TRUE(monitor.steady());
-}
-
-TEST(SteadyState, SamplesSparserThanABlockSkipEmptyBlocks) {
-  // One sample every 0.7 strain with blocks of 0.5: every block holds one sample or none, and
-  // the window is the last 8 blocks that hold samples (5.6 strain, not 4).
-  SteadyStateMonitor monitor(config_for({"nu"}));
-  std::mt19937_64 rng(20);
-  std::normal_distribution<double> normal;
-  for (int n = 0; n < 8; ++n) monitor.add(0.7 * n, std::array<double, 1>{0.8 + normal(rng)});
-  EXPECT_EQ(monitor.blocks_seen(), 7u);
-  EXPECT_EQ(monitor.verdict(), SteadyVerdict::unknown);
-  monitor.add(0.7 * 8, std::array<double, 1>{0.8 + normal(rng)});
-  EXPECT_EQ(monitor.blocks_seen(), 8u);
-  EXPECT_EQ(monitor.verdict(), SteadyVerdict::steady);
-  EXPECT_EQ(monitor.steady_since(), 0.0);
-  EXPECT_EQ(monitor.steady_average().samples, 9u);
+  EXPECT_EQ(monitor.series_status()[0].error, 0.0);
 }
 
 std::string saved(const SteadyStateMonitor& monitor) {
@@ -346,43 +267,37 @@ std::string saved(const SteadyStateMonitor& monitor) {
 }
 
 TEST(SteadyState, SavedAndLoadedMonitorContinuesExactlyLikeOneThatNeverStopped) {
-  // A relaxing series, stopped in the middle of a block: once while the verdict is unknown,
-  // once while transient, once while steady.
+  // A relaxation then a step: stopped while unknown, transient, steady and after a change,
+  // and once the stored samples have been coarsened.
   SteadyStateConfig config = config_for({"H", "mu_star"});
   config.series[0].relative_tolerance = 1e-3;
-  SteadyStateMonitor straight(config);
-  std::mt19937_64 rng(19);
-  std::normal_distribution<double> normal;
   std::vector<std::array<double, 2>> values;
-  for (long n = 0; n < 3000; ++n) {
+  Ar1 a(2.0, 19), b(4.0, 20);
+  const long total = 24000;
+  for (long n = 0; n < total; ++n) {
     const double strain = static_cast<double>(n) * kStrainStep;
-    values.push_back({30 + normal(rng), 0.3 + 10 * std::exp(-strain / 2) + normal(rng)});
+    values.push_back({30 + a.next(), 0.3 + 10 * std::exp(-strain / 2) + b.next() +
+                                         (n >= 5000 ? 3.0 : 0.0)});
   }
-  std::vector<std::string> verdicts_at_stop;
+  SteadyStateMonitor straight(config);
   long n = 0;
-  for (const double stop : {2.33, 5.27, 22.11}) {
+  for (const double stop : {0.33, 2.27, 150.11, 251.3, 1100.7}) {
     for (; static_cast<double>(n) * kStrainStep < stop; ++n)
       straight.add(static_cast<double>(n) * kStrainStep, values[n]);
     const std::string bytes = saved(straight);
     std::istringstream in(bytes);
     SteadyStateMonitor restored = SteadyStateMonitor::load(in);
     EXPECT_EQ(saved(restored), bytes);
-    EXPECT_EQ(restored.verdict(), straight.verdict());
-    verdicts_at_stop.push_back(std::to_string(static_cast<int>(straight.verdict())));
-
     SteadyStateMonitor continued = straight;
-    for (long m = n; m < 3000; ++m) {
+    for (long m = n; m < std::min(total, n + 3000); ++m) {
       const double strain = static_cast<double>(m) * kStrainStep;
       continued.add(strain, values[m]);
       restored.add(strain, values[m]);
-      ASSERT_EQ(restored.verdict(), continued.verdict()) << "at strain " << strain;
-      ASSERT_EQ(restored.steady_since(), continued.steady_since()) << "at strain " << strain;
     }
-    EXPECT_EQ(saved(restored), saved(continued));
-    EXPECT_EQ(restored.steady_average().mean, continued.steady_average().mean);
-    EXPECT_TRUE(continued.steady());
+    EXPECT_EQ(saved(restored), saved(continued)) << "stopped at " << stop;
   }
-  EXPECT_EQ(verdicts_at_stop, (std::vector<std::string>{"0", "1", "2"}));
+  EXPECT_GE(straight.changes_detected(), 1u);
+  EXPECT_TRUE(straight.steady());
 }
 
 TEST(SteadyState, DamagedCheckpointsAreRefused) {
@@ -399,7 +314,7 @@ TEST(SteadyState, DamagedCheckpointsAreRefused) {
   flipped[bytes.size() / 2] ^= 0x10;
   EXPECT_THROW(load(flipped), CheckpointError);
   std::string other_version = bytes;
-  other_version[8] = 1;
+  other_version[8] = 2;
   EXPECT_THROW(load(other_version), CheckpointError);
   EXPECT_THROW(load("SHEARCKP" + bytes.substr(8)), CheckpointError);
   EXPECT_NO_THROW(load(bytes));
@@ -425,13 +340,14 @@ TEST(SteadyState, BadConfigurationsAndSamplesAreRejectedNamingTheField) {
   };
   expect_rejected(with([](auto& c) { c.block_strain = 0; }), "block_strain");
   expect_rejected(with([](auto& c) { c.block_strain = -0.5; }), "block_strain");
-  expect_rejected(with([](auto& c) { c.window_strain = 1.0; }), "window_strain");  // 2 blocks
-  expect_rejected(with([](auto& c) { c.window_strain = 4.2; }), "window_strain");  // 8.4 blocks
   expect_rejected(with([](auto& c) { c.series.clear(); }), "series");
   expect_rejected(with([](auto& c) { c.series[1].name = "H"; }), "series[1].name");
   expect_rejected(with([](auto& c) { c.series[0].relative_tolerance = -1; }),
                   "series[0].relative_tolerance");
-  expect_rejected(with([](auto& c) { c.z = 0; }), "z");
+  expect_rejected(with([](auto& c) { c.min_effective_samples = 2; }), "min_effective_samples");
+  expect_rejected(with([](auto& c) { c.false_alarm_rate = 0; }), "false_alarm_rate");
+  expect_rejected(with([](auto& c) { c.false_alarm_rate = 1; }), "false_alarm_rate");
+  expect_rejected(with([](auto& c) { c.burn_in_strain = -1; }), "burn_in_strain");
 
   SteadyStateMonitor monitor(config_for({"H", "nu"}));
   monitor.add(1.0, std::array<double, 2>{1, 2});
@@ -447,35 +363,20 @@ TEST(SteadyState, BadConfigurationsAndSamplesAreRejectedNamingTheField) {
   monitor.add(1.0, std::array<double, 2>{1, 2});  // equal strain is allowed
 }
 
-}  // namespace
-}  // namespace shearcell
-
-namespace shearcell {
-namespace {
-
-TEST(SteadyStateBurnIn, TheRelaxationAfterAStartIsIgnoredSoTheDriftAfterItIsSeen) {
-  // A sharp dip right after the start (the affine start's relaxation) followed by a slow
-  // recovery, as nu does in a sheared layer. The dip's scatter hides the recovery from a
-  // window that contains it; the burn-in leaves the dip out and the recovery is transient.
-  std::mt19937_64 rng(5);
-  std::normal_distribution<double> normal;
-  auto value = [&](double g) {
-    const double dip = g < 0.5 ? -20.0 * (g / 0.5) : -20.0 * std::exp(-(g - 0.5) / 0.1);
-    return std::array{normal(rng) + dip + 2.0 * std::min(g, 4.0) / 4.0};
-  };
+TEST(SteadyStateBurnIn, TheRelaxationAfterAStartIsNeverStored) {
+  // A sharp dip right after the start (the affine start's relaxation): with the burn-in it
+  // is not even stored, so no start can include it.
   SteadyStateConfig config = config_for({"nu"});
-  SteadyStateMonitor without(config);
-  feed(without, 0.0, 4.01, value);
-  EXPECT_EQ(without.verdict(), SteadyVerdict::steady);  // the dip hides the ramp
   config.burn_in_strain = 1.0;
   SteadyStateMonitor monitor(config);
-  feed(monitor, 0.0, 5.01, value);
-  EXPECT_EQ(monitor.verdict(), SteadyVerdict::transient);  // the ramp of 2 over [1, 5]
-  feed(monitor, 5.01, 12.0, value);
+  Ar1 noise(2.0, 5);
+  feed(monitor, 0, 1000, [&](long i) {
+    const double g = static_cast<double>(i) * kStrainStep;
+    return noise.next() + (g < 1.0 ? -50.0 : 0.0);
+  });
   ASSERT_TRUE(monitor.steady());
   EXPECT_GE(*monitor.steady_since(), 1.0);
-  config.burn_in_strain = -1;
-  EXPECT_THROW(SteadyStateMonitor{config}, std::invalid_argument);
+  EXPECT_LT(std::abs(monitor.series_status()[0].mean), 4 * monitor.series_status()[0].error);
 }
 
 }  // namespace

@@ -24,6 +24,7 @@
 
 #include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/run.h"
+#include "shearcell/proto/run_outputs.h"
 
 namespace {
 
@@ -270,6 +271,9 @@ proto::Run full_run() {
   o.has_network = true;
   o.shear_layer_width = BulkValue{};
   run.status.observables = observables_to_json(o);
+  const SteadyStateMonitor monitor(shear_monitor_config(0.5, 0.005, 1.0, 10, 1e-3));
+  run.status.statistics = {{"steady_state", steady_state_json(monitor, 2.0, {0, 0.0, "start"})},
+                           {"precision", precision_json(Precision{})}};
   run.status.error = "not really";
   run.status.start_time = "2025-06-02T09:15:01Z";
   run.status.end_time = "2025-06-02T09:20:00Z";

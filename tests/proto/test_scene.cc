@@ -132,11 +132,33 @@ TEST(SceneDefaults, EmptyObjectGivesDefinitionDefaults) {
   EXPECT_EQ(s.run.max_wall_seconds, 0.0);
 }
 
-TEST(SceneErrors, SteadyWindowMustHoldThreeBlocks) {
-  expect_error({{"steady_state", {{"block_strain", 1}, {"window_strain", 2}}}},
-               "steady_state.window_strain",
-               "steady_state.window_strain: too few blocks: the window (2) must hold at least 3 "
-               "blocks of steady_state.block_strain (1)");
+// The keys of the old fixed-window monitor are refused with what replaced them.
+TEST(SceneErrors, TheOldMonitorsWindowKeysSayWhatReplacedThem) {
+  expect_error_containing({{"steady_state", {{"window_strain", 4}}}}, "steady_state.window_strain",
+               "steady_state.window_strain: no longer a key: the monitor has no fixed window");
+  expect_error_containing({{"steady_state", {{"z", 3}}}}, "steady_state.z",
+               "steady_state.false_alarm_rate");
+  expect_error_containing({{"steady_state", {{"false_alarm_rate", 1}}}}, "steady_state.false_alarm_rate",
+               "steady_state.false_alarm_rate");
+  expect_error_containing({{"steady_state", {{"min_effective_samples", 2}}}},
+               "steady_state.min_effective_samples", "steady_state.min_effective_samples");
+}
+
+// run.target_error names bulk values of summary.json and wants positive errors.
+TEST(SceneErrors, TargetErrorsNameBulkValuesAndArePositive) {
+  const Scene s = parse_scene({{"run", {{"target_error", {{"friction", 0.005}, {"solid_fraction", 0.001}}}}}});
+  ASSERT_EQ(s.run.target_error.size(), 2u);
+  EXPECT_EQ(s.run.target_error[0].observable, "friction");
+  EXPECT_EQ(s.run.target_error[0].error, 0.005);
+  expect_error_containing({{"run", {{"target_error", {{"mu_star", 0.01}}}}}}, "run.target_error.mu_star",
+               "run.target_error.mu_star: not a bulk value of summary.json observables.bulk; known: "
+               "inertial_number, friction, solid_fraction");
+  expect_error_containing({{"run", {{"target_error", {{"friction", 0}}}}}}, "run.target_error.friction",
+               "run.target_error.friction");
+  expect_error_containing({{"run", {{"target_error", {{"friction", "small"}}}}}},
+               "run.target_error.friction", "run.target_error.friction");
+  expect_error_containing({{"run", {{"target_error", 0.01}}}}, "run.target_error",
+               "run.target_error: expected an object");
 }
 
 TEST(SceneDefaults, DefaultConstructedSceneEqualsParsedEmptyObject) {
@@ -226,7 +248,13 @@ Scene every_field_changed() {
   sim.control.gravity = 0.75;
   sim.preparation = {PreparationKind::dense, 0.45, 0.002, 0.01, 7.5, 1234.5};
   sim.numerics = {IntegratorKind::velocity_verlet, 0.02, 0.4, 1.5, 0.15, 3};
-  s.run = {12.5, 0.01, 0.25, 3600};
+  s.run.shear_strain = 12.5;
+  s.run.steady_strain = 3.5;
+  s.run.target_error = {{"friction", 0.004}, {"solid_fraction", 0.0015}};
+  s.run.sample_every_strain = 0.01;
+  s.run.sample_every_time = 0.25;
+  s.run.max_wall_seconds = 3600;
+  s.steady_state = {0.25, 0.01, 2.0, 20, 0.002};
   return s;
 }
 
@@ -590,7 +618,7 @@ TEST(SceneSchema, DefaultsMatchDefaultScene) {
     EXPECT_EQ(prop.at("default"), emitted.at(pointer(p)));
     ++compared;
   });
-  EXPECT_EQ(compared, 43);
+  EXPECT_EQ(compared, 44);
 }
 
 TEST(SceneSchema, ClosedAndDocumentedEverywhere) {

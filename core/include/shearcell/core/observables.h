@@ -8,9 +8,13 @@
 // with two error bars per bulk value:
 //  * dispersion: the standard deviation inside the layer, over slabs 1 d thick of the central
 //    part (the paper's "statistical dispersion inside the layer");
-//  * error: the jackknife error over the time blocks (blocks of 0.5 strain are longer than
-//    the correlation time, so they are nearly independent; the jackknife handles ratios such
-//    as mu* = S/P without linearising by hand).
+//  * error: the standard error of the time average. The jackknife over the time blocks turns
+//    every derived value, ratios such as mu* = S/P included, into one pseudo-value per block
+//    (its linearisation); these are correlated over strains of order one (the wall and the
+//    dilatancy relax slowly), so the error is that of the mean of a correlated series,
+//    sqrt(g var / n) with g their statistical inefficiency (statistics.h). Where the steady
+//    part holds fewer than 10 effectively independent blocks the error cannot be estimated:
+//    it is NaN (null in JSON) and effective_samples says why.
 //
 // Binning conserves totals: a grain's mass is split among bins by the area of the disk inside
 // each bin, and a contact's F_ij (x) r_ij among the bins its branch vector crosses, in
@@ -21,6 +25,8 @@
 #include <cstdint>
 #include <iosfwd>
 #include <optional>
+#include <span>
+#include <string_view>
 #include <string>
 #include <vector>
 
@@ -36,15 +42,18 @@ struct ObservablesDef {
   double bin_width = 0.2;      ///< profile bin width, in d
   double wall_exclusion = 5;   ///< width next to each wall left out of bulk values, in d
   int angle_bins = 36;         ///< bins of phi on [0, pi)
-  double block_strain = 0.5;   ///< time block of the error estimate, in shear strain
+  double block_strain = 0.1;   ///< time block of the error estimate, in shear strain
 };
 
 /// A bulk value of the central layer. dispersion: standard deviation over 1 d slabs of the
-/// central part; error: jackknife error over time blocks. NaN where undefined.
+/// central part; error: standard error of the time average (see the file header). NaN where
+/// undefined.
 struct BulkValue {
   double value = 0;
   double dispersion = 0;
   double error = 0;
+  double effective_samples = 0;  ///< independent blocks the error rests on (n / g)
+  double correlation_strain = 0;  ///< integrated autocorrelation time of the blocks, in strain
 };
 
 /// One bin of the time-averaged profiles, at bin centre y.
@@ -113,6 +122,16 @@ struct Observables {
   std::optional<BulkValue> shear_layer_width;
 };
 
+/// The bulk values of `Observables::` by the names summary.json gives them under
+/// observables.bulk (run.target_error names one of these).
+struct NamedBulkValue {
+  const char* name;
+  BulkValue Observables::*member;
+};
+std::span<const NamedBulkValue> bulk_value_names();
+/// The bulk value called `name`, or nullptr when there is none of that name.
+const BulkValue* find_bulk_value(const Observables& o, std::string_view name);
+
 /// The few numbers of one sample, for a live stream and the steady-state monitor. The bulk
 /// friction here is the contact part over the central layer (the kinetic part needs the
 /// time-averaged profile; it is below 1 % of the stress for I <= 0.1, Sec. VII.B).
@@ -161,6 +180,8 @@ class ObservablesRecorder {
     double normal_sum = 0, normal_sin2 = 0, tangential_sum = 0, tangential_cos2 = 0;
     std::vector<double> angle_count, angle_normal, angle_tangential;
     void add(const Block& other);
+    /// The sums without `other`'s (a block added before): the jackknife's leave-one-out.
+    void subtract(const Block& other);
   };
 
  private:

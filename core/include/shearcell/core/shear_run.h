@@ -9,6 +9,8 @@
 #include <iosfwd>
 #include <memory>
 #include <optional>
+#include <string>
+#include <vector>
 
 #include "shearcell/core/observables.h"
 #include "shearcell/core/simulation.h"
@@ -16,19 +18,52 @@
 
 namespace shearcell {
 
+/// An absolute error wanted on one bulk value (named as in bulk_value_names()).
+struct TargetError {
+  std::string observable;
+  double error = 0;
+  bool operator==(const TargetError&) const = default;
+};
+
 struct ShearRunDef {
   SimulationDef simulation;
   ObservablesDef observables;
   SteadyStateConfig monitor;          ///< series: height, friction, solid_fraction, kinetic_energy
   double shear_strain = 10;           ///< stop at this strain
   double steady_strain = 0;           ///< > 0: stop once steady over this strain
+  /// Non-empty: stop once steady and every listed error is reached on the steady part.
+  std::vector<TargetError> target_error;
   double sample_every_strain = 0.05;  ///< while shearing
   double sample_every_time = 0.5;     ///< during preparation, in sqrt(m/P)
 };
 
 /// The monitor's four series, in the order ShearRun feeds them.
-SteadyStateConfig shear_monitor_config(double block_strain, double window_strain, double z,
-                                       double relative_tolerance, double burn_in_strain);
+SteadyStateConfig shear_monitor_config(double block_strain, double relative_tolerance,
+                                       double burn_in_strain, double min_effective_samples,
+                                       double false_alarm_rate);
+
+/// How far a run is from its target errors, as of the last closed monitor block.
+struct Precision {
+  struct Target {
+    std::string observable;
+    double target = 0;
+    double error = 0;  ///< NaN while the steady part is too short to estimate it
+    double effective_samples = 0;
+    bool reached = false;
+  };
+  std::vector<Target> targets;
+  bool reached = false;  ///< steady and every target reached
+  /// Strain still to shear for every target, from error ~ 1 / sqrt(steady strain); NaN when
+  /// not steady or some error cannot be estimated yet, 0 once reached.
+  double strain_needed = 0;
+};
+
+/// Where statistics last started afresh (the start of shear or a control change).
+struct StatisticsRestart {
+  std::uint64_t step = 0;
+  double strain = 0;
+  std::string reason;  ///< "start", or what the caller said ("control change, generation 3")
+};
 
 /// What one sample saw. `instant` and `verdict` are set while shearing.
 struct RunSample {
@@ -41,7 +76,7 @@ struct RunSample {
   SteadyVerdict verdict = SteadyVerdict::unknown;
 };
 
-enum class StopReason : std::uint8_t { none, shear_strain, steady_strain };
+enum class StopReason : std::uint8_t { none, shear_strain, steady_strain, target_error };
 
 class ShearRun {
  public:
@@ -56,11 +91,15 @@ class ShearRun {
 
   StopReason stop_reason() const;
   /// After a setpoint change: the statistics restart (the monitor's burn-in included), so
-  /// averages belong to one set of setpoints.
-  void restart_statistics();
-  /// The observables averaged over the steady part, or over the last window when the run is
-  /// not (yet) steady; `steady` tells which.
+  /// averages belong to one set of setpoints; `reason` is kept for the outputs.
+  void restart_statistics(const std::string& reason);
+  const StatisticsRestart& last_restart() const { return restart_; }
+  /// The observables averaged over the steady part, or, when the run is not (yet) steady,
+  /// from the monitor's best start so far (its detection start before any test); `steady`
+  /// tells which.
   Observables observables(bool* steady = nullptr) const;
+  /// The target errors' state (empty targets without run.target_error).
+  const Precision& precision() const { return precision_; }
 
   Simulation& simulation() { return *sim_; }
   const Simulation& simulation() const { return *sim_; }
@@ -68,7 +107,8 @@ class ShearRun {
   const SteadyStateMonitor& monitor() const { return monitor_; }
   const ShearRunDef& def() const { return def_; }
   /// The stop criteria may change between advances (a resumed run takes the new scene's).
-  void set_targets(double shear_strain, double steady_strain);
+  void set_targets(double shear_strain, double steady_strain,
+                   const std::vector<TargetError>& target_error);
 
   /// Simulation checkpoint, then the runner's part: next sample times, recorder, monitor.
   void save(std::ostream& out) const;
@@ -78,12 +118,16 @@ class ShearRun {
  private:
   ShearRun(const ShearRunDef& def, std::unique_ptr<Simulation> sim);
   RunSample take_sample();
+  void update_precision();
 
   ShearRunDef def_;
   std::unique_ptr<Simulation> sim_;
   ObservablesRecorder recorder_;
   SteadyStateMonitor monitor_;
   double next_time_sample_ = 0, next_strain_sample_ = 0;
+  StatisticsRestart restart_;
+  Precision precision_;
+  std::uint64_t precision_blocks_ = ~std::uint64_t{0};  // monitor blocks precision_ is of
 };
 
 template <typename OnSample>

@@ -13,8 +13,8 @@
 // Wolff (Comput. Phys. Commun. 156, 143, 2004), W the last lag summed.
 // Madras and Sokal (J. Stat. Phys. 50, 109, 1988): the relative standard deviation of the
 // estimated g is about sqrt(2 (2W + 1) / n). So a series a few correlation times long cannot
-// tell its own error: `reliable` is false below `min_effective_samples`, and callers print no
-// error then rather than a small one.
+// tell its own error: `reliable` is false below `min_effective_samples` or when g is uncertain
+// by more than 50%, and callers print no error then rather than a small one.
 //
 // Warm-up. Chodera's automated equilibration detection (J. Chem. Theory Comput. 12, 1799,
 // 2016): the start t0 that maximises the effective samples (n - t0) / g(t0) after it keeps
@@ -42,7 +42,9 @@ struct Inefficiency {
   double g = 1;                  ///< var(mean) = g variance / n; >= 1 after the bias factor
   std::size_t window = 0;        ///< lags summed (0: none, the series is white or too short)
   double effective_samples = 0;  ///< n / g
-  bool reliable = false;         ///< effective_samples >= the minimum and the cut was reached
+  bool resolved = false;         ///< Geyer's cut was reached within n / 2 lags
+  /// resolved, effective_samples >= the minimum, and g known to +-50%: an error to print.
+  bool reliable = false;
   /// Standard error of the mean, sqrt(g variance / n).
   double error() const;
   /// Relative standard deviation of the estimated g (Madras-Sokal).

@@ -1,35 +1,40 @@
 // Steady-state monitor: tells, while a run goes on, whether its measured series (H, mu* = S/P,
-// nu, E_c ...) are still transient or steady, the shear strain at which steadiness began, and the
-// average over the steady part only (da Cruz et al. 2005, Sec. IV.A: "we look for a steady flow,
-// characterized by constant time-averaged quantities of the flowing layer").
+// nu, E_c ...) are still transient or steady, the shear strain at which steadiness began, and
+// what the steady part is worth (da Cruz et al. 2005, Sec. IV.A: "we look for a steady flow,
+// characterized by constant time-averaged quantities of the flowing layer"). The statistics
+// themselves are in statistics.h.
 //
-// Scheme. Samples (strain, K values) are grouped into consecutive blocks of `block_strain` of
-// strain, aligned on a grid that starts at the first sample (or at reset). Means of blocks longer
-// than the correlation time are nearly independent and nearly Gaussian (batch means), which is
-// why the tests run on block means and not on raw, correlated samples. Each time a block closes,
-// the last M = window_strain / block_strain blocks are tested, per series, for two kinds of drift:
-//   trend: a least-squares line through the block means against strain; drift = slope * window.
-//          Its standard error comes from the residual scatter around the line (M - 2 dof).
-//   shift: mean of the second half of the window minus that of the first half (Student's
-//          two-sample test, pooled within-half scatter, M - 2 dof). It catches a step or a
-//          curved relaxation that the straight line fits badly.
-// A series is stationary when both |drift| <= max(c * standard error, relative_tolerance * |mean|),
-// and the window is steady when every series is; both tests use the same critical value c.
+// Two stages, re-run each time a block of `block_strain` closes.
+//  1. Warm-up (verdict unknown or transient). Per series, the start t0 that maximises the
+//     effectively independent samples after it (Chodera's equilibration detection); the steady
+//     part begins at the latest of the series' starts, or at the first later candidate where
+//     the verdict holds. The verdict turns steady once every series has at least
+//     `min_effective_samples` effectively independent samples after the start, so that its
+//     error can be estimated (statistics.h: fewer cannot tell their own error), and the two
+//     halves after it differ by less than 2 standard errors (Chodera's rule maximises the data
+//     kept; it does not test that the rest is stationary, and a relaxation or a drift that a
+//     short series hides passes it), and the steady part spans at least 8 blocks (4 strain
+//     by default): shorter stretches of correlated data look stationary by chance. The start
+//     found is then kept: later samples lengthen the steady part, only a change ends it.
+//  2. Change detection (verdict steady). Each new block mean is compared with the mean of the
+//     steady part before it, z = (block mean - mean) / sd, sd^2 = var(block mean) +
+//     var(steady mean) from the steady part's variance and statistical inefficiency, so
+//     correlated samples are standardised by their long-run variance. A two-sided CUSUM with
+//     allowance k = 0.5 sd (or relative_tolerance |mean| if larger: smaller changes are not
+//     worth a verdict) accumulates z; its threshold h is set from Siegmund's run length so
+//     that stationary data raise a false alarm at most `false_alarm_rate` times per 100 strain,
+//     all series and both signs together. One block must exceed h + k standard deviations
+//     to alarm on its own, so a blip does not discard the average; a persistent shift of
+//     3 sd alarms within about (h + 1.17) / 2.5 blocks.
+//     On an alarm the verdict turns transient and stage 1 restarts on the data after the
+//     estimated change point (where the alarming CUSUM last left zero): what came before
+//     belongs to another state.
+// reset() (a control change) forgets everything, as a new run would.
 //
-// Why c is not z itself: the standard errors are estimated from only M - 2 degrees of freedom
-// (6 for the default 8 blocks), so drift / standard error follows Student's t, not a Gaussian.
-// Comparing with z = 3 directly would call 2.4% of stationary windows transient per test at
-// M = 8 instead of the 0.27% that "3 sigma" promises. The monitor therefore reads z as a Gaussian
-// confidence level and uses c = the Student-t quantile with M - 2 dof at the same two-sided level
-// 2 (1 - Phi(z)) (c = 4.904 for M = 8, z = 3; c -> z for large M). On stationary block means each
-// test then rejects with probability 2 (1 - Phi(z)) and a window with at most twice that
-// (union bound: 0.54% for z = 3; measured on white noise: 0.27% per test, 0.51% per window;
-// on AR(1) noise with a correlation strain of block_strain / 5: 0.82% per window).
-//
-// Costs: O(K) per sample, plus O(M K) when a block closes; memory is M blocks of K + 3 numbers
-// whatever the run length (a ring buffer). Blocks without samples are skipped, so with samples
-// sparser than block_strain the window spans more strain than window_strain. Block means are not
-// weighted by their sample counts (uniform sampling gives equal counts to within one).
+// Memory: the samples since the last reset, up to kMaxStoredSamples per series; beyond, pairs
+// of stored samples are averaged (their mean keeps the long-run variance, so errors and
+// starts stay right at half the resolution). Cost per closed block: O(n W) to follow a steady
+// state, O(32 n W) per series during warm-up (n stored samples, W the correlation window).
 #pragma once
 
 #include <cstddef>
@@ -45,56 +50,59 @@ namespace shearcell {
 /// One monitored series.
 struct SteadySeriesDef {
   std::string name;  ///< named in the verdict when it drifts ("H", "mu_star", "nu", "E_c" ...)
-  /// A drift smaller than relative_tolerance * |window mean| is always accepted, so a very quiet
-  /// series (H) is not called transient for a physically irrelevant 0.01% drift. 0: none.
+  /// A shift smaller than relative_tolerance * |mean| is never worth an alarm, so a very quiet
+  /// series (H) is not called transient for a physically irrelevant 0.01% change. 0: none.
   double relative_tolerance = 0.0;
 };
 
 /// Plain definition of a monitor; checked by the SteadyStateMonitor constructor.
 struct SteadyStateConfig {
   std::vector<SteadySeriesDef> series;  ///< K >= 1 series, unique non-empty names
-  double block_strain = 0.5;            ///< strain per block; longer than the correlation strain
-  double window_strain = 4.0;           ///< tested window: a whole number M >= 3 of blocks
-  double z = 3.0;  ///< drift allowed, in Gaussian standard errors (0 < z <= 20); see file header
-  /// Samples less than this strain after the first sample (or a reset) are ignored: the
-  /// sharp relaxation right after shear starts or a setpoint changes would otherwise inflate
-  /// the first window's scatter enough to hide the slower drift that follows it.
+  double block_strain = 0.5;            ///< cadence of the tests, unit of the change detector
+  /// Samples less than this strain after the first sample (or a reset) are not kept: the sharp
+  /// relaxation right after shear starts or a setpoint changes.
   double burn_in_strain = 0.0;
+  double min_effective_samples = 10;  ///< per series, after the start, to call it steady (>= 4)
+  /// False alarms per 100 strain of stationary data, all series and signs (0 < rate < 1).
+  double false_alarm_rate = 1e-3;
 };
 
 enum class SteadyVerdict : std::uint8_t {
-  unknown = 0,    ///< fewer than M blocks since construction or reset
-  transient = 1,  ///< the last window had a drifting series
-  steady = 2,     ///< every window since steady_since() was steady
+  unknown = 0,    ///< too few samples since construction, reset or change to test
+  transient = 1,  ///< some series has fewer than min_effective_samples after the best start
+  steady = 2,     ///< steady since steady_since(), no change detected after it
 };
 
-/// The last window's test of one series, for display ("how far from steady").
-struct SeriesDrift {
-  double mean = 0;             ///< mean of the window's block means
-  double trend = 0;            ///< fitted slope times window_strain (signed, series units)
-  double trend_threshold = 0;  ///< largest |trend| still counted as noise
-  double shift = 0;            ///< second-half mean minus first-half mean (signed)
-  double shift_threshold = 0;  ///< largest |shift| still counted as noise
-  bool stationary = false;     ///< |trend| <= trend_threshold and |shift| <= shift_threshold
-
-  /// max(|trend| / trend_threshold, |shift| / shift_threshold): <= 1 means stationary.
-  double excess() const;
+/// What the monitor knows of one series (its steady part once steady, else the best start).
+struct SeriesStatus {
+  double start_strain = 0;        ///< first strain of the part described
+  double mean = 0;                ///< of that part
+  double error = 0;               ///< standard error of the mean (correlation included)
+  double effective_samples = 0;   ///< n / g
+  double correlation_strain = 0;  ///< integrated autocorrelation time, g / 2 sample intervals
+  bool enough = false;            ///< effective_samples >= min_effective_samples
+  bool reliable = false;          ///< enough, and the error known to +-50% (statistics.h)
+  /// At the onset: second half's mean minus the first half's, in standard errors; the part is
+  /// stationary when it is within 2 (or within relative_tolerance |mean|).
+  double shift = 0;
+  bool stationary = false;
+  double cusum = 0;               ///< max(S+, S-) in standard deviations; alarm above threshold
 };
 
-/// Averages over the steady part (strain >= steady_since) of the samples seen so far.
-struct SteadyAverage {
-  std::uint64_t samples = 0;  ///< samples averaged, the open block included
-  std::uint64_t blocks = 0;   ///< closed blocks averaged
-  std::vector<double> mean;   ///< per series, over all `samples`
-  /// Per series, standard error of the mean from the scatter of the closed blocks' means
-  /// (batch means); 0 with fewer than two blocks.
-  std::vector<double> standard_error;
+/// The last change detected while steady.
+struct SteadyChange {
+  double alarm_strain = 0;   ///< strain of the block that crossed the threshold
+  double change_strain = 0;  ///< estimated start of the change
+  std::string series;        ///< the series that alarmed
 };
 
 /// Incremental steady-state test of K named series against shear strain. Owns no threads and
 /// does no I/O besides the checkpoint streams handed in; not thread-safe.
 class SteadyStateMonitor {
  public:
+  static constexpr std::size_t kMaxStoredSamples = 8192;
+  static constexpr double kAllowance = 0.5;  ///< CUSUM k, in standard deviations
+
   /// Throws std::invalid_argument naming the bad field.
   explicit SteadyStateMonitor(SteadyStateConfig config);
 
@@ -109,22 +117,27 @@ class SteadyStateMonitor {
 
   SteadyVerdict verdict() const { return verdict_; }
   bool steady() const { return verdict_ == SteadyVerdict::steady; }
-  /// Strain of the first sample of the first window that tested steady; empty unless steady.
+  /// Strain of the first sample of the steady part; empty unless steady.
   std::optional<double> steady_since() const;
+  /// Where the best start found so far lies, steady or not (empty before any test): the part
+  /// after it is what a not-yet-steady run should be averaged over.
+  std::optional<double> best_start() const;
   /// Whether a sample at `strain` belongs to the steady part (steady and strain >= steady_since).
   bool in_steady_part(double strain) const;
+  /// Strain at which detection (re)started: the first sample, the last reset or the last change.
+  double detection_start() const { return floor_strain_; }
 
-  /// Names of the series that failed the last window test (empty when steady or unknown).
+  /// Names of the series that keep the verdict from steady (empty when steady or unknown).
   std::vector<std::string> drifting_series() const;
-  /// The last window test per series, in config order; empty before the first test.
-  const std::vector<SeriesDrift>& drift() const { return drift_; }
-  /// Mean and standard error over the steady part; zero samples unless steady.
-  SteadyAverage steady_average() const;
+  /// Per series, in config order; empty before the first test.
+  const std::vector<SeriesStatus>& series_status() const { return status_; }
+  const std::optional<SteadyChange>& last_change() const { return last_change_; }
+  std::uint64_t changes_detected() const { return changes_; }
+  /// The CUSUM threshold h, in standard deviations.
+  double threshold() const { return threshold_; }
 
-  std::uint64_t blocks_seen() const { return blocks_seen_; }    ///< closed since reset
-  std::size_t buffered_blocks() const { return ring_size_; }    ///< at most window_blocks()
-  std::size_t window_blocks() const { return window_blocks_; }  ///< M
-  double critical_value() const { return critical_value_; }     ///< c, see the file header
+  std::uint64_t blocks_seen() const { return blocks_seen_; }  ///< closed since reset
+  std::size_t stored_samples() const { return strain_.size(); }
   const SteadyStateConfig& config() const { return config_; }
 
   /// Writes the whole monitor: "SHSTEADY", version (u32), payload size (u64), payload,
@@ -136,43 +149,51 @@ class SteadyStateMonitor {
   static SteadyStateMonitor load(std::istream& in);
 
  private:
+  void store(double strain, std::span<const double> values, std::uint64_t count);
+  void coarsen();
   void close_block();
-  void test_window();
-  void start_steady_average();
-  void add_block_to_steady_average(std::size_t slot);
-  std::size_t slot(std::size_t age) const;  // age 0: oldest buffered block
+  void find_steady_start();
+  void follow_steady_state(const std::vector<double>& block_mean, std::uint64_t block_count,
+                           double block_first_strain);
+  std::size_t index_at(double strain) const;  // first stored sample at or after strain
+  std::span<const double> column(std::size_t series, std::size_t from, std::size_t to);
+  double sample_spacing(std::size_t from, std::size_t to) const;
   template <typename Monitor, typename Io>
   static void fields(Monitor& m, Io&& io);
 
   SteadyStateConfig config_;
-  std::size_t series_count_ = 0;   // K
-  std::size_t window_blocks_ = 0;  // M
-  double critical_value_ = 0;      // Student-t quantile, M - 2 dof, level of z
+  std::size_t series_count_ = 0;  // K
+  double threshold_ = 0;          // h
 
-  // Grid and open block.
+  // Block grid and the open block.
   bool started_ = false;  // origin set (first sample or reset)
   double origin_ = 0;     // strain where block 0 starts
   double last_strain_ = 0;
   std::int64_t open_index_ = 0;  // grid index of the open block
   std::uint64_t open_count_ = 0;
-  double open_first_strain_ = 0, open_strain_sum_ = 0;
+  double open_first_strain_ = 0;
   std::vector<double> open_sums_;  // K
 
-  // Ring of the last M closed blocks; slot s holds value sums at [s * K, (s + 1) * K).
-  std::vector<double> ring_first_strain_, ring_strain_sum_, ring_sums_;
-  std::vector<std::uint64_t> ring_count_;
-  std::size_t ring_head_ = 0;  // slot of the oldest block
-  std::size_t ring_size_ = 0;
+  // Stored samples: strain_[i], values_[i * K + s]; each the mean of stride_ raw samples.
+  std::vector<double> strain_, values_;
+  std::uint64_t stride_ = 1;
+  std::uint64_t pending_count_ = 0;  // raw samples waiting to make a stored one
+  double pending_strain_ = 0;
+  std::vector<double> pending_sums_;  // K
 
   // Verdict.
   std::uint64_t blocks_seen_ = 0;
   SteadyVerdict verdict_ = SteadyVerdict::unknown;
+  double floor_strain_ = 0;  // the start is never before it (reset or change point)
   double steady_since_ = 0;  // meaningful when steady
-  std::vector<SeriesDrift> drift_;
-
-  // Steady-part accumulators: sums over samples, Welford over closed block means.
-  std::uint64_t steady_samples_ = 0, steady_blocks_ = 0;
-  std::vector<double> steady_sums_, steady_block_mean_, steady_block_m2_;
+  bool has_best_start_ = false;
+  double best_start_ = 0;
+  std::vector<SeriesStatus> status_;
+  std::vector<double> cusum_high_, cusum_low_;                  // K
+  std::vector<double> excursion_high_, excursion_low_;          // K: strain each left zero
+  std::optional<SteadyChange> last_change_;
+  std::uint64_t changes_ = 0;
+  std::vector<double> scratch_;
 };
 
 }  // namespace shearcell

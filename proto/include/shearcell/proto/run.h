@@ -82,6 +82,8 @@ struct RunStatus {
   std::vector<Condition> conditions;
   /// Latest averaged observables (observables_to_json, format shearcell/observables/v1), or null.
   nlohmann::json observables;
+  /// {"steady_state", "precision"} as in summary.json, or null before shearing.
+  nlohmann::json statistics;
   std::string error;                 ///< why the run FAILED; empty otherwise (left out of JSON)
   std::string start_time, end_time;  ///< RFC 3339, UTC; empty until then (left out of JSON)
 };

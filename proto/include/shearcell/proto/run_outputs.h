@@ -1,5 +1,5 @@
 // The files a plane-shear run writes, shared by the offline runner and the daemon:
-// summary.json (format "shearcell/summary/v2"), the rows of timeseries.csv, and the
+// summary.json (format "shearcell/summary/v3"), the rows of timeseries.csv, and the
 // steady-state verdict as JSON. Names and units: proto/OUTPUTS.md.
 #pragma once
 
@@ -12,16 +12,22 @@
 
 namespace shearcell::proto {
 
-inline constexpr const char* kSummaryFormat = "shearcell/summary/v2";
+inline constexpr const char* kSummaryFormat = "shearcell/summary/v3";
 
 /// The run driver's definition for a scene.
 ShearRunDef shear_run_def(const Scene& scene);
 
 const char* verdict_name(SteadyVerdict v);     ///< "unknown", "transient", "steady"
-const char* stop_reason_name(StopReason r);    ///< "none", "shear_strain", "steady_strain"
+/// "none", "shear_strain", "steady_strain", "target_error"
+const char* stop_reason_name(StopReason r);
 
-/// {"verdict", "steady_since", "steady_strain", "drifting", "drift": {series: {...}}}.
-nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strain);
+/// {"verdict", "steady_since", "steady_strain", "drifting", "detection", "changes_detected",
+///  "last_change", "cusum_threshold", "false_alarm_rate", "series": {name: {...}}}.
+nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strain,
+                                 const StatisticsRestart& restart);
+/// {"targets": {name: {"target", "error", "effective_samples", "reached"}}, "reached",
+///  "strain_needed"}.
+nlohmann::json precision_json(const Precision& precision);
 
 /// The time-series columns with their units, in CSV header form, and one row.
 std::string time_series_header();

@@ -11,9 +11,11 @@
 #include <stdexcept>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include "shearcell/core/definition.h"
 #include "shearcell/core/observables.h"
+#include "shearcell/core/shear_run.h"
 
 namespace shearcell::proto {
 
@@ -29,6 +31,9 @@ struct RunDef {
   double shear_strain = 10.0;  ///< stop when the shear strain since shearing began reaches this
   /// > 0: stop earlier, once the run has been steady over this much shear strain.
   double steady_strain = 0.0;
+  /// Non-empty: stop earlier, once steady and every listed bulk value's error (absolute, on
+  /// the steady part) is at most its target; names as in summary.json observables.bulk.
+  std::vector<TargetError> target_error;
   /// Sampling interval while shearing, in shear strain (time series, observables, monitor):
   /// 200 samples over the paper's steady period of strain 10 (Sec. IV.A).
   double sample_every_strain = 0.05;
@@ -40,11 +45,11 @@ struct RunDef {
 
 /// The steady-state monitor's settings (core/steady_state.h). It watches H, mu*, nu and E_c.
 struct SteadyStateDef {
-  double block_strain = 0.5;          ///< block of the monitor and of the time error bars
-  double window_strain = 4.0;         ///< tested window
-  double z = 3.0;                     ///< drift allowed, in standard errors
-  double relative_tolerance = 0.005;  ///< drifts below this fraction of the mean always pass
-  double burn_in_strain = 1.0;        ///< strain after shear start never tested (relaxation)
+  double block_strain = 0.5;          ///< cadence of the monitor's tests, its CUSUM's block
+  double relative_tolerance = 0.005;  ///< changes below this fraction of the mean never alarm
+  double burn_in_strain = 1.0;        ///< strain after shear start never kept (relaxation)
+  double min_effective_samples = 10;  ///< per series, after the start, to call it steady
+  double false_alarm_rate = 1e-3;     ///< per 100 strain of stationary data, all series
 
   bool operator==(const SteadyStateDef&) const = default;
 };

@@ -1,0 +1,212 @@
+#!/usr/bin/env python3
+"""Measures whether shearcell's error bars are honest: replicas of one small scene that differ
+only in their seed, run with `shearcell simulate` in parallel, at I_g = 0.01, 0.1 and 0.3. For
+mu*, nu and I (summary.json observables.bulk) it counts how often a replica's value lies within
+one and within two of its own reported errors of the replicas' mean. For honest Gaussian errors
+those fractions are 0.683 and 0.954 (the replica mean's own scatter, 1/sqrt(n) of one replica's,
+raises them slightly: the deviation from the mean of n has variance (1 - 1/n) sigma^2).
+
+Pass (the issue's bounds): within one error 0.60-0.76 and within two at least 0.90, for every
+observable and I_g. Replicas whose error is null (too short to estimate) are counted apart and
+fail the check when they are more than a tenth. Writes OUT/results.json and docs/coverage.md.
+
+  /usr/bin/python3 validation/coverage.py [--replicas 30] [--jobs N] [--out DIR] [--cli PATH]
+                                          [--analyze-only]
+
+Standard library only."""
+import argparse
+import concurrent.futures
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+
+INERTIAL_NUMBERS = [0.01, 0.1, 0.3]
+OBSERVABLES = [("friction", "mu*"), ("solid_fraction", "nu"), ("inertial_number", "I")]
+# Strain per replica: the errors need about 50 correlation times of steady data (statistics.h);
+# at I_g = 0.01 a strain costs 10 times the steps of I_g = 0.1.
+SHEAR_STRAIN = {0.01: 25.0, 0.1: 40.0, 0.3: 40.0}
+
+
+def scene(inertial_number, seed):
+    """400 grains, L = 20 d (H ~ 21 d), mu = 0.4, e = 0.1, kappa = 1e4, the fast preset's
+    integrator (Verlet, dt = tau_c / 25): what is measured is the error bar, not dt's bias."""
+    return {
+        "schema": "shearcell/scene/v1",
+        "name": f"coverage_I{inertial_number:g}_s{seed}",
+        "seed": seed,
+        "grains": {"count": 400, "polydispersity": 0.2},
+        "cell": {"length": 20},
+        "material": {"friction": 0.4, "restitution": 0.1, "kappa": 1e4},
+        "control": {"pressure": 1, "inertial_number": inertial_number},
+        "preparation": {"kind": "loose"},
+        "numerics": {"integrator": "velocity_verlet", "time_step": 0.04},
+        "observables": {"network": False},
+        "run": {"shear_strain": SHEAR_STRAIN[inertial_number], "sample_every_strain": 0.05},
+    }
+
+
+def run_replica(cli, out, point):
+    directory = os.path.join(out, point["name"])
+    os.makedirs(directory, exist_ok=True)
+    path = os.path.join(directory, "scene.json")
+    with open(path, "w") as f:
+        json.dump(point, f, indent=2)
+    done = subprocess.run([cli, "simulate", path, "--out", directory, "-q"],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        return point, None, done.stdout + done.stderr
+    with open(os.path.join(directory, "summary.json")) as f:
+        return point, json.load(f), ""
+
+
+def coverage(values, errors):
+    """Fractions of replicas within 1 and 2 of their errors of the mean of all replicas."""
+    mean = statistics.fmean(values)
+    pairs = [(v, e) for v, e in zip(values, errors) if e is not None]
+    if not pairs:
+        return None
+    one = sum(abs(v - mean) <= e for v, e in pairs) / len(pairs)
+    two = sum(abs(v - mean) <= 2 * e for v, e in pairs) / len(pairs)
+    scatter = statistics.stdev(values) if len(values) > 1 else float("nan")
+    median_error = statistics.median(e for _, e in pairs)
+    return {"within_one": one, "within_two": two, "scatter": scatter,
+            "median_error": median_error, "ratio": median_error / scatter if scatter else None,
+            "mean": mean, "with_error": len(pairs), "replicas": len(values)}
+
+
+def analyze(results):
+    table = {}
+    for ig in INERTIAL_NUMBERS:
+        summaries = [r for r in results if r["scene"]["control"]["inertial_number"] == ig]
+        row = {"replicas": len(summaries),
+               "steady": sum(s["summary"]["steady_state"]["verdict"] == "steady" for s in summaries),
+               "cpu_seconds": sum(s["summary"]["cpu_seconds"] for s in summaries)}
+        for key, _ in OBSERVABLES:
+            values, errors = [], []
+            for s in summaries:
+                bulk = (s["summary"]["observables"].get("bulk") or {}).get(key) or {}
+                if bulk.get("value") is None:
+                    continue
+                values.append(bulk["value"])
+                errors.append(bulk.get("error"))
+            row[key] = coverage(values, errors) if len(values) >= 2 else None
+        table[ig] = row
+    return table
+
+
+def passes(cell):
+    return (cell is not None and cell["with_error"] >= 0.9 * cell["replicas"]
+            and 0.60 <= cell["within_one"] <= 0.76 and cell["within_two"] >= 0.90)
+
+
+def cpu_model():
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def write_doc(path, table, document):
+    lines = [
+        "# Are the error bars honest? Replica coverage",
+        "",
+        "Generated by `validation/coverage.py` (`make coverage`); the numbers below are from "
+        f"{document['replicas']} replicas per I_g of a 400-grain scene (L = 20 d, mu = 0.4, "
+        "e = 0.1, kappa = 1e4, Verlet at tau_c/25), differing only in their seed, each sheared "
+        "to a fixed strain (25 at I_g = 0.01, 40 otherwise) and averaged over the steady part "
+        "its monitor found.",
+        "",
+        "A replica's value counts as covered when it lies within its own reported error "
+        "(twice its error) of the mean of all replicas. Honest Gaussian errors cover 68.3% "
+        "(95.4%); the issue's bounds are 0.60-0.76 within one error and at least 0.90 within "
+        "two. *ratio* is the median reported error over the replicas' standard deviation "
+        "(1 for honest errors; the standard deviation of 30 replicas is itself uncertain by "
+        "about 13%).",
+        "",
+        "| I_g | observable | replicas with an error | within 1 error | within 2 errors | "
+        "median error | replica scatter | ratio | pass |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    all_pass = True
+    for ig in INERTIAL_NUMBERS:
+        row = table[ig]
+        for key, label in OBSERVABLES:
+            c = row[key]
+            ok = passes(c)
+            all_pass = all_pass and ok
+            if c is None:
+                lines.append(f"| {ig:g} | {label} | - | - | - | - | - | - | no |")
+                continue
+            lines.append(
+                f"| {ig:g} | {label} | {c['with_error']}/{c['replicas']} | {c['within_one']:.2f} | "
+                f"{c['within_two']:.2f} | {c['median_error']:.2g} | {c['scatter']:.2g} | "
+                f"{c['ratio']:.2f} | {'yes' if ok else 'no'} |")
+    lines += ["", "| I_g | steady replicas | CPU s (all replicas) |", "|---|---|---|"]
+    for ig in INERTIAL_NUMBERS:
+        row = table[ig]
+        lines.append(f"| {ig:g} | {row['steady']}/{row['replicas']} | {row['cpu_seconds']:.0f} |")
+    lines += ["", f"Overall: {'all cells pass' if all_pass else 'some cells fail (see above)'}.",
+              "", f"Machine: {document['cpu']}, {document['jobs']} jobs, "
+              f"{document['wall_seconds']:.0f} s wall.", ""]
+    with open(path, "w") as f:
+        f.write("\n".join(lines))
+    return all_pass
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--replicas", type=int, default=30)
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--out", default="validation/out/coverage")
+    parser.add_argument("--cli", default="build/client/shearcell")
+    parser.add_argument("--doc", default="docs/coverage.md")
+    parser.add_argument("--analyze-only", action="store_true",
+                        help="rewrite the report from OUT/results.json")
+    args = parser.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    results_path = os.path.join(args.out, "results.json")
+    if args.analyze_only:
+        with open(results_path) as f:
+            document = json.load(f)
+    else:
+        if not os.access(args.cli, os.X_OK):
+            sys.exit(f"error: {args.cli} is not an executable; build first (make build)")
+        points = [scene(ig, seed) for ig in INERTIAL_NUMBERS
+                  for seed in range(1, args.replicas + 1)]
+        points.sort(key=lambda p: p["control"]["inertial_number"])  # the costly ones first
+        started = time.time()
+        results, failed = [], []
+        with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
+            for point, summary, log in pool.map(lambda p: run_replica(args.cli, args.out, p),
+                                                points):
+                if summary is None:
+                    failed.append(point["name"])
+                    print(f"FAILED {point['name']}:\n{log}", file=sys.stderr)
+                    continue
+                results.append({"scene": point, "summary": summary})
+                bulk = summary["observables"].get("bulk") or {}
+                mu = bulk.get("friction") or {}
+                print(f"{point['name']:>24}: {summary['steady_state']['verdict']:>9} "
+                      f"since {summary['steady_state']['steady_since']} mu* = {mu.get('value')} "
+                      f"+- {mu.get('error')}  {summary['cpu_seconds']:.0f} s CPU", flush=True)
+        document = {"replicas": args.replicas, "jobs": args.jobs, "cpu": cpu_model(),
+                    "wall_seconds": time.time() - started, "results": results, "failed": failed}
+        with open(results_path, "w") as f:
+            json.dump(document, f, indent=1)
+    table = analyze(document["results"])
+    ok = write_doc(args.doc, table, document)
+    print(open(args.doc).read())
+    return 0 if ok and not document["failed"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

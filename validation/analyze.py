@@ -8,7 +8,8 @@ one figure per paper figure (Figs. 3, 4, 10, 11, 12, 14, 15, 16, 17).
 Every x axis is the MEASURED inertial number of the central layer (observables.bulk.
 inertial_number), not the wall-based target I_g, as in the paper.
 
-Fits. Weights are 1/sigma^2 with sigma the jackknife "error" of the time average, floored (FLOOR
+Fits. Weights are 1/sigma^2 with sigma the "error" of the time average (correlation included;
+null where the run was too short to estimate it, then the floor is used), floored (FLOOR
 below) so that no point gets an absurd weight. Linear fits report the covariance scaled by the
 reduced chi-square; a fit with as many points as parameters is exact and reports the time errors
 propagated unscaled. The coordination law Z = Z_max - c I^gamma is fitted with gamma free when a
@@ -87,6 +88,7 @@ class Point:
         self.from_strain = observables.get("from_strain")
         self.to_strain = observables.get("to_strain")
         self.verdict = summary["steady_state"]["verdict"]
+        self.stop_reason = summary.get("stop_reason", "")
         self.steady_since = summary["steady_state"].get("steady_since")
         self.strain = summary.get("shear_strain")
         self.cpu_seconds = summary.get("cpu_seconds") or 0.0
@@ -1035,8 +1037,14 @@ def write_doc(path, document, source, points, skipped, rows, figures, r):
         "",
         f"- Grains: {settings.get('grains', '?')}, cell length L = {settings.get('length', '?')} d"
         + (f", layer height H ≈ {np.mean(heights):.1f} d" if heights else ""),
-        "- Each point runs until steady over a shear strain of "
-        f"{settings.get('steady_strain', '?')} (at most {settings.get('max_strain', '?')})",
+        ("- Each point runs until its steady part gives "
+         + ", ".join(f"{k} to ±{v:g}" for k, v in settings["target_error"].items())
+         + f" (at most strain {settings.get('max_strain', '?')}); "
+         f"{sum(p.stop_reason == 'target_error' for p in points)} of {len(points)} points "
+         "reached their targets"
+         if settings.get("target_error") else
+         "- Each point runs until steady over a shear strain of "
+         f"{settings.get('steady_strain', '?')} (at most {settings.get('max_strain', '?')})"),
         f"- Points: {len(points)} analysed, {len(skipped)} skipped"
         + not_steady_text,
         f"- Total CPU time {duration(cpu)} (sum over points), wall time "

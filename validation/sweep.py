@@ -2,7 +2,8 @@
 """Runs the paper's sweep of plane-shear states with `shearcell simulate` (da Cruz et al. 2005,
 Secs. V-IX): mu = 0.4, e = 0.1, kappa = 1e4 over I_g from 0.005 to 0.3, plus mu = 0 and e = 0.9
 at a few I_g. Each point runs until it has been steady over `steady_strain` (or reaches the
-strain limit), in parallel on the machine's cores. Writes OUT/<point>/ (the runner's files) and
+strain limit), or, with target errors, until the steady part gives each listed bulk value to
+its target (run.target_error), in parallel on the machine's cores. Writes OUT/<point>/ (the runner's files) and
 OUT/results.json, which validation/analyze.py turns into docs/validation.md and figures.
 
   validation/sweep.py [--quick] [--jobs N] [--out DIR] [--cli PATH]
@@ -19,8 +20,11 @@ import subprocess
 import sys
 import time
 
+# The target errors: mu* to +-0.005 and nu to +-0.002 (the full sweep), twice those (quick);
+# a point stops at its target or at max_strain, whichever comes first.
 FULL = {
-    "grains": 1000, "length": 40, "steady_strain": 10, "max_strain": 40,
+    "grains": 1000, "length": 40, "max_strain": 40,
+    "target_error": {"friction": 0.005, "solid_fraction": 0.002},
     "series": [
         {"friction": 0.4, "restitution": 0.1,
          "inertial_numbers": [0.005, 0.01, 0.02, 0.04, 0.07, 0.1, 0.15, 0.2, 0.3]},
@@ -32,7 +36,8 @@ FULL = {
     ],
 }
 QUICK = {
-    "grains": 400, "length": 20, "steady_strain": 4, "max_strain": 14,
+    "grains": 400, "length": 20, "max_strain": 14,
+    "target_error": {"friction": 0.01, "solid_fraction": 0.004},
     "series": [
         {"friction": 0.4, "restitution": 0.1,
          "inertial_numbers": [0.01, 0.02, 0.04, 0.07, 0.1, 0.2, 0.3]},
@@ -66,7 +71,7 @@ def scene(plan, series, inertial_number, seed):
         "control": {"pressure": 1, "inertial_number": inertial_number},
         "preparation": {"kind": "loose"},
         "numerics": {"integrator": "gear3", "time_step": time_step},
-        "run": {"shear_strain": plan["max_strain"], "steady_strain": plan["steady_strain"],
+        "run": {"shear_strain": plan["max_strain"], "target_error": plan["target_error"],
                 "sample_every_strain": 0.05},
     }
 
@@ -126,6 +131,7 @@ def main():
             s = result["summary"]
             bulk = (s["observables"].get("bulk") or {})
             print(f"{name:>22}: {s['steady_state']['verdict']:>9} strain {s['shear_strain']:6.2f}"
+                  f"  {s['stop_reason']:>12}"
                   f"  I = {bulk.get('inertial_number', {}).get('value', float('nan')):.4f}"
                   f"  mu* = {bulk.get('friction', {}).get('value', float('nan')):.4f}"
                   f"  nu = {bulk.get('solid_fraction', {}).get('value', float('nan')):.4f}"

@@ -10,6 +10,7 @@ set(SHEARCELL_CORE_TESTS
   test_blow_up_guard
   test_preparation
   test_statistics
+  test_error_coverage
   test_steady_state
   test_observables
   test_shear_run

@@ -380,7 +380,8 @@ TEST_F(RunEngineTest, PatchControlTakesEffectAtAStepAndTheWallFollows) {
   EXPECT_TRUE(log[1].contains("wall_time"));
 
   bool control_event = false;
-  for (const auto& e : drain_until(*events, state_event(id, "SUCCEEDED"))) {
+  const auto drained = drain_until(*events, state_event(id, "SUCCEEDED"));
+  for (const auto& e : drained) {
     if (e->event.kind != EventKind::control || e->event.body["generation"] != 2) continue;
     control_event = true;
     EXPECT_EQ(e->topic, "r/" + id + "/state/");
@@ -398,6 +399,22 @@ TEST_F(RunEngineTest, PatchControlTakesEffectAtAStepAndTheWallFollows) {
       << " (final instantaneous " << summary["final"]["wall_pressure"] << ")";
   EXPECT_GE(summary["observables"]["from_strain"].get<double>(), strain_at_patch)
       << "averaged after the change only";
+  // A PATCH restarts detection at the step it took effect, and the summary says so.
+  const json& detection = summary["steady_state"]["detection"];
+  EXPECT_EQ(detection["reason"], "control change, generation 2");
+  EXPECT_EQ(detection["started_at_step"], log[1]["step"]);
+  EXPECT_GE(detection["started_at_strain"].get<double>(), strain_at_patch);
+  EXPECT_GE(detection["floor_strain"].get<double>(), detection["started_at_strain"].get<double>());
+  // The stream said so too: a state message after the change carries the restart.
+  bool restart_streamed = false;
+  for (const auto& e : drained) {
+    if (e->event.kind != EventKind::state) continue;
+    const json stats = e->event.body["status"].value("statistics", json());
+    if (stats.is_object() &&
+        stats["steady_state"]["detection"]["reason"] == "control change, generation 2")
+      restart_streamed = true;
+  }
+  EXPECT_TRUE(restart_streamed);
 
   EXPECT_EQ(code_of([&] {
               engine.patch_control(id, {{"pressure", 1.0}}, std::nullopt);

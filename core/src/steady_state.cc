@@ -337,7 +337,6 @@ void SteadyStateMonitor::find_steady_start() {
                                                   config_.min_effective_samples);
     start = std::max(start, w.start);
   }
-  std::vector<SeriesStatus> previous = status_;
   // The first candidate from the warm-up's start on after which every series has enough
   // effective samples and no shift between the halves of what follows it.
   const double spacing = sample_spacing(lo + start, n);
@@ -384,18 +383,6 @@ void SteadyStateMonitor::find_steady_start() {
       break;
     }
   }
-  if (steady()) {
-    // Following a steady state: the averaged part starts where the search now puts it (more
-    // data resolves a slow relaxation that the onset's short stretch hid, or shows that an
-    // earlier start is as good); the CUSUM's reference keeps the onset's start, so a drift
-    // still alarms instead of being followed.
-    if (found) {
-      steady_since_ = best_start_ = status_[0].start_strain;
-    } else {
-      status_ = std::move(previous);
-    }
-    return;
-  }
   if (!found) status_ = std::move(first);
   has_best_start_ = true;
   best_start_ = status_[0].start_strain;
@@ -404,8 +391,7 @@ void SteadyStateMonitor::find_steady_start() {
     return;
   }
   verdict_ = SteadyVerdict::steady;
-  steady_since_ = reference_start_ = best_start_;
-  searched_length_ = last_strain_ - steady_since_;
+  steady_since_ = best_start_;
   std::fill(cusum_high_.begin(), cusum_high_.end(), 0.0);
   std::fill(cusum_low_.begin(), cusum_low_.end(), 0.0);
 }
@@ -413,7 +399,7 @@ void SteadyStateMonitor::find_steady_start() {
 void SteadyStateMonitor::follow_steady_state(const std::vector<double>& block_mean,
                                              std::uint64_t block_count,
                                              double block_first_strain) {
-  const std::size_t s0 = index_at(reference_start_), n = strain_.size();
+  const std::size_t s0 = index_at(steady_since_), n = strain_.size();
   const double spacing = sample_spacing(s0, n);
   std::size_t worst = series_count_;
   double worst_excess = 1;
@@ -471,8 +457,8 @@ void SteadyStateMonitor::follow_steady_state(const std::vector<double>& block_me
     }
     st.cusum = std::max(cusum_high_[s], cusum_low_[s]);
     st.stationary = st.cusum <= threshold_;
-    const stats::Inefficiency all = stats::statistical_inefficiency(
-        column(s, index_at(steady_since_), n), config_.min_effective_samples);
+    const stats::Inefficiency all =
+        stats::statistical_inefficiency(column(s, s0, n), config_.min_effective_samples);
     st.start_strain = steady_since_;
     st.mean = all.mean;
     st.error = all.error();
@@ -482,21 +468,7 @@ void SteadyStateMonitor::follow_steady_state(const std::vector<double>& block_me
     st.enough = all.resolved && all.effective_samples >= config_.min_effective_samples;
     if (st.cusum / threshold_ > worst_excess) worst = s, worst_excess = st.cusum / threshold_;
   }
-  if (worst == series_count_) {
-    // The start is searched again each time the steady part has grown by a tenth: O(log n)
-    // searches over a run rather than one a block.
-    const double length = last_strain_ - steady_since_;
-    if (length < 1.1 * searched_length_) return;
-    searched_length_ = length;
-    std::vector<double> cusums(series_count_);
-    for (std::size_t s = 0; s < series_count_; ++s) cusums[s] = status_[s].cusum;
-    find_steady_start();
-    for (std::size_t s = 0; s < series_count_; ++s) {
-      status_[s].cusum = cusums[s];
-      status_[s].stationary = cusums[s] <= threshold_;
-    }
-    return;
-  }
+  if (worst == series_count_) return;
 
   // A change: what follows its estimated start is a new state to detect.
   const double change =
@@ -526,7 +498,7 @@ void SteadyStateMonitor::fields(Monitor& m, Io&& io) {
   }
   io(m.stride_), io(m.pending_count_), io(m.pending_strain_), io(m.pending_sums_);
   io(m.blocks_seen_), io(m.verdict_), io(m.floor_strain_), io(m.steady_since_);
-  io(m.has_best_start_), io(m.best_start_), io(m.reference_start_), io(m.searched_length_);
+  io(m.has_best_start_), io(m.best_start_);
   bool tested = !m.status_.empty();
   io(tested);
   if constexpr (!std::is_const_v<Monitor>) m.status_.assign(tested ? m.series_count_ : 0, {});

@@ -419,19 +419,22 @@ void apply_accuracy_preset(AccuracyPreset preset, Scene& s) {
   switch (preset) {
     case AccuracyPreset::custom:
       return;
+    // fast and balanced stop at a precision of mu* (run.target_error), within 40 strain.
     case AccuracyPreset::fast:  // below Verlet's smallest stability limit (e = 0.01: 0.0425)
       n.integrator = IntegratorKind::velocity_verlet, n.time_step = 0.04;
-      s.run.steady_strain = 2.5;
+      s.run.target_error = {{"friction", 0.02}};
+      s.run.shear_strain = 40;
       s.observables.profiles = true, s.observables.network = false;  // bulk values need bins
       return;
     case AccuracyPreset::balanced:  // below gear3's smallest stability limit (0.0238)
       n.integrator = IntegratorKind::gear3, n.time_step = 0.02;
-      s.run.steady_strain = 5;
+      s.run.target_error = {{"friction", 0.01}};
+      s.run.shear_strain = 40;
       s.observables.profiles = true, s.observables.network = false;
       return;
     case AccuracyPreset::paper:  // Sec. II.C: Gear's order three, dt = tau_c / 100
       n.integrator = IntegratorKind::gear3, n.time_step = 0.01;
-      s.run.steady_strain = 10;
+      s.run.steady_strain = 10;  // Sec. IV.A: averages over a steady strain of 10
       s.observables.profiles = s.observables.network = true;
       return;
   }
@@ -464,9 +467,13 @@ Scene parse_scene(const json& j) {
   read_numerics(root.section("numerics", {"integrator", "time_step", "skin", "pressure_damping",
                                           "max_overlap", "threads"}),
                 sim.numerics);
-  read_run(root.section("run", {"shear_strain", "steady_strain", "target_error", "sample_every_strain",
-                                "sample_every_time", "max_wall_seconds"}),
-           s.run);
+  const Reader run = root.section("run", {"shear_strain", "steady_strain", "target_error",
+                                          "sample_every_strain", "sample_every_time",
+                                          "max_wall_seconds"});
+  read_run(run, s.run);
+  // The scene's own stop criterion replaces the preset's, not adds to it.
+  if (run.has("target_error") && !run.has("steady_strain")) s.run.steady_strain = 0;
+  if (run.has("steady_strain") && !run.has("target_error")) s.run.target_error.clear();
   read_observables(root.section("observables", {"profiles", "network", "bin_width",
                                                 "wall_exclusion", "angle_bins"}),
                    s.observables);

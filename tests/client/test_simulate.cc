@@ -122,6 +122,29 @@ TEST(Simulate, ResumeContinuesToHigherStrain) {
   fs::remove_all(dir);
 }
 
+// run.target_error end to end: the run stops before its cap once the steady part gives mu*
+// to the error asked, and summary.json says so with the error it promised.
+TEST(Simulate, StopsAtTheRequestedPrecision) {
+  const fs::path dir = scratch("precision");
+  nlohmann::json scene = small_scene(40.0);
+  scene["run"]["target_error"] = {{"friction", 0.015}};
+  const Result r =
+      run("simulate " + write_scene(dir, scene).string() + " --out " + (dir / "out").string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json summary = read_json(dir / "out" / "summary.json");
+  EXPECT_EQ(summary["stop_reason"], "target_error");
+  EXPECT_LT(summary["shear_strain"].get<double>(), 40.0);
+  EXPECT_EQ(summary["steady_state"]["verdict"], "steady");
+  EXPECT_TRUE(summary["precision"]["reached"].get<bool>());
+  EXPECT_EQ(summary["precision"]["strain_needed"], 0.0);
+  const nlohmann::json& friction = summary["observables"]["bulk"]["friction"];
+  ASSERT_TRUE(friction["error"].is_number());
+  EXPECT_LE(friction["error"].get<double>(), 0.015);
+  EXPECT_EQ(summary["precision"]["targets"]["friction"]["error"], friction["error"]);
+  EXPECT_NE(r.output.find("target error of friction"), std::string::npos) << r.output;
+  fs::remove_all(dir);
+}
+
 TEST(Simulate, StopsOnceSteadyForTheRequestedStrain) {
   const fs::path dir = scratch("steady");
   nlohmann::json scene = small_scene(30.0);

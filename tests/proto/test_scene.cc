@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <fstream>
+#include <algorithm>
 #include <functional>
 #include <iterator>
 #include <limits>
@@ -204,7 +205,9 @@ TEST(SceneExamples, StandardIsThePapersStandardCase) {
   EXPECT_EQ(sim.preparation.kind, PreparationKind::loose);
   EXPECT_EQ(sim.numerics.integrator, IntegratorKind::gear3);
   EXPECT_EQ(sim.numerics.time_step, 0.01);
-  EXPECT_EQ(s.run.shear_strain, 5.0);
+  EXPECT_EQ(s.run.shear_strain, 40.0);  // a cap: it stops once mu* is known to +-0.01
+  ASSERT_EQ(s.run.target_error.size(), 1u);
+  EXPECT_EQ(s.run.target_error[0], (shearcell::TargetError{"friction", 0.01}));
 }
 
 TEST(SceneExamples, DenseFrictionless) {
@@ -272,7 +275,10 @@ TEST(AccuracyPresets, SetTheirKeysAndTheScenesOwnKeysOverrideThem) {
   EXPECT_EQ(fast.accuracy, AccuracyPreset::fast);
   EXPECT_EQ(fast.simulation.numerics.integrator, IntegratorKind::velocity_verlet);
   EXPECT_EQ(fast.simulation.numerics.time_step, 0.04);
-  EXPECT_EQ(fast.run.steady_strain, 2.5);
+  ASSERT_EQ(fast.run.target_error.size(), 1u);
+  EXPECT_EQ(fast.run.target_error[0], (shearcell::TargetError{"friction", 0.02}));
+  EXPECT_EQ(fast.run.steady_strain, 0);
+  EXPECT_EQ(fast.run.shear_strain, 40);
   EXPECT_TRUE(fast.observables.profiles) << "the bulk values are measured in the bins";
   EXPECT_FALSE(fast.observables.network);
   const Scene paper = parse_scene({{"accuracy", "paper"}});
@@ -280,13 +286,23 @@ TEST(AccuracyPresets, SetTheirKeysAndTheScenesOwnKeysOverrideThem) {
   EXPECT_EQ(paper.simulation.numerics.time_step, 0.01);  // Sec. II.C: tau_c / 100
   EXPECT_EQ(paper.run.steady_strain, 10);
   EXPECT_TRUE(paper.observables.network);
+  EXPECT_TRUE(paper.run.target_error.empty());
   const Scene balanced = parse_scene({{"accuracy", "balanced"}});
+  EXPECT_EQ(balanced.run.target_error.at(0), (shearcell::TargetError{"friction", 0.01}));
   EXPECT_LT(paper.simulation.numerics.time_step, balanced.simulation.numerics.time_step);
   EXPECT_LT(balanced.simulation.numerics.time_step, fast.simulation.numerics.time_step);
   // An explicit key wins, whatever the order of the keys in the document.
   const Scene mixed = parse_scene({{"numerics", {{"time_step", 0.003}}}, {"accuracy", "fast"}});
   EXPECT_EQ(mixed.simulation.numerics.time_step, 0.003);
   EXPECT_EQ(mixed.simulation.numerics.integrator, IntegratorKind::velocity_verlet);
+  // The scene's own stop criterion replaces the preset's.
+  const Scene steady = parse_scene({{"accuracy", "fast"}, {"run", {{"steady_strain", 3}}}});
+  EXPECT_TRUE(steady.run.target_error.empty());
+  EXPECT_EQ(steady.run.steady_strain, 3);
+  const Scene target = parse_scene(
+      {{"accuracy", "paper"}, {"run", {{"target_error", {{"solid_fraction", 0.001}}}}}});
+  EXPECT_EQ(target.run.steady_strain, 0);
+  EXPECT_EQ(target.run.target_error.at(0), (shearcell::TargetError{"solid_fraction", 0.001}));
   // The default is no preset: the defaults of each key.
   EXPECT_EQ(parse_scene(json::object()).accuracy, AccuracyPreset::custom);
   EXPECT_EQ(parse_scene(json::object()), Scene{});
@@ -767,6 +783,11 @@ TEST(SceneSchema, ExamplesUseOnlySchemaKeys) {
           Path p = path;
           p.push_back(key);
           SCOPED_TRACE(dotted(p));
+          if (!node.contains("properties")) {  // a map (run.target_error): its names' enum
+            const json& names = node.at("propertyNames").at("enum");
+            ASSERT_NE(std::find(names.begin(), names.end(), key), names.end());
+            continue;
+          }
           ASSERT_TRUE(node.at("properties").contains(key));
           if (value.is_object()) check(node.at("properties").at(key), value, p);
         }

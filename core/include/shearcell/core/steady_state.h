@@ -14,11 +14,11 @@
 //     halves after it differ by less than 2 standard errors (Chodera's rule maximises the data
 //     kept; it does not test that the rest is stationary, and a relaxation or a drift that a
 //     short series hides passes it), and the steady part spans at least 8 blocks (4 strain
-//     by default): shorter stretches of correlated data look stationary by chance. While
-//     steady, the start is searched again each time the steady part has grown by a tenth
-//     (the averaged part is [start, now], updated live: a slow relaxation that the onset's
-//     short stretch hid is left out once resolved), but the CUSUM's reference keeps the
-//     onset's start, so that a drift is detected rather than followed.
+//     by default): shorter stretches of correlated data look stationary by chance. The start
+//     found is then kept: later samples lengthen the steady part, only a change ends it.
+//     (Searching the start again as the steady part grew was tried: on the replicas of
+//     validation/coverage.py it moved the start of stationary runs as far as 45 of 60 strain,
+//     the latest of four noisy per-series starts, and made the errors worse.)
 //  2. Change detection (verdict steady). Each new block mean is compared with the mean of the
 //     steady part before it, z = (block mean - mean) / sd, sd^2 = var(block mean) +
 //     var(steady mean) from the steady part's variance and statistical inefficiency, so
@@ -188,9 +188,7 @@ class SteadyStateMonitor {
   std::uint64_t blocks_seen_ = 0;
   SteadyVerdict verdict_ = SteadyVerdict::unknown;
   double floor_strain_ = 0;  // the start is never before it (reset or change point)
-  double steady_since_ = 0;     // meaningful when steady: start of the averaged part
-  double reference_start_ = 0;  // the onset's start: the CUSUM's reference begins there
-  double searched_length_ = 0;  // steady length at the last search for the start
+  double steady_since_ = 0;  // meaningful when steady
   bool has_best_start_ = false;
   double best_start_ = 0;
   std::vector<SeriesStatus> status_;

@@ -87,10 +87,11 @@ BENCH_PACKAGES := libbenchmark-dev
 bench: deps
 	@$(call install-missing,$(BENCH_PACKAGES))
 	cmake -S . -B $(BUILD_DIR) -DCMAKE_BUILD_TYPE=Release $(CMAKE_ARGS)
-	cmake --build $(BUILD_DIR) -j $(JOBS) --target bench_scene bench_stages core_latency
+	cmake --build $(BUILD_DIR) -j $(JOBS) --target bench_scene bench_stages core_latency monitor_rates
 	$(BUILD_DIR)/bench/bench_stages --benchmark_repetitions=3 --benchmark_report_aggregates_only=true
 	$(BUILD_DIR)/bench/bench_scene --threads 1,2 --json $(BUILD_DIR)/bench-scene.json
 	$(BUILD_DIR)/bench/core_latency || echo "core_latency: skipped (it needs two cores)"
+	$(BUILD_DIR)/bench/monitor_rates
 
 vs-lammps:
 	bench/vs_lammps.sh --physics

@@ -9,7 +9,7 @@ OUT ?= out/standard
 PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libspdlog-dev
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: bench vs-lammps accuracy stability coverage all deps build run run-offline test clean validation validation-quick
+.PHONY: bench vs-lammps accuracy stability coverage finite-size all deps build run run-offline test clean validation validation-quick
 
 # $(call install-missing,PACKAGES): installs the Debian packages of the list that are missing.
 install-missing = missing=""; for p in $(1); do \
@@ -108,3 +108,8 @@ stability: build
 # 8 CPU minutes). Standard library only.
 coverage: build
 	$(VALIDATION_PYTHON) validation/coverage.py --cli $(BUILD_DIR)/client/shearcell
+
+# mu* and nu against the cell length and height, 3 seeds, I_g = 0.01, 0.1, 0.3
+# (docs/finite-size.md; about 25 CPU minutes). Standard library only.
+finite-size: build
+	$(VALIDATION_PYTHON) validation/finite_size.py --cli $(BUILD_DIR)/client/shearcell

@@ -1027,7 +1027,7 @@ def write_doc(path, document, source, points, skipped, rows, figures, r):
     cpu = sum(p.cpu_seconds for p in points)
     heights = [p.height for p in points if np.isfinite(p.height)]
     not_steady = [p for p in points if p.verdict != "steady"]
-    not_steady_text = (f", {len(not_steady)} not steady (averaged over their last window)"
+    not_steady_text = (f", {len(not_steady)} not steady (averaged from the monitor's best start, provisionally)"
                        if not_steady else "")
     lines = [
         f"# Validation against da Cruz et al. 2005 ({plan} sweep)",

@@ -179,6 +179,7 @@ SteadyStateMonitor::SteadyStateMonitor(SteadyStateConfig config) : config_(std::
   cusum_low_.assign(series_count_, 0.0);
   excursion_high_.assign(series_count_, 0.0);
   excursion_low_.assign(series_count_, 0.0);
+  armed_.assign(series_count_, 0);
 }
 
 void SteadyStateMonitor::add(double strain, std::span<const double> values) {
@@ -392,6 +393,7 @@ void SteadyStateMonitor::find_steady_start() {
   }
   verdict_ = SteadyVerdict::steady;
   steady_since_ = best_start_;
+  std::fill(armed_.begin(), armed_.end(), 0);
   std::fill(cusum_high_.begin(), cusum_high_.end(), 0.0);
   std::fill(cusum_low_.begin(), cusum_low_.end(), 0.0);
 }
@@ -420,7 +422,14 @@ void SteadyStateMonitor::follow_steady_state(const std::vector<double>& block_me
       // The noise is measured about the reference's least-squares line: a slow drift would
       // otherwise count as noise (it makes the samples look strongly correlated) and widen the
       // detector's standard deviation until it could never see that drift.
-      const stats::Inefficiency ref = stats::statistical_inefficiency(detrended(column(s, s0, b0)), 0);
+      const stats::Inefficiency ref = stats::statistical_inefficiency(
+          detrended(column(s, s0, b0)), config_.min_effective_samples);
+      // The detector is armed once the reference knows its g to +-50% (statistics.h): with a
+      // g underestimated by a short reference, the CUSUM alarmed on 3 of 100 stationary runs
+      // of AR(1) noise with a correlation strain of 1 within 100 strain, 13 at 2.5. It stays
+      // armed: a change entering the reference makes its g look uncertain again.
+      if (ref.reliable) armed_[s] = 1;
+      if (!armed_[s]) return r;
       double mean = 0;
       for (double v : scratch_) mean += v;
       mean /= static_cast<double>(scratch_.size());
@@ -506,7 +515,7 @@ void SteadyStateMonitor::fields(Monitor& m, Io&& io) {
     io(st.start_strain), io(st.mean), io(st.error), io(st.effective_samples),
         io(st.correlation_strain), io(st.shift), io(st.reliable), io(st.enough), io(st.stationary),
         io(st.cusum);
-  io(m.cusum_high_), io(m.cusum_low_), io(m.excursion_high_), io(m.excursion_low_);
+  io(m.cusum_high_), io(m.cusum_low_), io(m.excursion_high_), io(m.excursion_low_), io(m.armed_);
   bool changed = m.last_change_.has_value();
   io(changed);
   if constexpr (!std::is_const_v<Monitor>) {

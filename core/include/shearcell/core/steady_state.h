@@ -194,6 +194,7 @@ class SteadyStateMonitor {
   std::vector<SeriesStatus> status_;
   std::vector<double> cusum_high_, cusum_low_;                  // K
   std::vector<double> excursion_high_, excursion_low_;          // K: strain each left zero
+  std::vector<std::uint64_t> armed_;  // K: 1 once the reference knew its g (then for good)
   std::optional<SteadyChange> last_change_;
   std::uint64_t changes_ = 0;
   std::vector<double> scratch_;

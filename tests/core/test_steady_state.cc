@@ -79,10 +79,11 @@ TEST(SteadyState, StationaryNoiseStaysSteadyOverTenThousandBlocks) {
 }
 
 // The false-alarm rate, measured where it is large enough to count: designed for 0.5 alarms
-// per 100 strain (h = 4.8), 100,000 blocks give about 240 expected alarms. Measured: 35
-// (tau = 1), 27 (tau = 5), 9 (tau = 20): the rate is at most the designed one (the bound on g
-// and the reference's error make the detector conservative); it fails if the measured count
-// exceeds the design's Poisson 99.9% upper quantile (about 290).
+// per 100 strain (h = 4.8), 100,000 blocks give about 240 expected alarms. Measured
+// (bench/monitor_rates): 0.30, 0.25, 0.07 and 0.03 of the designed count at tau = 1, 5, 20 and
+// 50 samples: the rate is at most the designed one (the bound on g and the reference's error
+// make the detector conservative); it fails if the measured count exceeds the design's
+// Poisson 99.9% upper quantile (about 290).
 TEST(SteadyState, MeasuredFalseAlarmRateIsAtMostTheDesignedOne) {
   SteadyStateConfig config = config_for({"x"});
   config.false_alarm_rate = 0.5;
@@ -129,7 +130,7 @@ TEST(SteadyState, ErrorOfTheSteadyMeanIsTheExactOne) {
 // A step of 3 standard deviations of a block mean (at the long-run variance, which is what
 // correlated blocks are judged by) after 100 strain of steady noise is detected within 12
 // blocks (mean delay designed (h + 1.17) / (3 - 0.5) = 4.9 blocks for independent blocks;
-// measured 5.7 at tau = 1 and 8.5 at tau = 5 over 100 seeds, at most 11 and 18), the change
+// measured 5.4 at tau = 1 and 5.9 at tau = 5 over 100 seeds, at most 10 and 11), the change
 // point is put within 5 strain of the truth (the alarming excursion may have begun a few
 // blocks before the change by chance: 0.7 to 1.1 strain off on average), and the steady part
 // then restarts after it.

@@ -29,9 +29,15 @@
 //     all series and both signs together. One block must exceed h + k standard deviations
 //     to alarm on its own, so a blip does not discard the average; a persistent shift of
 //     3 sd alarms within about (h + 1.17) / 2.5 blocks.
+//     The detector is armed once the steady part before the block knows its g to +-50%.
 //     On an alarm the verdict turns transient and stage 1 restarts on the data after the
 //     estimated change point (where the alarming CUSUM last left zero): what came before
 //     belongs to another state.
+//     Measured on AR(1) series (bench/monitor_rates): over long stationary runs the alarms are
+//     0.03-0.3 of the designed number; within the first 100 strain after the verdict, none of
+//     100 runs alarmed for correlation strains up to 0.25, but 2 did at 1 strain and 11 at
+//     2.5 (designed: 0.1): where the noise decorrelates slowly, the first steady stretch is
+//     too short to know it and the stated rate does not hold.
 // reset() (a control change) forgets everything, as a new run would.
 //
 // Memory: the samples since the last reset, up to kMaxStoredSamples per series; beyond, pairs

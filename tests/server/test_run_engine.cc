@@ -333,7 +333,10 @@ TEST_F(RunEngineTest, TwoWorkersDriveTwoRunsAtOnce) {
   EXPECT_EQ(second.status.observed_generation, 2u);
   EXPECT_EQ(engine.control_log(ids[1]).size(), 2u);
   EXPECT_EQ(engine.get(ids[0])->metadata.generation, 1u);
-  EXPECT_EQ(engine.metrics().runs_by_state.at(RunState::succeeded), 3u);
+  // The metrics' state index is updated just after the store (RunEngine::modify): on a loaded
+  // machine a reader may see the stored SUCCEEDED a moment before the count.
+  EXPECT_TRUE(eventually(
+      [&] { return engine.metrics().runs_by_state.at(RunState::succeeded) == 3u; }));
 }
 
 TEST_F(RunEngineTest, PatchControlTakesEffectAtAStepAndTheWallFollows) {

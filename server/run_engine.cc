@@ -190,7 +190,7 @@ json profile_json(const Observables& o, bool steady) {
   json j = {{"from_strain", o.from_strain},
             {"to_strain", o.to_strain},
             {"samples", o.samples},
-            {"averaged_over", steady ? "steady" : "last_window"}};
+            {"averaged_over", steady ? "steady" : "provisional"}};
   // The columns of profiles.csv, in its order (proto/OUTPUTS.md).
   const std::pair<const char*, double ProfileRow::*> columns[] = {
       {"y", &ProfileRow::y},

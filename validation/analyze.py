@@ -950,7 +950,7 @@ def point_table(points):
         averaged = ""
         if p.from_strain is not None and p.to_strain is not None:
             averaged = f" ({p.from_strain:.1f}–{p.to_strain:.1f}" + \
-                (", last window" if p.averaged_over == "last_window" else "") + ")"
+                (", provisional" if p.averaged_over in ("provisional", "last_window") else "") + ")"
         ke = fmt(p.ke_fluctuation, 3) + (" (intermittent)" if p.intermittent else "")
         cells = [f"{p.mu:g}", f"{p.e:g}", f"{p.inertial_target:g}", fmt_pm(p.I, p.I_err),
                  f"{fmt_pm(mu, mue)} ({fmt(mud, 2)})", f"{fmt_pm(nu, nue)} ({fmt(nud, 2)})",

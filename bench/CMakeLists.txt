@@ -13,6 +13,7 @@ endif()
 # The steady-state monitor's false-alarm rate and detection delay on AR(1) noise (not a test).
 add_executable(monitor_rates monitor_rates.cc)
 target_link_libraries(monitor_rates PRIVATE shearcell::core CLI11::CLI11)
+target_include_directories(monitor_rates PRIVATE ${PROJECT_SOURCE_DIR}/tests/core)
 
 # The daemon measured end to end (not a test, no Google Benchmark): control latency, stream
 # throughput, cost against the offline runner. bench/daemon_measure.sh builds and runs it.

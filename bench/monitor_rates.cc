@@ -12,10 +12,10 @@
 #include <array>
 #include <cmath>
 #include <cstdio>
-#include <random>
 #include <vector>
 
 #include "shearcell/core/steady_state.h"
+#include "ar1_noise.h"  // tests/core: the noise the tests use
 
 namespace {
 
@@ -25,21 +25,7 @@ using shearcell::SteadyStateMonitor;
 constexpr double kStrainStep = 0.05;
 constexpr int kPerBlock = 10;
 
-class Ar1 {
- public:
-  Ar1(double tau, std::uint64_t seed) : phi_(std::exp(-1 / tau)), rng_(seed), v_(normal_(rng_)) {}
-  double next() {
-    const double x = v_;
-    v_ = phi_ * v_ + std::sqrt(1 - phi_ * phi_) * normal_(rng_);
-    return x;
-  }
-
- private:
-  double phi_;
-  std::mt19937_64 rng_;
-  std::normal_distribution<double> normal_;
-  double v_;
-};
+using Ar1 = shearcell::testing::Ar1Noise;
 
 SteadyStateConfig config(double rate) {
   SteadyStateConfig c;

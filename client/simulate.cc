@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "output_writers.h"
+#include "run_view.h"
 #include "shearcell/core/checkpoint.h"
 #include "shearcell/core/shear_run.h"
 #include "shearcell/proto/observables_output.h"
@@ -69,20 +70,9 @@ std::string read_file(const fs::path& path) {
   return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
 }
 
-std::string format_error(double e) {
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.2g", e);
-  return buf;
-}
-
-// "0.3778 +- 0.0023", or "0.3778 +- ?" where the error cannot be estimated.
+// "0.3605 ± 0.0051", or "0.3605 ± ?" where the error cannot be estimated (run_view's form).
 std::string bulk_text(const BulkValue& v) {
-  char buf[64];
-  if (std::isfinite(v.error))
-    std::snprintf(buf, sizeof buf, "%.4f +- %.4f", v.value, v.error);
-  else
-    std::snprintf(buf, sizeof buf, "%.4f +- ?", v.value);
-  return buf;
+  return with_error(v.value, std::isfinite(v.error) ? std::optional(v.error) : std::nullopt);
 }
 
 void print_result(const proto::Scene& scene, const ShearRun& run, const char* status,
@@ -118,7 +108,8 @@ void print_result(const proto::Scene& scene, const ShearRun& run, const char* st
     }
     for (const Precision::Target& t : run.precision().targets)
       std::printf("  target error of %s: %s (wanted %.3g)%s\n", t.observable.c_str(),
-                  std::isfinite(t.error) ? format_error(t.error).c_str() : "not yet estimable",
+                  std::isfinite(t.error) ? number_text(t.error, "%.2g").c_str()
+                                         : "not yet estimable",
                   t.target, t.reached ? ", reached" : "");
     if (o.has_network)
       std::printf("  network: Z = %.3f, M = %.3f, fabric mu* = %.4f\n", o.coordination.value,

@@ -25,11 +25,11 @@ import concurrent.futures
 import json
 import math
 import os
-import platform
 import statistics
-import subprocess
 import sys
 import time
+
+import runs
 
 INERTIAL_NUMBERS = [0.01, 0.1, 0.3]
 OBSERVABLES = [("friction", "mu*"), ("solid_fraction", "nu"), ("inertial_number", "I")]
@@ -60,20 +60,6 @@ def scene(inertial_number, replica, seeds):
         "observables": {"network": False},
         "run": {"shear_strain": SHEAR_STRAIN[inertial_number], "sample_every_strain": 0.05},
     }
-
-
-def run_replica(cli, out, point):
-    directory = os.path.join(out, point["name"])
-    os.makedirs(directory, exist_ok=True)
-    path = os.path.join(directory, "scene.json")
-    with open(path, "w") as f:
-        json.dump(point, f, indent=2)
-    done = subprocess.run([cli, "simulate", path, "--out", directory, "-q"],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        return point, None, done.stdout + done.stderr
-    with open(os.path.join(directory, "summary.json")) as f:
-        return point, json.load(f), ""
 
 
 def coverage(values, errors):
@@ -116,17 +102,6 @@ def analyze(results):
 def passes(cell):
     return (cell is not None and cell["with_error"] >= 0.9 * cell["replicas"]
             and 0.60 <= cell["within_one"] <= 0.76 and cell["within_two"] >= 0.90)
-
-
-def cpu_model():
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def write_doc(path, table, document):
@@ -212,8 +187,8 @@ def main():
         started = time.time()
         results, failed = [], []
         with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
-            for point, summary, log in pool.map(lambda p: run_replica(args.cli, args.out, p),
-                                                points):
+            for point, (_, summary, log) in zip(
+                    points, pool.map(lambda p: runs.simulate(args.cli, args.out, p), points)):
                 if summary is None:
                     failed.append(point["name"])
                     print(f"FAILED {point['name']}:\n{log}", file=sys.stderr)
@@ -225,7 +200,7 @@ def main():
                       f"since {summary['steady_state']['steady_since']} mu* = {mu.get('value')} "
                       f"+- {mu.get('error')}  {summary['cpu_seconds']:.0f} s CPU", flush=True)
         document = {"replicas": args.replicas, "seeds": args.seeds, "jobs": args.jobs,
-                    "cpu": cpu_model(),
+                    "cpu": runs.cpu_model(),
                     "wall_seconds": time.time() - started, "results": results, "failed": failed}
         with open(results_path, "w") as f:
             json.dump(document, f, indent=1)

@@ -16,11 +16,11 @@ import argparse
 import concurrent.futures
 import json
 import os
-import platform
 import statistics
-import subprocess
 import sys
 import time
+
+import runs
 
 INERTIAL_NUMBERS = [0.01, 0.1, 0.3]
 LENGTHS = [20, 40, 80, 160]        # at 25 L grains: H ~ 26 d
@@ -50,20 +50,6 @@ def scene(cell, inertial_number, seed):
     }
 
 
-def run_one(cli, out, point):
-    directory = os.path.join(out, point["name"])
-    os.makedirs(directory, exist_ok=True)
-    path = os.path.join(directory, "scene.json")
-    with open(path, "w") as f:
-        json.dump(point, f, indent=2)
-    done = subprocess.run([cli, "simulate", path, "--out", directory, "-q"],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        return point, None, done.stdout + done.stderr
-    with open(os.path.join(directory, "summary.json")) as f:
-        return point, json.load(f), ""
-
-
 def cell_stats(results, grains, length, ig):
     rows = [r for r in results if r["scene"]["grains"]["count"] == grains
             and r["scene"]["cell"]["length"] == length
@@ -85,17 +71,6 @@ def cell_stats(results, grains, length, ig):
             "median_time_error": statistics.median(errors) if errors else None,
         }
     return out
-
-
-def cpu_model():
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def write_doc(path, results, document):
@@ -170,9 +145,10 @@ def main():
         started = time.time()
         results, failed = [], []
         with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
-            futures = [pool.submit(run_one, args.cli, args.out, p) for p in points]
+            futures = {pool.submit(runs.simulate, args.cli, args.out, p): p for p in points}
             for future in concurrent.futures.as_completed(futures):
-                point, summary, log = future.result()
+                point = futures[future]
+                _, summary, log = future.result()
                 if summary is None:
                     failed.append(point["name"])
                     print(f"FAILED {point['name']}:\n{log}", file=sys.stderr)
@@ -183,7 +159,7 @@ def main():
                       f"mu* = {bulk['friction']['value']:.4f} nu = "
                       f"{bulk['solid_fraction']['value']:.4f} {summary['cpu_seconds']:.0f} s CPU",
                       flush=True)
-        document = {"seeds": args.seeds, "jobs": args.jobs, "cpu": cpu_model(),
+        document = {"seeds": args.seeds, "jobs": args.jobs, "cpu": runs.cpu_model(),
                     "wall_seconds": time.time() - started, "results": results, "failed": failed}
         with open(results_path, "w") as f:
             json.dump(document, f, indent=1)

@@ -16,9 +16,10 @@ import argparse
 import concurrent.futures
 import json
 import os
-import subprocess
 import sys
 import time
+
+import runs
 
 # The target errors: mu* to +-0.005 and nu to +-0.002 (the full sweep), twice those (quick);
 # a point stops at its target or at max_strain, whichever comes first.
@@ -77,18 +78,10 @@ def scene(plan, series, inertial_number, seed):
 
 
 def run_point(cli, out, point):
-    directory = os.path.join(out, point["name"])
-    os.makedirs(directory, exist_ok=True)
-    scene_path = os.path.join(directory, "scene.json")
-    with open(scene_path, "w") as f:
-        json.dump(point, f, indent=2)
     started = time.time()
-    done = subprocess.run([cli, "simulate", scene_path, "--out", directory, "-q"],
-                          capture_output=True, text=True)
-    if done.returncode not in (0, 5):
-        return point["name"], None, done.stdout + done.stderr
-    with open(os.path.join(directory, "summary.json")) as f:
-        summary = json.load(f)
+    directory, summary, log = runs.simulate(cli, out, point, ok_codes=(0, 5))
+    if summary is None:
+        return point["name"], None, log
     angular = None
     angular_path = os.path.join(directory, "angular.csv")
     if os.path.exists(angular_path):
@@ -97,7 +90,7 @@ def run_point(cli, out, point):
         angular = {"phi": [float(r[0]) for r in rows], "rho": [float(r[1]) for r in rows],
                    "zeta_n": [float(r[2]) for r in rows], "zeta_t": [float(r[3]) for r in rows]}
     return point["name"], {"scene": point, "summary": summary, "angular": angular,
-                           "elapsed_seconds": time.time() - started}, done.stdout
+                           "elapsed_seconds": time.time() - started}, log
 
 
 def main():

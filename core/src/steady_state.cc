@@ -118,6 +118,27 @@ class ByteReader {
   std::size_t offset_ = 0;
 };
 
+// What a series' part after `start` is worth, from its statistical inefficiency; a verdict
+// needs `enough` samples, an error to print `reliable` ones (statistics.h).
+void describe(SeriesStatus& st, const stats::Inefficiency& e, double start, double spacing,
+              double min_effective_samples) {
+  st.start_strain = start;
+  st.mean = e.mean;
+  st.error = e.error();
+  st.effective_samples = e.effective_samples;
+  st.correlation_strain = 0.5 * e.g * spacing;
+  st.reliable = e.reliable;
+  // Steady needs the samples, not yet an error known to +-50% (that takes about 48
+  // correlation times; the CUSUM bounds g for itself meanwhile).
+  st.enough = e.resolved && e.effective_samples >= min_effective_samples;
+}
+
+double mean_of(std::span<const double> x) {
+  double sum = 0;
+  for (double v : x) sum += v;
+  return x.empty() ? 0.0 : sum / static_cast<double>(x.size());
+}
+
 // Residuals of x about its least-squares line against the sample index.
 std::vector<double> detrended(std::span<const double> x) {
   const double n = static_cast<double>(x.size()), centre = 0.5 * (n - 1);
@@ -349,32 +370,21 @@ void SteadyStateMonitor::find_steady_start() {
     std::vector<SeriesStatus> status(series_count_);
     bool all = true;
     for (std::size_t s = 0; s < series_count_; ++s) {
-      const std::size_t half = from + (n - from) / 2;
+      const std::span<const double> x = column(s, from, n);
+      const std::size_t half = (n - from) / 2;
       const stats::Inefficiency e =
-          stats::statistical_inefficiency(column(s, from, n), config_.min_effective_samples);
-      double mean1 = 0, mean2 = 0;
-      for (std::size_t i = from; i < half; ++i) mean1 += values_[i * series_count_ + s];
-      for (std::size_t i = half; i < n; ++i) mean2 += values_[i * series_count_ + s];
-      mean1 /= static_cast<double>(half - from);
-      mean2 /= static_cast<double>(n - half);
+          stats::statistical_inefficiency(x, config_.min_effective_samples);
+      const double mean1 = mean_of(x.first(half)), mean2 = mean_of(x.subspan(half));
       const double long_run = e.variance * e.g;
-      const double se = std::sqrt(long_run * (1.0 / static_cast<double>(half - from) +
-                                              1.0 / static_cast<double>(n - half)));
+      const double se = std::sqrt(long_run * (1.0 / static_cast<double>(half) +
+                                              1.0 / static_cast<double>(x.size() - half)));
       const double shift = mean2 - mean1;
       const double accepted = std::max(config_.series[s].relative_tolerance * std::abs(e.mean),
                                        kRoundingFloor * std::abs(e.mean));
       SeriesStatus& st = status[s];
-      st.start_strain = strain_[from];
-      st.mean = e.mean;
-      st.error = e.error();
-      st.effective_samples = e.effective_samples;
-      st.correlation_strain = 0.5 * e.g * spacing;
+      describe(st, e, strain_[from], spacing, config_.min_effective_samples);
       st.shift = se > 0 ? shift / se : 0.0;
-      st.reliable = e.reliable;
       st.stationary = std::abs(shift) <= std::max(kOnsetShift * se, accepted);
-      // Steady needs the samples, not yet an error known to +-50% (that takes about 48
-      // correlation times; the CUSUM bounds g for itself meanwhile).
-      st.enough = e.resolved && e.effective_samples >= config_.min_effective_samples;
       all = all && st.enough && st.stationary;
     }
     if (first.empty()) first = status;
@@ -422,22 +432,20 @@ void SteadyStateMonitor::follow_steady_state(const std::vector<double>& block_me
       // The noise is measured about the reference's least-squares line: a slow drift would
       // otherwise count as noise (it makes the samples look strongly correlated) and widen the
       // detector's standard deviation until it could never see that drift.
-      const stats::Inefficiency ref = stats::statistical_inefficiency(
-          detrended(column(s, s0, b0)), config_.min_effective_samples);
+      const std::span<const double> x = column(s, s0, b0);
+      const stats::Inefficiency ref =
+          stats::statistical_inefficiency(detrended(x), config_.min_effective_samples);
       // The detector is armed once the reference knows its g to +-50% (statistics.h): with a
       // g underestimated by a short reference, the CUSUM alarmed on 3 of 100 stationary runs
       // of AR(1) noise with a correlation strain of 1 within 100 strain, 13 at 2.5. It stays
       // armed: a change entering the reference makes its g look uncertain again.
       if (ref.reliable) armed_[s] = 1;
       if (!armed_[s]) return r;
-      double mean = 0;
-      for (double v : scratch_) mean += v;
-      mean /= static_cast<double>(scratch_.size());
       // A short reference underestimates g (statistics.h): its upper two-sigma bound is used,
       // which tends to g itself as the steady part grows.
       const double g_bound = ref.g * (1 + 2 * ref.relative_uncertainty(b0 - s0));
       const double long_run = ref.variance * g_bound * static_cast<double>(stride_);  // a sample
-      r.mean = mean;
+      r.mean = mean_of(x);  // of the samples themselves, not of the residuals
       r.var_block = long_run / static_cast<double>(block_count);
       r.var_ref = ref.variance * g_bound / static_cast<double>(b0 - s0);
       r.ok = true;
@@ -466,15 +474,8 @@ void SteadyStateMonitor::follow_steady_state(const std::vector<double>& block_me
     }
     st.cusum = std::max(cusum_high_[s], cusum_low_[s]);
     st.stationary = st.cusum <= threshold_;
-    const stats::Inefficiency all =
-        stats::statistical_inefficiency(column(s, s0, n), config_.min_effective_samples);
-    st.start_strain = steady_since_;
-    st.mean = all.mean;
-    st.error = all.error();
-    st.effective_samples = all.effective_samples;
-    st.correlation_strain = 0.5 * all.g * spacing;
-    st.reliable = all.reliable;
-    st.enough = all.resolved && all.effective_samples >= config_.min_effective_samples;
+    describe(st, stats::statistical_inefficiency(column(s, s0, n), config_.min_effective_samples),
+             steady_since_, spacing, config_.min_effective_samples);
     if (st.cusum / threshold_ > worst_excess) worst = s, worst_excess = st.cusum / threshold_;
   }
   if (worst == series_count_) return;

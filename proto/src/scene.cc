@@ -84,6 +84,19 @@ std::string enum_name(E value, EnumTable<E> table) {
 // Errors about one key go through fail(), so their messages read "<path>.<key>: <problem>" and
 // SceneError::key_path() is "<path>.<key>".
 
+// Keys an earlier scene format had: refused with what replaced them, not as unknown keys.
+struct RetiredKey {
+  std::string_view section, key, why;
+};
+constexpr std::string_view kNoWindow =
+    "no longer a key: the monitor has no fixed window since it detects the warm-up's end and "
+    "changes itself (core/steady_state.h); its false alarms are set by "
+    "steady_state.false_alarm_rate, the data a verdict needs by steady_state.min_effective_samples";
+constexpr RetiredKey kRetiredKeys[] = {
+    {"steady_state", "window_strain", kNoWindow},
+    {"steady_state", "z", kNoWindow},
+};
+
 class Reader {
  public:
   /// Reads `node` (which must be an object with no keys outside `keys`) found at `path`.
@@ -96,6 +109,8 @@ class Reader {
       throw SceneError(path_ + ": expected an object, got " + type_description(node_), path_);
     }
     for (const auto& item : node_.items()) {
+      for (const RetiredKey& r : kRetiredKeys)
+        if (path_ == r.section && item.key() == r.key) fail(item.key(), std::string(r.why));
       if (!is_known(item.key())) {
         std::string known;
         for (const auto k : keys_) known += (known.empty() ? "" : ", ") + std::string(k);
@@ -477,15 +492,6 @@ Scene parse_scene(const json& j) {
   read_observables(root.section("observables", {"profiles", "network", "bin_width",
                                                 "wall_exclusion", "angle_bins"}),
                    s.observables);
-  const json* steady = j.is_object() && j.contains("steady_state") ? &j["steady_state"] : nullptr;
-  for (const char* gone : {"window_strain", "z"})
-    if (steady && steady->is_object() && steady->contains(gone))
-      throw SceneError(std::string("steady_state.") + gone +
-                           ": no longer a key: the monitor has no fixed window since it detects "
-                           "the warm-up's end and changes itself (core/steady_state.h); its "
-                           "false alarms are set by steady_state.false_alarm_rate, the data a "
-                           "verdict needs by steady_state.min_effective_samples",
-                       std::string("steady_state.") + gone);
   read_steady_state(root.section("steady_state", {"block_strain", "relative_tolerance",
                                                   "burn_in_strain", "min_effective_samples",
                                                   "false_alarm_rate"}),

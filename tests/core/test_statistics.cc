@@ -1,6 +1,7 @@
 // The error of a correlated mean, the warm-up's end and the CUSUM threshold (core/statistics.h),
 // checked on series whose statistics are known exactly.
 #include "shearcell/core/statistics.h"
+#include "ar1_noise.h"
 
 #include <gtest/gtest.h>
 
@@ -11,23 +12,17 @@
 namespace shearcell::stats {
 namespace {
 
-// AR(1) with unit variance and correlation exp(-t / tau): C(t) = phi^t.
-std::vector<double> ar1(std::size_t n, double tau, std::uint32_t seed, double mean = 0) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<double> noise;
-  const double phi = std::exp(-1 / tau), kick = std::sqrt(1 - phi * phi);
+// n samples of unit-variance AR(1) noise with correlation exp(-t / tau).
+std::vector<double> ar1(std::size_t n, double tau, std::uint32_t seed) {
+  testing::Ar1Noise noise(tau, seed);
   std::vector<double> x(n);
-  double v = noise(rng);
-  for (double& xi : x) xi = mean + v, v = phi * v + kick * noise(rng);
+  for (double& v : x) v = noise.next();
   return x;
 }
 
 // Exact standard deviation of the mean of n samples of that AR(1).
 double ar1_error(std::size_t n, double tau) {
-  const double phi = std::exp(-1 / tau), nd = static_cast<double>(n);
-  const double g = (1 + phi) / (1 - phi) -
-                   2 * phi * (1 - std::pow(phi, nd)) / (nd * (1 - phi) * (1 - phi));
-  return std::sqrt(g / nd);
+  return std::sqrt(testing::ar1_mean_variance(tau, static_cast<double>(n)));
 }
 
 // The reported error of each single series lies within 20% of the exact one for correlation

@@ -15,6 +15,7 @@
 
 #include "shearcell/core/checkpoint.h"
 #include "shearcell/core/steady_state.h"
+#include "ar1_noise.h"
 
 namespace shearcell {
 namespace {
@@ -28,30 +29,8 @@ SteadyStateConfig config_for(std::vector<std::string> names) {
   return config;
 }
 
-// Unit-variance AR(1) with correlation exp(-t / tau), t in samples.
-class Ar1 {
- public:
-  Ar1(double tau, std::uint64_t seed)
-      : phi_(std::exp(-1 / tau)), rng_(seed), value_(normal_(rng_)) {}
-  double next() {
-    const double v = value_;
-    value_ = phi_ * value_ + std::sqrt(1 - phi_ * phi_) * normal_(rng_);
-    return v;
-  }
-
- private:
-  double phi_;
-  std::mt19937_64 rng_;
-  std::normal_distribution<double> normal_;
-  double value_;
-};
-
-// Exact variance of the mean of m consecutive samples of that AR(1).
-double ar1_mean_variance(double tau, double m) {
-  const double phi = std::exp(-1 / tau);
-  return ((1 + phi) / (1 - phi) - 2 * phi * (1 - std::pow(phi, m)) / (m * (1 - phi) * (1 - phi))) /
-         m;
-}
+using Ar1 = testing::Ar1Noise;
+using testing::ar1_mean_variance;
 
 // Feeds samples number first .. last - 1 of `value(i)` at strain i * kStrainStep.
 template <typename Value>

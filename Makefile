@@ -6,10 +6,10 @@ SCENE ?= examples/standard.json
 OUT ?= out/standard
 
 # Build and test dependencies, all from Debian.
-PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libspdlog-dev
+PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libspdlog-dev libeigen3-dev libboost-dev
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: bench vs-lammps accuracy stability coverage finite-size all deps build run run-offline test clean validation validation-quick
+.PHONY: bench vs-lammps accuracy stability coverage finite-size all deps configure build tools run run-offline test clean validation validation-quick
 
 # $(call install-missing,PACKAGES): installs the Debian packages of the list that are missing.
 install-missing = missing=""; for p in $(1); do \
@@ -27,14 +27,21 @@ all: build
 deps:
 	@$(call install-missing,$(PACKAGES))
 
-build: deps
+configure: deps
 	cmake -S . -B $(BUILD_DIR) -DCMAKE_BUILD_TYPE=Release $(CMAKE_ARGS)
+
+# Everything: libraries, daemon, CLI, tests and benchmarks (what `make test` needs).
+build: configure
 	cmake --build $(BUILD_DIR) -j $(JOBS)
+
+# Only what `make run` runs: the daemon and the CLI.
+tools: configure
+	cmake --build $(BUILD_DIR) -j $(JOBS) --target shearcelld shearcell
 
 # `make run`: shearcelld on loopback (free ports, a scratch data root), SCENE submitted with the
 # CLI and followed live to its end, its result printed and fetched into OUT; the daemon is
 # stopped (SIGTERM, waited for) however that ends, Ctrl-C included.
-run: build
+run: tools
 	@root=$$(mktemp -d); pid=; \
 	stop() { \
 	  if [ -n "$$pid" ] && kill -0 "$$pid" 2>/dev/null; then kill -TERM "$$pid"; wait "$$pid" || true; fi; \
@@ -58,7 +65,7 @@ run: build
 	exit $$status
 
 # The same scene in this process, without the daemon.
-run-offline: build
+run-offline: tools
 	$(BUILD_DIR)/client/shearcell simulate $(SCENE) --out $(OUT)
 
 test: build
@@ -71,12 +78,12 @@ clean:
 # and matplotlib from Debian, run with Debian's interpreter, which sees those packages.
 VALIDATION_PACKAGES := python3-numpy python3-scipy python3-matplotlib
 VALIDATION_PYTHON ?= /usr/bin/python3
-validation: build
+validation: tools
 	@$(call install-missing,$(VALIDATION_PACKAGES))
 	$(VALIDATION_PYTHON) validation/sweep.py
 	$(VALIDATION_PYTHON) validation/analyze.py validation/out/full/results.json --doc docs/validation.md --figures docs/figures/validation
 
-validation-quick: build
+validation-quick: tools
 	@$(call install-missing,$(VALIDATION_PACKAGES))
 	$(VALIDATION_PYTHON) validation/sweep.py --quick
 	$(VALIDATION_PYTHON) validation/analyze.py validation/out/quick/results.json --doc docs/validation-quick.md --figures docs/figures/validation-quick
@@ -96,20 +103,20 @@ bench: deps
 vs-lammps:
 	bench/vs_lammps.sh --physics
 
-accuracy: build
+accuracy: tools
 	@$(call install-missing,$(VALIDATION_PACKAGES))
 	$(VALIDATION_PYTHON) validation/accuracy.py
 
-stability: build
+stability: tools
 	$(VALIDATION_PYTHON) validation/stability.py --binary $(BUILD_DIR)/client/shearcell
 
 # Are the error bars honest? 30 replicas of a 400-grain scene at I_g = 0.01, 0.1, 0.3: the
 # fractions within one and two reported errors of the replica mean (docs/coverage.md; about
 # 8 CPU minutes). Standard library only.
-coverage: build
+coverage: tools
 	$(VALIDATION_PYTHON) validation/coverage.py --cli $(BUILD_DIR)/client/shearcell
 
 # mu* and nu against the cell length and height, 3 seeds, I_g = 0.01, 0.1, 0.3
 # (docs/finite-size.md; about 25 CPU minutes). Standard library only.
-finite-size: build
+finite-size: tools
 	$(VALIDATION_PYTHON) validation/finite_size.py --cli $(BUILD_DIR)/client/shearcell

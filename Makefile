@@ -116,7 +116,8 @@ stability: tools
 coverage: tools
 	$(VALIDATION_PYTHON) validation/coverage.py --cli $(BUILD_DIR)/client/shearcell
 
-# mu* and nu against the cell length and height, 3 seeds, I_g = 0.01, 0.1, 0.3
-# (docs/finite-size.md; about 25 CPU minutes). Standard library only.
+# mu* and nu against the cell length and height, 3 seeds, I_g = 0.01, 0.1, 0.3, and taller
+# cells at the same measured I
+# (docs/finite-size.md; about 40 CPU minutes). Standard library only.
 finite-size: tools
 	$(VALIDATION_PYTHON) validation/finite_size.py --cli $(BUILD_DIR)/client/shearcell

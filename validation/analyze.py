@@ -1111,40 +1111,54 @@ def write_doc(path, document, source, points, skipped, rows, figures, r):
         f.write("\n".join(lines))
 
 
+def neighbours(points, I, group, key):
+    """The main series' value at I, linear between the two points that bracket I, and its
+    error from theirs (None where one has no time error); None outside the series."""
+    rows = sorted((p.I,) + p.get(group, key)[::2] for p in points)
+    for (x0, y0, e0), (x1, y1, e1) in zip(rows, rows[1:]):
+        if x0 <= I <= x1 and x1 > x0:
+            w = (I - x0) / (x1 - x0)
+            error = (math.hypot((1 - w) * e0, w * e1)
+                     if np.isfinite(e0) and np.isfinite(e1) else None)
+            return (1 - w) * y0 + w * y1, error
+    return None
+
+
 def checks_section(checks, r):
-    """Each check point against the main series' friction and dilatancy fits at its I."""
+    """Each check point against the main series at its own measured I: the two bracketing
+    points of the same mu and e, and the straight-line fit."""
     if not checks:
         return ""
-    def rms_residual(fits, key, group):
-        ps = r["groups"].get(key, [])
-        fit = fits.get(key)
-        if fit is None or not fit.ok or len(ps) < 3:
-            return float("nan")
-        res = [p.get("bulk", group)[0] - fit(p.I) for p in ps]
-        return float(np.sqrt(np.mean(np.square(res))))
-
     lines = ["## Checks of system size and time step", "",
-             "Each point below differs from the main series in one setting; the prediction is "
-             "the main series' fit (μ* = μ*_min + b I, ν = ν_max − a I, same μ and e) at the "
-             "point's own measured I. The difference is given in units of the main series' "
-             "rms residual about its fit (the time errors alone are smaller than the scatter "
-             "of the points about a straight line).", "",
-             "| point | n | dt/τ_c | H [d] | I | μ* ± time error | fit μ* | Δμ* (rms) | ν ± time error | fit ν | Δν (rms) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "Each point below differs from the main series in one setting. It is compared at "
+             "its own measured I with the main series (same μ and e): *local* is the linear "
+             "interpolation between the two main-series points that bracket that I, and Δ is "
+             "the point minus local, in units of their combined time errors in parentheses; "
+             "*fit* is the straight-line law (μ* = μ*_min + b I, ν = ν_max − a I), which the "
+             "main series itself misses by more than its errors (chi2/dof above), so Δ "
+             "against the fit overstates a difference.", "",
+             "| point | n | dt/τ_c | H [d] | I | μ* ± time error | local μ* | Δμ* (σ) | "
+             "fit μ* | ν ± time error | local ν | Δν (σ) | fit ν |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in checks:
         f, d = r["friction"].get(p.key), r["dilatancy"].get(p.key)
-        mu, _, mu_time = p.get("bulk", "friction")
-        nu, _, nu_time = p.get("bulk", "solid_fraction")
-        fit_mu = f(p.I) if f is not None and f.ok else float("nan")
-        fit_nu = d(p.I) if d is not None and d.ok else float("nan")
-        mu_err = rms_residual(r["friction"], p.key, "friction")
-        nu_err = rms_residual(r["dilatancy"], p.key, "solid_fraction")
-        lines.append(
-            f"| {p.name} | {p.grains} | {p.time_step:g} | {p.height:.1f} | {p.I:.4f} | "
-            f"{mu:.4f} ± {mu_time:.4f} | {fit_mu:.4f} | {mu - fit_mu:+.4f} "
-            f"({(mu - fit_mu) / mu_err if mu_err else float('nan'):+.1f}) | "
-            f"{nu:.4f} ± {nu_time:.4f} | {fit_nu:.4f} | {nu - fit_nu:+.4f} "
-            f"({(nu - fit_nu) / nu_err if nu_err else float('nan'):+.1f}) |")
+        main = r["groups"].get(p.key, [])
+        cells = []
+        for group_fit, key in ((f, "friction"), (d, "solid_fraction")):
+            value, _, error = p.get("bulk", key)
+            fit = group_fit(p.I) if group_fit is not None and group_fit.ok else float("nan")
+            local = neighbours(main, p.I, "bulk", key)
+            if local is None:
+                local_text, delta_text = "-", "-"
+            else:
+                delta = value - local[0]
+                sigma = (math.hypot(error, local[1])
+                         if local[1] is not None and np.isfinite(error) else None)
+                local_text = f"{local[0]:.4f}"
+                delta_text = f"{delta:+.4f}" + ("" if sigma is None else f" ({delta / sigma:+.1f})")
+            cells.append(f"{value:.4f} ± {error:.4f} | {local_text} | {delta_text} | {fit:.4f}")
+        lines.append(f"| {p.name} | {p.grains} | {p.time_step:g} | {p.height:.1f} | {p.I:.4f} | "
+                     + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -7,7 +7,7 @@ error, and the difference from the largest cell of its series. Writes OUT/result
 docs/finite-size.md.
 
   /usr/bin/python3 validation/finite_size.py [--seeds 3] [--jobs N] [--out DIR] [--cli PATH]
-                                             [--analyze-only]
+                                             [--analyze-only] [--add]
 
 Numerics: the fast preset's Verlet at dt = tau_c / 25 (docs/accuracy.md: mu* about 0.01-0.02
 below gear3 at tau_c / 100 at every size); what is measured is the difference between cells.
@@ -26,6 +26,14 @@ INERTIAL_NUMBERS = [0.01, 0.1, 0.3]
 LENGTHS = [20, 40, 80, 160]        # at 25 L grains: H ~ 26 d
 HEIGHTS = [12.5, 50]               # grains per unit length at L = 40 (H ~ 13 and 52 d)
 SHEAR_STRAIN = {0.01: 20.0, 0.1: 30.0, 0.3: 40.0}
+# The law mu*(I) is stated against the I measured in the central layer, and a taller cell
+# shears its centre faster at the same wall speed (I / I_g = 0.74 at H = 26 d, 0.84 at 52 d
+# for I_g = 0.1). These cells take I_g so that their central I matches the H = 26 d cell's at
+# I_g = 0.01, 0.1 and 0.3 (ratios read from a first run of the series above and from the
+# sweep's H = 100 d point); the small remaining mismatch is corrected with the local slope.
+MATCHED = {2000: {0.01: 0.0119, 0.1: 0.0886, 0.3: 0.2545},
+           4000: {0.1: 0.0828, 0.3: 0.241}}
+REFERENCE_GRAINS = 1000             # the H ~ 26 d cell at L = 40 d whose I the others match
 
 
 def cells():
@@ -34,10 +42,18 @@ def cells():
     return out
 
 
-def scene(cell, inertial_number, seed):
+def matched_points(seeds):
+    """(grains, nominal I_g it stands for, I_g it runs at, seed) of the matched-I series."""
+    return [(grains, nominal, ig, seed) for grains, by_ig in MATCHED.items()
+            for nominal, ig in by_ig.items() for seed in range(1, seeds + 1)]
+
+
+def scene(cell, inertial_number, seed, nominal=None):
+    nominal = inertial_number if nominal is None else nominal
+    tag = "" if nominal == inertial_number else "_matched"
     return {
         "schema": "shearcell/scene/v1",
-        "name": f"fs_L{cell['length']}_n{cell['grains']}_I{inertial_number:g}_s{seed}",
+        "name": f"fs_L{cell['length']}_n{cell['grains']}_I{inertial_number:g}{tag}_s{seed}",
         "seed": seed,
         "grains": {"count": cell["grains"], "polydispersity": 0.2},
         "cell": {"length": cell["length"]},
@@ -46,7 +62,7 @@ def scene(cell, inertial_number, seed):
         "preparation": {"kind": "loose"},
         "numerics": {"integrator": "velocity_verlet", "time_step": 0.04},
         "observables": {"network": False},
-        "run": {"shear_strain": SHEAR_STRAIN[inertial_number], "sample_every_strain": 0.05},
+        "run": {"shear_strain": SHEAR_STRAIN[nominal], "sample_every_strain": 0.05},
     }
 
 
@@ -58,7 +74,7 @@ def cell_stats(results, grains, length, ig):
            "steady": sum(r["summary"]["steady_state"]["verdict"] == "steady" for r in rows),
            "height": statistics.fmean(r["summary"]["observables"]["height"]["value"] for r in rows)
            if rows else float("nan")}
-    for key in ("friction", "solid_fraction"):
+    for key in ("friction", "solid_fraction", "inertial_number"):
         values = [r["summary"]["observables"]["bulk"][key]["value"] for r in rows]
         errors = [r["summary"]["observables"]["bulk"][key]["error"] for r in rows
                   if r["summary"]["observables"]["bulk"][key]["error"] is not None]
@@ -71,6 +87,109 @@ def cell_stats(results, grains, length, ig):
             "median_time_error": statistics.median(errors) if errors else None,
         }
     return out
+
+
+def quadratic(xs, ys):
+    """The parabola through three points, as a function and its derivative (Lagrange form)."""
+    def value(x):
+        total = 0.0
+        for i in range(3):
+            term = ys[i]
+            for j in range(3):
+                if j != i:
+                    term *= (x - xs[j]) / (xs[i] - xs[j])
+            total += term
+        return total
+
+    def slope(x, h=1e-6):
+        return (value(x + h) - value(x - h)) / (2 * h)
+    return value, slope
+
+
+def curve(results, grains, key):
+    """mu*(I) or nu(I) of one L = 40 d cell from its seed means at I_g = 0.01, 0.1, 0.3."""
+    stats = [cell_stats(results, grains, 40, ig) for ig in INERTIAL_NUMBERS]
+    if any(not s["runs"] for s in stats):
+        return None
+    return quadratic([s["inertial_number"]["mean"] for s in stats],
+                     [s[key]["mean"] for s in stats])
+
+
+def same_inertial_number_rows(results):
+    """Per nominal I_g, mu* and nu of each height at the reference cell's measured I: the
+    matched cells directly (their small I mismatch corrected with the reference curve's slope),
+    the others from the parabola through their own three points."""
+    rows = []
+    for nominal in INERTIAL_NUMBERS:
+        ref = cell_stats(results, REFERENCE_GRAINS, 40, nominal)
+        if not ref["runs"]:
+            continue
+        i_ref = ref["inertial_number"]["mean"]
+        candidates = [(g, "parabola", nominal) for g in (500, 2000)]
+        candidates += [(g, "matched", by_ig[nominal]) for g, by_ig in MATCHED.items()
+                       if nominal in by_ig]
+        candidates.append((REFERENCE_GRAINS, "reference", nominal))
+        for grains, how, ig in candidates:
+            s = cell_stats(results, grains, 40, ig)
+            if not s["runs"]:
+                continue
+            row = {"nominal": nominal, "grains": grains, "how": how, "ig": ig,
+                   "height": s["height"], "runs": s["runs"], "steady": s["steady"],
+                   "I": s["inertial_number"]}
+            for key in ("friction", "solid_fraction"):
+                if how == "parabola":
+                    own = curve(results, grains, key)
+                    if own is None:
+                        break
+                    row[key] = {"at_ref": own[0](i_ref), "error": None}
+                    own_i = [cell_stats(results, grains, 40, g)["inertial_number"]["mean"]
+                             for g in INERTIAL_NUMBERS]
+                    if not min(own_i) <= i_ref <= max(own_i):
+                        row["how"] = "parabola, extrapolated"
+                else:
+                    ref_curve = curve(results, REFERENCE_GRAINS, key)
+                    correction = 0.0 if how == "reference" or ref_curve is None else \
+                        ref_curve[1](i_ref) * (i_ref - s["inertial_number"]["mean"])
+                    row[key] = {"at_ref": s[key]["mean"] + correction,
+                                "error": s[key]["error_of_mean"], "correction": correction}
+            else:
+                rows.append(row)
+    for row in rows:
+        ref = next(r for r in rows if r["nominal"] == row["nominal"] and r["how"] == "reference")
+        for key in ("friction", "solid_fraction"):
+            row[key]["delta"] = row[key]["at_ref"] - ref[key]["at_ref"]
+    return rows
+
+
+def same_inertial_number_table(results):
+    rows = same_inertial_number_rows(results)
+    if not rows:
+        return []
+    lines = ["## At the same measured I", "",
+             "The friction and dilatancy laws are stated against the I measured in the central "
+             "layer (as in the paper and docs/validation.md), and the cells above differ in "
+             "that I at the same I_g. Here each height is read at the measured I of the "
+             f"H ≈ 26 d cell ({REFERENCE_GRAINS} grains, L = 40 d): *matched* cells ran at an "
+             "I_g chosen to give that I, their remaining mismatch corrected with the reference "
+             "cell's local slope (the column *corr.*); *parabola* rows are read from the "
+             "parabola through that cell's own three points (no error given). Δ: minus the "
+             "reference.", "",
+             "| I_g (ref.) | H [d] | grains | how | I_g run | steady | I (mean ± e) | "
+             "mu* at ref. I | corr. | Δ mu* | nu at ref. I | Δ nu |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        def at(key, digits=4):
+            v = r[key]
+            text = f"{v['at_ref']:.{digits}f}"
+            return text if v["error"] is None else f"{text} ± {v['error']:.{digits}f}"
+        corr = r["friction"].get("correction")
+        lines.append(
+            f"| {r['nominal']:g} | {r['height']:.1f} | {r['grains']} | {r['how']} | "
+            f"{r['ig']:g} | {r['steady']}/{r['runs']} | "
+            f"{r['I']['mean']:.4f} ± {r['I']['error_of_mean']:.4f} | {at('friction')} | "
+            f"{'-' if corr is None else f'{corr:+.4f}'} | {r['friction']['delta']:+.4f} | "
+            f"{at('solid_fraction')} | {r['solid_fraction']['delta']:+.4f} |")
+    return lines + [""]
 
 
 def write_doc(path, results, document):
@@ -109,6 +228,7 @@ def write_doc(path, results, document):
                     f"{nu['mean'] - ref['solid_fraction']['mean']:+.4f} | "
                     f"{fmt(nu['median_time_error'])} |")
         lines.append("")
+    lines += same_inertial_number_table(results)
     findings = os.path.join(os.path.dirname(os.path.abspath(__file__)), "finite_size_findings.md")
     if os.path.exists(findings):
         with open(findings) as f:
@@ -128,6 +248,9 @@ def main():
     parser.add_argument("--cli", default="build/client/shearcell")
     parser.add_argument("--doc", default="docs/finite-size.md")
     parser.add_argument("--analyze-only", action="store_true")
+    parser.add_argument("--add", action="store_true",
+                        help="keep the runs of OUT/results.json whose scene is unchanged and "
+                             "run only the others")
     args = parser.parse_args()
     os.makedirs(args.out, exist_ok=True)
     results_path = os.path.join(args.out, "results.json")
@@ -139,11 +262,22 @@ def main():
             sys.exit(f"error: {args.cli} is not an executable; build first (make build)")
         points = [scene(c, ig, s) for c in cells() for ig in INERTIAL_NUMBERS
                   for s in range(1, args.seeds + 1)]
+        points += [scene({"length": 40, "grains": grains}, ig, seed, nominal)
+                   for grains, nominal, ig, seed in matched_points(args.seeds)]
+        kept, earlier_wall = [], 0.0
+        if args.add and os.path.exists(results_path):
+            with open(results_path) as f:
+                earlier = json.load(f)
+            kept = [r for r in earlier["results"] if r["scene"] in points]
+            earlier_wall = earlier["wall_seconds"]
+            done = [r["scene"]["name"] for r in kept]
+            points = [p for p in points if p["name"] not in done]
+            print(f"keeping {len(kept)} runs from {results_path}, running {len(points)}")
         # The costly ones first (grains times steps), so the pool stays busy to the end.
         points.sort(key=lambda p: -p["grains"]["count"] * p["run"]["shear_strain"]
                     / p["control"]["inertial_number"])
         started = time.time()
-        results, failed = [], []
+        results, failed = list(kept), []
         with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
             futures = {pool.submit(runs.simulate, args.cli, args.out, p): p for p in points}
             for future in concurrent.futures.as_completed(futures):
@@ -160,7 +294,7 @@ def main():
                       f"{bulk['solid_fraction']['value']:.4f} {summary['cpu_seconds']:.0f} s CPU",
                       flush=True)
         document = {"seeds": args.seeds, "jobs": args.jobs, "cpu": runs.cpu_model(),
-                    "wall_seconds": time.time() - started, "results": results, "failed": failed}
+                    "wall_seconds": earlier_wall + time.time() - started, "results": results, "failed": failed}
         with open(results_path, "w") as f:
             json.dump(document, f, indent=1)
     write_doc(args.doc, document["results"], document)

@@ -22,6 +22,7 @@ add_compile_options(-Wall -Wextra -Wpedantic)
 
 add_subdirectory(core)
 add_subdirectory(proto)
+add_subdirectory(session)
 add_subdirectory(server)
 add_subdirectory(client)
 

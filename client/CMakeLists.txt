@@ -8,7 +8,7 @@ pkg_check_modules(CAIRO REQUIRED IMPORTED_TARGET GLOBAL cairo)
 add_library(shearcell_client_files STATIC output_writers.cc snapshot_reader.cc render.cc)
 target_include_directories(shearcell_client_files PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell_client_files
-  PUBLIC shearcell::core nlohmann_json::nlohmann_json
+  PUBLIC shearcell::core shearcell::session nlohmann_json::nlohmann_json
   PRIVATE PkgConfig::CAIRO)
 
 # The daemon's client side (issue #5): ZeroMQ requests and the run stream (daemon_client),
@@ -19,4 +19,5 @@ add_executable(shearcell main.cc simulate.cc daemon_client.cc daemon_commands.cc
   run_view.cc watch.cc fetch.cc sweep.cc)
 target_include_directories(shearcell PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell PRIVATE shearcell_client_files shearcell::core shearcell::proto
+  shearcell::session
   CLI11::CLI11 nlohmann_json::nlohmann_json cppzmq)

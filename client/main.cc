@@ -24,7 +24,10 @@ int main(int argc, char** argv) {
   simulate_cmd->add_option("--out,-o", simulate.out_dir, "Output directory")->required();
   simulate_cmd->add_flag("--quiet,-q", simulate.quiet, "No progress on stderr");
   simulate_cmd->add_flag("--resume", simulate.resume,
-                         "Continue from OUT/checkpoint.bin (e.g. after raising run.shear_strain)");
+                         "Continue from OUT/checkpoint.bin (e.g. after raising run.shear_strain "
+                         "or after Ctrl-C)");
+  simulate_cmd->add_option("--set", simulate.overrides,
+                           "Override a scene key, KEY.PATH=VALUE (repeatable), as on submit");
 
   std::string scene_path;
   CLI::App* scene_cmd =

@@ -1,16 +1,18 @@
-// Writing the files of the offline runner and of `shearcell fetch` (their contents come from
-// proto/: summary JSON, the CSVs, snapshot VTK). Every file is written to a temporary name,
-// flushed, then renamed, so a reader never sees a half-written file.
+// Writing the files of `shearcell fetch`, `render` and `sweep` (their contents come from
+// proto/: summary JSON, the CSVs, snapshot VTK): every file is written to a temporary name,
+// flushed, then renamed, so a reader never sees a half-written file. The one implementation
+// is the run session's (session/run_sink.h).
 #pragma once
 
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "shearcell/session/run_sink.h"
+
 namespace shearcell::client {
 
-/// Writes `content` to `path` atomically (temporary file, fsync, rename).
-void write_file_atomically(const std::filesystem::path& path, const std::string& content);
+using session::write_file_atomically;
 
 void write_json(const std::filesystem::path& path, const nlohmann::json& document);
 

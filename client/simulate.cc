@@ -11,27 +11,20 @@
 #include <memory>
 #include <sstream>
 
-#include "output_writers.h"
+#include "daemon_commands.h"
+#include "interrupt.h"
 #include "run_view.h"
 #include "shearcell/core/checkpoint.h"
 #include "shearcell/core/shear_run.h"
-#include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/run_outputs.h"
 #include "shearcell/proto/scene.h"
-#include "shearcell/proto/snapshot_vtk.h"
+#include "shearcell/session/run_session.h"
 
 namespace shearcell::client {
 
 namespace {
 
 namespace fs = std::filesystem;
-using Clock = std::chrono::steady_clock;
-
-double seconds_since(Clock::time_point start) {
-  return std::chrono::duration<double>(Clock::now() - start).count();
-}
-
-double cpu_seconds() { return static_cast<double>(std::clock()) / CLOCKS_PER_SEC; }
 
 class Progress {
  public:
@@ -64,11 +57,6 @@ class Progress {
   bool quiet_, tty_;
   double last_ = -1e9, shear_started_at_ = -1;
 };
-
-std::string read_file(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
 
 // "0.3605 ± 0.0051", or "0.3605 ± ?" where the error cannot be estimated (run_view's form).
 std::string bulk_text(const BulkValue& v) {
@@ -117,7 +105,7 @@ void print_result(const proto::Scene& scene, const ShearRun& run, const char* st
   }
   std::printf(
       "  wrote %s/{summary.json,timeseries.csv,profiles.csv,angular.csv,snapshot.vtk,"
-      "checkpoint.bin}\n",
+      "checkpoint.bin,control.log}\n",
       out.c_str());
 }
 
@@ -126,114 +114,93 @@ void print_result(const proto::Scene& scene, const ShearRun& run, const char* st
 int run_simulate(const SimulateOptions& options) {
   proto::Scene scene;
   try {
-    scene = proto::load_scene_file(options.scene_path);
-  } catch (const proto::SceneError& e) {
+    scene = proto::parse_scene(load_scene_with_overrides(options.scene_path, options.overrides));
+  } catch (const CommandError& e) {
     std::fprintf(stderr, "error: %s\n", e.what());
+    return e.exit_code();
+  } catch (const proto::SceneError& e) {
+    std::fprintf(stderr, "error: scene %s: %s\n", options.scene_path.c_str(), e.what());
     return 2;
   }
   const fs::path out(options.out_dir);
-  const fs::path checkpoint_path = out / "checkpoint.bin";
-  const fs::path series_path = out / "timeseries.csv";
-  std::error_code ec;
-  fs::create_directories(out, ec);
-  if (ec) {
-    std::fprintf(stderr, "error: cannot create output directory %s: %s\n", out.c_str(),
-                 ec.message().c_str());
-    return 4;
-  }
-
-  const ShearRunDef def = proto::shear_run_def(scene);
-  std::unique_ptr<ShearRun> run;
-  std::string series;
+  std::unique_ptr<session::DirectorySink> sink;
+  std::unique_ptr<session::RunSession> session;
   try {
-    if (options.resume) {
-      std::ifstream in(checkpoint_path, std::ios::binary);
-      if (!in) {
-        std::fprintf(stderr, "error: --resume: no checkpoint at %s\n", checkpoint_path.c_str());
-        return 2;
-      }
-      run = ShearRun::load(def, in);
-      series = read_file(series_path);
-    } else {
-      run = std::make_unique<ShearRun>(def);
-    }
+    sink = std::make_unique<session::DirectorySink>(out);
+    session::SessionOptions how;
+    how.resume = options.resume;
+    session = std::make_unique<session::RunSession>(scene, *sink, how);
+  } catch (const session::SessionError& e) {
+    std::fprintf(stderr, "error: --resume: %s in %s\n", e.what(), out.c_str());
+    return 2;
+  } catch (const session::SinkError& e) {
+    std::fprintf(stderr, "error: %s\n", e.what());
+    return 4;
   } catch (const CheckpointError& e) {
-    std::fprintf(stderr, "error: %s: %s\n", checkpoint_path.c_str(), e.what());
+    std::fprintf(stderr, "error: %s: %s\n", (out / "checkpoint.bin").c_str(), e.what());
     return 4;
   } catch (const std::invalid_argument& e) {
     std::fprintf(stderr, "error: scene %s cannot be built: %s\n", options.scene_path.c_str(),
                  e.what());
     return 2;
   }
-  if (series.empty()) series = proto::time_series_header();
+  ShearRun& run = session->run();
+  // A resumed run whose scene (or --set) now asks for other setpoints: they take effect here.
+  const proto::Control wanted = proto::control_of(scene);
+  if (!session->runs_with(wanted)) {
+    std::vector<std::string> keys;  // the --set items that name a control key
+    for (const std::string& item : options.overrides)
+      if (item.rfind("control.", 0) == 0) keys.push_back(item);
+    nlohmann::json source = {{"via", keys.empty() ? "scene" : "set"}};
+    if (!keys.empty()) source["keys"] = keys;
+    session->apply_control(wanted, session->generation() + 1, std::move(source),
+                           /*restart=*/session->resumed());
+  }
 
-  const proto::RunDef& limits = scene.run;
-  const auto start = Clock::now();
-  const double start_cpu = cpu_seconds();
-  const std::uint64_t first_step = run->simulation().step_index();
+  // SIGINT/SIGTERM: the current slice ends, the outputs so far are written (status
+  // "interrupted", resumable with --resume), exit 130.
+  install_interrupt_handler();
   Progress progress(options.quiet);
   double last_checkpoint = 0;
   std::string failure;
-  bool budget_exhausted = false;
+  bool budget_exhausted = false, stopped_by_signal = false;
   StopReason stop = StopReason::none;
-
-  auto save_checkpoint = [&] {
-    std::ostringstream bytes;
-    run->save(bytes);
-    write_file_atomically(checkpoint_path, bytes.str());
-    write_file_atomically(series_path, series);
-  };
-
   try {
     while (stop == StopReason::none) {
-      stop = run->advance(1024, [&](const RunSample& s) { series += proto::time_series_row(s); });
-      const double elapsed = seconds_since(start);
-      progress.update(*run, limits.shear_strain, elapsed);
+      stop = session->advance(1024);
+      const double elapsed = session->elapsed_seconds();
+      progress.update(run, scene.run.shear_strain, elapsed);
+      if (stop != StopReason::none) break;
+      if (interrupted()) {
+        stopped_by_signal = true;
+        break;
+      }
       if (elapsed - last_checkpoint > 60) {  // a long run survives a crash of the machine
-        save_checkpoint();
+        session->checkpoint();
         last_checkpoint = elapsed;
       }
-      if (stop == StopReason::none && limits.max_wall_seconds > 0 &&
-          elapsed > limits.max_wall_seconds) {
+      if (session->over_wall_budget()) {
         budget_exhausted = true;
         break;
       }
     }
   } catch (const SimulationError& e) {
     failure = e.what();
+  } catch (const session::SinkError& e) {
+    progress.finish();
+    std::fprintf(stderr, "error: %s\n", e.what());
+    return 4;
   }
   progress.finish();
 
-  proto::RunOutcome outcome;
-  outcome.wall_seconds = seconds_since(start);
-  outcome.cpu_seconds = cpu_seconds() - start_cpu;
-  const std::uint64_t steps = run->simulation().step_index() - first_step;
-  const double grains = static_cast<double>(run->simulation().grains().flowing);
-  outcome.particle_steps_per_second =
-      outcome.wall_seconds > 0 ? static_cast<double>(steps) * grains / outcome.wall_seconds : 0.0;
-  outcome.status = !failure.empty() ? "failed" : budget_exhausted ? "stopped" : "completed";
-  outcome.stop_reason = !failure.empty()   ? "failed"
-                        : budget_exhausted ? "max_wall_seconds"
-                                           : proto::stop_reason_name(stop);
-  outcome.error = failure;
-  const nlohmann::json summary = proto::summary_json(scene, *run, outcome);
-  const Observables observed = run->observables();
-
+  const proto::RunOutcome outcome =
+      !failure.empty()    ? session->outcome("failed", "failed", failure)
+      : stopped_by_signal ? session->outcome("interrupted", "interrupted")
+      : budget_exhausted  ? session->outcome("stopped", "max_wall_seconds")
+                          : session->outcome("completed", proto::stop_reason_name(stop));
   try {
-    // A failed run keeps its last good checkpoint; its series and summary still land.
-    if (failure.empty())
-      save_checkpoint();
-    else
-      write_file_atomically(series_path, series);
-    write_json(out / "summary.json", summary);
-    if (observed.has_bulk)
-      write_file_atomically(out / "profiles.csv", proto::profiles_csv(observed));
-    if (observed.has_network)
-      write_file_atomically(out / "angular.csv", proto::angular_csv(observed));
-    // A run stopped by the guard may hold non-finite grains: no snapshot of those.
-    if (run->simulation().state_is_finite())
-      write_file_atomically(out / "snapshot.vtk", proto::vtk_snapshot(run->simulation()));
-  } catch (const std::exception& e) {
+    session->finish(outcome);
+  } catch (const session::SinkError& e) {
     std::fprintf(stderr, "error: %s\n", e.what());
     return 4;
   }
@@ -242,8 +209,14 @@ int run_simulate(const SimulateOptions& options) {
     std::fprintf(stderr, "error: %s\n", failure.c_str());
     return 3;
   }
-  print_result(scene, *run, outcome.status.c_str(), outcome.wall_seconds,
+  print_result(scene, run, outcome.status.c_str(), outcome.wall_seconds,
                outcome.particle_steps_per_second, out);
+  if (stopped_by_signal) {
+    std::fflush(stdout);
+    std::fprintf(stderr, "interrupted: %s holds the run so far; the same command with --resume "
+                 "continues it\n", out.c_str());
+    return 130;
+  }
   return budget_exhausted ? 5 : 0;
 }
 

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <string>
+#include <vector>
 
 namespace shearcell::client {
 
@@ -10,10 +11,12 @@ struct SimulateOptions {
   std::string out_dir;
   bool quiet = false;
   bool resume = false;  ///< continue from DIR/checkpoint.bin
+  std::vector<std::string> overrides;  ///< --set KEY.PATH=VALUE, as on `submit`
 };
 
 /// Exit codes: 0 done, 2 bad scene or arguments, 3 the simulation failed (blow-up),
-/// 4 I/O error, 5 stopped by the wall-clock budget before the requested strain.
+/// 4 I/O error, 5 stopped by the wall-clock budget before the requested strain, 130
+/// interrupted by SIGINT or SIGTERM (the outputs so far written, resumable with --resume).
 int run_simulate(const SimulateOptions& options);
 
 }  // namespace shearcell::client

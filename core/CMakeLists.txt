@@ -20,7 +20,8 @@ target_compile_features(shearcell_core PUBLIC cxx_std_20)
 # the same arithmetic.
 find_package(Threads REQUIRED)
 target_link_libraries(shearcell_core PRIVATE Threads::Threads)
-target_compile_options(shearcell_core PRIVATE -ffp-contract=off -fno-math-errno -fopenmp-simd)
+set(core_flags -ffp-contract=off -fno-math-errno -fopenmp-simd)
+target_compile_options(shearcell_core PRIVATE ${core_flags})
 
 # The hot loops vectorise to the machine's widest units (AVX2 where there is one: +21% on the
 # standard scene). The arithmetic is the same IEEE operations in the same order (FMA
@@ -29,6 +30,13 @@ target_compile_options(shearcell_core PRIVATE -ffp-contract=off -fno-math-errno 
 option(SHEARCELL_NATIVE "Compile the core for this machine's CPU (-march=native)" ON)
 include(CheckCXXCompilerFlag)
 check_cxx_compiler_flag(-march=native SHEARCELL_HAVE_MARCH_NATIVE)
+set(core_native 0)
 if(SHEARCELL_NATIVE AND SHEARCELL_HAVE_MARCH_NATIVE)
   target_compile_options(shearcell_core PRIVATE -march=native)
+  list(APPEND core_flags -march=native)
+  set(core_native 1)
 endif()
+# For the provenance of every run (proto/build_info.cmake): how the core was compiled.
+string(JOIN " " core_flags_text ${core_flags})
+set_property(GLOBAL PROPERTY SHEARCELL_CORE_FLAGS "${core_flags_text}")
+set_property(GLOBAL PROPERTY SHEARCELL_CORE_NATIVE ${core_native})

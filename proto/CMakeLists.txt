@@ -4,9 +4,29 @@ add_library(shearcell_proto
   src/run.cc
   src/run_outputs.cc
   src/snapshot_vtk.cc
+  src/provenance.cc
 )
 add_library(shearcell::proto ALIAS shearcell_proto)
 target_include_directories(shearcell_proto PUBLIC include)
 target_link_libraries(shearcell_proto PUBLIC shearcell::core nlohmann_json::nlohmann_json)
 # Where the schema files live, for tools and tests that read the contract itself.
 target_compile_definitions(shearcell_proto PUBLIC SHEARCELL_PROTO_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+
+# The build's identity in every run's provenance (summary.json, run.json): the version, the
+# git commit at build time (regenerated on every build, rewritten only when it changes), the
+# compiler and the core's flags.
+get_property(core_flags GLOBAL PROPERTY SHEARCELL_CORE_FLAGS)
+get_property(core_native GLOBAL PROPERTY SHEARCELL_CORE_NATIVE)
+string(TOUPPER "${CMAKE_BUILD_TYPE}" build_type_upper)
+string(STRIP "${CMAKE_CXX_FLAGS} ${CMAKE_CXX_FLAGS_${build_type_upper}} ${core_flags}" all_flags)
+set(build_info_dir ${CMAKE_CURRENT_BINARY_DIR}/generated)
+add_custom_target(shearcell_build_info
+  COMMAND ${CMAKE_COMMAND} -DSOURCE_DIR=${PROJECT_SOURCE_DIR}
+          -DOUT=${build_info_dir}/shearcell/proto/build_info.h -DVERSION=${PROJECT_VERSION}
+          "-DCOMPILER=${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION}"
+          "-DFLAGS=${all_flags}" -DBUILD_TYPE=${CMAKE_BUILD_TYPE} -DNATIVE=${core_native}
+          -P ${CMAKE_CURRENT_SOURCE_DIR}/build_info.cmake
+  BYPRODUCTS ${build_info_dir}/shearcell/proto/build_info.h
+  COMMENT "build info (git commit)" VERBATIM)
+add_dependencies(shearcell_proto shearcell_build_info)
+target_include_directories(shearcell_proto PRIVATE ${build_info_dir})

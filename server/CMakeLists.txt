@@ -15,7 +15,8 @@ add_library(shearcell_server_engine STATIC event_bus.cc run_engine.cc)
 add_library(shearcell::server_engine ALIAS shearcell_server_engine)
 target_include_directories(shearcell_server_engine PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell_server_engine
-  PUBLIC shearcell::server_store shearcell::proto nlohmann_json::nlohmann_json Threads::Threads)
+  PUBLIC shearcell::server_store shearcell::proto shearcell::session nlohmann_json::nlohmann_json
+  Threads::Threads)
 
 # The transports and the executable shearcelld. Debian's cpp-httplib has no CMake config, and
 # its shared library is built with OpenSSL, zlib and Brotli: pkg-config gives the matching

@@ -753,7 +753,10 @@ void RestApi::Impl::patch_run(const httplib::Request& req, httplib::Response& re
     throw ProtoError(ErrorCode::invalid_argument,
                      "control: the body must be a JSON object (a merge patch of spec.control)");
   }
-  write_run(res, 200, engine.patch_control(id, patch, if_match));
+  const json source = {{"via", "rest"},
+                       {"request", "PATCH /v1/runs/" + id},
+                       {"peer", req.remote_addr + ":" + std::to_string(req.remote_port)}};
+  write_run(res, 200, engine.patch_control(id, patch, if_match, source));
 }
 
 void RestApi::Impl::delete_run(const httplib::Request& req, httplib::Response& res) {

@@ -28,8 +28,10 @@
 #include "shearcell/core/checkpoint.h"
 #include "shearcell/core/shear_run.h"
 #include "shearcell/proto/observables_output.h"
+#include "shearcell/proto/provenance.h"
 #include "shearcell/proto/run_outputs.h"
 #include "shearcell/proto/snapshot_vtk.h"
+#include "shearcell/session/run_session.h"
 
 namespace shearcell::server {
 
@@ -45,12 +47,6 @@ using proto::utc_now_rfc3339;
 
 double seconds_since(Clock::time_point t) {
   return std::chrono::duration<double>(Clock::now() - t).count();
-}
-
-double thread_cpu_seconds() {
-  timespec ts{};
-  ::clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
 }
 
 json finite_or_null(double v) { return std::isfinite(v) ? json(v) : json(); }
@@ -73,16 +69,6 @@ std::string format_number(double v) {
   return text;
 }
 
-/// True when the simulation already runs with `c` (so applying it would change nothing).
-/// Re-applying an inertial number while shearing is not idempotent (V follows the current H),
-/// which is why a resumed run compares instead of re-applying.
-bool setpoints_match(const Setpoints& s, const proto::Control& c) {
-  if (s.pressure != c.pressure || s.gravity != c.gravity) return false;
-  if (c.wall_velocity) return !s.inertial_number_target && s.wall_velocity == *c.wall_velocity;
-  if (c.inertial_number) return s.inertial_number_target && s.inertial_number == *c.inertial_number;
-  return false;
-}
-
 Snapshot snapshot_of(const Simulation& sim, std::uint64_t generation, bool vtk = false) {
   const GrainState& g = sim.grains();
   Snapshot s;
@@ -99,29 +85,6 @@ Snapshot snapshot_of(const Simulation& sim, std::uint64_t generation, bool vtk =
   for (std::size_t i = 0; i < g.size(); ++i)
     s.kind[i] = i < g.flowing ? 0 : i < g.top_begin ? 1 : 2;
   return s;
-}
-
-/// The time series kept up to `step`: a resume from an older checkpoint drops the rows the
-/// lost part of the run wrote. Rows are matched on their first column (the step, or the time
-/// in series written before the step column existed).
-std::string trim_series(const std::string& series, std::uint64_t step, double time) {
-  const std::size_t header_end = series.find('\n');
-  if (header_end == std::string::npos) return proto::time_series_header();
-  const bool by_step = series.compare(0, 5, "step,") == 0;
-  std::string out = series.substr(0, header_end + 1);
-  std::size_t pos = header_end + 1;
-  while (pos < series.size()) {
-    std::size_t end = series.find('\n', pos);
-    if (end == std::string::npos) break;  // a torn last line
-    const std::string first = series.substr(pos, series.find(',', pos) - pos);
-    char* tail = nullptr;
-    const double value = std::strtod(first.c_str(), &tail);
-    const bool keep = by_step ? value <= static_cast<double>(step) : value <= time;
-    if (!keep) break;
-    out.append(series, pos, end + 1 - pos);
-    pos = end + 1;
-  }
-  return out;
 }
 
 proto::Condition steady_condition(const ShearRun& run, const proto::Condition* previous) {
@@ -247,25 +210,74 @@ struct RunEngine::SnapshotRequest {
 struct RunEngine::Active {
   std::mutex mutex;
   // Requests of the API.
-  std::optional<std::pair<proto::Control, std::uint64_t>> mailbox;  // latest only
+  struct Mail {
+    proto::Control control;
+    std::uint64_t generation = 0;
+    json source;  // the request that asked for it (proto::ControlChange::source)
+  };
+  std::optional<Mail> mailbox;  // latest only
   bool pause = false, cancel = false;
   std::vector<std::shared_ptr<SnapshotRequest>> snapshots;
   // The worker's side.
   bool leaving = false;   // decided to let go (pause, cancel, shutdown, end): flags are moot
   bool released = false;  // let go: no more requests are served
   double strain = 0, target_strain = 0, steps_per_second = 0;
-  bool has_series = false;
-  std::string series;           // timeseries.csv so far
+  // The run's session, for its live time series (RunSession::series() is thread-safe).
+  std::shared_ptr<const session::RunSession> session;
   std::optional<json> profile;  // the last profile/v1 body published
 };
 
 // ---------------------------------------------------------------------------------------------
-// Worker: one run driven from start (or resume) to the moment it is let go.
+// The run store as a session's sink: the run's directory, its control.log.
+
+class StoreSink : public session::RunSink {
+ public:
+  StoreSink(RunStore& store, std::string id) : store_(store), id_(std::move(id)) {}
+  std::optional<std::string> read(const std::string& name) const override {
+    return store_.read_file(id_, name);
+  }
+  void write(const std::string& name, const std::string& content) override {
+    try {
+      store_.write_file(id_, name, content);
+    } catch (const StoreError& e) {
+      throw session::SinkError(e.what());
+    }
+  }
+  void append_control(const json& record) override {
+    try {
+      store_.append_control(id_, record);
+    } catch (const StoreError& e) {
+      throw session::SinkError(e.what());
+    }
+  }
+  std::vector<json> control_records() const override { return store_.control_log(id_); }
+  void clear_control() override {
+    try {
+      store_.clear_control(id_);
+    } catch (const StoreError& e) {
+      throw session::SinkError(e.what());
+    }
+  }
+
+ private:
+  RunStore& store_;
+  const std::string id_;
+};
+
+// ---------------------------------------------------------------------------------------------
+// Worker: one run driven from start (or resume) to the moment it is let go. The run itself,
+// its files and its control history are the session's; the worker adds the mailbox and the
+// flags, the status and the events.
 
 class RunEngine::Worker {
  public:
   Worker(RunEngine& engine, const std::string& id, Active& active)
-      : engine_(engine), store_(engine.store_), config_(engine.config_), id_(id), active_(active) {}
+      : engine_(engine),
+        store_(engine.store_),
+        config_(engine.config_),
+        id_(id),
+        active_(active),
+        sink_(engine.store_, id) {}
 
   void drive() {
     try {
@@ -297,7 +309,7 @@ class RunEngine::Worker {
       active_.leaving = active_.released = true;
       waiting.swap(active_.snapshots);
     }
-    if (!run_) {
+    if (!session_) {
       for (const auto& request : waiting) request->fulfil(std::nullopt);
       return;
     }
@@ -305,79 +317,72 @@ class RunEngine::Worker {
   }
 
  private:
+  ShearRun& run() { return session_->run(); }
+
   /// Serves snapshot requests with the grains as they are now (the VTK text made once, and
   /// only when one of them asks for it).
   void answer(const std::vector<std::shared_ptr<SnapshotRequest>>& requests) {
     if (requests.empty()) return;
     bool vtk = false;
     for (const auto& request : requests) vtk = vtk || request->vtk;
-    const Snapshot now = snapshot_of(run_->simulation(), status_.observed_generation, vtk);
+    const Snapshot now = snapshot_of(run().simulation(), status_.observed_generation, vtk);
     for (const auto& request : requests) request->fulfil(now);
   }
 
   void build() {
-    scene_ = doc_.spec.scene;
-    const ShearRunDef def = proto::shear_run_def(scene_);
-    std::string series;
-    if (const auto bytes = store_.read_file(id_, "checkpoint.bin")) {
-      std::istringstream in(*bytes);
-      run_ = ShearRun::load(def, in);
-      run_->set_targets(scene_.run.shear_strain, scene_.run.steady_strain,
-                        scene_.run.target_error);
-      resumed_ = true;
-      const auto stored = store_.read_file(id_, "timeseries.csv");
-      const Simulation& sim = run_->simulation();
-      series =
-          stored ? trim_series(*stored, sim.step_index(), sim.time()) : proto::time_series_header();
-    } else {
-      run_ = std::make_unique<ShearRun>(def);
-      series = proto::time_series_header();
-    }
+    if (status_.start_time.empty()) status_.start_time = utc_now_rfc3339();
+    session::SessionOptions options;
+    std::error_code ec;
+    options.resume = std::filesystem::exists(store_.directory(id_) / "checkpoint.bin", ec);
+    options.start_time = status_.start_time;
+    options.thread_cpu_clock = true;  // several runs share this process
+    session_ = std::make_shared<session::RunSession>(doc_.spec.scene, sink_, options);
     std::lock_guard lock(active_.mutex);
-    active_.series = std::move(series);
-    active_.has_series = true;
-    active_.target_strain = scene_.run.shear_strain;
-    active_.strain = run_->simulation().shear_strain();
+    active_.session = session_;
+    active_.target_strain = session_->scene().run.shear_strain;
+    active_.strain = run().simulation().shear_strain();
   }
 
   void start() {
-    session_start_ = last_status_ = last_checkpoint_ = Clock::now();
-    cpu_start_ = thread_cpu_seconds();
-    first_step_ = status_step_ = run_->simulation().step_index();
+    last_status_ = last_checkpoint_ = Clock::now();
+    status_step_ = run().simulation().step_index();
     slice_ = std::min<std::uint64_t>(config_.steps_per_slice, 64);  // then sized by the rate
-    const double block = scene_.steady_state.block_strain;
-    next_profile_strain_ = (std::floor(run_->simulation().shear_strain() / block) + 1) * block;
+    const double block = session_->scene().steady_state.block_strain;
+    next_profile_strain_ = (std::floor(run().simulation().shear_strain() / block) + 1) * block;
 
     status_.state = RunState::running;
     status_.error.clear();
     status_.end_time.clear();
-    if (status_.start_time.empty()) status_.start_time = utc_now_rfc3339();
-    if (!resumed_) status_.observed_generation = 0;
+    status_.provenance = proto::provenance_json();
+    if (!session_->resumed()) status_.observed_generation = 0;
 
     // Setpoints: spec.control at metadata.generation, unless the simulation has them already
     // (a fresh run has its scene's, a checkpoint those in force when it was written). Either
     // branch writes the RUNNING status once.
-    const Simulation& sim = run_->simulation();
-    if (!setpoints_match(sim.setpoints(), doc_.spec.control)) {
-      apply_control(doc_.spec.control, doc_.metadata.generation, /*restart=*/resumed_);
+    const Simulation& sim = run().simulation();
+    if (!session_->runs_with(doc_.spec.control)) {
+      apply_control(doc_.spec.control, doc_.metadata.generation,
+                    doc_.spec.control_source.is_object() ? doc_.spec.control_source
+                                                         : json{{"via", "scene"}},
+                    /*restart=*/session_->resumed());
     } else {
-      control_ = doc_.spec.control;
       status_.observed_generation = doc_.metadata.generation;
-      if (store_.control_log(id_).empty()) record_control();  // the first setpoints, at step 0
+      if (!session_->resumed()) publish_control(session_->control_history().back());
       write_status();
     }
-    log("info", resumed_ ? "resumed from checkpoint at step " + std::to_string(sim.step_index()) +
-                               " (strain " + format_number(sim.shear_strain()) + ")"
-                         : "started");
+    log("info", session_->resumed()
+                    ? "resumed from checkpoint at step " + std::to_string(sim.step_index()) +
+                          " (strain " + format_number(sim.shear_strain()) + ")"
+                    : "started");
   }
 
   void loop() {
     while (boundary()) {
       const auto slice_start = Clock::now();
-      const std::uint64_t step_before = run_->simulation().step_index();
-      const StopReason stop = run_->advance(slice_, [&](const RunSample& s) { on_sample(s); });
+      const std::uint64_t step_before = run().simulation().step_index();
+      const StopReason stop = session_->advance(slice_, [&](const RunSample& s) { on_sample(s); });
       const double elapsed = seconds_since(slice_start);
-      const std::uint64_t steps = run_->simulation().step_index() - step_before;
+      const std::uint64_t steps = run().simulation().step_index() - step_before;
       const double rate = elapsed > 0 ? static_cast<double>(steps) / elapsed : 0.0;
       if (config_.slice_seconds > 0 && steps > 0) {
         const double wanted = rate * config_.slice_seconds;
@@ -388,15 +393,14 @@ class RunEngine::Worker {
       }
       {
         std::lock_guard lock(active_.mutex);
-        active_.strain = run_->simulation().shear_strain();
+        active_.strain = run().simulation().shear_strain();
         active_.steps_per_second = rate;
       }
       if (stop != StopReason::none) {
         succeed("completed", proto::stop_reason_name(stop));
         return;
       }
-      const double budget = scene_.run.max_wall_seconds;
-      if (budget > 0 && seconds_since(session_start_) > budget) {
+      if (session_->over_wall_budget()) {
         succeed("stopped", "max_wall_seconds");  // as the offline runner: stopped, not failed
         return;
       }
@@ -411,7 +415,7 @@ class RunEngine::Worker {
       if (seconds_since(last_checkpoint_) >= config_.checkpoint_every_seconds) {
         try {
           checkpoint();
-        } catch (const StoreError& e) {
+        } catch (const session::SinkError& e) {
           log("warning", std::string("checkpoint not written: ") + e.what());
         }
       }
@@ -422,7 +426,7 @@ class RunEngine::Worker {
   bool boundary() {
     bool cancel, pause;
     const bool stopping = engine_.stopping_.load();
-    std::optional<std::pair<proto::Control, std::uint64_t>> mail;
+    std::optional<Active::Mail> mail;
     std::vector<std::shared_ptr<SnapshotRequest>> snapshots;
     {
       std::lock_guard lock(active_.mutex);
@@ -437,19 +441,19 @@ class RunEngine::Worker {
       finish_cancelled();
       return false;
     }
-    if (mail && mail->second > status_.observed_generation)
-      apply_control(mail->first, mail->second, /*restart=*/true);
+    if (mail && mail->generation > status_.observed_generation)
+      apply_control(mail->control, mail->generation, mail->source, /*restart=*/true);
     if (pause) {
       checkpoint();
       status_.state = RunState::paused;
       write_status();
-      log("info", "paused at step " + std::to_string(run_->simulation().step_index()));
+      log("info", "paused at step " + std::to_string(run().simulation().step_index()));
       return false;
     }
     if (stopping) {
       checkpoint();
       write_status(/*publish=*/false);  // stays RUNNING: the next start() resumes it
-      log("info", "checkpointed at step " + std::to_string(run_->simulation().step_index()) +
+      log("info", "checkpointed at step " + std::to_string(run().simulation().step_index()) +
                       " for shutdown");
       return false;
     }
@@ -457,11 +461,6 @@ class RunEngine::Worker {
   }
 
   void on_sample(const RunSample& s) {
-    const std::string row = proto::time_series_row(s);
-    {
-      std::lock_guard lock(active_.mutex);
-      active_.series += row;
-    }
     if (s.phase != Phase::shear || !s.instant) return;
     json body = proto::instant_to_json(*s.instant);
     body["wall_pressure"] = finite_or_null(s.wall_pressure);
@@ -470,70 +469,58 @@ class RunEngine::Worker {
     publish(EventKind::obs, std::move(body), s.step, s.time);
   }
 
-  void apply_control(const proto::Control& c, std::uint64_t generation, bool restart) {
-    Simulation& sim = run_->simulation();
-    sim.set_pressure(c.pressure);  // first: an inertial number's V depends on P
-    if (c.wall_velocity)
-      sim.set_wall_velocity(*c.wall_velocity);
-    else if (c.inertial_number)
-      sim.set_inertial_number(*c.inertial_number);
-    sim.set_gravity(c.gravity);
-    if (restart) run_->restart_statistics("control change, generation " + std::to_string(generation));
-    control_ = c;
+  void apply_control(const proto::Control& c, std::uint64_t generation, json source,
+                     bool restart) {
+    const proto::ControlChange& change =
+        session_->apply_control(c, generation, std::move(source), restart);
     status_.observed_generation = generation;
-    record_control();
+    publish_control(change);
     write_status();
     log("info", "setpoints of generation " + std::to_string(generation) + " in force from step " +
-                    std::to_string(sim.step_index()));
+                    std::to_string(change.step));
   }
 
-  /// control.log and the control event for the setpoints now in force.
-  void record_control() {
-    const Simulation& sim = run_->simulation();
-    json body = {{"generation", status_.observed_generation},
-                 {"step", sim.step_index()},
-                 {"time", sim.time()},
-                 {"control", proto::control_to_json(control_)}};
-    json record = body;
-    record["wall_time"] = utc_now_rfc3339();
-    store_.append_control(id_, record);
-    publish(EventKind::control, std::move(body), sim.step_index(), sim.time());
+  /// The control event of a change that took effect (control.log has it already).
+  void publish_control(const proto::ControlChange& change) {
+    json body = proto::control_change_to_json(change);
+    body.erase("wall_time");
+    publish(EventKind::control, std::move(body), change.step, change.time);
   }
 
   void maybe_publish_profile() {
-    const Simulation& sim = run_->simulation();
-    if (sim.phase() != Phase::shear || !scene_.observables.profiles ||
+    const Simulation& sim = run().simulation();
+    if (sim.phase() != Phase::shear || !session_->scene().observables.profiles ||
         sim.shear_strain() < next_profile_strain_)
       return;
-    const double block = scene_.steady_state.block_strain;
+    const double block = session_->scene().steady_state.block_strain;
     next_profile_strain_ = (std::floor(sim.shear_strain() / block) + 1) * block;
     publish_profile();
   }
 
   void publish_profile() {
-    if (run_->recorder().samples() == 0) return;
+    if (run().recorder().samples() == 0) return;
     bool steady = false;
-    const Observables o = run_->observables(&steady);
+    const Observables o = run().observables(&steady);
     if (!o.has_bulk) return;
     json body = profile_json(o, steady);
     {
       std::lock_guard lock(active_.mutex);
       active_.profile = body;
     }
-    const Simulation& sim = run_->simulation();
+    const Simulation& sim = run().simulation();
     publish(EventKind::profile, std::move(body), sim.step_index(), sim.time());
   }
 
   /// The phase or the steady-state condition changed since the last status written.
   bool status_changed() {
-    const Simulation& sim = run_->simulation();
+    const Simulation& sim = run().simulation();
     if ((sim.phase() == Phase::shear ? "shear" : "compression") != status_.phase) return true;
     const proto::Condition* c = find_condition(status_, "SteadyState");
-    return !c || steady_condition(*run_, c).status != c->status;
+    return !c || steady_condition(run(), c).status != c->status;
   }
 
   void fill_status() {
-    const Simulation& sim = run_->simulation();
+    const Simulation& sim = run().simulation();
     if (std::isfinite(sim.time())) status_.time = sim.time();
     if (std::isfinite(sim.shear_strain())) status_.strain = sim.shear_strain();
     status_.step = sim.step_index();
@@ -543,20 +530,20 @@ class RunEngine::Worker {
       status_.steps_per_second = static_cast<double>(status_.step - status_step_) / since;
     if (proto::is_terminal(status_.state) || status_.state == RunState::paused)
       status_.steps_per_second = 0;
-    set_condition(status_, steady_condition(*run_, find_condition(status_, "SteadyState")));
-    status_.observables = sim.phase() == Phase::shear && run_->recorder().samples() > 0
-                              ? proto::observables_to_json(run_->observables())
+    set_condition(status_, steady_condition(run(), find_condition(status_, "SteadyState")));
+    status_.observables = sim.phase() == Phase::shear && run().recorder().samples() > 0
+                              ? proto::observables_to_json(run().observables())
                               : json();
     status_.statistics =
         sim.phase() == Phase::shear
-            ? json{{"steady_state", proto::steady_state_json(run_->monitor(), sim.shear_strain(),
-                                                             run_->last_restart())},
-                   {"precision", proto::precision_json(run_->precision())}}
+            ? json{{"steady_state", proto::steady_state_json(run().monitor(), sim.shear_strain(),
+                                                             run().last_restart())},
+                   {"precision", proto::precision_json(run().precision())}}
             : json();
   }
 
   void write_status(bool publish = true) {
-    if (run_) fill_status();
+    if (session_) fill_status();
     last_status_ = Clock::now();
     status_step_ = status_.step;
     const auto stored = engine_.modify(id_, [&](proto::Run& r) { r.status = status_; });
@@ -566,32 +553,8 @@ class RunEngine::Worker {
   }
 
   void checkpoint() {
-    std::string series;
-    {
-      std::lock_guard lock(active_.mutex);
-      series = active_.series;
-    }
-    store_.write_file(id_, "timeseries.csv", series);  // first: see the file header
-    std::ostringstream bytes;
-    run_->save(bytes);
-    store_.write_file(id_, "checkpoint.bin", bytes.str());
+    session_->checkpoint();
     last_checkpoint_ = Clock::now();
-  }
-
-  proto::RunOutcome outcome(const std::string& status, const std::string& stop_reason) const {
-    proto::RunOutcome o;
-    o.status = status;
-    o.stop_reason = stop_reason;
-    o.wall_seconds = seconds_since(session_start_);
-    o.cpu_seconds = thread_cpu_seconds() - cpu_start_;
-    const double steps = static_cast<double>(run_->simulation().step_index() - first_step_);
-    const double grains = static_cast<double>(run_->simulation().grains().flowing);
-    o.particle_steps_per_second = o.wall_seconds > 0 ? steps * grains / o.wall_seconds : 0.0;
-    return o;
-  }
-
-  void write_summary(const proto::RunOutcome& o) {
-    store_.write_file(id_, "summary.json", proto::summary_json(scene_, *run_, o).dump(2) + "\n");
   }
 
   /// SUCCEEDED; `status` and `stop_reason` as summary.json says them.
@@ -600,40 +563,30 @@ class RunEngine::Worker {
       std::lock_guard lock(active_.mutex);
       active_.leaving = true;
     }
-    const proto::RunOutcome o = outcome(status, stop_reason);
-    checkpoint();
-    bool steady = false;
-    const Observables observed = run_->observables(&steady);
-    if (observed.has_bulk) store_.write_file(id_, "profiles.csv", proto::profiles_csv(observed));
-    if (observed.has_network) store_.write_file(id_, "angular.csv", proto::angular_csv(observed));
-    store_.write_file(id_, "snapshot.vtk", proto::vtk_snapshot(run_->simulation()));
-    write_summary(o);  // last: a run with its summary is complete
+    status_.end_time = utc_now_rfc3339();
+    proto::RunOutcome o = session_->outcome(status, stop_reason);
+    o.end_time = status_.end_time;
+    session_->finish(o);  // the summary last: a run with its summary is complete
     publish_profile();
     status_.state = RunState::succeeded;
-    status_.end_time = utc_now_rfc3339();
     write_status();
-    const Simulation& sim = run_->simulation();
+    const Simulation& sim = run().simulation();
     log("info", "finished (" + stop_reason + ") at step " + std::to_string(sim.step_index()) +
                     ", strain " + format_number(sim.shear_strain()));
   }
 
   void finish_cancelled() {
+    status_.end_time = utc_now_rfc3339();
     try {  // the checkpoint is kept as it is; the series and a summary say how far it got
-      std::string series;
-      {
-        std::lock_guard lock(active_.mutex);
-        series = active_.series;
-      }
-      store_.write_file(id_, "timeseries.csv", series);
-      store_.write_file(id_, "snapshot.vtk", proto::vtk_snapshot(run_->simulation()));
-      write_summary(outcome("cancelled", "cancelled"));
-    } catch (const StoreError& e) {
+      proto::RunOutcome o = session_->outcome("cancelled", "cancelled");
+      o.end_time = status_.end_time;
+      session_->finish(o);
+    } catch (const session::SinkError& e) {
       log("warning", std::string("cancelled run's files not written: ") + e.what());
     }
     status_.state = RunState::cancelled;
-    status_.end_time = utc_now_rfc3339();
     write_status();
-    log("info", "cancelled at step " + std::to_string(run_->simulation().step_index()));
+    log("info", "cancelled at step " + std::to_string(run().simulation().step_index()));
   }
 
   /// FAILED with `message`; a failed run keeps its last good checkpoint.
@@ -642,24 +595,18 @@ class RunEngine::Worker {
       std::lock_guard lock(active_.mutex);
       active_.leaving = true;
     }
-    if (run_) {
+    status_.end_time = utc_now_rfc3339();
+    if (session_) {
       try {
-        std::string series;
-        {
-          std::lock_guard lock(active_.mutex);
-          series = active_.series;
-        }
-        store_.write_file(id_, "timeseries.csv", series);
-        proto::RunOutcome o = outcome("failed", "failed");
-        o.error = message;
-        write_summary(o);
+        proto::RunOutcome o = session_->outcome("failed", "failed", message);
+        o.end_time = status_.end_time;
+        session_->finish(o);
       } catch (const std::exception&) {
         // The status below still says why it failed.
       }
     }
     status_.state = RunState::failed;
     status_.error = message;
-    status_.end_time = utc_now_rfc3339();
     write_status();
     log("error", message);
   }
@@ -692,16 +639,13 @@ class RunEngine::Worker {
   const EngineConfig& config_;
   const std::string id_;
   Active& active_;
+  StoreSink sink_;
 
   proto::Run doc_;           // the run as last stored
   proto::RunStatus status_;  // written by this worker alone while it holds the run
-  proto::Scene scene_;
-  proto::Control control_;  // in force
-  std::unique_ptr<ShearRun> run_;
-  bool resumed_ = false;
-  Clock::time_point session_start_, last_status_, last_checkpoint_;
-  double cpu_start_ = 0;
-  std::uint64_t first_step_ = 0, status_step_ = 0, slice_ = 64;
+  std::shared_ptr<session::RunSession> session_;
+  Clock::time_point last_status_, last_checkpoint_;
+  std::uint64_t status_step_ = 0, slice_ = 64;
   double next_profile_strain_ = 0;
 };
 
@@ -924,7 +868,8 @@ ListPage RunEngine::list(const ListQuery& query) const {
 }
 
 proto::Run RunEngine::patch_control(const std::string& id, const json& patch,
-                                    std::optional<std::uint64_t> if_match) {
+                                    std::optional<std::uint64_t> if_match, json source) {
+  if (!source.is_object()) source = json::object();
   std::optional<proto::Run> updated;
   {
     std::lock_guard lock(mutex_);
@@ -945,11 +890,13 @@ proto::Run RunEngine::patch_control(const std::string& id, const json& patch,
     const proto::Control control = proto::merge_control(run->spec.control, patch);
     if (control == run->spec.control) return *run;  // nothing changes: no new generation
     run->spec.control = control;
+    source["patch"] = patch;
+    run->spec.control_source = source;
     ++run->metadata.generation;
     store_.update(*run);
     if (const auto it = active_.find(id); it != active_.end()) {
       std::lock_guard mail(it->second->mutex);
-      it->second->mailbox = std::pair(control, run->metadata.generation);
+      it->second->mailbox = Active::Mail{control, run->metadata.generation, source};
     }
     updated = std::move(run);
   }
@@ -1093,8 +1040,12 @@ std::optional<std::string> RunEngine::file(const std::string& id, const std::str
     if (const auto it = active_.find(id); it != active_.end()) active = it->second;
   }
   if (active && name == "timeseries.csv") {
-    std::lock_guard lock(active->mutex);
-    if (active->has_series) return active->series;  // live, ahead of the stored file
+    std::shared_ptr<const session::RunSession> session;
+    {
+      std::lock_guard lock(active->mutex);
+      session = active->session;
+    }
+    if (session) return session->series();  // live, ahead of the stored file
   }
   if (name == "snapshot.vtk") {
     // Written when the run ends (SUCCEEDED, CANCELLED); otherwise the grains as they are now.

@@ -99,11 +99,15 @@ class RunEngine {
 
   /// Merges `patch` into spec.control (proto::merge_control) and bumps the generation; with
   /// `if_match`, refuses (precondition_failed) unless it equals the current generation.
+  /// `source` says which request asked for it ({"via": "rest", "request", "peer"} or
+  /// {"via": "zmq", "request", "seq"}); the patch is added to it, and it is kept as
+  /// spec.control_source and in the control history when the change takes effect.
   /// Terminal runs refuse (conflict). A patch that changes nothing keeps the generation.
   /// Publishes a state event; the step where it takes effect comes later as a control event
   /// (a PENDING or PAUSED run takes it when a worker starts it).
   proto::Run patch_control(const std::string& id, const nlohmann::json& patch,
-                           std::optional<std::uint64_t> if_match);
+                           std::optional<std::uint64_t> if_match,
+                           nlohmann::json source = nlohmann::json::object());
   /// RUNNING/PENDING -> PAUSED (a running run is checkpointed at its next slice boundary; the
   /// call waits up to wait_seconds for that and returns the run as stored then). PAUSED: no
   /// change. Terminal: conflict.

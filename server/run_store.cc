@@ -752,6 +752,13 @@ void RunStore::append_control(const std::string& id, const nlohmann::json& recor
   append_record(id, kControlFile, "control", record);
 }
 
+void RunStore::clear_control(const std::string& id) {
+  const std::filesystem::path path = directory(id) / kControlFile;
+  std::error_code ec;
+  std::filesystem::remove(path, ec);
+  if (ec) throw StoreError("cannot remove " + path.string() + ": " + ec.message());
+}
+
 void RunStore::append_log(const std::string& id, const nlohmann::json& record) {
   append_record(id, kLogFile, "log", record);
 }

@@ -114,6 +114,8 @@ class RunStore {
   /// The records of control.log in order; a torn last line is ignored. Empty when there is
   /// no log. Throws StoreError naming the file and line for a corrupt line before the last.
   std::vector<nlohmann::json> control_log(const std::string& id) const;
+  /// Removes control.log (a run that starts again from step 0); nothing when there is none.
+  void clear_control(const std::string& id);
   /// The same for log.jsonl, the run's log messages (what log/v1 streamed), so that they can
   /// be read after the fact.
   void append_log(const std::string& id, const nlohmann::json& record);

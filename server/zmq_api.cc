@@ -525,7 +525,8 @@ std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, cons
     }
     require_known_keys(r, {"control", "if_generation"});
     if (!engine.get(id)) throw ProtoError(ErrorCode::not_found, "no run " + id);
-    engine.patch_control(id, r.body["control"], if_generation);
+    engine.patch_control(id, r.body["control"], if_generation,
+                         {{"via", "zmq"}, {"request", "patch/v1"}, {"seq", r.seq}});
     return state_reply(id);
   }
   if (r.type == "pause/v1" || r.type == "resume/v1" || r.type == "cancel/v1") {

@@ -1,5 +1,6 @@
 include(GoogleTest)
 add_subdirectory(core)
 add_subdirectory(proto)
+add_subdirectory(session)
 add_subdirectory(client)
 add_subdirectory(server)

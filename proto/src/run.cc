@@ -331,7 +331,8 @@ RunStatus read_status(const json& j, const std::string& path) {
   const Object o(
       j, path,
       {"state", "phase", "step", "time", "strain", "observed_generation", "steps_per_second",
-       "conditions", "observables", "statistics", "error", "start_time", "end_time"});
+       "conditions", "observables", "statistics", "error", "start_time", "end_time",
+       "provenance"});
   RunStatus s;
   {
     const std::string name = o.string("state");
@@ -376,6 +377,11 @@ RunStatus read_status(const json& j, const std::string& path) {
     if (!stats->is_object() && !stats->is_null())
       fail(o.path_of("statistics"), "expected an object or null, got " + type_description(*stats));
     s.statistics = *stats;
+  }
+  if (const json* provenance = o.find("provenance")) {
+    if (!provenance->is_object())
+      fail(o.path_of("provenance"), "expected an object, got " + type_description(*provenance));
+    s.provenance = *provenance;
   }
   s.error = o.optional_string("error");
   s.start_time = timestamp(o, "start_time", false);
@@ -538,6 +544,7 @@ json status_to_json(const RunStatus& s) {
       {"observables", s.observables.is_object() ? s.observables : json(nullptr)},
   };
   if (s.statistics.is_object()) j["statistics"] = s.statistics;
+  if (s.provenance.is_object()) j["provenance"] = s.provenance;
   if (!s.error.empty()) j["error"] = s.error;
   if (!s.start_time.empty()) j["start_time"] = s.start_time;
   if (!s.end_time.empty()) j["end_time"] = s.end_time;
@@ -545,6 +552,16 @@ json status_to_json(const RunStatus& s) {
 }
 
 RunStatus status_from_json(const json& j) { return read_status(j, "status"); }
+
+namespace {
+
+json spec_to_json(const RunSpec& spec) {
+  json j = {{"scene", scene_to_json(spec.scene)}, {"control", control_to_json(spec.control)}};
+  if (spec.control_source.is_object()) j["control_source"] = spec.control_source;
+  return j;
+}
+
+}  // namespace
 
 json run_to_json(const Run& run) {
   const RunMetadata& m = run.metadata;
@@ -558,8 +575,7 @@ json run_to_json(const Run& run) {
   return {
       {"format", kRunFormat},
       {"metadata", std::move(metadata)},
-      {"spec",
-       {{"scene", scene_to_json(run.spec.scene)}, {"control", control_to_json(run.spec.control)}}},
+      {"spec", spec_to_json(run.spec)},
       {"status", status_to_json(run.status)},
   };
 }
@@ -590,9 +606,14 @@ Run run_from_json(const json& j) {
     run.metadata.request_id = request_id(m, "request_id");
   }
   {
-    const Object spec(root.required("spec"), "spec", {"scene", "control"});
+    const Object spec(root.required("spec"), "spec", {"scene", "control", "control_source"});
     run.spec.scene = read_scene(spec.required("scene"), "spec.scene");
     run.spec.control = read_control(spec.required("control"), "spec.control");
+    if (const json* source = spec.find("control_source")) {
+      if (!source->is_object())
+        fail(spec.path_of("control_source"), "expected an object, got " + type_description(*source));
+      run.spec.control_source = *source;
+    }
   }
   run.status = read_status(root.required("status"), "status");
   if (run.status.observed_generation > run.metadata.generation) {
@@ -687,6 +708,35 @@ json problem_json(ErrorCode code, const std::string& detail, const std::string& 
   };
   if (!instance.empty()) j["instance"] = instance;
   return j;
+}
+
+nlohmann::json control_change_to_json(const ControlChange& c) {
+  return {{"generation", c.generation},
+          {"step", c.step},
+          {"time", c.time},
+          {"strain", std::isfinite(c.strain) ? json(c.strain) : json()},
+          {"control", control_to_json(c.control)},
+          {"source", c.source},
+          {"wall_time", c.wall_time}};
+}
+
+ControlChange control_change_from_json(const nlohmann::json& j) {
+  if (!j.is_object())
+    throw ProtoError(ErrorCode::invalid_argument, "control record: expected an object");
+  ControlChange c;
+  try {
+    c.generation = j.at("generation").get<std::uint64_t>();
+    c.step = j.at("step").get<std::uint64_t>();
+    c.time = j.at("time").get<double>();
+    c.strain = j.contains("strain") && j["strain"].is_number() ? j["strain"].get<double>()
+                                                               : std::nan("");
+    c.source = j.value("source", json::object());
+    c.wall_time = j.value("wall_time", std::string());
+  } catch (const json::exception& e) {
+    throw ProtoError(ErrorCode::invalid_argument, std::string("control record: ") + e.what());
+  }
+  c.control = control_from_json(j.at("control"));
+  return c;
 }
 
 std::string utc_now_rfc3339() {

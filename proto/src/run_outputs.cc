@@ -4,6 +4,7 @@
 #include <cstdio>
 
 #include "shearcell/proto/observables_output.h"
+#include "shearcell/proto/provenance.h"
 
 namespace shearcell::proto {
 
@@ -149,6 +150,13 @@ nlohmann::json summary_json(const Scene& scene, const ShearRun& run, const RunOu
       {"precision", precision_json(run.precision())},
       {"observables", observables},
   };
+  nlohmann::json provenance = provenance_json();
+  provenance["start_time"] = outcome.start_time;
+  provenance["end_time"] = outcome.end_time;
+  summary["provenance"] = std::move(provenance);
+  nlohmann::json history = nlohmann::json::array();
+  for (const ControlChange& c : outcome.control_history) history.push_back(control_change_to_json(c));
+  summary["control"] = {{"in_effect", control_to_json(outcome.control)}, {"history", history}};
   if (!outcome.error.empty()) summary["error"] = outcome.error;
   return summary;
 }

@@ -370,6 +370,26 @@ TEST_F(DaemonCli, SetPauseResumeCancelFetchDelete) {
   EXPECT_NE(refused.output.find("refused (conflict)"), std::string::npos) << refused.output;
   EXPECT_EQ(daemon().cli("set " + id + " --pressure 2").exit_code, 9);
 
+  // The cancelled run's summary says which setpoints were in force at the end, and every
+  // change with the request that made it; the scene stays as submitted (P = 1).
+  const fs::path final_out = scratch_ / "cancelled";
+  ASSERT_EQ(daemon().cli("fetch " + id + " --out " + final_out.string()).exit_code, 0);
+  const json final_summary = json::parse(read_text(final_out / "summary.json"));
+  EXPECT_EQ(final_summary["status"], "cancelled");
+  EXPECT_EQ(final_summary["scene"]["control"]["pressure"], 1.0);
+  EXPECT_EQ(final_summary["control"]["in_effect"]["pressure"], 1.0);
+  EXPECT_EQ(final_summary["control"]["in_effect"]["inertial_number"], 0.05);
+  const json& history = final_summary["control"]["history"];
+  ASSERT_EQ(history.size(), 4u) << history.dump(1);
+  EXPECT_EQ(history[0]["source"]["via"], "scene");
+  EXPECT_EQ(history[1]["control"]["pressure"], 1.5);
+  EXPECT_EQ(history[1]["source"]["via"], "zmq");
+  EXPECT_EQ(history[1]["source"]["patch"]["pressure"], 1.5);
+  EXPECT_EQ(history[2]["control"]["inertial_number"], 0.05);
+  EXPECT_EQ(history[3]["generation"], 4);
+  EXPECT_LE(history[2]["step"].get<std::uint64_t>(), history[3]["step"].get<std::uint64_t>());
+  EXPECT_FALSE(final_summary["provenance"]["software"]["git_commit"].get<std::string>().empty());
+
   const CliResult deleted = daemon().cli("delete " + id);
   ASSERT_EQ(deleted.exit_code, 0) << deleted.output;
   EXPECT_EQ(deleted.output, id + " deleted\n");
@@ -401,14 +421,20 @@ TEST_F(DaemonCli, FetchOfAFinishedRunGivesTheOfflineRunnersFiles) {
     EXPECT_GT(from_daemon.size(), 100u);
     EXPECT_TRUE(from_daemon == read_text(offline / name));  // not EXPECT_EQ: kilobytes of text
   }
-  // The summaries differ only in their clocks.
+  // The summaries differ only in their clocks (cost, start and end times, when the scene's
+  // setpoints took effect); the provenance names the same build and host.
   json daemon_summary = json::parse(read_text(fetched / "summary.json"));
   json offline_summary = json::parse(read_text(offline / "summary.json"));
   for (json* s : {&daemon_summary, &offline_summary}) {
     for (const char* clock : {"wall_seconds", "cpu_seconds", "particle_steps_per_second"})
       s->erase(clock);
+    ASSERT_TRUE((*s)["provenance"].is_object());
+    (*s)["provenance"].erase("start_time");
+    (*s)["provenance"].erase("end_time");
+    for (json& change : (*s)["control"]["history"]) change.erase("wall_time");
   }
   EXPECT_EQ(daemon_summary, offline_summary);
+  EXPECT_EQ(daemon_summary["control"]["history"].size(), 1u);
   // The snapshot has the walls and the contact network: `render` draws them.
   const std::string vtk = read_text(fetched / "snapshot.vtk");
   EXPECT_NE(vtk.find("\nLINES "), std::string::npos);

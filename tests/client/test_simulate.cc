@@ -1,8 +1,10 @@
 // `shearcell simulate` end to end, as a user runs it: a small scene runs to its strain and
 // leaves a summary, a time series, a snapshot and a checkpoint; bad input gets exit code 2
-// and a message naming the key; --resume continues the same run.
+// and a message naming the key; --resume continues the same run; Ctrl-C keeps what was run.
 #include <gtest/gtest.h>
+#include <signal.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <cstdlib>
 #include <filesystem>
@@ -119,6 +121,148 @@ TEST(Simulate, ResumeContinuesToHigherStrain) {
   EXPECT_EQ(summary["observables"]["averaged_over"], "provisional");
   EXPECT_GE(summary["observables"]["samples"].get<int>(),
             first["observables"]["samples"].get<int>() + 19);
+  fs::remove_all(dir);
+}
+
+std::string read_text(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+/// Starts `shearcell simulate ARGS` (stderr piped back), waits for its first progress line of
+/// the shear phase, sends `signal` and returns the exit code.
+int simulate_until_shearing_then(int signal, const std::vector<std::string>& args) {
+  int pipe_fds[2];
+  if (::pipe(pipe_fds) != 0) return -1;
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    ::dup2(pipe_fds[1], STDERR_FILENO);
+    ::close(pipe_fds[0]);
+    std::vector<char*> argv = {const_cast<char*>(SHEARCELL_CLI), const_cast<char*>("simulate")};
+    for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    ::execv(SHEARCELL_CLI, argv.data());
+    ::_exit(127);
+  }
+  ::close(pipe_fds[1]);
+  std::string seen;
+  char buffer[512];
+  while (seen.find("shearing:") == std::string::npos) {
+    const ssize_t n = ::read(pipe_fds[0], buffer, sizeof buffer);
+    if (n <= 0) break;  // it ended (or failed) first: the exit code tells
+    seen.append(buffer, static_cast<std::size_t>(n));
+  }
+  ::kill(pid, signal);
+  while (::read(pipe_fds[0], buffer, sizeof buffer) > 0) {
+  }
+  ::close(pipe_fds[0]);
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+}
+
+// Ctrl-C (SIGINT) and SIGTERM end the run after the current slice with every file written
+// (status "interrupted", exit 130), and --resume continues it: the resumed run's time series
+// is the uninterrupted run's byte for byte, so nothing of the trajectory is lost or doubled.
+TEST(Simulate, InterruptKeepsTheRunAndResumeContinuesItExactly) {
+  for (const int signal : {SIGINT, SIGTERM}) {
+    SCOPED_TRACE(signal == SIGINT ? "SIGINT" : "SIGTERM");
+    const fs::path dir = scratch("interrupt");
+    const fs::path out = dir / "out", reference = dir / "reference";
+    const fs::path scene = write_scene(dir, small_scene(1000.0));  // ends by the signal only
+    ASSERT_EQ(simulate_until_shearing_then(signal, {scene.string(), "--out", out.string()}), 130);
+    const nlohmann::json interrupted = read_json(out / "summary.json");
+    EXPECT_EQ(interrupted["status"], "interrupted");
+    EXPECT_EQ(interrupted["stop_reason"], "interrupted");
+    for (const char* name : {"timeseries.csv", "checkpoint.bin", "snapshot.vtk", "control.log"})
+      EXPECT_TRUE(fs::exists(out / name)) << name;
+    const double strain = interrupted["shear_strain"].get<double>();
+    ASSERT_GT(strain, 0.0);
+
+    // Continue to a strain a little further, and run the same scene uninterrupted to it.
+    const std::string target = "--set run.shear_strain=" + std::to_string(strain + 0.3);
+    const Result resumed =
+        run("simulate " + scene.string() + " -q --resume --out " + out.string() + " " + target);
+    ASSERT_EQ(resumed.exit_code, 0) << resumed.output;
+    const Result whole = run("simulate " + scene.string() + " -q --out " + reference.string() +
+                             " " + target);
+    ASSERT_EQ(whole.exit_code, 0) << whole.output;
+    const nlohmann::json after = read_json(out / "summary.json");
+    EXPECT_EQ(after["status"], "completed");
+    EXPECT_EQ(after["provenance"]["start_time"], interrupted["provenance"]["start_time"])
+        << "the run's start is its first start";
+    EXPECT_TRUE(read_text(out / "timeseries.csv") == read_text(reference / "timeseries.csv"));
+    EXPECT_EQ(after["steps"], read_json(reference / "summary.json")["steps"]);
+    EXPECT_EQ(after["observables"], read_json(reference / "summary.json")["observables"]);
+    fs::remove_all(dir);
+  }
+}
+
+// --set overrides a scene key as on `submit`; on a resume, new setpoints take effect there and
+// the control history (summary.json and control.log) says when and from which --set.
+TEST(Simulate, SetOverridesTheSceneAndAResumedChangeIsInTheHistory) {
+  const fs::path dir = scratch("set");
+  const fs::path out = dir / "out";
+  const fs::path scene = write_scene(dir, small_scene(1.0));
+  const Result first = run("simulate " + scene.string() + " -q --out " + out.string() +
+                           " --set grains.count=150 --set control.pressure=1.5");
+  ASSERT_EQ(first.exit_code, 0) << first.output;
+  nlohmann::json summary = read_json(out / "summary.json");
+  EXPECT_EQ(summary["scene"]["grains"]["count"], 150);
+  EXPECT_EQ(summary["control"]["in_effect"]["pressure"], 1.5);
+  ASSERT_EQ(summary["control"]["history"].size(), 1u);
+  EXPECT_EQ(summary["control"]["history"][0]["source"]["via"], "scene");
+
+  const Result resumed = run("simulate " + scene.string() + " -q --resume --out " + out.string() +
+                             " --set grains.count=150 --set control.pressure=2 " +
+                             "--set run.shear_strain=1.5");
+  ASSERT_EQ(resumed.exit_code, 0) << resumed.output;
+  summary = read_json(out / "summary.json");
+  EXPECT_EQ(summary["control"]["in_effect"]["pressure"], 2.0);
+  const nlohmann::json& history = summary["control"]["history"];
+  ASSERT_EQ(history.size(), 2u);
+  EXPECT_EQ(history[1]["generation"], 2);
+  EXPECT_EQ(history[1]["source"]["via"], "set");
+  EXPECT_EQ(history[1]["source"]["keys"][0], "control.pressure=2");
+  EXPECT_GE(history[1]["strain"].get<double>(), 1.0);
+  EXPECT_EQ(summary["steady_state"]["detection"]["reason"], "control change, generation 2");
+  // control.log holds the same history, one line per change.
+  std::istringstream log(read_text(out / "control.log"));
+  std::vector<nlohmann::json> lines;
+  for (std::string line; std::getline(log, line);) lines.push_back(nlohmann::json::parse(line));
+  ASSERT_EQ(lines.size(), 2u);
+  EXPECT_EQ(lines[1]["control"], history[1]["control"]);
+  // A --set of an unknown key is refused before anything runs, naming it.
+  const Result bad = run("simulate " + scene.string() + " -q --out " + (dir / "bad").string() +
+                         " --set grains.colour=3");
+  EXPECT_EQ(bad.exit_code, 2);
+  EXPECT_NE(bad.output.find("grains.colour"), std::string::npos) << bad.output;
+  EXPECT_FALSE(fs::exists(dir / "bad" / "summary.json"));
+  fs::remove_all(dir);
+}
+
+// Provenance: which software and machine computed the numbers, and when (summary v4).
+TEST(Simulate, SummaryRecordsItsProvenance) {
+  const fs::path dir = scratch("provenance");
+  const fs::path out = dir / "out";
+  ASSERT_EQ(run("simulate " + write_scene(dir, small_scene(0.5)).string() + " -q --out " +
+                out.string())
+                .exit_code,
+            0);
+  const nlohmann::json summary = read_json(out / "summary.json");
+  EXPECT_EQ(summary["schema"], "shearcell/summary/v4");
+  const nlohmann::json& p = summary["provenance"];
+  EXPECT_FALSE(p["software"]["version"].get<std::string>().empty());
+  const std::string commit = p["software"]["git_commit"];
+  EXPECT_TRUE(commit == "unknown" || commit.size() >= 40) << commit;
+  EXPECT_FALSE(p["software"]["compiler"].get<std::string>().empty());
+  EXPECT_TRUE(p["software"]["native"].is_boolean());
+  EXPECT_GE(p["host"]["cores"].get<int>(), 1);
+  EXPECT_FALSE(p["host"]["cpu_model"].get<std::string>().empty());
+  // RFC 3339 UTC times compare as text; the run ends after it starts.
+  const std::string start = p["start_time"], end = p["end_time"];
+  EXPECT_EQ(start.back(), 'Z');
+  EXPECT_LE(start, end);
   fs::remove_all(dir);
 }
 

@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "shearcell/proto/observables_output.h"
+#include "shearcell/proto/provenance.h"
 #include "shearcell/proto/run.h"
 #include "shearcell/proto/run_outputs.h"
 
@@ -251,6 +252,11 @@ proto::Run full_run() {
   run.spec.scene = parse_scene({{"name", "full"}, {"control", {{"wall_velocity", 1.5}}}});
   run.spec.control = control_of(run.spec.scene);
   run.spec.control.pressure = 2.0;
+  run.spec.control_source = {{"via", "rest"},
+                             {"request", std::string("PATCH /v1/runs/") + kRunId},
+                             {"peer", "127.0.0.1:50000"},
+                             {"patch", {{"pressure", 2.0}}}};
+  run.status.provenance = proto::provenance_json();
   run.status.state = RunState::running;
   run.status.step = 123456789012ULL;
   run.status.time = 12.5;
@@ -367,6 +373,8 @@ TEST(RunRoundTrip, EveryOptionalField) {
   EXPECT_EQ(back.metadata.request_id, run.metadata.request_id);
   EXPECT_EQ(back.spec.scene, run.spec.scene);
   EXPECT_EQ(back.spec.control, run.spec.control);
+  EXPECT_EQ(back.spec.control_source, run.spec.control_source);
+  EXPECT_EQ(back.status.provenance, run.status.provenance);
   EXPECT_EQ(back.status.state, run.status.state);
   EXPECT_EQ(back.status.step, run.status.step);
   EXPECT_EQ(back.status.time, run.status.time);

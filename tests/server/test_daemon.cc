@@ -198,7 +198,7 @@ TEST_F(DaemonTest, SubmittedRunSucceedsAndServesItsData) {
   ASSERT_TRUE(summary && summary->status == 200) << describe(summary);
   EXPECT_EQ(summary->get_header_value("Content-Type"), "application/json");
   const json s = json::parse(summary->body);
-  EXPECT_EQ(s["schema"], "shearcell/summary/v3");
+  EXPECT_EQ(s["schema"], "shearcell/summary/v4");
   EXPECT_EQ(s["status"], "completed");
   EXPECT_EQ(s["steps"], done["status"]["step"]);
   const auto series = c.Get(("/v1/runs/" + id + "/files/timeseries.csv").c_str());

@@ -360,9 +360,12 @@ TEST_F(RunEngineTest, PatchControlTakesEffectAtAStepAndTheWallFollows) {
               engine.patch_control(id, {{"pressure", -1.0}}, std::nullopt);
             }),
             ErrorCode::invalid_argument);
-  const proto::Run patched = engine.patch_control(id, {{"pressure", 2.0}}, 1);
+  const json source = {{"via", "rest"}, {"request", "PATCH /v1/runs/" + id}};
+  const proto::Run patched = engine.patch_control(id, {{"pressure", 2.0}}, 1, source);
   EXPECT_EQ(patched.metadata.generation, 2u);
   EXPECT_EQ(patched.spec.control.pressure, 2.0);
+  EXPECT_EQ(patched.spec.control_source["via"], "rest");
+  EXPECT_EQ(patched.spec.control_source["patch"], json({{"pressure", 2.0}}));
   EXPECT_EQ(code_of([&] {
               engine.patch_control(id, {{"pressure", 3.0}}, 1);
             }),
@@ -381,6 +384,9 @@ TEST_F(RunEngineTest, PatchControlTakesEffectAtAStepAndTheWallFollows) {
   EXPECT_GE(log[1]["step"].get<std::uint64_t>(), step_at_patch);
   EXPECT_EQ(log[1]["control"]["pressure"], 2.0);
   EXPECT_TRUE(log[1].contains("wall_time"));
+  EXPECT_EQ(log[0]["source"]["via"], "scene");
+  EXPECT_EQ(log[1]["source"]["request"], "PATCH /v1/runs/" + id);
+  EXPECT_EQ(log[1]["source"]["patch"], json({{"pressure", 2.0}}));
 
   bool control_event = false;
   const auto drained = drain_until(*events, state_event(id, "SUCCEEDED"));
@@ -390,8 +396,20 @@ TEST_F(RunEngineTest, PatchControlTakesEffectAtAStepAndTheWallFollows) {
     EXPECT_EQ(e->topic, "r/" + id + "/state/");
     EXPECT_EQ(e->event.body["step"], log[1]["step"]);
     EXPECT_EQ(e->event.generation, 2u);
+    EXPECT_EQ(e->event.body["source"], log[1]["source"]);
   }
   EXPECT_TRUE(control_event);
+
+  // Provenance: the scene stays as submitted, and the summary says which setpoints were in
+  // force at the end, and since when and why.
+  const json summary_doc = json::parse(*engine.file(id, "summary.json"));
+  EXPECT_EQ(summary_doc["scene"]["control"]["pressure"], 1.0);
+  EXPECT_EQ(summary_doc["control"]["in_effect"]["pressure"], 2.0);
+  ASSERT_EQ(summary_doc["control"]["history"].size(), 2u);
+  EXPECT_EQ(summary_doc["control"]["history"][1]["step"], log[1]["step"]);
+  EXPECT_EQ(summary_doc["control"]["history"][1]["source"]["via"], "rest");
+  EXPECT_EQ(summary_doc["provenance"]["start_time"], done.status.start_time);
+  EXPECT_TRUE(done.status.provenance["software"].contains("git_commit"));
 
   // The statistics restarted with the change, so the averages belong to P = 2 alone. (The
   // final, instantaneous P_w of 100 grains scatters by some 30%: too noisy to test.)
@@ -434,10 +452,14 @@ TEST_F(RunEngineTest, PatchWhilePendingAppliesWhenTheRunStarts) {
   engine.patch_control(id, {{"wall_velocity", 0.5}}, 1);
   engine.start();
   ASSERT_TRUE(reaches(engine, id, RunState::succeeded));
+  // The history says both: submitted with the scene's setpoints, changed before step 0.
   const auto log = engine.control_log(id);
-  ASSERT_EQ(log.size(), 1u);
-  EXPECT_EQ(log[0]["generation"], 2);
-  EXPECT_EQ(log[0]["step"], 0);
+  ASSERT_EQ(log.size(), 2u);
+  EXPECT_EQ(log[0]["generation"], 1);
+  EXPECT_EQ(log[0]["source"]["via"], "scene");
+  EXPECT_EQ(log[1]["generation"], 2);
+  EXPECT_EQ(log[1]["step"], 0);
+  EXPECT_EQ(log[1]["control"]["wall_velocity"], 0.5);
   const json summary = json::parse(*engine.file(id, "summary.json"));
   EXPECT_DOUBLE_EQ(summary["final"]["wall_velocity"].get<double>(), 0.5);
 }

@@ -57,6 +57,8 @@ struct RunMetadata {
 struct RunSpec {
   Scene scene;
   Control control;  ///< the current setpoints; starts as the scene's control block
+  /// The request that set `control` (ControlChange::source), null while it is the scene's.
+  nlohmann::json control_source;
 };
 
 /// A condition in the Kubernetes sense. type "SteadyState": status "True" once the monitor is
@@ -84,6 +86,9 @@ struct RunStatus {
   nlohmann::json observables;
   /// {"steady_state", "precision"} as in summary.json, or null before shearing.
   nlohmann::json statistics;
+  /// {"software", "host"} of the build and machine that run it (proto/provenance.h), or null
+  /// before a worker took it.
+  nlohmann::json provenance;
   std::string error;                 ///< why the run FAILED; empty otherwise (left out of JSON)
   std::string start_time, end_time;  ///< RFC 3339, UTC; empty until then (left out of JSON)
 };
@@ -120,6 +125,25 @@ Control control_from_json(const nlohmann::json& j);
 Control merge_control(const Control& current, const nlohmann::json& patch);
 /// The control block of a scene (its control.* keys).
 Control control_of(const Scene& scene);
+
+/// One entry of a run's control history (control.log, the control/v1 message and
+/// summary.json's control.history): the setpoints that took effect at `step`, their
+/// generation, and the request that asked for them. `source` is an object with "via": "scene"
+/// (the scene's own control, generation 1 at step 0), "set" (`simulate --set`: "keys"),
+/// "rest" ("request": "PATCH /v1/runs/<id>", "peer") or "zmq" ("request": "patch/v1", "seq"),
+/// and the merge patch as sent ("patch").
+struct ControlChange {
+  std::uint64_t generation = 1, step = 0;
+  double time = 0, strain = 0;
+  Control control;
+  nlohmann::json source = nlohmann::json::object();
+  std::string wall_time;  ///< when it took effect, RFC 3339 UTC
+};
+/// {generation, step, time, strain, control, source, wall_time} (strain null if not finite).
+nlohmann::json control_change_to_json(const ControlChange& c);
+/// The inverse; records written before strain and source existed read as NaN and {}.
+/// Throws ProtoError(invalid_argument) naming the key for a malformed record.
+ControlChange control_change_from_json(const nlohmann::json& j);
 
 /// Label rules (as Kubernetes label names, without prefixes): at most 32 labels; keys of 1 to
 /// 63 characters matching [a-z0-9]([a-z0-9_.\-/]{0,61}[a-z0-9])?; values of at most 63

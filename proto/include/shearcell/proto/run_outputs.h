@@ -1,5 +1,5 @@
 // The files a plane-shear run writes, shared by the offline runner and the daemon:
-// summary.json (format "shearcell/summary/v3"), the rows of timeseries.csv, and the
+// summary.json (format "shearcell/summary/v4"), the rows of timeseries.csv, and the
 // steady-state verdict as JSON. Names and units: proto/OUTPUTS.md.
 #pragma once
 
@@ -8,11 +8,12 @@
 #include <nlohmann/json.hpp>
 
 #include "shearcell/core/shear_run.h"
+#include "shearcell/proto/run.h"
 #include "shearcell/proto/scene.h"
 
 namespace shearcell::proto {
 
-inline constexpr const char* kSummaryFormat = "shearcell/summary/v3";
+inline constexpr const char* kSummaryFormat = "shearcell/summary/v4";
 
 /// The run driver's definition for a scene.
 ShearRunDef shear_run_def(const Scene& scene);
@@ -35,14 +36,20 @@ std::string time_series_row(const RunSample& s);
 
 /// How a run ended, for its summary.
 struct RunOutcome {
-  std::string status = "completed";         ///< completed, stopped, failed, cancelled
+  /// completed, stopped, failed, cancelled, interrupted (simulate's SIGINT/SIGTERM: resumable)
+  std::string status = "completed";
   std::string stop_reason = "shear_strain";  ///< shear_strain, steady_strain, max_wall_seconds, ...
-  double wall_seconds = 0, cpu_seconds = 0;
+  double wall_seconds = 0, cpu_seconds = 0;  ///< of the last session (since start or resume)
   double particle_steps_per_second = 0;
   std::string error;                         ///< set when failed
+  std::string start_time, end_time;          ///< the run's first start and its end, RFC 3339 UTC
+  Control control;                           ///< in force at the end
+  std::vector<ControlChange> control_history;  ///< oldest first, the scene's own first
 };
 
-/// summary.json: the scene, clocks and cost, final state, steady state and observables.
+/// summary.json: the scene as submitted, clocks and cost, provenance (software, host, start
+/// and end), the control in force at the end and its history, final state, steady state and
+/// observables.
 nlohmann::json summary_json(const Scene& scene, const ShearRun& run, const RunOutcome& outcome);
 
 }  // namespace shearcell::proto

@@ -1,0 +1,237 @@
+#include "shearcell/session/run_session.h"
+
+#include <time.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <ctime>
+#include <sstream>
+
+#include "shearcell/core/checkpoint.h"
+#include "shearcell/proto/observables_output.h"
+#include "shearcell/proto/snapshot_vtk.h"
+
+namespace shearcell::session {
+
+namespace {
+
+/// The control block the simulation runs with (a checkpoint's setpoints).
+proto::Control control_in_force(const Setpoints& s) {
+  proto::Control c;
+  c.pressure = s.pressure;
+  c.gravity = s.gravity;
+  if (s.inertial_number_target) {
+    c.inertial_number = s.inertial_number;
+  } else {
+    c.inertial_number.reset();
+    c.wall_velocity = s.wall_velocity;
+  }
+  return c;
+}
+
+double thread_cpu_seconds() {
+  timespec t{};
+  ::clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return static_cast<double>(t.tv_sec) + 1e-9 * static_cast<double>(t.tv_nsec);
+}
+
+}  // namespace
+
+std::string trim_series(const std::string& series, std::uint64_t step, double time) {
+  const std::size_t header_end = series.find('\n');
+  if (header_end == std::string::npos) return proto::time_series_header();
+  const bool by_step = series.compare(0, 5, "step,") == 0;
+  std::string out = series.substr(0, header_end + 1);
+  std::size_t pos = header_end + 1;
+  while (pos < series.size()) {
+    const std::size_t end = series.find('\n', pos);
+    if (end == std::string::npos) break;  // a torn last line
+    const std::string first = series.substr(pos, series.find(',', pos) - pos);
+    char* tail = nullptr;
+    const double value = std::strtod(first.c_str(), &tail);
+    const bool keep = by_step ? value <= static_cast<double>(step) : value <= time;
+    if (!keep) break;
+    out.append(series, pos, end + 1 - pos);
+    pos = end + 1;
+  }
+  return out;
+}
+
+RunSession::RunSession(proto::Scene scene, RunSink& sink, SessionOptions options)
+    : scene_(std::move(scene)), sink_(sink), options_(std::move(options)) {
+  const ShearRunDef def = proto::shear_run_def(scene_);
+  start_time_ = options_.start_time;
+  if (options_.resume) {
+    const auto bytes = sink_.read("checkpoint.bin");
+    if (!bytes) throw SessionError("no checkpoint.bin to resume from");
+    std::istringstream in(*bytes);
+    run_ = ShearRun::load(def, in);
+    run_->set_targets(scene_.run.shear_strain, scene_.run.steady_strain, scene_.run.target_error);
+    resumed_ = true;
+    const Simulation& sim = run_->simulation();
+    const auto stored = sink_.read("timeseries.csv");
+    series_ = stored ? trim_series(*stored, sim.step_index(), sim.time())
+                     : proto::time_series_header();
+    try {
+      for (const nlohmann::json& record : sink_.control_records())
+        history_.push_back(proto::control_change_from_json(record));
+    } catch (const proto::ProtoError& e) {
+      throw SessionError(std::string("control history: ") + e.what());
+    }
+    if (start_time_.empty()) {
+      if (const auto summary = sink_.read("summary.json")) {
+        const auto doc = nlohmann::json::parse(*summary, nullptr, false);
+        if (doc.is_object() && doc.contains("provenance"))
+          start_time_ = doc["provenance"].value("start_time", std::string());
+      }
+    }
+  } else {
+    run_ = std::make_unique<ShearRun>(def);
+    series_ = proto::time_series_header();
+  }
+  if (start_time_.empty()) start_time_ = proto::utc_now_rfc3339();
+  started_ = Clock::now();
+  cpu_start_ = cpu_seconds();
+  first_step_ = run_->simulation().step_index();
+
+  const Simulation& sim = run_->simulation();
+  // Changes recorded after the checkpoint was written (and lost with the rest of that
+  // part of the run) are dropped: the history says what the trajectory went through.
+  while (!history_.empty() && history_.back().step > sim.step_index()) history_.pop_back();
+  if (!history_.empty() && runs_with(history_.back().control)) {
+    control_ = history_.back().control;
+    generation_ = history_.back().generation;
+  } else if (resumed_) {
+    proto::ControlChange c;
+    c.generation = history_.empty() ? 1 : history_.back().generation;
+    c.step = sim.step_index();
+    c.time = sim.time();
+    c.strain = sim.shear_strain();
+    c.control = control_in_force(sim.setpoints());
+    c.source = {{"via", "checkpoint"}};
+    record(std::move(c));
+  } else {
+    proto::ControlChange c;
+    c.control = proto::control_of(scene_);
+    c.source = {{"via", "scene"}};
+    history_.clear();
+    record(std::move(c));
+  }
+}
+
+bool RunSession::runs_with(const proto::Control& c) const {
+  const Setpoints& s = run_->simulation().setpoints();
+  if (s.pressure != c.pressure || s.gravity != c.gravity) return false;
+  if (c.wall_velocity) return !s.inertial_number_target && s.wall_velocity == *c.wall_velocity;
+  if (c.inertial_number) return s.inertial_number_target && s.inertial_number == *c.inertial_number;
+  return false;
+}
+
+const proto::ControlChange& RunSession::apply_control(const proto::Control& c,
+                                                      std::uint64_t generation,
+                                                      nlohmann::json source, bool restart) {
+  Simulation& sim = run_->simulation();
+  sim.set_pressure(c.pressure);  // first: an inertial number's V depends on P
+  if (c.wall_velocity)
+    sim.set_wall_velocity(*c.wall_velocity);
+  else if (c.inertial_number)
+    sim.set_inertial_number(*c.inertial_number);
+  sim.set_gravity(c.gravity);
+  if (restart) run_->restart_statistics("control change, generation " + std::to_string(generation));
+  proto::ControlChange change;
+  change.generation = generation;
+  change.step = sim.step_index();
+  change.time = sim.time();
+  change.strain = sim.shear_strain();
+  change.control = c;
+  change.source = std::move(source);
+  record(std::move(change));
+  return history_.back();
+}
+
+void RunSession::record(proto::ControlChange change) {
+  change.wall_time = proto::utc_now_rfc3339();
+  // A fresh run starts a new history (a directory may hold an earlier run's log).
+  if (history_.empty() && !resumed_) {
+    sink_.clear_control();
+  }
+  sink_.append_control(proto::control_change_to_json(change));
+  control_ = change.control;
+  generation_ = change.generation;
+  history_.push_back(std::move(change));
+}
+
+StopReason RunSession::advance(std::uint64_t steps,
+                               const std::function<void(const RunSample&)>& on_sample) {
+  return run_->advance(steps, [&](const RunSample& s) {
+    {
+      std::lock_guard lock(series_mutex_);
+      series_ += proto::time_series_row(s);
+    }
+    if (on_sample) on_sample(s);
+  });
+}
+
+std::string RunSession::series() const {
+  std::lock_guard lock(series_mutex_);
+  return series_;
+}
+
+void RunSession::checkpoint() {
+  sink_.write("timeseries.csv", series());  // first: see trim_series
+  std::ostringstream bytes;
+  run_->save(bytes);
+  sink_.write("checkpoint.bin", bytes.str());
+}
+
+double RunSession::elapsed_seconds() const {
+  return std::chrono::duration<double>(Clock::now() - started_).count();
+}
+
+bool RunSession::over_wall_budget() const {
+  return scene_.run.max_wall_seconds > 0 && elapsed_seconds() > scene_.run.max_wall_seconds;
+}
+
+double RunSession::cpu_seconds() const {
+  return options_.thread_cpu_clock ? thread_cpu_seconds()
+                                   : static_cast<double>(std::clock()) / CLOCKS_PER_SEC;
+}
+
+proto::RunOutcome RunSession::outcome(std::string status, std::string stop_reason,
+                                      std::string error) const {
+  proto::RunOutcome o;
+  o.status = std::move(status);
+  o.stop_reason = std::move(stop_reason);
+  o.error = std::move(error);
+  o.wall_seconds = elapsed_seconds();
+  o.cpu_seconds = cpu_seconds() - cpu_start_;
+  const Simulation& sim = run_->simulation();
+  const double steps = static_cast<double>(sim.step_index() - first_step_);
+  const double grains = static_cast<double>(sim.grains().flowing);
+  o.particle_steps_per_second = o.wall_seconds > 0 ? steps * grains / o.wall_seconds : 0.0;
+  o.start_time = start_time_;
+  o.end_time = proto::utc_now_rfc3339();
+  o.control = control_;
+  o.control_history = history_;
+  return o;
+}
+
+nlohmann::json RunSession::finish(const proto::RunOutcome& outcome) {
+  const bool resumable = outcome.status == "completed" || outcome.status == "stopped" ||
+                         outcome.status == "interrupted";
+  if (resumable)
+    checkpoint();
+  else
+    sink_.write("timeseries.csv", series());
+  const Observables observed = run_->observables();
+  if (observed.has_bulk) sink_.write("profiles.csv", proto::profiles_csv(observed));
+  if (observed.has_network) sink_.write("angular.csv", proto::angular_csv(observed));
+  // A run stopped by the blow-up guard may hold non-finite grains: no snapshot of those.
+  if (run_->simulation().state_is_finite())
+    sink_.write("snapshot.vtk", proto::vtk_snapshot(run_->simulation()));
+  const nlohmann::json summary = proto::summary_json(scene_, *run_, outcome);
+  sink_.write("summary.json", summary.dump(2) + "\n");
+  return summary;
+}
+
+}  // namespace shearcell::session

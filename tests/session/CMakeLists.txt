@@ -1,0 +1,3 @@
+add_executable(test_session_run_session test_run_session.cc)
+target_link_libraries(test_session_run_session PRIVATE shearcell::session GTest::gtest_main)
+gtest_discover_tests(test_session_run_session)

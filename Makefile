@@ -7,6 +7,8 @@ OUT ?= out/standard
 
 # Build and test dependencies, all from Debian.
 PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libspdlog-dev libeigen3-dev libboost-dev
+# What only the tests need beyond that: meshio reads snapshot.vtu back.
+TEST_PACKAGES := python3-meshio
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
 .PHONY: bench vs-lammps accuracy stability coverage finite-size all deps configure build tools run run-offline test clean validation validation-quick
@@ -69,6 +71,7 @@ run-offline: tools
 	$(BUILD_DIR)/client/shearcell simulate $(SCENE) --out $(OUT)
 
 test: build
+	@$(call install-missing,$(TEST_PACKAGES))
 	cd $(BUILD_DIR) && ctest --output-on-failure -j $(JOBS) --timeout 600
 
 clean:

@@ -104,7 +104,7 @@ void print_result(const proto::Scene& scene, const ShearRun& run, const char* st
                   o.mobilization.value, o.fabric_friction.value);
   }
   std::printf(
-      "  wrote %s/{summary.json,timeseries.csv,profiles.csv,angular.csv,snapshot.vtk,"
+      "  wrote %s/{summary.json,timeseries.csv,profiles.csv,angular.csv,snapshot.vtk,snapshot.vtu,"
       "checkpoint.bin,control.log}\n",
       out.c_str());
 }

@@ -6,7 +6,7 @@ RUN apt-get update -q && apt-get install -y -q --no-install-recommends make && r
 WORKDIR /src
 COPY . .
 # A portable binary: the image may run on another CPU than the one that built it.
-RUN make build CMAKE_ARGS=-DSHEARCELL_NATIVE=OFF && rm -rf /var/lib/apt/lists/*
+RUN make tools CMAKE_ARGS=-DSHEARCELL_NATIVE=OFF && rm -rf /var/lib/apt/lists/*
 WORKDIR /work
 RUN cp -r /src/examples /work/examples
 ENTRYPOINT ["/src/build/client/shearcell"]

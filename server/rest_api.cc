@@ -449,6 +449,8 @@ std::string media_type_of(const std::string& name) {
   if (name.size() > 5 && name.compare(name.size() - 5, 5, ".json") == 0) return "application/json";
   if (name.size() > 4 && name.compare(name.size() - 4, 4, ".csv") == 0)
     return "text/csv; charset=utf-8";
+  if (name.size() > 4 && name.compare(name.size() - 4, 4, ".vtu") == 0)
+    return "application/xml";                // VTK XML, ASCII
   return "text/plain; charset=utf-8";  // snapshot.vtk: legacy VTK is ASCII
 }
 
@@ -462,7 +464,7 @@ RunFile run_file(RunEngine& engine, const proto::Run& run, const std::string& na
     if (name == "summary.json") why += " (written when the run ends)";
     if (name == "profiles.csv" || name == "angular.csv")
       why += " (written when the run ends; profiles/latest serves the profile while it runs)";
-    if (name == "snapshot.vtk") why += " (it has not started)";
+    if (name == "snapshot.vtk" || name == "snapshot.vtu") why += " (it has not started)";
     throw ProtoError(ErrorCode::not_found, why);
   }
   return {name, media_type_of(name), std::move(*content)};

@@ -72,7 +72,10 @@ std::string format_number(double v) {
 Snapshot snapshot_of(const Simulation& sim, std::uint64_t generation, bool vtk = false) {
   const GrainState& g = sim.grains();
   Snapshot s;
-  if (vtk) s.vtk = proto::vtk_snapshot(sim);
+  if (vtk) {
+    s.vtk = proto::vtk_snapshot(sim);
+    s.vtu = proto::vtu_snapshot(sim);
+  }
   s.step = sim.step_index();
   s.generation = generation;
   s.time = sim.time();
@@ -145,7 +148,7 @@ void set_condition(proto::RunStatus& s, proto::Condition c) {
 }
 
 constexpr const char* kServedFiles[] = {"timeseries.csv", "profiles.csv", "angular.csv",
-                                        "summary.json", "snapshot.vtk"};
+                                        "summary.json", "snapshot.vtk", "snapshot.vtu"};
 
 }  // namespace
 
@@ -1047,13 +1050,14 @@ std::optional<std::string> RunEngine::file(const std::string& id, const std::str
     }
     if (session) return session->series();  // live, ahead of the stored file
   }
-  if (name == "snapshot.vtk") {
+  if (name == "snapshot.vtk" || name == "snapshot.vtu") {
     // Written when the run ends (SUCCEEDED, CANCELLED); otherwise the grains as they are now.
     if (!active && proto::is_terminal(run->status.state)) {
       if (auto stored = store_.read_file(id, name)) return stored;
     }
     try {
-      return latest_grains(id, /*vtk=*/true).vtk;
+      Snapshot now = latest_grains(id, /*vtk=*/true);
+      return name == "snapshot.vtk" ? now.vtk : now.vtu;
     } catch (const ProtoError& e) {
       if (e.code() == ErrorCode::not_found) return std::nullopt;  // not started yet
       throw;
@@ -1077,8 +1081,9 @@ std::vector<std::string> RunEngine::available_files(const std::string& id) const
   std::vector<std::string> out;
   for (const char* name : kServedFiles) {
     const std::string n = name;
-    const bool live = active && (n == "timeseries.csv" || n == "snapshot.vtk");
-    const bool from_checkpoint = n == "snapshot.vtk" && stored("checkpoint.bin");
+    const bool snapshot = n == "snapshot.vtk" || n == "snapshot.vtu";
+    const bool live = active && (n == "timeseries.csv" || snapshot);
+    const bool from_checkpoint = snapshot && stored("checkpoint.bin");
     if (live || from_checkpoint || stored(name)) out.push_back(n);
   }
   return out;

@@ -55,7 +55,8 @@ struct Snapshot {
   std::vector<std::string> names;            ///< x, y, vx, vy, omega, r
   std::vector<std::vector<double>> columns;  ///< one per name, flowing grains then walls
   std::vector<int> kind;                     ///< 0 flowing, 1 fixed wall, 2 moving wall
-  std::string vtk;  ///< snapshot.vtk of these grains, with contacts; only when file() asks
+  /// snapshot.vtk and snapshot.vtu of these grains, with contacts; only when file() asks
+  std::string vtk, vtu;
   /// Rows [0, flowing) are the flowing grains (snapshot/v1 sends only those).
   std::size_t flowing = 0;
 };
@@ -125,7 +126,7 @@ class RunEngine {
 
   /// A file of the run, as the offline runner writes it (proto/OUTPUTS.md): timeseries.csv
   /// (of a running run: live, from memory), profiles.csv, angular.csv, summary.json (written
-  /// when the run ends), snapshot.vtk (written when it ends; before that, the grains as they
+  /// when the run ends), snapshot.vtk and snapshot.vtu (written when it ends; before that, the grains as they
   /// are now, as snapshot() takes them); empty while absent. Another name: invalid_argument;
   /// unknown run: not_found.
   std::optional<std::string> file(const std::string& id, const std::string& name);
@@ -157,7 +158,7 @@ class RunEngine {
   class Worker;            // one run being driven (run_engine.cc)
   friend class Worker;
   void worker_loop();
-  /// snapshot(), and with `vtk` its VTK text as well.
+  /// snapshot(), and with `vtk` its VTK texts (legacy and XML) as well.
   Snapshot latest_grains(const std::string& id, bool vtk);
   void run_one(const std::string& id, Active& active);
   /// Read-modify-write of a stored run under doc_mutex_ (API and workers both change run.json:

@@ -227,8 +227,10 @@ nlohmann::json RunSession::finish(const proto::RunOutcome& outcome) {
   if (observed.has_bulk) sink_.write("profiles.csv", proto::profiles_csv(observed));
   if (observed.has_network) sink_.write("angular.csv", proto::angular_csv(observed));
   // A run stopped by the blow-up guard may hold non-finite grains: no snapshot of those.
-  if (run_->simulation().state_is_finite())
+  if (run_->simulation().state_is_finite()) {
     sink_.write("snapshot.vtk", proto::vtk_snapshot(run_->simulation()));
+    sink_.write("snapshot.vtu", proto::vtu_snapshot(run_->simulation()));
+  }
   const nlohmann::json summary = proto::summary_json(scene_, *run_, outcome);
   sink_.write("summary.json", summary.dump(2) + "\n");
   return summary;

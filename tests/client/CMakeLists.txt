@@ -27,3 +27,8 @@ target_compile_definitions(test_client_daemon_cli PRIVATE
   SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
 add_dependencies(test_client_daemon_cli shearcell shearcelld)
 gtest_discover_tests(test_client_daemon_cli PROPERTIES TIMEOUT 120)
+
+# snapshot.vtu read by meshio (Debian python3-meshio) and compared with snapshot.vtk.
+add_test(NAME SnapshotReaders.MeshioReadsTheVtuAsTheVtkSays
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/snapshot_readers.py
+          $<TARGET_FILE:shearcell> ${CMAKE_CURRENT_BINARY_DIR}/snapshot_readers)

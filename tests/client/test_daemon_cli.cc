@@ -414,7 +414,8 @@ TEST_F(DaemonCli, FetchOfAFinishedRunGivesTheOfflineRunnersFiles) {
   const CliResult o =
       shearcell::testing::run_cli("simulate " + file.string() + " --out " + offline.string());
   ASSERT_EQ(o.exit_code, 0) << o.output;
-  for (const char* name : {"timeseries.csv", "profiles.csv", "angular.csv", "snapshot.vtk"}) {
+  for (const char* name :
+       {"timeseries.csv", "profiles.csv", "angular.csv", "snapshot.vtk", "snapshot.vtu"}) {
     SCOPED_TRACE(name);
     ASSERT_TRUE(fs::exists(fetched / name));
     const std::string from_daemon = read_text(fetched / name);

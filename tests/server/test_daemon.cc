@@ -192,7 +192,7 @@ TEST_F(DaemonTest, SubmittedRunSucceedsAndServesItsData) {
 
   // The run's files, as the offline runner writes them: every one there once it has ended.
   const json files = body_of(c.Get(("/v1/runs/" + id + "/files").c_str()));
-  ASSERT_EQ(files["files"].size(), 5u) << files.dump();
+  ASSERT_EQ(files["files"].size(), 6u) << files.dump();
   for (const json& f : files["files"]) EXPECT_TRUE(f["available"].get<bool>()) << f.dump();
   const auto summary = c.Get(("/v1/runs/" + id + "/files/summary.json").c_str());
   ASSERT_TRUE(summary && summary->status == 200) << describe(summary);
@@ -209,6 +209,10 @@ TEST_F(DaemonTest, SubmittedRunSucceedsAndServesItsData) {
   ASSERT_TRUE(vtk && vtk->status == 200) << describe(vtk);
   EXPECT_EQ(vtk->body.rfind("# vtk DataFile Version 3.0\n", 0), 0u);
   EXPECT_NE(vtk->body.find("\nLINES "), std::string::npos) << "with the contacts";
+  const auto vtu = c.Get(("/v1/runs/" + id + "/files/snapshot.vtu").c_str());
+  ASSERT_TRUE(vtu && vtu->status == 200) << describe(vtu);
+  EXPECT_EQ(vtu->get_header_value("Content-Type"), "application/xml");
+  EXPECT_NE(vtu->body.find("<VTKFile type=\"UnstructuredGrid\""), std::string::npos);
   expect_problem(c.Get(("/v1/runs/" + id + "/files/run.json").c_str()), 400, "INVALID_ARGUMENT",
                  "snapshot.vtk");
   expect_problem(c.Get("/v1/runs/r-000000000000/files/summary.json"), 404, "NOT_FOUND",

@@ -1,5 +1,6 @@
 // The grains of a simulation as a legacy VTK file (snapshot.vtk), which ParaView and OVITO
-// open and `shearcell render` reads back. The offline runner writes it and the daemon serves
+// open and `shearcell render` reads back, and as VTK XML (snapshot.vtu) for the readers that
+// do not take legacy POLYDATA (meshio). The offline runner writes it and the daemon serves
 // it (get_file/v1, GET /v1/runs/{id}/files/snapshot.vtk), so both give the same bytes.
 #pragma once
 
@@ -15,5 +16,10 @@ namespace shearcell::proto {
 /// data (zeros on the vertex cells, which come first). The title line carries
 /// "t=... strain=... H=... L=..." (H: y of the top wall's centres, L: periodic length).
 std::string vtk_snapshot(const Simulation& sim);
+
+/// The same grains and contacts as VTK XML UnstructuredGrid (snapshot.vtu, ASCII), which
+/// every VTK reader opens, meshio included: one vertex cell per grain, then one line cell per
+/// contact, with the same point and cell data; time, strain, H and L as field data.
+std::string vtu_snapshot(const Simulation& sim);
 
 }  // namespace shearcell::proto

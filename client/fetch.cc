@@ -21,6 +21,7 @@
 
 #include "daemon_commands.h"
 #include "output_writers.h"
+#include "shearcell/proto/columns.h"
 #include "run_view.h"
 #include "shearcell/core/observables.h"
 #include "shearcell/proto/observables_output.h"
@@ -33,47 +34,27 @@ namespace {
 using nlohmann::json;
 namespace fs = std::filesystem;
 
-std::string cell(const json& value) {
-  if (value.is_number()) {
-    const double v = value.get<double>();
-    if (!std::isfinite(v)) return "nan";
-    return value.dump();  // the shortest text that reads back as the same double
-  }
-  if (value.is_string()) return value.get<std::string>();
-  return "nan";
-}
-
-/// "wall_pressure[m/tau^2]" -> "wall_pressure".
-std::string bare_name(const std::string& header) { return header.substr(0, header.find('[')); }
-
-/// The cells of one CSV line (the formats quote nothing).
-std::vector<std::string> split_csv_line(std::string line) {
-  while (!line.empty() && (line.back() == '\n' || line.back() == '\r')) line.pop_back();
-  std::vector<std::string> out;
-  std::stringstream in(line);
-  std::string item;
-  while (std::getline(in, item, ',')) out.push_back(item);
-  return out;
-}
-
+/// profiles.csv from a profile/v1 body, whose arrays are that file's columns (the one column
+/// table, proto/columns.h): the same text the daemon writes when the run ends.
 std::string profiles_csv(const json& profile) {
-  const std::string header = proto::profiles_csv(Observables{});  // the header line alone
-  std::string out = header;
-  const std::vector<std::string> names = split_csv_line(header);
+  const auto& table = proto::profile_columns();
+  std::string out = proto::csv_header(table);
   const std::size_t rows = profile.value("y", json::array()).size();
   for (std::size_t i = 0; i < rows; ++i) {
     std::string line;
-    for (std::size_t k = 0; k < names.size(); ++k) {
-      const json& column = profile.value(bare_name(names[k]), json::array());
-      if (k) line += ',';
-      line += i < column.size() ? cell(column[i]) : std::string("nan");
+    for (const auto& c : table) {
+      const json& column = profile.value(c.name, json::array());
+      const json& value = i < column.size() ? column[i] : json();
+      proto::Cell cell;
+      cell.number = value.is_number() ? value.get<double>() : std::nan("");
+      line += (line.empty() ? "" : ",") + proto::cell_text(cell, c.format);
     }
     out += line + "\n";
   }
   return out;
 }
 
-/// The last sample of timeseries.csv's text, as {height, solid_fraction, wall_pressure,
+/// The last row of timeseries.csv's text, as {height, solid_fraction, wall_pressure,
 /// wall_shear_stress, contacts} (null where absent), as summary.json's "final" says them.
 json last_sample(const std::string& series) {
   json out = {{"height", json()},
@@ -81,21 +62,19 @@ json last_sample(const std::string& series) {
               {"wall_pressure", json()},
               {"wall_shear_stress", json()},
               {"contacts", json()}};
-  const std::size_t header_end = series.find('\n');
-  if (header_end == std::string::npos) return out;
-  std::string last = series.substr(header_end + 1);
-  while (!last.empty() && last.back() == '\n') last.pop_back();
-  last = last.substr(last.rfind('\n') == std::string::npos ? 0 : last.rfind('\n') + 1);
-  const std::vector<std::string> names = split_csv_line(series.substr(0, header_end));
-  const std::vector<std::string> cells = split_csv_line(last);
-  if (last.empty() || cells.size() != names.size()) return out;
-  for (std::size_t k = 0; k < names.size(); ++k) {
-    const std::string name = bare_name(names[k]);
-    if (!out.contains(name)) continue;
-    char* end = nullptr;
-    const double v = std::strtod(cells[k].c_str(), &end);
-    if (end != cells[k].c_str() && *end == '\0' && std::isfinite(v)) out[name] = v;
-  }
+  std::string text = series;
+  while (!text.empty() && text.back() == '\n') text.pop_back();
+  const std::size_t start = text.rfind('\n');
+  if (start == std::string::npos) return out;  // the header alone
+  const auto row = proto::parse_csv_line(proto::series_columns(),
+                                         std::string_view(text).substr(start + 1));
+  if (!row) return out;
+  const auto finite = [](double v) { return std::isfinite(v) ? json(v) : json(); };
+  out["height"] = finite(row->height);
+  out["solid_fraction"] = finite(row->solid_fraction);
+  out["wall_pressure"] = finite(row->wall_pressure);
+  out["wall_shear_stress"] = finite(row->wall_shear_stress);
+  out["contacts"] = row->contacts;
   return out;
 }
 

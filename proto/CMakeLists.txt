@@ -5,6 +5,7 @@ add_library(shearcell_proto
   src/run_outputs.cc
   src/snapshot_vtk.cc
   src/provenance.cc
+  src/columns.cc
 )
 add_library(shearcell::proto ALIAS shearcell_proto)
 target_include_directories(shearcell_proto PUBLIC include)

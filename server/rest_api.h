@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "event_bus.h"
+#include "run_documents.h"
 #include "run_engine.h"
 
 namespace shearcell::server {
@@ -74,70 +75,5 @@ class RestApi {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
-
-// ---------------------------------------------------------------------------------------------
-// The run routes' documents, shared with the ZeroMQ requests. Errors are proto::ProtoError
-// (or StoreArgumentError for a malformed page token) with the shared codes.
-
-/// The formats of GET /v1 and hello_reply/v1: the documents ("run": "shearcell/run/v1", scene,
-/// summary, observables) and every message type ("state": "state/v1", ...).
-nlohmann::json formats_json();
-
-/// POST /v1/runs and submit/v1: `body` is {scene, labels, request_id} or the scene alone
-/// (proto::parse_create_request, errors naming "scene.<key>", "labels.<key>", "request_id").
-/// `idempotency_key` (REST's Idempotency-Key header; empty: none) stands for a request_id and
-/// must agree with one in the body. The run, and whether it was created (false: the request
-/// id was known and that run is returned).
-std::pair<proto::Run, bool> submit_create_request(RunEngine& engine, const nlohmann::json& body,
-                                                  const std::string& idempotency_key = {});
-
-/// GET /v1/runs and list/v1: `state` a state name (any case), label selectors "k=v,k2=v2"
-/// (all must match), `limit` in [1, kMaxListLimit] (default 100), `page_token` from the
-/// previous page. Errors name the parameter ("state: ...", "limit: ...", "label_selector: ...").
-ListQuery make_list_query(const std::optional<std::string>& state,
-                          const std::vector<std::string>& label_selectors,
-                          std::optional<std::uint64_t> limit, std::string page_token);
-/// {runs, next_page_token} (openapi.json RunList, list_reply/v1).
-nlohmann::json list_page_json(const ListPage& page);
-
-/// The obs/v1 samples of a run's shear phase from `since_step` on, at most `limit`, read from
-/// its timeseries.csv (live while it runs): GET /v1/runs/{id}/observables and observables/v1.
-struct ObservableSamples {
-  std::string run;
-  std::uint64_t since_step = 0;
-  std::uint64_t next_since_step = 0;  ///< one past the last sample's step (since_step if none)
-  std::vector<std::vector<std::string>> rows;  ///< cells in column_names() order, as in the CSV
-  /// step, time, then the obs/v1 keys.
-  static const std::vector<std::string>& column_names();
-  /// {run, since_step, next_since_step, columns} (ObservablesPage, observables_reply/v1).
-  nlohmann::json to_json() const;
-  /// The header line of column_names(), then one line per sample.
-  std::string to_csv() const;
-};
-/// not_found for an unknown run.
-ObservableSamples observable_samples(RunEngine& engine, const std::string& id,
-                                     std::uint64_t since_step, std::size_t limit);
-
-/// The latest profile/v1 body of `run`; not_found, saying why, before the first one (or when
-/// the scene measures no profiles).
-nlohmann::json latest_profile_json(RunEngine& engine, const proto::Run& run);
-
-/// A run's file (RunEngine::file) with its media type: GET /v1/runs/{id}/files/{name} and
-/// get_file/v1. invalid_argument for a name it does not serve, not_found (saying why) while
-/// the file does not exist yet.
-struct RunFile {
-  std::string name, media_type, content;
-};
-RunFile run_file(RunEngine& engine, const proto::Run& run, const std::string& name);
-/// {run, files: [{name, media_type, available}]}: GET /v1/runs/{id}/files, list_files/v1.
-nlohmann::json run_files_json(const RunEngine& engine, const proto::Run& run);
-/// {run, items: [log records], total}: the last `tail` (all when empty) of the run's log
-/// messages (RunEngine::logs): GET /v1/runs/{id}/logs and get_logs/v1.
-nlohmann::json run_logs_json(const RunEngine& engine, const proto::Run& run,
-                             std::optional<std::uint64_t> tail);
-
-/// The grains of `run` now (RunEngine::snapshot); conflict while it has none (PENDING, never
-/// started).
-Snapshot run_snapshot(RunEngine& engine, const proto::Run& run);
 
 }  // namespace shearcell::server

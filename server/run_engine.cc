@@ -23,10 +23,12 @@
 #include <cstdio>
 #include <ctime>
 #include <filesystem>
+#include <limits>
 #include <sstream>
 
 #include "shearcell/core/checkpoint.h"
 #include "shearcell/core/shear_run.h"
+#include "shearcell/proto/columns.h"
 #include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/provenance.h"
 #include "shearcell/proto/run_outputs.h"
@@ -157,36 +159,7 @@ json profile_json(const Observables& o, bool steady) {
             {"to_strain", o.to_strain},
             {"samples", o.samples},
             {"averaged_over", steady ? "steady" : "provisional"}};
-  // The columns of profiles.csv, in its order (proto/OUTPUTS.md).
-  const std::pair<const char*, double ProfileRow::*> columns[] = {
-      {"y", &ProfileRow::y},
-      {"solid_fraction", &ProfileRow::solid_fraction},
-      {"velocity_x", &ProfileRow::velocity_x},
-      {"velocity_y", &ProfileRow::velocity_y},
-      {"shear_rate", &ProfileRow::shear_rate},
-      {"rotation", &ProfileRow::rotation},
-      {"velocity_fluctuation", &ProfileRow::velocity_fluctuation},
-      {"rotation_fluctuation", &ProfileRow::rotation_fluctuation},
-      {"contact_xx", &ProfileRow::contact_xx},
-      {"contact_xy", &ProfileRow::contact_xy},
-      {"contact_yx", &ProfileRow::contact_yx},
-      {"contact_yy", &ProfileRow::contact_yy},
-      {"kinetic_xx", &ProfileRow::kinetic_xx},
-      {"kinetic_xy", &ProfileRow::kinetic_xy},
-      {"kinetic_yy", &ProfileRow::kinetic_yy},
-      {"sigma_xx", &ProfileRow::sigma_xx},
-      {"sigma_yy", &ProfileRow::sigma_yy},
-      {"sigma_xy", &ProfileRow::sigma_xy},
-      {"pressure", &ProfileRow::pressure},
-      {"shear_stress", &ProfileRow::shear_stress},
-      {"inertial_number", &ProfileRow::inertial_number},
-      {"friction", &ProfileRow::friction},
-  };
-  for (const auto& [name, member] : columns) {
-    json values = json::array();
-    for (const ProfileRow& row : o.profile) values.push_back(finite_or_null(row.*member));
-    j[name] = std::move(values);
-  }
+  j.update(proto::columns_json(proto::profile_columns(), o.profile));  // profiles.csv's columns
   return j;
 }
 
@@ -1064,6 +1037,29 @@ std::optional<std::string> RunEngine::file(const std::string& id, const std::str
     }
   }
   return store_.read_file(id, name);
+}
+
+std::vector<proto::SeriesRow> RunEngine::series_rows(const std::string& id,
+                                                     std::uint64_t since_step) {
+  std::shared_ptr<Active> active;
+  {
+    std::lock_guard lock(mutex_);
+    if (!get(id)) not_found(id);
+    if (const auto it = active_.find(id); it != active_.end()) active = it->second;
+  }
+  std::shared_ptr<const session::RunSession> session;
+  if (active) {
+    std::lock_guard lock(active->mutex);
+    session = active->session;
+  }
+  if (session) return session->series_rows(since_step);
+  std::vector<proto::SeriesRow> rows =
+      session::read_series(store_.read_file(id, "timeseries.csv").value_or(""),
+                           std::numeric_limits<std::uint64_t>::max());
+  rows.erase(rows.begin(), std::find_if(rows.begin(), rows.end(), [&](const proto::SeriesRow& r) {
+               return r.step >= since_step;
+             }));
+  return rows;
 }
 
 std::vector<std::string> RunEngine::available_files(const std::string& id) const {

@@ -30,6 +30,7 @@
 #include "event_bus.h"
 #include "run_store.h"
 #include "shearcell/core/observables.h"
+#include "shearcell/proto/columns.h"
 #include "shearcell/proto/run.h"
 
 namespace shearcell::server {
@@ -130,6 +131,10 @@ class RunEngine {
   /// are now, as snapshot() takes them); empty while absent. Another name: invalid_argument;
   /// unknown run: not_found.
   std::optional<std::string> file(const std::string& id, const std::string& name);
+  /// The rows of the run's time series from `since_step` on: live from its session while a
+  /// worker holds it, else read back from its stored timeseries.csv with the column table.
+  /// not_found for an unknown run.
+  std::vector<proto::SeriesRow> series_rows(const std::string& id, std::uint64_t since_step);
   /// The names file() serves, in a fixed order.
   static std::vector<std::string> served_files();
   /// Those of served_files() that file() would return now (not_found for an unknown run).

@@ -27,7 +27,7 @@
 #include <zmq.hpp>
 #include <zmq_addon.hpp>
 
-#include "rest_api.h"
+#include "run_documents.h"
 #include "run_store.h"
 
 namespace shearcell::server {
@@ -35,121 +35,6 @@ namespace shearcell::server {
 using nlohmann::json;
 using proto::ErrorCode;
 using proto::ProtoError;
-
-// ---------------------------------------------------------------------------------------------
-// Wire format
-
-double unix_seconds_now() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
-
-std::string utc_timestamp(double unix_seconds) {
-  const double whole = std::floor(unix_seconds);
-  const std::time_t t = static_cast<std::time_t>(whole);
-  int millis = static_cast<int>(std::lround((unix_seconds - whole) * 1000));
-  std::time_t shown = t;
-  if (millis >= 1000) {
-    millis -= 1000;
-    ++shown;
-  }
-  std::tm tm{};
-  gmtime_r(&shown, &tm);
-  char buf[64];
-  std::snprintf(buf, sizeof buf, "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ", tm.tm_year + 1900,
-                tm.tm_mon + 1, tm.tm_mday, tm.tm_hour, tm.tm_min, tm.tm_sec, millis);
-  return buf;
-}
-
-std::string message_type(EventKind kind) { return std::string(kind_name(kind)) + "/v1"; }
-
-json event_header(const PublishedEvent& e) {
-  return {{"protocol", proto::kProtocol},
-          {"type", message_type(e.event.kind)},
-          {"run", e.event.run},
-          {"seq", e.seq},
-          {"generation", e.event.generation},
-          {"step", e.event.step},
-          {"sim_time", e.event.sim_time},
-          {"wall_time", utc_timestamp(e.wall_time)}};
-}
-
-json run_header(const std::string& type, std::uint64_t seq, const proto::Run& run) {
-  return {{"protocol", proto::kProtocol},
-          {"type", type},
-          {"run", run.metadata.id},
-          {"seq", seq},
-          {"generation", run.metadata.generation},
-          {"step", run.status.step},
-          {"sim_time", run.status.time},
-          {"wall_time", utc_timestamp(unix_seconds_now())}};
-}
-
-json daemon_header(const std::string& type, std::uint64_t seq) {
-  return {{"protocol", proto::kProtocol},
-          {"type", type},
-          {"run", nullptr},
-          {"seq", seq},
-          {"generation", nullptr},
-          {"step", nullptr},
-          {"sim_time", nullptr},
-          {"wall_time", utc_timestamp(unix_seconds_now())}};
-}
-
-json state_body(const proto::Run& run) {
-  return {{"status", proto::status_to_json(run.status)},
-          {"control", proto::control_to_json(run.spec.control)}};
-}
-
-FlowingColumns flowing_columns(const Snapshot& snapshot) {
-  static const std::vector<std::string> kNames = {"x", "y", "vx", "vy", "omega", "r"};
-  FlowingColumns out;
-  out.names = kNames;
-  std::vector<std::size_t> flowing;
-  const std::size_t total = snapshot.columns.empty() ? 0 : snapshot.columns.front().size();
-  for (std::size_t i = 0; i < total; ++i) {
-    if (snapshot.kind.empty() || (i < snapshot.kind.size() && snapshot.kind[i] == 0)) {
-      flowing.push_back(i);
-    }
-  }
-  out.count = flowing.size();
-  for (const std::string& name : kNames) {
-    std::size_t k = 0;
-    while (k < snapshot.names.size() && snapshot.names[k] != name) ++k;
-    if (k == snapshot.names.size() || k >= snapshot.columns.size() ||
-        snapshot.columns[k].size() != total) {
-      throw ProtoError(ErrorCode::internal,
-                       "snapshot: no column " + name + " of " + std::to_string(total) + " values");
-    }
-    std::vector<double> column;
-    column.reserve(flowing.size());
-    for (const std::size_t i : flowing) column.push_back(snapshot.columns[k][i]);
-    out.columns.push_back(std::move(column));
-  }
-  return out;
-}
-
-json snapshot_body(const Snapshot& snapshot, const FlowingColumns& columns) {
-  return {{"count", columns.count},
-          {"dtype", "<f8"},
-          {"columns", columns.names},
-          {"cell_length", snapshot.length},
-          {"height", snapshot.height}};
-}
-
-std::string little_endian_frame(const std::vector<double>& column) {
-  std::string out(column.size() * sizeof(double), '\0');
-  if constexpr (std::endian::native == std::endian::little) {
-    if (!column.empty()) std::memcpy(out.data(), column.data(), out.size());
-  } else {
-    for (std::size_t i = 0; i < column.size(); ++i) {
-      const auto bits = std::bit_cast<std::uint64_t>(column[i]);
-      for (int b = 0; b < 8; ++b) out[i * 8 + b] = static_cast<char>((bits >> (8 * b)) & 0xff);
-    }
-  }
-  return out;
-}
-
-// ---------------------------------------------------------------------------------------------
 
 namespace {
 

@@ -12,15 +12,15 @@
 //                    a thread of its own, so that a large copy never delays control replies
 //
 // The run requests call the same RunEngine methods and document builders as the REST routes
-// (rest_api.h), so the two transports refuse the same things with the same details.
+// (run_documents.h), so the two transports refuse the same things with the same details.
 //
 // The publisher thread drains a bounded EventQueue of the bus (overflow: drop the oldest,
 // counted), so a slow network never blocks a simulation worker; PUB itself drops per
 // subscriber past its send high-water mark, which a subscriber sees as a gap in seq.
 // Requests are capped at max_message_bytes (ZMQ_MAXMSGSIZE drops the connection).
 //
-// The envelope helpers below are the wire format shared with the REST event stream, which
-// sends the same {header, body} as JSON.
+// The envelope helpers (run_documents.h) are the wire format shared with the REST event
+// stream, which sends the same {header, body} as JSON.
 #pragma once
 
 #include <cstdint>
@@ -30,6 +30,7 @@
 #include <vector>
 
 #include "event_bus.h"
+#include "run_documents.h"
 #include "run_engine.h"
 #include "shearcell/proto/run.h"
 
@@ -80,36 +81,5 @@ class ZmqApi {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
-
-// ---------------------------------------------------------------------------------------------
-// Wire format (proto/messages/envelope.schema.json), shared with the REST event stream
-
-/// RFC 3339 in UTC with milliseconds ("2025-06-02T09:15:42.118Z").
-std::string utc_timestamp(double unix_seconds);
-double unix_seconds_now();
-
-/// "<kind>/v1".
-std::string message_type(EventKind kind);
-/// The envelope of a published event.
-nlohmann::json event_header(const PublishedEvent& event);
-/// An envelope about `run` (generation, step and sim_time from it), stamped now.
-nlohmann::json run_header(const std::string& type, std::uint64_t seq, const proto::Run& run);
-/// An envelope about the daemon itself (run, generation, step, sim_time null), stamped now.
-nlohmann::json daemon_header(const std::string& type, std::uint64_t seq);
-/// The body of state/v1 for a run: {status, control}.
-nlohmann::json state_body(const proto::Run& run);
-
-/// The flowing grains of a snapshot, columns in snapshot/v1 order (x, y, vx, vy, omega, r);
-/// throws proto::ProtoError(internal) when the engine's snapshot lacks one.
-struct FlowingColumns {
-  std::size_t count = 0;
-  std::vector<std::string> names;
-  std::vector<std::vector<double>> columns;
-};
-FlowingColumns flowing_columns(const Snapshot& snapshot);
-/// The snapshot/v1 body: {count, dtype, columns, cell_length, height}.
-nlohmann::json snapshot_body(const Snapshot& snapshot, const FlowingColumns& columns);
-/// One column as its frame: IEEE 754 binary64, little-endian, packed.
-std::string little_endian_frame(const std::vector<double>& column);
 
 }  // namespace shearcell::server

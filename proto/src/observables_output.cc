@@ -1,5 +1,7 @@
 #include "shearcell/proto/observables_output.h"
 
+#include "shearcell/proto/columns.h"
+
 #include <cmath>
 #include <cstdio>
 
@@ -19,20 +21,6 @@ nlohmann::json bulk(const BulkValue& v) {
           {"correlation_strain", number(v.correlation_strain)}};
 }
 
-std::string format_row(std::initializer_list<double> values) {
-  std::string line;
-  char cell[32];
-  for (double v : values) {
-    if (!line.empty()) line += ',';
-    if (std::isfinite(v)) {
-      std::snprintf(cell, sizeof cell, "%.8g", v);
-      line += cell;
-    } else {
-      line += "nan";
-    }
-  }
-  return line + '\n';
-}
 
 }  // namespace
 
@@ -85,26 +73,14 @@ nlohmann::json instant_to_json(const InstantObservables& now) {
 }
 
 std::string profiles_csv(const Observables& o) {
-  std::string out =
-      "y[d],solid_fraction,velocity_x[d/T],velocity_y[d/T],shear_rate[1/T],rotation[1/T],"
-      "velocity_fluctuation[d/T],rotation_fluctuation[1/T],contact_xx[m/T^2],contact_xy[m/T^2],"
-      "contact_yx[m/T^2],contact_yy[m/T^2],kinetic_xx[m/T^2],kinetic_xy[m/T^2],"
-      "kinetic_yy[m/T^2],sigma_xx[m/T^2],sigma_yy[m/T^2],sigma_xy[m/T^2],pressure[m/T^2],"
-      "shear_stress[m/T^2],inertial_number,friction\n";
-  for (const ProfileRow& r : o.profile)
-    out += format_row({r.y, r.solid_fraction, r.velocity_x, r.velocity_y, r.shear_rate,
-                       r.rotation, r.velocity_fluctuation, r.rotation_fluctuation, r.contact_xx,
-                       r.contact_xy, r.contact_yx, r.contact_yy, r.kinetic_xx, r.kinetic_xy,
-                       r.kinetic_yy, r.sigma_xx, r.sigma_yy, r.sigma_xy, r.pressure,
-                       r.shear_stress, r.inertial_number, r.friction});
+  std::string out = csv_header(profile_columns());
+  for (const ProfileRow& r : o.profile) out += csv_line(profile_columns(), r);
   return out;
 }
 
 std::string angular_csv(const Observables& o) {
-  std::string out = "phi[rad],rho[1/rad],zeta_n[1/rad],zeta_t[1/rad],xi_n,xi_t\n";
-  const AngularDistribution& a = o.angular;
-  for (std::size_t k = 0; k < a.phi.size(); ++k)
-    out += format_row({a.phi[k], a.rho[k], a.zeta_n[k], a.zeta_t[k], a.xi_n[k], a.xi_t[k]});
+  std::string out = csv_header(angular_columns());
+  for (const AngularRow& r : angular_rows(o.angular)) out += csv_line(angular_columns(), r);
   return out;
 }
 

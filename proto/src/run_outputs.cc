@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstdio>
 
+#include "shearcell/proto/columns.h"
 #include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/provenance.h"
 
@@ -93,27 +94,10 @@ nlohmann::json precision_json(const Precision& p) {
   return {{"targets", targets}, {"reached", p.reached}, {"strain_needed", finite(p.strain_needed)}};
 }
 
-std::string time_series_header() {
-  // Units: d (mean diameter), m (mean mass), tau (the scene's time unit).
-  return "step,time[tau],phase,shear_strain,height[d],wall_pressure[m/tau^2],"
-         "wall_shear_stress[m/tau^2],kinetic_energy[m*d^2/tau^2],solid_fraction,contacts,"
-         "bulk_solid_fraction,bulk_friction,coordination,steady\n";
-}
+std::string time_series_header() { return csv_header(series_columns()); }
 
 std::string time_series_row(const RunSample& s) {
-  const bool shearing = s.phase == Phase::shear;
-  const double nan = std::nan("");
-  const double bulk_nu = shearing && s.instant ? s.instant->solid_fraction : nan;
-  const double bulk_mu = shearing && s.instant ? s.instant->friction : nan;
-  const double z = shearing && s.instant ? s.instant->coordination : nan;
-  char line[512];
-  std::snprintf(line, sizeof line,
-                "%llu,%.10g,%s,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%zu,%.8g,%.8g,%.8g,%s\n",
-                static_cast<unsigned long long>(s.step), s.time,
-                shearing ? "shear" : "compression", s.strain, s.height, s.wall_pressure,
-                s.wall_shear_stress, s.kinetic_energy, s.solid_fraction, s.contacts, bulk_nu,
-                bulk_mu, z, shearing ? verdict_name(s.verdict) : "unknown");
-  return line;
+  return csv_line(series_columns(), series_row(s));
 }
 
 nlohmann::json summary_json(const Scene& scene, const ShearRun& run, const RunOutcome& outcome) {

@@ -2,6 +2,7 @@
 
 #include <time.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <ctime>
@@ -37,24 +38,23 @@ double thread_cpu_seconds() {
 
 }  // namespace
 
-std::string trim_series(const std::string& series, std::uint64_t step, double time) {
-  const std::size_t header_end = series.find('\n');
-  if (header_end == std::string::npos) return proto::time_series_header();
-  const bool by_step = series.compare(0, 5, "step,") == 0;
-  std::string out = series.substr(0, header_end + 1);
-  std::size_t pos = header_end + 1;
-  while (pos < series.size()) {
-    const std::size_t end = series.find('\n', pos);
+std::vector<proto::SeriesRow> read_series(const std::string& text, std::uint64_t step) {
+  std::vector<proto::SeriesRow> rows;
+  std::size_t pos = text.find('\n');  // after the header
+  if (pos == std::string::npos) return rows;
+  ++pos;
+  while (pos < text.size()) {
+    const std::size_t end = text.find('\n', pos);
     if (end == std::string::npos) break;  // a torn last line
-    const std::string first = series.substr(pos, series.find(',', pos) - pos);
-    char* tail = nullptr;
-    const double value = std::strtod(first.c_str(), &tail);
-    const bool keep = by_step ? value <= static_cast<double>(step) : value <= time;
-    if (!keep) break;
-    out.append(series, pos, end + 1 - pos);
+    std::string_view line(text.data() + pos, end - pos);
+    if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
     pos = end + 1;
+    const auto row = proto::parse_csv_line(proto::series_columns(), line);
+    if (!row) continue;
+    if (row->step > step) break;
+    rows.push_back(*row);
   }
-  return out;
+  return rows;
 }
 
 RunSession::RunSession(proto::Scene scene, RunSink& sink, SessionOptions options)
@@ -69,9 +69,8 @@ RunSession::RunSession(proto::Scene scene, RunSink& sink, SessionOptions options
     run_->set_targets(scene_.run.shear_strain, scene_.run.steady_strain, scene_.run.target_error);
     resumed_ = true;
     const Simulation& sim = run_->simulation();
-    const auto stored = sink_.read("timeseries.csv");
-    series_ = stored ? trim_series(*stored, sim.step_index(), sim.time())
-                     : proto::time_series_header();
+    if (const auto stored = sink_.read("timeseries.csv"))
+      series_ = read_series(*stored, sim.step_index());
     try {
       for (const nlohmann::json& record : sink_.control_records())
         history_.push_back(proto::control_change_from_json(record));
@@ -87,7 +86,6 @@ RunSession::RunSession(proto::Scene scene, RunSink& sink, SessionOptions options
     }
   } else {
     run_ = std::make_unique<ShearRun>(def);
-    series_ = proto::time_series_header();
   }
   if (start_time_.empty()) start_time_ = proto::utc_now_rfc3339();
   started_ = Clock::now();
@@ -166,15 +164,26 @@ StopReason RunSession::advance(std::uint64_t steps,
   return run_->advance(steps, [&](const RunSample& s) {
     {
       std::lock_guard lock(series_mutex_);
-      series_ += proto::time_series_row(s);
+      series_.push_back(proto::series_row(s));
     }
     if (on_sample) on_sample(s);
   });
 }
 
 std::string RunSession::series() const {
+  const auto& table = proto::series_columns();
   std::lock_guard lock(series_mutex_);
-  return series_;
+  std::string text = proto::csv_header(table);
+  text.reserve(text.size() + 120 * series_.size());
+  for (const proto::SeriesRow& row : series_) text += proto::csv_line(table, row);
+  return text;
+}
+
+std::vector<proto::SeriesRow> RunSession::series_rows(std::uint64_t since_step) const {
+  std::lock_guard lock(series_mutex_);
+  const auto first = std::find_if(series_.begin(), series_.end(),
+                                  [&](const proto::SeriesRow& r) { return r.step >= since_step; });
+  return {first, series_.end()};
 }
 
 void RunSession::checkpoint() {

@@ -347,7 +347,7 @@ TEST_F(DaemonCli, SetPauseResumeCancelFetchDelete) {
   std::ifstream series(out / "timeseries.csv");
   std::string header, row;
   std::getline(series, header);
-  EXPECT_EQ(header.rfind("step,time[tau],phase,shear_strain,height[d]", 0), 0u) << header;
+  EXPECT_EQ(header.rfind("step,time[T],phase,shear_strain,height[d]", 0), 0u) << header;
   int rows = 0;
   while (std::getline(series, row)) ++rows;
   EXPECT_GE(rows, 2);

@@ -89,7 +89,7 @@ TEST(Simulate, RunsSceneAndWritesAllOutputs) {
 
   std::ifstream series(dir / "out" / "timeseries.csv");
   std::getline(series, header);
-  EXPECT_EQ(header.rfind("step,time[tau],phase,shear_strain,height[d]", 0), 0u) << header;
+  EXPECT_EQ(header.rfind("step,time[T],phase,shear_strain,height[d]", 0), 0u) << header;
   int shear_rows = 0;
   while (std::getline(series, line)) shear_rows += line.find(",shear,") != std::string::npos;
   EXPECT_GE(shear_rows, 15);  // one row per 0.05 of strain

@@ -17,3 +17,7 @@ target_link_libraries(test_proto_run PRIVATE shearcell::proto GTest::gtest_main)
 target_compile_definitions(test_proto_run PRIVATE
   SHEARCELL_EXAMPLES_DIR="${CMAKE_CURRENT_SOURCE_DIR}/../../examples")
 gtest_discover_tests(test_proto_run)
+
+add_executable(test_proto_columns test_columns.cc)
+target_link_libraries(test_proto_columns PRIVATE shearcell::proto GTest::gtest_main)
+gtest_discover_tests(test_proto_columns)

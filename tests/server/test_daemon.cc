@@ -203,7 +203,7 @@ TEST_F(DaemonTest, SubmittedRunSucceedsAndServesItsData) {
   EXPECT_EQ(s["steps"], done["status"]["step"]);
   const auto series = c.Get(("/v1/runs/" + id + "/files/timeseries.csv").c_str());
   ASSERT_TRUE(series && series->status == 200) << describe(series);
-  EXPECT_EQ(series->body.rfind("step,time[tau],phase,", 0), 0u);
+  EXPECT_EQ(series->body.rfind("step,time[T],phase,", 0), 0u);
   EXPECT_NE(series->body.find(",compression,"), std::string::npos) << "preparation rows too";
   const auto vtk = c.Get(("/v1/runs/" + id + "/files/snapshot.vtk").c_str());
   ASSERT_TRUE(vtk && vtk->status == 200) << describe(vtk);
@@ -549,7 +549,7 @@ TEST_F(DaemonTest, ZmqOnlyClientDrivesARunFromSubmitToDelete) {
   ASSERT_EQ(reply.type(), "file/v1") << reply.body.dump();
   ASSERT_EQ(reply.frames.size(), 3u);
   EXPECT_EQ(reply.frames[2].size(), reply.body["bytes"].get<std::size_t>());
-  EXPECT_EQ(reply.frames[2].to_string().rfind("step,time[tau],phase,", 0), 0u);
+  EXPECT_EQ(reply.frames[2].to_string().rfind("step,time[T],phase,", 0), 0u);
   reply = zc.request("get_file/v1", {{"name", "snapshot.vtk"}}, id);
   ASSERT_EQ(reply.type(), "file/v1") << reply.body.dump();
   EXPECT_EQ(reply.body["media_type"], "text/plain; charset=utf-8");

@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "shearcell/core/shear_run.h"
+#include "shearcell/proto/columns.h"
 #include "shearcell/proto/run.h"
 #include "shearcell/proto/run_outputs.h"
 #include "shearcell/proto/scene.h"
@@ -74,8 +75,10 @@ class RunSession {
   /// `on_sample`. Returns why the run is done (none: not yet). SimulationError propagates.
   StopReason advance(std::uint64_t steps,
                      const std::function<void(const RunSample&)>& on_sample = {});
-  /// timeseries.csv so far. Safe to call from another thread while advance() runs.
+  /// timeseries.csv so far, and its rows from `since_step` on (typed, as the column table
+  /// proto/columns.h has them). Safe to call from another thread while advance() runs.
   std::string series() const;
+  std::vector<proto::SeriesRow> series_rows(std::uint64_t since_step = 0) const;
 
   /// timeseries.csv, then checkpoint.bin: a resume finds a series at least as long as its
   /// checkpoint (and trims it). Throws SinkError.
@@ -113,15 +116,16 @@ class RunSession {
   std::uint64_t generation_ = 1;
   std::vector<proto::ControlChange> history_;
   mutable std::mutex series_mutex_;
-  std::string series_;
+  std::vector<proto::SeriesRow> series_;
   std::string start_time_;
   Clock::time_point started_;
   double cpu_start_ = 0;
   std::uint64_t first_step_ = 0;
 };
 
-/// The time series kept up to `step`: rows are matched on their first column (the step, or
-/// the time in series written before the step column existed); a torn last line is dropped.
-std::string trim_series(const std::string& series, std::uint64_t step, double time);
+/// The rows of a stored timeseries.csv up to `step` (a resume from an older checkpoint drops
+/// the rows the lost part of the run wrote); a torn last line, and lines that are not rows of
+/// the current table (series of an older format), are dropped.
+std::vector<proto::SeriesRow> read_series(const std::string& text, std::uint64_t step);
 
 }  // namespace shearcell::session

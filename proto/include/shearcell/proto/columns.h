@@ -1,0 +1,123 @@
+// One column table per record: each column's name, unit and value, in file order. The CSV
+// files (timeseries.csv, profiles.csv, angular.csv), the daemon's observables pages and the
+// profile/v1 message are all made from these tables, so a column is named, and its unit
+// spelled, in one place. Units: d (mean diameter), m (mean mass), T (the time unit): OUTPUTS.md.
+#pragma once
+
+#include <cstdint>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "shearcell/core/observables.h"
+#include "shearcell/core/shear_run.h"
+
+namespace shearcell::proto {
+
+/// How a column's values are written: whole numbers, %.10g or %.8g (non-finite: "nan"), or a
+/// word (an enumeration's name).
+enum class CellFormat : std::uint8_t { count, digits10, digits8, word };
+
+/// One value of a column: `number` for count and digit columns, `word` for words.
+struct Cell {
+  double number = 0;
+  std::string word;
+};
+
+template <typename Row>
+struct Column {
+  const char* name;
+  const char* unit;  ///< "" when dimensionless
+  CellFormat format;
+  Cell (*get)(const Row&);
+  void (*set)(Row&, const Cell&);  ///< reads a row back (resume); nullptr where never read
+};
+
+template <typename Row>
+using ColumnTable = std::vector<Column<Row>>;
+
+/// One row of timeseries.csv: a sample as the file holds it.
+struct SeriesRow {
+  std::uint64_t step = 0;
+  double time = 0;
+  bool shearing = false;  ///< phase: shear (else compression)
+  double strain = 0, height = 0, wall_pressure = 0, wall_shear_stress = 0, kinetic_energy = 0;
+  double solid_fraction = 0;
+  std::uint64_t contacts = 0;
+  double bulk_solid_fraction = 0, bulk_friction = 0, coordination = 0;  ///< NaN before shear
+  SteadyVerdict verdict = SteadyVerdict::unknown;
+};
+SeriesRow series_row(const RunSample& s);
+
+/// One bin of angular.csv.
+struct AngularRow {
+  double phi = 0, rho = 0, zeta_n = 0, zeta_t = 0, xi_n = 0, xi_t = 0;
+};
+std::vector<AngularRow> angular_rows(const AngularDistribution& a);
+
+const ColumnTable<SeriesRow>& series_columns();
+const ColumnTable<ProfileRow>& profile_columns();
+const ColumnTable<AngularRow>& angular_columns();
+
+/// "name[unit]" or "name".
+template <typename Row>
+std::string column_header(const Column<Row>& c) {
+  return *c.unit ? std::string(c.name) + "[" + c.unit + "]" : std::string(c.name);
+}
+std::string cell_text(const Cell& cell, CellFormat format);
+/// A number column's value as JSON (null where not finite), a word as a string.
+nlohmann::json cell_json(const Cell& cell, CellFormat format);
+/// The cell of `text` (a CSV field), or nullopt where it is not one of `format`.
+std::optional<Cell> parse_cell(std::string_view text, CellFormat format);
+
+template <typename Row>
+std::string csv_header(const ColumnTable<Row>& table) {
+  std::string out;
+  for (const Column<Row>& c : table) out += (out.empty() ? "" : ",") + column_header(c);
+  return out + '\n';
+}
+
+template <typename Row>
+std::string csv_line(const ColumnTable<Row>& table, const Row& row) {
+  std::string out;
+  for (const Column<Row>& c : table) {
+    if (!out.empty()) out += ',';
+    out += cell_text(c.get(row), c.format);
+  }
+  return out + '\n';
+}
+
+/// A row read back from a CSV line written by csv_line (without its newline); nullopt when
+/// the line does not have the table's shape.
+template <typename Row>
+std::optional<Row> parse_csv_line(const ColumnTable<Row>& table, std::string_view line) {
+  Row row;
+  std::size_t start = 0;
+  for (const Column<Row>& c : table) {
+    if (start > line.size()) return std::nullopt;  // fewer fields than columns
+    const std::size_t comma = line.find(',', start);
+    const std::size_t end = comma == std::string_view::npos ? line.size() : comma;
+    const auto cell = parse_cell(line.substr(start, end - start), c.format);
+    if (!cell) return std::nullopt;
+    if (c.set) c.set(row, *cell);
+    start = comma == std::string_view::npos ? line.size() + 1 : comma + 1;
+  }
+  if (start != line.size() + 1) return std::nullopt;  // more fields than columns
+  return row;
+}
+
+/// The named columns of `rows` as JSON arrays ({name: [values]}), in the table's order.
+template <typename Row>
+nlohmann::json columns_json(const ColumnTable<Row>& table, const std::vector<Row>& rows) {
+  nlohmann::json out = nlohmann::json::object();
+  for (const Column<Row>& c : table) {
+    nlohmann::json values = nlohmann::json::array();
+    for (const Row& row : rows) values.push_back(cell_json(c.get(row), c.format));
+    out[c.name] = std::move(values);
+  }
+  return out;
+}
+
+}  // namespace shearcell::proto

@@ -1,0 +1,166 @@
+#include "shearcell/proto/columns.h"
+
+#include <charconv>
+#include <cmath>
+#include <cstdio>
+
+#include "shearcell/proto/run_outputs.h"
+
+namespace shearcell::proto {
+
+namespace {
+
+Cell number(double v) { return {v, {}}; }
+Cell word(std::string w) { return {0, std::move(w)}; }
+
+SteadyVerdict verdict_of(const std::string& name) {
+  return name == "steady" ? SteadyVerdict::steady
+         : name == "transient" ? SteadyVerdict::transient
+                               : SteadyVerdict::unknown;
+}
+
+// A column reading and writing one double member.
+#define SHEARCELL_NUMBER(Row, member)                                   \
+  [](const Row& r) { return number(static_cast<double>(r.member)); }, \
+      [](Row& r, const Cell& c) { r.member = static_cast<decltype(r.member)>(c.number); }
+
+}  // namespace
+
+SeriesRow series_row(const RunSample& s) {
+  SeriesRow r;
+  r.step = s.step;
+  r.time = s.time;
+  r.shearing = s.phase == Phase::shear;
+  r.strain = s.strain;
+  r.height = s.height;
+  r.wall_pressure = s.wall_pressure;
+  r.wall_shear_stress = s.wall_shear_stress;
+  r.kinetic_energy = s.kinetic_energy;
+  r.solid_fraction = s.solid_fraction;
+  r.contacts = s.contacts;
+  const double nan = std::nan("");
+  const bool bulk = r.shearing && s.instant;
+  r.bulk_solid_fraction = bulk ? s.instant->solid_fraction : nan;
+  r.bulk_friction = bulk ? s.instant->friction : nan;
+  r.coordination = bulk ? s.instant->coordination : nan;
+  r.verdict = r.shearing ? s.verdict : SteadyVerdict::unknown;
+  return r;
+}
+
+std::vector<AngularRow> angular_rows(const AngularDistribution& a) {
+  std::vector<AngularRow> rows(a.phi.size());
+  for (std::size_t k = 0; k < rows.size(); ++k)
+    rows[k] = {a.phi[k], a.rho[k], a.zeta_n[k], a.zeta_t[k], a.xi_n[k], a.xi_t[k]};
+  return rows;
+}
+
+const ColumnTable<SeriesRow>& series_columns() {
+  using F = CellFormat;
+  static const ColumnTable<SeriesRow> table = {
+      {"step", "", F::count, SHEARCELL_NUMBER(SeriesRow, step)},
+      {"time", "T", F::digits10, SHEARCELL_NUMBER(SeriesRow, time)},
+      {"phase", "", F::word,
+       [](const SeriesRow& r) { return word(r.shearing ? "shear" : "compression"); },
+       [](SeriesRow& r, const Cell& c) { r.shearing = c.word == "shear"; }},
+      {"shear_strain", "", F::digits10, SHEARCELL_NUMBER(SeriesRow, strain)},
+      {"height", "d", F::digits10, SHEARCELL_NUMBER(SeriesRow, height)},
+      {"wall_pressure", "m/T^2", F::digits10, SHEARCELL_NUMBER(SeriesRow, wall_pressure)},
+      {"wall_shear_stress", "m/T^2", F::digits10, SHEARCELL_NUMBER(SeriesRow, wall_shear_stress)},
+      {"kinetic_energy", "m*d^2/T^2", F::digits10, SHEARCELL_NUMBER(SeriesRow, kinetic_energy)},
+      {"solid_fraction", "", F::digits10, SHEARCELL_NUMBER(SeriesRow, solid_fraction)},
+      {"contacts", "", F::count, SHEARCELL_NUMBER(SeriesRow, contacts)},
+      {"bulk_solid_fraction", "", F::digits8, SHEARCELL_NUMBER(SeriesRow, bulk_solid_fraction)},
+      {"bulk_friction", "", F::digits8, SHEARCELL_NUMBER(SeriesRow, bulk_friction)},
+      {"coordination", "", F::digits8, SHEARCELL_NUMBER(SeriesRow, coordination)},
+      {"steady", "", F::word, [](const SeriesRow& r) { return word(verdict_name(r.verdict)); },
+       [](SeriesRow& r, const Cell& c) { r.verdict = verdict_of(c.word); }},
+  };
+  return table;
+}
+
+const ColumnTable<ProfileRow>& profile_columns() {
+  using F = CellFormat;
+  static const ColumnTable<ProfileRow> table = {
+      {"y", "d", F::digits8, SHEARCELL_NUMBER(ProfileRow, y)},
+      {"solid_fraction", "", F::digits8, SHEARCELL_NUMBER(ProfileRow, solid_fraction)},
+      {"velocity_x", "d/T", F::digits8, SHEARCELL_NUMBER(ProfileRow, velocity_x)},
+      {"velocity_y", "d/T", F::digits8, SHEARCELL_NUMBER(ProfileRow, velocity_y)},
+      {"shear_rate", "1/T", F::digits8, SHEARCELL_NUMBER(ProfileRow, shear_rate)},
+      {"rotation", "1/T", F::digits8, SHEARCELL_NUMBER(ProfileRow, rotation)},
+      {"velocity_fluctuation", "d/T", F::digits8,
+       SHEARCELL_NUMBER(ProfileRow, velocity_fluctuation)},
+      {"rotation_fluctuation", "1/T", F::digits8,
+       SHEARCELL_NUMBER(ProfileRow, rotation_fluctuation)},
+      {"contact_xx", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, contact_xx)},
+      {"contact_xy", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, contact_xy)},
+      {"contact_yx", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, contact_yx)},
+      {"contact_yy", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, contact_yy)},
+      {"kinetic_xx", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, kinetic_xx)},
+      {"kinetic_xy", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, kinetic_xy)},
+      {"kinetic_yy", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, kinetic_yy)},
+      {"sigma_xx", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, sigma_xx)},
+      {"sigma_yy", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, sigma_yy)},
+      {"sigma_xy", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, sigma_xy)},
+      {"pressure", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, pressure)},
+      {"shear_stress", "m/T^2", F::digits8, SHEARCELL_NUMBER(ProfileRow, shear_stress)},
+      {"inertial_number", "", F::digits8, SHEARCELL_NUMBER(ProfileRow, inertial_number)},
+      {"friction", "", F::digits8, SHEARCELL_NUMBER(ProfileRow, friction)},
+  };
+  return table;
+}
+
+const ColumnTable<AngularRow>& angular_columns() {
+  using F = CellFormat;
+  static const ColumnTable<AngularRow> table = {
+      {"phi", "rad", F::digits8, SHEARCELL_NUMBER(AngularRow, phi)},
+      {"rho", "1/rad", F::digits8, SHEARCELL_NUMBER(AngularRow, rho)},
+      {"zeta_n", "1/rad", F::digits8, SHEARCELL_NUMBER(AngularRow, zeta_n)},
+      {"zeta_t", "1/rad", F::digits8, SHEARCELL_NUMBER(AngularRow, zeta_t)},
+      {"xi_n", "", F::digits8, SHEARCELL_NUMBER(AngularRow, xi_n)},
+      {"xi_t", "", F::digits8, SHEARCELL_NUMBER(AngularRow, xi_t)},
+  };
+  return table;
+}
+
+#undef SHEARCELL_NUMBER
+
+std::string cell_text(const Cell& cell, CellFormat format) {
+  char text[40];
+  switch (format) {
+    case CellFormat::word:
+      return cell.word;
+    case CellFormat::count:
+      std::snprintf(text, sizeof text, "%llu", static_cast<unsigned long long>(cell.number));
+      return text;
+    case CellFormat::digits10:
+    case CellFormat::digits8:
+      if (!std::isfinite(cell.number)) return "nan";
+      std::snprintf(text, sizeof text, format == CellFormat::digits10 ? "%.10g" : "%.8g",
+                    cell.number);
+      return text;
+  }
+  return {};
+}
+
+nlohmann::json cell_json(const Cell& cell, CellFormat format) {
+  if (format == CellFormat::word) return cell.word;
+  if (format == CellFormat::count) return static_cast<std::uint64_t>(cell.number);
+  return std::isfinite(cell.number) ? nlohmann::json(cell.number) : nlohmann::json();
+}
+
+std::optional<Cell> parse_cell(std::string_view text, CellFormat format) {
+  if (format == CellFormat::word) return word(std::string(text));
+  if (format == CellFormat::count) {
+    std::uint64_t v = 0;
+    const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), v);
+    if (ec != std::errc() || end != text.data() + text.size()) return std::nullopt;
+    return number(static_cast<double>(v));
+  }
+  if (text == "nan" || text == "-nan") return number(std::nan(""));
+  double v = 0;
+  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), v);
+  if (ec != std::errc() || end != text.data() + text.size()) return std::nullopt;
+  return number(v);
+}
+
+}  // namespace shearcell::proto

@@ -48,6 +48,7 @@ enum ExitCode : int {
   kExitProtocol = 7,      ///< the daemon speaks another protocol version
   kExitNotFound = 8,      ///< no such run (or no such data yet)
   kExitRefused = 9,       ///< conflict, precondition failed, unauthenticated, unavailable
+  kExitInterrupted = 130,  ///< SIGINT or SIGTERM (128 + SIGINT, as shells report it)
 };
 
 /// A failure that ends the command: the message goes to stderr, the code is the exit status.

@@ -2,6 +2,7 @@
 // user typed (exit 2 before anything is sent), one or a few requests, then print. Human output
 // goes to stdout, progress and notes to stderr, so that `RUN=$(shearcell submit s.json)` and
 // `shearcell list -o json | jq` work.
+#include "cli_output.h"
 #include "daemon_commands.h"
 
 #include <unistd.h>
@@ -427,6 +428,7 @@ DaemonCommands::DaemonCommands(CLI::App& app) : impl_(std::make_unique<Impl>()) 
   s.fetch_cmd = make("fetch", "Download a run's results as the offline runner writes them");
   add_run_argument(s.fetch_cmd, s.fetch.run);
   s.fetch_cmd->add_option("--out", s.fetch.out_dir, "Output directory")->required();
+  add_output_option(s.fetch_cmd, s.fetch.output);
 
   s.sweep_cmd =
       make("sweep", "Submit a grid of scenes, follow them, tabulate the bulk observables");
@@ -465,14 +467,14 @@ std::optional<int> DaemonCommands::run() {
     return chosen(client);
   } catch (const CommandError& e) {
     std::fflush(stdout);
-    std::fprintf(stderr, "error: %s\n", e.what());
+    print_error(e.what(), e.exit_code());
     return e.exit_code();
   } catch (const zmq::error_t& e) {
-    std::fprintf(stderr, "error: cannot reach shearcelld at %s: %s\n", s.connection.server.c_str(),
-                 e.what());
+    print_error(text_of("cannot reach shearcelld at %s: %s", s.connection.server.c_str(),
+                 e.what()), kExitUnreachable);
     return kExitUnreachable;
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "error: %s\n", e.what());
+    print_error(e.what(), kExitFailure);
     return kExitFailure;
   }
 }
@@ -514,10 +516,10 @@ int DaemonCommands::Impl::do_submit(DaemonClient& c) {
   }
   if (state == "FAILED" || state == "CANCELLED") {
     std::fflush(stdout);
-    std::fprintf(stderr, "error: run %s %s%s\n", id.c_str(), state.c_str(),
+    print_error(text_of("run %s %s%s", id.c_str(), state.c_str(),
                  string_at(done, "status.error").empty()
                      ? ""
-                     : (": " + string_at(done, "status.error")).c_str());
+                     : (": " + string_at(done, "status.error")).c_str()), kExitRunFailed);
     return kExitRunFailed;
   }
   return kExitOk;

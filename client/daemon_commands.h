@@ -67,6 +67,7 @@ int run_watch(DaemonClient& client, const WatchOptions& options);
 struct FetchOptions {
   std::string run;
   std::string out_dir;
+  std::string output = "table";  ///< table: one line; json: {run, out, files, derived}
 };
 /// `shearcell fetch RUN --out DIR` (fetch.cc).
 int run_fetch(DaemonClient& client, const FetchOptions& options);

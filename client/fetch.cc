@@ -168,18 +168,27 @@ int run_fetch(DaemonClient& client, const FetchOptions& options) {
 
   const fs::path out(options.out_dir);
   std::string list = "run.json";
+  json written = json::array({"run.json"});
   try {
     fs::create_directories(out);
     write_json(out / "run.json", run);
     for (const auto& [name, content] : files) {
       write_file_atomically(out / name, content);
       list += "," + name;
+      written.push_back(name);
     }
   } catch (const fs::filesystem_error& e) {
     throw CommandError(kExitIo, "cannot write " + out.string() + ": " + e.code().message());
   } catch (const std::runtime_error& e) {
     if (dynamic_cast<const CommandError*>(&e)) throw;
     throw CommandError(kExitIo, e.what());
+  }
+  if (options.output == "json") {
+    std::printf("%s\n", json{{"run", id}, {"out", out.string()}, {"files", written},
+                             {"derived", derived}}
+                             .dump(2)
+                             .c_str());
+    return kExitOk;
   }
   std::printf("%s: wrote %s/{%s}\n", id.c_str(), out.c_str(), list.c_str());
   for (const std::string& what : derived) std::fprintf(stderr, "note: %s\n", what.c_str());

@@ -1,10 +1,13 @@
 // shearcell: the command-line client. Offline: simulate, scene, render; against shearcelld
 // (daemon_commands.h): submit, list, get, set, watch, pause, resume, cancel, delete, logs,
-// fetch, sweep. Bad arguments exit 2, as bad scenes do.
+// fetch, sweep; and completion. Bad arguments exit 2, as bad scenes do. Every command takes
+// --output json (-o json), and then reports its errors as JSON too (cli_output.h).
 #include <CLI/CLI.hpp>
 
 #include <cstdio>
 
+#include "cli_output.h"
+#include "completion.h"
 #include "daemon_commands.h"
 #include "render.h"
 #include "shearcell/proto/scene.h"
@@ -21,18 +24,30 @@ int main(int argc, char** argv) {
   simulate_cmd->add_option("scene", simulate.scene_path, "Scene file (JSON, shearcell/scene/v1)")
       ->required()
       ->check(CLI::ExistingFile);
-  simulate_cmd->add_option("--out,-o", simulate.out_dir, "Output directory")->required();
+  simulate_cmd->add_option("--out", simulate.out_dir, "Output directory")->required();
   simulate_cmd->add_flag("--quiet,-q", simulate.quiet, "No progress on stderr");
   simulate_cmd->add_flag("--resume", simulate.resume,
                          "Continue from OUT/checkpoint.bin (e.g. after raising run.shear_strain "
                          "or after Ctrl-C)");
   simulate_cmd->add_option("--set", simulate.overrides,
                            "Override a scene key, KEY.PATH=VALUE (repeatable), as on submit");
+  const auto add_output = [](CLI::App* cmd, std::string& output, const char* json_help) {
+    cmd->add_option("--output,-o", output, std::string("table (for people, default) or json (") +
+                                               json_help + ")")
+        ->check(CLI::IsMember({"table", "json"}))
+        ->capture_default_str();
+  };
+  add_output(simulate_cmd, simulate.output, "summary.json on stdout");
 
   std::string scene_path;
   CLI::App* scene_cmd =
       app.add_subcommand("scene", "Validate a scene and print it with every default filled in");
   scene_cmd->add_option("scene", scene_path, "Scene file")->required()->check(CLI::ExistingFile);
+  std::string scene_output = "json";
+  scene_cmd->add_option("--output,-o", scene_output,
+                        "json (the scene with every default, default) or table (a summary)")
+      ->check(CLI::IsMember({"table", "json"}))
+      ->capture_default_str();
 
   // The snapshot's existence and the option values are checked by run_render, so that
   // every bad input gets exit code 2 and a message naming the file.
@@ -41,7 +56,8 @@ int main(int argc, char** argv) {
       "render", "Draw a snapshot as the paper's Fig. 1: grains, black walls, force network");
   render_cmd->add_option("snapshot", render.snapshot_path, "Snapshot (snapshot.vtk of a run)")
       ->required();
-  render_cmd->add_option("--out,-o", render.out_path, "Picture, FILE.png or FILE.svg")->required();
+  render_cmd->add_option("--out", render.out_path, "Picture, FILE.png or FILE.svg")->required();
+  add_output(render_cmd, render.output, "what was drawn");
   render_cmd->add_option("--color", render.color,
                          "Flowing grains: none (grey) or velocity (v_x from 0 to the wall's V)")
       ->capture_default_str();
@@ -55,13 +71,29 @@ int main(int argc, char** argv) {
                          "Width of the largest force segment, in mean grain diameters")
       ->capture_default_str();
 
+  std::string shell;
+  CLI::App* completion_cmd = app.add_subcommand(
+      "completion", "Print a shell completion script: eval \"$(shearcell completion bash)\"");
+  completion_cmd->add_option("shell", shell, "bash or zsh")
+      ->required()
+      ->check(CLI::IsMember({"bash", "zsh"}));
+
   shearcell::client::DaemonCommands daemon_commands(app);
 
+  shearcell::client::set_json_errors(shearcell::client::wants_json_output(argc, argv));
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
-    const int code = app.exit(e);  // prints the help, the version or the error
-    return code == 0 ? 0 : shearcell::client::kExitBadArguments;
+    if (e.get_exit_code() == 0 || !shearcell::client::json_errors()) {
+      const int code = app.exit(e);  // prints the help, the version or the error
+      return code == 0 ? 0 : shearcell::client::kExitBadArguments;
+    }
+    shearcell::client::print_error(e.what(), shearcell::client::kExitBadArguments);
+    return shearcell::client::kExitBadArguments;
+  }
+  if (*completion_cmd) {
+    std::fputs(shearcell::client::completion_script(app, shell).c_str(), stdout);
+    return 0;
   }
 
   if (const auto code = daemon_commands.run()) return *code;
@@ -69,13 +101,18 @@ int main(int argc, char** argv) {
   if (*render_cmd) return shearcell::client::run_render(render);
   if (*scene_cmd) {
     try {
-      std::printf("%s\n",
-                  shearcell::proto::scene_to_json(shearcell::proto::load_scene_file(scene_path))
-                      .dump(2)
-                      .c_str());
+      const shearcell::proto::Scene scene = shearcell::proto::load_scene_file(scene_path);
+      if (scene_output == "json") {
+        std::printf("%s\n", shearcell::proto::scene_to_json(scene).dump(2).c_str());
+      } else {
+        const nlohmann::json j = shearcell::proto::scene_to_json(scene);
+        for (const char* part : {"name", "seed", "grains", "cell", "material", "control",
+                                 "preparation", "numerics", "run", "steady_state"})
+          if (j.contains(part)) std::printf("%-13s %s\n", part, j[part].dump().c_str());
+      }
       return 0;
     } catch (const shearcell::proto::SceneError& e) {
-      std::fprintf(stderr, "error: %s\n", e.what());
+      shearcell::client::print_error(e.what(), 2);
       return 2;
     }
   }

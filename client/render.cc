@@ -4,7 +4,10 @@
 // (shifted by -L, 0, +L): a grain that crosses x = 0 shows on both sides, and a contact
 // across the boundary becomes two half-segments, each leaving the box on its own side,
 // rather than a line across the whole picture.
+#include "cli_output.h"
 #include "render.h"
+
+#include <nlohmann/json.hpp>
 
 #include <cairo-svg.h>
 #include <cairo.h>
@@ -250,7 +253,7 @@ int run_render(const RenderCommand& command) {
   if (command.color == "velocity") {
     options.coloring = GrainColoring::velocity;
   } else if (command.color != "none") {
-    std::fprintf(stderr, "error: --color %s: expected none or velocity\n", command.color.c_str());
+    print_error(text_of("--color %s: expected none or velocity", command.color.c_str()), 2);
     return 2;
   }
   options.forces = !command.no_forces;
@@ -259,30 +262,41 @@ int run_render(const RenderCommand& command) {
   options.max_line_width = command.max_line_width;
   const fs::path out(command.out_path);
   if (!image_format_for(out)) {  // before reading: a typo should not cost a parse
-    std::fprintf(stderr, "error: --out %s: unknown picture format '%s' (use .png or .svg)\n",
-                 out.c_str(), out.extension().c_str());
+    print_error(text_of("--out %s: unknown picture format '%s' (use .png or .svg)",
+                 out.c_str(), out.extension().c_str()), 2);
     return 2;
   }
   Snapshot snapshot;
   try {
     snapshot = read_vtk_snapshot(command.snapshot_path);
   } catch (const SnapshotError& e) {
-    std::fprintf(stderr, "error: %s\n", e.what());
+    print_error(e.what(), 2);
     return 2;
   }
   try {
     render_snapshot(snapshot, options, out);
+    if (command.output == "json") {
+      std::error_code ec;
+      std::printf("%s\n", nlohmann::json{{"picture", out.string()},
+                                         {"bytes", std::filesystem::file_size(out, ec)},
+                                         {"width_pixels", options.width_pixels},
+                                         {"grains", snapshot.size()},
+                                         {"contacts", snapshot.contacts.size()},
+                                         {"time", snapshot.time},
+                                         {"strain", snapshot.strain}}
+                              .dump(2)
+                              .c_str());
+    }
   } catch (const std::invalid_argument& e) {
-    std::fprintf(stderr, "error: %s\n", e.what());
+    print_error(e.what(), 2);
     return 2;
   } catch (const std::exception& e) {
     std::error_code ec;
     const fs::path folder = out.parent_path().empty() ? fs::path(".") : out.parent_path();
     if (!fs::is_directory(folder, ec))
-      std::fprintf(stderr, "error: cannot write %s: no directory %s\n", out.c_str(),
-                   folder.c_str());
+      print_error(text_of("cannot write %s: no directory %s", out.c_str(), folder.c_str()), 4);
     else
-      std::fprintf(stderr, "error: picture %s: %s\n", out.c_str(), e.what());
+      print_error(text_of("picture %s: %s", out.c_str(), e.what()), 4);
     return 4;
   }
   return 0;

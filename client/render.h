@@ -59,6 +59,7 @@ struct RenderCommand {
   int width_pixels = 1600;
   double force_scale = 0;
   double max_line_width = 0.3;
+  std::string output = "table";  ///< table: nothing on success; json: {picture, grains, contacts, ...}
 };
 
 /// Exit codes: 0 written, 2 bad arguments or a missing/malformed snapshot, 4 the picture

@@ -1,3 +1,4 @@
+#include "cli_output.h"
 #include "simulate.h"
 
 #include <unistd.h>
@@ -116,10 +117,10 @@ int run_simulate(const SimulateOptions& options) {
   try {
     scene = proto::parse_scene(load_scene_with_overrides(options.scene_path, options.overrides));
   } catch (const CommandError& e) {
-    std::fprintf(stderr, "error: %s\n", e.what());
+    print_error(e.what(), e.exit_code());
     return e.exit_code();
   } catch (const proto::SceneError& e) {
-    std::fprintf(stderr, "error: scene %s: %s\n", options.scene_path.c_str(), e.what());
+    print_error(text_of("scene %s: %s", options.scene_path.c_str(), e.what()), 2);
     return 2;
   }
   const fs::path out(options.out_dir);
@@ -131,17 +132,17 @@ int run_simulate(const SimulateOptions& options) {
     how.resume = options.resume;
     session = std::make_unique<session::RunSession>(scene, *sink, how);
   } catch (const session::SessionError& e) {
-    std::fprintf(stderr, "error: --resume: %s in %s\n", e.what(), out.c_str());
+    print_error(text_of("--resume: %s in %s", e.what(), out.c_str()), 2);
     return 2;
   } catch (const session::SinkError& e) {
-    std::fprintf(stderr, "error: %s\n", e.what());
+    print_error(e.what(), 4);
     return 4;
   } catch (const CheckpointError& e) {
-    std::fprintf(stderr, "error: %s: %s\n", (out / "checkpoint.bin").c_str(), e.what());
+    print_error(text_of("%s: %s", (out / "checkpoint.bin").c_str(), e.what()), 4);
     return 4;
   } catch (const std::invalid_argument& e) {
-    std::fprintf(stderr, "error: scene %s cannot be built: %s\n", options.scene_path.c_str(),
-                 e.what());
+    print_error(text_of("scene %s cannot be built: %s", options.scene_path.c_str(),
+                 e.what()), 2);
     return 2;
   }
   ShearRun& run = session->run();
@@ -188,7 +189,7 @@ int run_simulate(const SimulateOptions& options) {
     failure = e.what();
   } catch (const session::SinkError& e) {
     progress.finish();
-    std::fprintf(stderr, "error: %s\n", e.what());
+    print_error(e.what(), 4);
     return 4;
   }
   progress.finish();
@@ -198,24 +199,27 @@ int run_simulate(const SimulateOptions& options) {
       : stopped_by_signal ? session->outcome("interrupted", "interrupted")
       : budget_exhausted  ? session->outcome("stopped", "max_wall_seconds")
                           : session->outcome("completed", proto::stop_reason_name(stop));
+  nlohmann::json summary;
   try {
-    session->finish(outcome);
+    summary = session->finish(outcome);
   } catch (const session::SinkError& e) {
-    std::fprintf(stderr, "error: %s\n", e.what());
+    print_error(e.what(), 4);
     return 4;
   }
 
+  if (options.output == "json") std::printf("%s\n", summary.dump(2).c_str());
   if (!failure.empty()) {
-    std::fprintf(stderr, "error: %s\n", failure.c_str());
+    print_error(std::string(failure), 3);
     return 3;
   }
+  if (options.output == "json") return stopped_by_signal ? kExitInterrupted : budget_exhausted ? 5 : 0;
   print_result(scene, run, outcome.status.c_str(), outcome.wall_seconds,
                outcome.particle_steps_per_second, out);
   if (stopped_by_signal) {
     std::fflush(stdout);
     std::fprintf(stderr, "interrupted: %s holds the run so far; the same command with --resume "
                  "continues it\n", out.c_str());
-    return 130;
+    return kExitInterrupted;
   }
   return budget_exhausted ? 5 : 0;
 }

@@ -12,6 +12,7 @@ struct SimulateOptions {
   bool quiet = false;
   bool resume = false;  ///< continue from DIR/checkpoint.bin
   std::vector<std::string> overrides;  ///< --set KEY.PATH=VALUE, as on `submit`
+  std::string output = "table";  ///< table: the result for people; json: summary.json on stdout
 };
 
 /// Exit codes: 0 done, 2 bad scene or arguments, 3 the simulation failed (blow-up),

@@ -27,6 +27,7 @@
 #include <sstream>
 #include <thread>
 
+#include "cli_output.h"
 #include "daemon_commands.h"
 #include "interrupt.h"
 #include "output_writers.h"
@@ -516,7 +517,7 @@ int run_sweep(DaemonClient& client, const SweepOptions& options) {
   }
   std::fprintf(stderr, "wrote %s/results.csv and %s/results.md\n", out.c_str(), out.c_str());
   if (failed > 0) {
-    std::fprintf(stderr, "error: %zu of %zu runs did not succeed\n", failed, sweep.points.size());
+    print_error(text_of("%zu of %zu runs did not succeed", failed, sweep.points.size()), kExitRunFailed);
     return kExitRunFailed;
   }
   return kExitOk;

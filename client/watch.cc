@@ -318,7 +318,7 @@ int watch_json(DaemonClient& client, RunFollower& follower, const Message& first
         break;
     }
   }
-  return kExitOk;
+  return interrupted() ? kExitInterrupted : kExitOk;
 }
 
 }  // namespace
@@ -413,7 +413,7 @@ int run_watch(DaemonClient& client, const WatchOptions& options) {
     } catch (const CommandError&) {
     }
   }
-  return kExitOk;
+  return interrupted() ? kExitInterrupted : kExitOk;
 }
 
 }  // namespace shearcell::client

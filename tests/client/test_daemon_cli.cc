@@ -5,6 +5,9 @@
 // found, 9 refused). The protocol-version and silent-daemon cases use a fake ROUTER in this
 // process. Scenes are tiny (100 grains: a strain of 0.5 takes about a second).
 #include <gtest/gtest.h>
+#include <sys/wait.h>
+
+#include <cstdlib>
 #include <netinet/in.h>
 #include <sys/socket.h>
 #include <unistd.h>
@@ -295,6 +298,39 @@ TEST_F(DaemonCli, WatchJsonPrintsParseableLinesInSequenceOrderUntilTheRunEnds) {
   EXPECT_GE(obs, 1u) << r.output;  // the run shears to 20 after watch starts
   ASSERT_TRUE(last_state.is_object()) << r.output;
   EXPECT_EQ(last_state["status"]["state"], "SUCCEEDED");  // it exits when the run is terminal
+}
+
+// Ctrl-C on watch leaves it (the run goes on) with exit 130, in both output modes, as the
+// README says.
+TEST_F(DaemonCli, WatchExits130OnCtrlC) {
+  const CliResult submitted = daemon().cli("submit " + scene_file(tiny_scene(5000)).string());
+  ASSERT_EQ(submitted.exit_code, 0) << submitted.output;
+  const std::string id = first_run_id(submitted.output);
+  wait_for(daemon(), id, shearing);
+  for (const char* output : {"table", "json"}) {
+    SCOPED_TRACE(output);
+    // timeout sends SIGINT after 2 s and, with --preserve-status, exits as watch did.
+    const std::string command = std::string("timeout --preserve-status -s INT 2 ") +
+                                SHEARCELL_CLI + " watch " + id + " -o " + output +
+                                " --server " + daemon().server() + " > /dev/null 2>&1";
+    const int status = std::system(command.c_str());
+    ASSERT_TRUE(WIFEXITED(status));
+    EXPECT_EQ(WEXITSTATUS(status), 130);
+  }
+  EXPECT_EQ(daemon().cli("cancel " + id).exit_code, 0);
+}
+
+// With --output json a daemon command reports its errors as JSON as well.
+TEST_F(DaemonCli, ErrorsAreJsonWithOutputJson) {
+  const CliResult missing = daemon().cli("get r-000000000000 -o json");
+  EXPECT_EQ(missing.exit_code, 8) << missing.output;
+  const json error = json::parse(missing.output);
+  EXPECT_EQ(error["error"]["exit_code"], 8);
+  EXPECT_NE(error["error"]["message"].get<std::string>().find("r-000000000000"), std::string::npos);
+  const CliResult bad =
+      daemon().cli("set r-000000000000 --velocity 1 --inertial-number 0.1 --output=json");
+  EXPECT_EQ(bad.exit_code, 2);
+  EXPECT_EQ(json::parse(bad.output)["error"]["exit_code"], 2);
 }
 
 TEST_F(DaemonCli, SetPauseResumeCancelFetchDelete) {

@@ -266,6 +266,75 @@ TEST(Simulate, SummaryRecordsItsProvenance) {
   fs::remove_all(dir);
 }
 
+// Every offline command takes --output json (-o: --output everywhere): its result as a JSON
+// document on stdout, and its errors as a JSON document too, so that a script parses both.
+TEST(Simulate, OfflineCommandsSpeakJson) {
+  const fs::path dir = scratch("json");
+  const fs::path scene = write_scene(dir, small_scene(0.3));
+  const Result simulated =
+      run("simulate " + scene.string() + " -q --out " + (dir / "out").string() + " -o json");
+  ASSERT_EQ(simulated.exit_code, 0) << simulated.output;
+  const nlohmann::json summary = nlohmann::json::parse(simulated.output);
+  EXPECT_EQ(summary, read_json(dir / "out" / "summary.json"));
+  const Result drawn = run("render " + (dir / "out" / "snapshot.vtk").string() + " --out " +
+                           (dir / "s.png").string() + " --output json");
+  ASSERT_EQ(drawn.exit_code, 0) << drawn.output;
+  const nlohmann::json picture = nlohmann::json::parse(drawn.output);
+  EXPECT_GE(picture["grains"].get<int>(), 200) << "the flowing grains, and the walls";
+  EXPECT_GT(picture["contacts"].get<int>(), 0);
+  EXPECT_GT(picture["bytes"].get<int>(), 1000);
+  const Result scene_json = run("scene " + scene.string() + " -o json");
+  ASSERT_EQ(scene_json.exit_code, 0) << scene_json.output;
+  EXPECT_EQ(nlohmann::json::parse(scene_json.output)["grains"]["count"], 200);
+  const Result table = run("scene " + scene.string() + " -o table");
+  EXPECT_NE(table.output.find("grains"), std::string::npos) << table.output;
+
+  // Errors: a scene that is not there, a bad key, an unknown option.
+  for (const std::string& args :
+       {"simulate " + (dir / "none.json").string() + " --out " + (dir / "x").string(),
+        "simulate " + scene.string() + " --out " + (dir / "x").string() + " --set grains.count=-4",
+        "render " + (dir / "out" / "snapshot.vtk").string() + " --out " + (dir / "s.bmp").string(),
+        std::string("simulate --frobnicate")}) {
+    SCOPED_TRACE(args);
+    const Result r = run(args + " -o json");
+    EXPECT_EQ(r.exit_code, 2) << r.output;
+    const nlohmann::json error = nlohmann::json::parse(r.output);  // nothing else printed
+    EXPECT_EQ(error["error"]["exit_code"], 2);
+    EXPECT_FALSE(error["error"]["message"].get<std::string>().empty());
+  }
+  fs::remove_all(dir);
+}
+
+// `shearcell completion bash` completes subcommands, their options and --output's choices
+// (checked in bash itself, as a user's shell would run it); zsh gets the same through
+// bashcompinit.
+TEST(Simulate, CompletionScriptsCompleteTheCommandLine) {
+  const Result bash = run("completion bash");
+  ASSERT_EQ(bash.exit_code, 0);
+  const fs::path dir = scratch("completion");
+  std::ofstream(dir / "c.bash") << bash.output;
+  const auto complete = [&](const std::string& words, int cword) {
+    const std::string command = "bash -c 'source " + (dir / "c.bash").string() +
+                                "; COMP_WORDS=(" + words + "); COMP_CWORD=" +
+                                std::to_string(cword) + "; _shearcell; echo \"${COMPREPLY[*]}\"'";
+    FILE* pipe = popen(command.c_str(), "r");
+    std::string out;
+    char buffer[4096];
+    while (std::size_t n = fread(buffer, 1, sizeof buffer, pipe)) out.append(buffer, n);
+    pclose(pipe);
+    return out;
+  };
+  EXPECT_EQ(complete("shearcell sim", 1), "simulate\n");
+  EXPECT_EQ(complete("shearcell --server tcp://h:1 simulate --res", 4), "--resume\n");
+  EXPECT_EQ(complete("shearcell ls -o j", 3), "json\n");
+  EXPECT_NE(complete("shearcell set r-1 --", 3).find("--pressure"), std::string::npos);
+  const Result zsh = run("completion zsh");
+  EXPECT_EQ(zsh.exit_code, 0);
+  EXPECT_NE(zsh.output.find("bashcompinit"), std::string::npos);
+  EXPECT_EQ(run("completion fish").exit_code, 2);
+  fs::remove_all(dir);
+}
+
 // run.target_error end to end: the run stops before its cap once the steady part gives mu*
 // to the error asked, and summary.json says so with the error it promised.
 TEST(Simulate, StopsAtTheRequestedPrecision) {

@@ -32,6 +32,7 @@
 #include "interrupt.h"
 #include "output_writers.h"
 #include "run_view.h"
+#include "shearcell/core/statistics.h"
 #include "shearcell/proto/run.h"
 #include "shearcell/proto/scene.h"
 
@@ -286,38 +287,25 @@ LineFit fit_line(const std::vector<double>& x, const std::vector<double>& y,
     f.reason = "too few points (" + std::to_string(x.size()) + ") for a fit";
     return f;
   }
-  double s = 0, sx = 0, sy = 0, sxx = 0, sxy = 0;
+  std::vector<std::vector<double>> design;
+  std::vector<double> sigma;
   for (std::size_t i = 0; i < x.size(); ++i) {
-    const double sigma =
-        std::isfinite(sigma_in[i]) ? std::max(sigma_in[i], kErrorFloor) : kErrorFloor;
-    const double w = 1 / (sigma * sigma), u = sign * x[i];
-    s += w;
-    sx += w * u;
-    sy += w * y[i];
-    sxx += w * u * u;
-    sxy += w * u * y[i];
+    design.push_back({1.0, sign * x[i]});
+    sigma.push_back(std::isfinite(sigma_in[i]) ? std::max(sigma_in[i], kErrorFloor) : kErrorFloor);
   }
-  const double det = s * sxx - sx * sx;
-  if (!(std::fabs(det) > 0)) {
-    f.reason = "the swept values of I do not differ";
+  const stats::LinearFit fit = stats::weighted_least_squares(design, y, sigma);
+  if (!fit.ok) {
+    f.reason = fit.reason.find("rank") != std::string::npos
+                   ? "the swept values of I do not differ"
+                   : fit.reason;
     return f;
   }
-  f.intercept = (sxx * sy - sx * sxy) / det;
-  f.slope = (s * sxy - sx * sy) / det;
-  double var_a = sxx / det, var_b = s / det;
-  for (std::size_t i = 0; i < x.size(); ++i) {
-    const double sigma =
-        std::isfinite(sigma_in[i]) ? std::max(sigma_in[i], kErrorFloor) : kErrorFloor;
-    const double r = (y[i] - f.intercept - f.slope * sign * x[i]) / sigma;
-    f.chi2 += r * r;
-  }
-  f.dof = static_cast<int>(x.size()) - 2;
-  if (f.dof > 0) {
-    var_a *= f.chi2 / f.dof;
-    var_b *= f.chi2 / f.dof;
-  }
-  f.intercept_error = std::sqrt(var_a);
-  f.slope_error = std::sqrt(var_b);
+  f.intercept = fit.parameters[0];
+  f.slope = fit.parameters[1];
+  f.intercept_error = std::sqrt(fit.covariance[0][0]);
+  f.slope_error = std::sqrt(fit.covariance[1][1]);
+  f.chi2 = fit.chi2;
+  f.dof = fit.dof;
   f.ok = true;
   return f;
 }

@@ -11,6 +11,7 @@ add_library(shearcell_core
   src/observables_record.cc
   src/observables_derive.cc
   src/shear_run.cc
+  src/principal_axes.cc
 )
 add_library(shearcell::core ALIAS shearcell_core)
 target_include_directories(shearcell_core PUBLIC include)
@@ -19,7 +20,9 @@ target_compile_features(shearcell_core PUBLIC cxx_std_20)
 # FMAs is off so that the one-pass and the threaded force sums, written alike, compile to
 # the same arithmetic.
 find_package(Threads REQUIRED)
-target_link_libraries(shearcell_core PRIVATE Threads::Threads)
+# Eigen (Debian libeigen3-dev): the principal axes of the stress and fabric tensors.
+find_package(Eigen3 3.3 CONFIG REQUIRED)
+target_link_libraries(shearcell_core PRIVATE Threads::Threads Eigen3::Eigen)
 set(core_flags -ffp-contract=off -fno-math-errno -fopenmp-simd)
 target_compile_options(shearcell_core PRIVATE ${core_flags})
 

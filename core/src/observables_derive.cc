@@ -8,6 +8,7 @@
 #include <numbers>
 
 #include "shearcell/core/observables.h"
+#include "shearcell/core/principal_axes.h"
 #include "shearcell/core/statistics.h"
 
 namespace shearcell {
@@ -23,7 +24,7 @@ enum Scalar : int {
   kSxx, kSyy, kSxy, kSyx, kKineticPressure, kNormalRatio,
   kRotationRatio, kFluctuationRatio, kRotationFluctuationRatio,
   kZ, kZs, kMobilization, kFabric, kFabricNormal, kFabricTangential, kAnisotropy,
-  kLayerWidth,
+  kLayerWidth, kStressAngle, kStressAnisotropy, kFabricAngle, kFabricAnisotropy,
   kScalarCount
 };
 using Scalars = std::array<double, kScalarCount>;
@@ -104,6 +105,12 @@ Scalars compute(const Block& b, double y0, double y1, double dy, const Observabl
       s[kFriction] = ratio(-sxy, s[kPressure]);
       s[kKineticPressure] = 0.5 * (kinetic_xx + kinetic_yy) / extent;
       s[kNormalRatio] = ratio(sxx, syy);
+      // Principal axes of the stress (its symmetric part; Sigma_xy = Sigma_yx within the
+      // errors, eq. (sigma)): the major (most compressive) direction's angle to the flow,
+      // and (sigma_1 - sigma_2) / (sigma_1 + sigma_2).
+      const PrincipalAxes stress = principal_axes(sxx, 0.5 * (sxy + syx), syy);
+      s[kStressAngle] = stress.major_angle_degrees;
+      s[kStressAnisotropy] = ratio(stress.major - stress.minor, stress.major + stress.minor);
       const double rate = velocity_slope(b.bins, range.begin, range.end);
       s[kShearRate] = rate;
       // I = gammadot d sqrt(m / P), eq. (defI), with d = m = 1.
@@ -154,6 +161,26 @@ Scalars compute(const Block& b, double y0, double y1, double dy, const Observabl
       num += b.angle_tangential[k] * basis, den += basis * basis;
     }
     s[kAnisotropy] = den > 0 ? num / den : kNaN;
+    // Fabric tensor F = <n n> of the contacts (Sec. VIII.C), from the orientation histogram:
+    // F = (1/2) [[1 + <cos 2phi>, <sin 2phi>], [<sin 2phi>, 1 - <cos 2phi>]]. Bin counts of a
+    // distribution 1 + a cos 2(phi - theta) carry its harmonic times sin(D) / D (D = pi / bins,
+    // the bin width), so the bins' centres understate <cos 2phi> and <sin 2phi> by that
+    // factor; corrected here. The major axis is the direction contacts favour; F's
+    // eigenvalue difference its anisotropy.
+    double count = 0, cos2 = 0, sin2 = 0;
+    for (std::size_t k = 0; k < bins; ++k) {
+      const double phi = (static_cast<double>(k) + 0.5) * std::numbers::pi / static_cast<double>(bins);
+      count += b.angle_count[k];
+      cos2 += b.angle_count[k] * std::cos(2 * phi), sin2 += b.angle_count[k] * std::sin(2 * phi);
+    }
+    if (count > 0 && bins > 0) {
+      const double width = std::numbers::pi / static_cast<double>(bins);
+      const double widening = width / std::sin(width);
+      const double c = cos2 / count * widening, sn = sin2 / count * widening;
+      const PrincipalAxes fabric = principal_axes(0.5 * (1 + c), 0.5 * sn, 0.5 * (1 - c));
+      s[kFabricAngle] = fabric.major_angle_degrees;
+      s[kFabricAnisotropy] = fabric.major - fabric.minor;
+    }
   }
   return s;
 }
@@ -259,6 +286,8 @@ Observables ObservablesRecorder::derive(double from_strain) const {
     o.sigma_xy = central(kSxy), o.sigma_yx = central(kSyx);
     o.kinetic_pressure = central(kKineticPressure);
     o.normal_stress_ratio = central(kNormalRatio);
+    o.principal_stress_angle = central(kStressAngle);
+    o.stress_anisotropy = central(kStressAnisotropy);
     o.rotation_ratio = central(kRotationRatio);
     o.velocity_fluctuation_ratio = central(kFluctuationRatio);
     o.rotation_fluctuation_ratio = central(kRotationFluctuationRatio);
@@ -312,6 +341,8 @@ Observables ObservablesRecorder::derive(double from_strain) const {
     o.fabric_friction_normal = layer(kFabricNormal);
     o.fabric_friction_tangential = layer(kFabricTangential);
     o.tangential_anisotropy = layer(kAnisotropy);
+    o.fabric_angle = layer(kFabricAngle);
+    o.fabric_anisotropy = layer(kFabricAnisotropy);
     o.zeta_t_integral = ratio(total.tangential_sum, total.normal_sum);
     const std::size_t bins = total.angle_count.size();
     const double bin_angle = std::numbers::pi / static_cast<double>(bins);
@@ -350,6 +381,8 @@ constexpr NamedBulkValue kBulkValueNames[] = {
     {"rotation_ratio", &Observables::rotation_ratio},
     {"velocity_fluctuation_ratio", &Observables::velocity_fluctuation_ratio},
     {"rotation_fluctuation_ratio", &Observables::rotation_fluctuation_ratio},
+    {"principal_stress_angle", &Observables::principal_stress_angle},
+    {"stress_anisotropy", &Observables::stress_anisotropy},
 };
 
 }  // namespace

@@ -1,5 +1,8 @@
 #include "shearcell/core/statistics.h"
 
+#include <Eigen/LU>
+#include <Eigen/QR>
+
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
@@ -129,6 +132,48 @@ double cusum_threshold(double run_length, double k) {
     (cusum_average_run_length(mid, k) < run_length ? lo : hi) = mid;
   }
   return std::max(0.0, 0.5 * (lo + hi));
+}
+
+LinearFit weighted_least_squares(const std::vector<std::vector<double>>& design,
+                                 const std::vector<double>& y, const std::vector<double>& sigma,
+                                 bool scale_by_chi2) {
+  LinearFit f;
+  const std::size_t n = y.size(), p = design.empty() ? 0 : design.front().size();
+  if (design.size() != n || sigma.size() != n || p == 0) {
+    f.reason = "the design, the values and the sigmas differ in length";
+    return f;
+  }
+  if (n < p) {
+    f.reason = "too few points (" + std::to_string(n) + ") for " + std::to_string(p) +
+               " parameters";
+    return f;
+  }
+  Eigen::MatrixXd a(n, p);
+  Eigen::VectorXd b(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!(sigma[i] > 0) || design[i].size() != p) {
+      f.reason = "point " + std::to_string(i) + ": sigma must be > 0";
+      return f;
+    }
+    for (std::size_t j = 0; j < p; ++j) a(i, j) = design[i][j] / sigma[i];
+    b(i) = y[i] / sigma[i];
+  }
+  const Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(a);
+  if (qr.rank() < static_cast<Eigen::Index>(p)) {
+    f.reason = "the design is rank-deficient (the points do not determine the parameters)";
+    return f;
+  }
+  const Eigen::VectorXd solution = qr.solve(b);
+  f.chi2 = (a * solution - b).squaredNorm();
+  f.dof = static_cast<int>(n) - static_cast<int>(p);
+  Eigen::MatrixXd covariance = (a.transpose() * a).inverse();
+  if (scale_by_chi2 && f.dof > 0) covariance *= f.chi2 / f.dof;
+  f.parameters.assign(solution.data(), solution.data() + p);
+  f.covariance.assign(p, std::vector<double>(p));
+  for (std::size_t i = 0; i < p; ++i)
+    for (std::size_t j = 0; j < p; ++j) f.covariance[i][j] = covariance(i, j);
+  f.ok = true;
+  return f;
 }
 
 }  // namespace shearcell::stats

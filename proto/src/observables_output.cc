@@ -57,6 +57,8 @@ nlohmann::json observables_to_json(const Observables& o) {
                     {"fabric_friction_normal", bulk(o.fabric_friction_normal)},
                     {"fabric_friction_tangential", bulk(o.fabric_friction_tangential)},
                     {"tangential_anisotropy", bulk(o.tangential_anisotropy)},
+                    {"fabric_angle", bulk(o.fabric_angle)},
+                    {"fabric_anisotropy", bulk(o.fabric_anisotropy)},
                     {"zeta_t_integral", number(o.zeta_t_integral)}};
   }
   if (o.shear_layer_width) j["gravity"] = {{"shear_layer_width", bulk(*o.shear_layer_width)}};

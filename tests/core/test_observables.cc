@@ -4,6 +4,11 @@
 // distributions, and for mu = 0 the fabric prediction of mu* equal to S/P).
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <numbers>
+
+#include "shearcell/core/principal_axes.h"
+
 #include <cmath>
 #include <numbers>
 #include <sstream>
@@ -187,6 +192,40 @@ TEST(ContactNetwork, FrictionalFabricPredictionAgreesAndTangentialForcesResistSh
   EXPECT_LT(o.tangential_anisotropy.value, 0.0);  // zeta_T = f_T zeta_N cos 2phi, f_T < 0
   const std::size_t bins = o.angular.phi.size();
   EXPECT_GT(o.angular.zeta_t[bins / 2], 0.0);  // phi = pi/2
+}
+
+TEST(PrincipalAxes, ARotatedDiagonalTensorGivesItsAngleAndValues) {
+  // R(theta) diag(3, 1) R(theta)^T: eigenvalues 3 and 1, major axis at theta (mod 180).
+  for (const double theta : {0.0, 20.0, 45.0, 135.0, 170.0}) {
+    const double t = theta * std::numbers::pi / 180, c = std::cos(t), s = std::sin(t);
+    const PrincipalAxes a = principal_axes(3 * c * c + s * s, 2 * c * s, 3 * s * s + c * c);
+    EXPECT_NEAR(a.major, 3.0, 1e-12);
+    EXPECT_NEAR(a.minor, 1.0, 1e-12);
+    EXPECT_NEAR(a.major_angle_degrees, theta, 1e-9) << theta;
+  }
+  EXPECT_TRUE(std::isnan(principal_axes(1, std::nan(""), 1).major_angle_degrees));
+}
+
+TEST(SteadyShear, PrincipalStressAndFabricLieAlongTheCompressionAxis) {
+  // Simple shear v_x = gammadot y compresses along 135 deg (from x, counterclockwise) and
+  // extends along 45 deg. With Sigma_xx ~ Sigma_yy and Sigma_xy = -S < 0, the major
+  // (compressive) principal stress points along 135 deg, and (sigma_1 - sigma_2) /
+  // (sigma_1 + sigma_2) = sqrt(((Sigma_xx - Sigma_yy) / 2)^2 + S^2) / P is mu* up to the
+  // normal stress difference. The contacts favour the compressive quadrant too (Sec. VIII.C:
+  // rho(phi) is largest between pi / 2 and pi).
+  for (const SteadyRun* run : {&frictional(), &frictionless()}) {
+    const Observables& o = run->observed;
+    ASSERT_TRUE(o.has_bulk && o.has_network);
+    EXPECT_NEAR(o.principal_stress_angle.value, 135.0, 10.0);
+    const double half_difference = 0.5 * (o.sigma_xx.value - o.sigma_yy.value);
+    EXPECT_NEAR(o.stress_anisotropy.value,
+                std::hypot(half_difference, o.shear_stress.value) / o.pressure.value,
+                0.02 * o.friction.value);
+    EXPECT_GT(o.fabric_angle.value, 90.0);
+    EXPECT_LT(o.fabric_angle.value, 180.0);
+    EXPECT_GT(o.fabric_anisotropy.value, 0.0);
+    EXPECT_LT(o.fabric_anisotropy.value, 1.0);
+  }
 }
 
 TEST(Recorder, SaveAndLoadGiveTheSameObservables) {

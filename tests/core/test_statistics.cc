@@ -145,5 +145,49 @@ TEST(Cusum, MeanRunLengthOnGaussianNoiseIsTheDesignedOne) {
   EXPECT_NEAR(total / alarms / 500, 1.0, 0.1);
 }
 
+
+// Weighted least squares (the sweep's friction and dilatancy laws): exact data give the line
+// back, and on Gaussian noise of known sigma the stated slope error covers the true slope in
+// 68.3 % of 4000 fits (binomial sd 0.7 %: the band 0.65-0.71 fails with probability < 1e-4
+// for an honest error).
+TEST(WeightedLeastSquares, RecoversALineAndItsErrorsAreHonest) {
+  const std::vector<double> x = {0.01, 0.03, 0.05, 0.08, 0.1, 0.15, 0.2};
+  std::vector<std::vector<double>> design;
+  for (double xi : x) design.push_back({1.0, xi});
+  std::vector<double> exact;
+  for (double xi : x) exact.push_back(0.25 + 1.1 * xi);
+  const LinearFit f = weighted_least_squares(design, exact, std::vector<double>(x.size(), 0.01));
+  ASSERT_TRUE(f.ok) << f.reason;
+  EXPECT_NEAR(f.parameters[0], 0.25, 1e-12);
+  EXPECT_NEAR(f.parameters[1], 1.1, 1e-12);
+  EXPECT_NEAR(f.chi2, 0.0, 1e-20);
+
+  std::mt19937_64 rng(11);
+  std::vector<double> sigma;
+  for (std::size_t i = 0; i < x.size(); ++i) sigma.push_back(0.002 * (1 + static_cast<double>(i % 3)));
+  int covered_absolute = 0, covered_scaled = 0;
+  const int trials = 4000;
+  for (int t = 0; t < trials; ++t) {
+    std::vector<double> y;
+    for (std::size_t i = 0; i < x.size(); ++i)
+      y.push_back(exact[i] + std::normal_distribution<double>(0, sigma[i])(rng));
+    const LinearFit absolute = weighted_least_squares(design, y, sigma, false);
+    const LinearFit scaled = weighted_least_squares(design, y, sigma, true);
+    ASSERT_TRUE(absolute.ok && scaled.ok);
+    covered_absolute += std::abs(absolute.parameters[1] - 1.1) < std::sqrt(absolute.covariance[1][1]);
+    covered_scaled += std::abs(scaled.parameters[1] - 1.1) < std::sqrt(scaled.covariance[1][1]);
+  }
+  EXPECT_NEAR(covered_absolute / static_cast<double>(trials), 0.683, 0.03);
+  // Scaled by chi2/dof (5 dof), the interval is a Student-t one read as Gaussian: narrower
+  // coverage, t_5's P(|t| < 1) = 0.637.
+  EXPECT_NEAR(covered_scaled / static_cast<double>(trials), 0.637, 0.03);
+
+  // A design that cannot determine the line is refused, saying why.
+  const LinearFit flat = weighted_least_squares(
+      {{1.0, 0.1}, {1.0, 0.1}, {1.0, 0.1}}, {1, 2, 3}, {1, 1, 1});
+  EXPECT_FALSE(flat.ok);
+  EXPECT_NE(flat.reason.find("rank"), std::string::npos);
+}
+
 }  // namespace
 }  // namespace shearcell::stats

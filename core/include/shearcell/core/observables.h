@@ -106,6 +106,9 @@ struct Observables {
   BulkValue rotation_ratio;                           ///< omega / gammadot (-1/2 expected)
   BulkValue velocity_fluctuation_ratio;               ///< delta v / (gammadot d)
   BulkValue rotation_fluctuation_ratio;               ///< delta omega / gammadot
+  /// Major (most compressive) principal direction of Sigma to the flow direction x, degrees
+  /// in [0, 180), counterclockwise; and (sigma_1 - sigma_2) / (sigma_1 + sigma_2).
+  BulkValue principal_stress_angle, stress_anisotropy;
   std::vector<ProfileRow> profile;
 
   // Contact network of the central layer.
@@ -115,6 +118,9 @@ struct Observables {
   BulkValue fabric_friction_normal;    ///< -int zeta_N sin 2phi
   BulkValue fabric_friction_tangential;  ///< -int zeta_T cos 2phi
   BulkValue tangential_anisotropy;     ///< f_T of eq. (zetaT(I)), least-squares fit
+  /// Major direction of the fabric tensor <n n> to x (degrees in [0, 180)), and its
+  /// eigenvalue difference (0 isotropic, 1 all contacts along one direction).
+  BulkValue fabric_angle, fabric_anisotropy;
   double zeta_t_integral = 0;          ///< int zeta_T dphi = sum T / sum N
   AngularDistribution angular;
 

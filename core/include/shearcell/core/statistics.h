@@ -32,6 +32,8 @@
 
 #include <cstddef>
 #include <span>
+#include <string>
+#include <vector>
 
 namespace shearcell::stats {
 
@@ -76,5 +78,22 @@ WarmUp detect_warm_up(std::span<const double> x, std::span<const std::size_t> ca
 double cusum_average_run_length(double h, double k);
 /// The h whose one-sided ARL0 is `run_length` (>= 1) for allowance k > 0.
 double cusum_threshold(double run_length, double k);
+
+/// Weighted linear least squares y_i ~ sum_j p_j design[i][j], weights 1 / sigma_i^2, solved by
+/// a rank-revealing QR of the weighted design (Eigen). `covariance` is (A^T W A)^-1, scaled by
+/// chi2 / dof when `scale_by_chi2` and dof > 0 (the sigmas then give only relative weights,
+/// as scipy's curve_fit without absolute_sigma). ok false (with `reason`) when the design is
+/// rank-deficient, a sigma is not positive, or there are fewer points than parameters.
+struct LinearFit {
+  bool ok = false;
+  std::string reason;
+  std::vector<double> parameters;
+  std::vector<std::vector<double>> covariance;
+  double chi2 = 0;
+  int dof = 0;
+};
+LinearFit weighted_least_squares(const std::vector<std::vector<double>>& design,
+                                 const std::vector<double>& y, const std::vector<double>& sigma,
+                                 bool scale_by_chi2 = true);
 
 }  // namespace shearcell::stats

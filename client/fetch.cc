@@ -47,7 +47,8 @@ std::string profiles_csv(const json& profile) {
       const json& value = i < column.size() ? column[i] : json();
       proto::Cell cell;
       cell.number = value.is_number() ? value.get<double>() : std::nan("");
-      line += (line.empty() ? "" : ",") + proto::cell_text(cell, c.format);
+      if (!line.empty()) line += ',';
+      line += proto::cell_text(cell, c.format);
     }
     out += line + "\n";
   }

@@ -146,12 +146,17 @@ json ObservableSamples::to_json() const {
 
 std::string ObservableSamples::to_csv() const {
   std::string out;
-  for (const std::string& name : column_names()) out += (out.empty() ? "" : ",") + name;
+  for (const std::string& name : column_names()) {
+    if (!out.empty()) out += ',';
+    out += name;
+  }
   out += '\n';
   for (const proto::SeriesRow& row : rows) {
     std::string line;
-    for (const auto* c : page_columns())
-      line += (line.empty() ? "" : ",") + proto::cell_text(c->get(row), c->format);
+    for (const auto* c : page_columns()) {
+      if (!line.empty()) line += ',';
+      line += proto::cell_text(c->get(row), c->format);
+    }
     out += line + '\n';
   }
   return out;

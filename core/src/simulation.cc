@@ -75,7 +75,7 @@ Simulation::Simulation(const SimulationDef& def) {
     setpoints_.wall_velocity = *def.control.wall_velocity;
   } else {
     setpoints_.inertial_number_target = true;
-    setpoints_.inertial_number = def.control.inertial_number.value_or(0.1);
+    setpoints_.inertial_number = def.control.inertial_number.value_or(kDefaultInertialNumber);
   }
   // Dense preparation compacts frictionless grains (Sec. IV.A); loose shears them slowly.
   friction_enabled_ = def.preparation.kind == PreparationKind::loose && material_.friction > 0;

@@ -5,6 +5,7 @@
 // one of scene.cc instead of sharing it, because that one throws SceneError and this one
 // ProtoError; the wording of the messages is the same.
 #include "shearcell/proto/run.h"
+#include "control_keys.h"
 #include "json_text.h"
 
 #include <algorithm>
@@ -42,11 +43,12 @@ using detail::type_description;
 
 using detail::Range;
 
-// Ranges of the control keys, as in scene.cc's read_control and proto/control.schema.json.
-const Range kPressureRange = Range::above(0);
-const Range kWallVelocityRange = Range::any();
-const Range kInertialNumberRange = Range::open_closed(0, 10);
-const Range kGravityRange = Range::at_least(0);
+// The control keys and ranges are scene.cc's too: control_keys.h.
+using detail::kControlKeys;
+using detail::kGravityRange;
+using detail::kInertialNumberRange;
+using detail::kPressureRange;
+using detail::kWallVelocityRange;
 
 // ---------------------------------------------------------------------------------------------
 // Object: one JSON object of a document, the path that leads to it, and its known keys.
@@ -54,7 +56,12 @@ const Range kGravityRange = Range::at_least(0);
 class Object {
  public:
   Object(const json& node, std::string path, std::initializer_list<std::string_view> keys)
-      : node_(node), path_(std::move(path)), keys_(keys) {
+      : Object(node, std::move(path), std::vector<std::string_view>(keys)) {}
+  template <std::size_t N>
+  Object(const json& node, std::string path, const std::array<std::string_view, N>& keys)
+      : Object(node, std::move(path), std::vector<std::string_view>(keys.begin(), keys.end())) {}
+  Object(const json& node, std::string path, std::vector<std::string_view> keys)
+      : node_(node), path_(std::move(path)), keys_(std::move(keys)) {
     if (!node_.is_object()) {
       fail(path_.empty() ? std::string("document") : path_,
            "expected an object, got " + type_description(node_));
@@ -258,7 +265,7 @@ Scene read_scene(const json& j, const std::string& path) {
 // Control
 
 Control read_control(const json& j, const std::string& path) {
-  const Object o(j, path, {"pressure", "wall_velocity", "inertial_number", "gravity"});
+  const Object o(j, path, kControlKeys);
   Control c;
   c.pressure = o.number("pressure", kPressureRange);
   c.gravity = o.number("gravity", kGravityRange);
@@ -433,7 +440,7 @@ Control merge_control(const Control& current, const json& patch) {
   if (!patch.is_object()) {
     fail("control", "a merge patch must be a JSON object, got " + type_description(patch));
   }
-  const Object o(patch, "control", {"pressure", "wall_velocity", "inertial_number", "gravity"});
+  const Object o(patch, "control", kControlKeys);
   Control c = current;
   // pressure and gravity have no default to fall back to, so RFC 7396's "null removes" has no
   // meaning for them.
@@ -476,15 +483,7 @@ Control merge_control(const Control& current, const json& patch) {
   return c;
 }
 
-Control control_of(const Scene& scene) {
-  const ControlDef& def = scene.simulation.control;
-  Control c;
-  c.pressure = def.pressure;
-  c.wall_velocity = def.wall_velocity;
-  c.inertial_number = def.inertial_number;
-  c.gravity = def.gravity;
-  return c;
-}
+Control control_of(const Scene& scene) { return scene.simulation.control; }
 
 // ---------------------------------------------------------------------------------------------
 // Labels

@@ -16,6 +16,7 @@
 #include <utility>
 #include <vector>
 
+#include "control_keys.h"
 #include "json_text.h"
 
 namespace shearcell::proto {
@@ -101,7 +102,12 @@ class Reader {
  public:
   /// Reads `node` (which must be an object with no keys outside `keys`) found at `path`.
   Reader(const json& node, std::string path, std::initializer_list<std::string_view> keys)
-      : node_(node), path_(std::move(path)), keys_(keys) {
+      : Reader(node, std::move(path), std::vector<std::string_view>(keys)) {}
+  template <std::size_t N>
+  Reader(const json& node, std::string path, const std::array<std::string_view, N>& keys)
+      : Reader(node, std::move(path), std::vector<std::string_view>(keys.begin(), keys.end())) {}
+  Reader(const json& node, std::string path, std::vector<std::string_view> keys)
+      : node_(node), path_(std::move(path)), keys_(std::move(keys)) {
     if (!node_.is_object()) {
       if (path_.empty()) {
         throw SceneError("a scene must be a JSON object, got " + type_description(node_));
@@ -121,9 +127,16 @@ class Reader {
 
   /// The nested object at `key` (an empty one when absent).
   Reader section(std::string_view key, std::initializer_list<std::string_view> keys) const {
+    return section(key, std::vector<std::string_view>(keys));
+  }
+  template <std::size_t N>
+  Reader section(std::string_view key, const std::array<std::string_view, N>& keys) const {
+    return section(key, std::vector<std::string_view>(keys.begin(), keys.end()));
+  }
+  Reader section(std::string_view key, std::vector<std::string_view> keys) const {
     const json* v = find(key);
     static const json kEmpty = json::object();
-    return Reader(v ? *v : kEmpty, path_of(key), keys);
+    return Reader(v ? *v : kEmpty, path_of(key), std::move(keys));
   }
 
   bool has(std::string_view key) const { return find(key) != nullptr; }
@@ -294,7 +307,7 @@ void read_material(const Reader& r, MaterialDef& m) {
 }
 
 void read_control(const Reader& r, ControlDef& c) {
-  r.number("pressure", c.pressure, Range::above(0));
+  r.number("pressure", c.pressure, detail::kPressureRange);
   if (r.has("wall_velocity") && r.has("inertial_number")) {
     throw SceneError(r.path_of("wall_velocity") + " and " + r.path_of("inertial_number") +
                          " are mutually exclusive: give one or the other",
@@ -302,13 +315,13 @@ void read_control(const Reader& r, ControlDef& c) {
   }
   std::optional<double> wall_velocity;
   std::optional<double> inertial_number;
-  r.optional_number("wall_velocity", wall_velocity, Range::any());
-  r.optional_number("inertial_number", inertial_number, Range::open_closed(0, 10));
+  r.optional_number("wall_velocity", wall_velocity, detail::kWallVelocityRange);
+  r.optional_number("inertial_number", inertial_number, detail::kInertialNumberRange);
   c.wall_velocity = wall_velocity;
   c.inertial_number = wall_velocity
                           ? std::nullopt
                           : std::optional(inertial_number.value_or(kDefaultInertialNumber));
-  r.number("gravity", c.gravity, Range::at_least(0));
+  r.number("gravity", c.gravity, detail::kGravityRange);
 }
 
 void read_preparation(const Reader& r, PreparationDef& p) {
@@ -473,8 +486,7 @@ Scene parse_scene(const json& j) {
   read_material(root.section("material", {"friction", "restitution", "stiffness_ratio", "kappa",
                                           "clip_attractive_normal_force"}),
                 sim.material);
-  read_control(root.section("control", {"pressure", "wall_velocity", "inertial_number", "gravity"}),
-               sim.control);
+  read_control(root.section("control", detail::kControlKeys), sim.control);
   read_preparation(
       root.section("preparation", {"kind", "deposit_solid_fraction", "shear_inertial_number",
                                    "pressure_tolerance", "window", "max_time", "affine_start"}),

@@ -22,7 +22,9 @@ void expect_names_and_units(const ColumnTable<Row>& table) {
   const std::regex unit(R"(^((1|d|m|T|rad)(\^[0-9])?)([*/](d|m|T|rad)(\^[0-9])?)*$)");
   for (const auto& c : table) {
     EXPECT_TRUE(names.insert(c.name).second) << "column " << c.name << " twice";
-    if (*c.unit) EXPECT_TRUE(std::regex_match(c.unit, unit)) << c.name << "[" << c.unit << "]";
+    if (*c.unit) {
+      EXPECT_TRUE(std::regex_match(c.unit, unit)) << c.name << "[" << c.unit << "]";
+    }
   }
 }
 

@@ -31,11 +31,20 @@ struct CellDef {
 };
 
 /// Setpoints that a running simulation may change between steps.
+/// Target inertial number when a definition gives neither a wall velocity nor an I_g.
+inline constexpr double kDefaultInertialNumber = 0.1;
+
+/// The control setpoints: the one type for a scene's control block, a run's spec.control, a
+/// PATCH and the control history (proto/run.h calls it proto::Control). Documents hold
+/// exactly one of wall_velocity and inertial_number; where code sets both, the wall velocity
+/// is the one in force. Units: pressure m/T^2, wall velocity d/T, gravity d/T^2.
 struct ControlDef {
   double pressure = 1.0;                      ///< prescribed normal stress P on the moving wall
   std::optional<double> wall_velocity;        ///< V of the top wall along x, in d per time unit
-  std::optional<double> inertial_number;      ///< target I_g = (V/H) sqrt(m/P); converted to V
+  /// Target I_g = (V/H) sqrt(m/P), converted to V when shearing starts.
+  std::optional<double> inertial_number = kDefaultInertialNumber;
   double gravity = 0.0;                       ///< g along -y (towards the fixed wall)
+  bool operator==(const ControlDef&) const = default;
 };
 
 struct PreparationDef {

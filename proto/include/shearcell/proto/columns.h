@@ -75,7 +75,10 @@ std::optional<Cell> parse_cell(std::string_view text, CellFormat format);
 template <typename Row>
 std::string csv_header(const ColumnTable<Row>& table) {
   std::string out;
-  for (const Column<Row>& c : table) out += (out.empty() ? "" : ",") + column_header(c);
+  for (const Column<Row>& c : table) {
+    if (!out.empty()) out += ',';
+    out += column_header(c);
+  }
   return out + '\n';
 }
 

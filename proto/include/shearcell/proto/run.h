@@ -33,17 +33,10 @@ std::string_view state_name(RunState s);
 std::optional<RunState> parse_state(std::string_view name);  ///< case-insensitive
 bool is_terminal(RunState s);  ///< succeeded, failed, cancelled
 
-/// Setpoints a client may change while a run goes on (PATCH merges into this). Exactly one of
-/// wall_velocity and inertial_number is set; a default Control equals control_of(Scene{})
-/// (inertial_number kDefaultInertialNumber). Units as in the scene: pressure m/T^2, wall
-/// velocity d/T, gravity d/T^2, inertial number dimensionless.
-struct Control {
-  double pressure = 1.0;
-  std::optional<double> wall_velocity;
-  std::optional<double> inertial_number = kDefaultInertialNumber;
-  double gravity = 0.0;
-  bool operator==(const Control&) const = default;
-};
+/// Setpoints a client may change while a run goes on (PATCH merges into this): the core's one
+/// control type (core/definition.h). Exactly one of wall_velocity and inertial_number is set
+/// in every document; a default Control equals control_of(Scene{}).
+using Control = ControlDef;
 
 struct RunMetadata {
   std::string id;                             ///< "r-" + 12 lowercase hex digits

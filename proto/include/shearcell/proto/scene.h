@@ -23,8 +23,8 @@ namespace shearcell::proto {
 inline constexpr std::string_view kSceneFormat = "shearcell/scene/v1";
 
 /// Target inertial number used when a scene gives neither control.wall_velocity nor
-/// control.inertial_number.
-inline constexpr double kDefaultInertialNumber = 0.1;
+/// control.inertial_number (core/definition.h).
+using shearcell::kDefaultInertialNumber;
 
 /// How long to run, and how often to sample.
 struct RunDef {
@@ -54,16 +54,10 @@ struct SteadyStateDef {
   bool operator==(const SteadyStateDef&) const = default;
 };
 
-/// The SimulationDef of a scene that gives no keys: the definition.h defaults, with
-/// control.inertial_number set to kDefaultInertialNumber.
-inline SimulationDef default_scene_simulation() {
-  SimulationDef def;
-  def.control.inertial_number = kDefaultInertialNumber;
-  return def;
-}
+/// The SimulationDef of a scene that gives no keys: the definition.h defaults.
+inline SimulationDef default_scene_simulation() { return SimulationDef{}; }
 
-/// A complete scene. A default-constructed Scene equals parse_scene({}): in particular its
-/// control.inertial_number is kDefaultInertialNumber (the core default leaves it empty).
+/// A complete scene. A default-constructed Scene equals parse_scene({}).
 /// Named points of the speed/accuracy trade, measured in docs/accuracy.md. A preset sets
 /// numerics.integrator, numerics.time_step, run.steady_strain, observables.profiles and
 /// observables.network; any of those keys given in the scene overrides it. custom: none.

@@ -350,7 +350,8 @@ void write_results(const Sweep& sweep, const fs::path& out) {
       csv += ',';
       csv += value_text(v);
     }
-    csv += "," + status.value("state", "") + "," + csv_number(number_at(status, "strain")) + "," +
+    csv += ',';
+    csv += status.value("state", "") + "," + csv_number(number_at(status, "strain")) + "," +
            (steady == "-" || steady == "transient" ? "" : steady) + "," + csv_number(i_value) +
            "," + csv_number(i_error) + "," + csv_number(mu_value) + "," + csv_number(mu_error) +
            "," + csv_number(nu_value) + "," + csv_number(nu_error) + "," + csv_number(z_value) +
@@ -361,7 +362,8 @@ void write_results(const Sweep& sweep, const fs::path& out) {
       md += value_text(v);
       md += " |";
     }
-    md += " " + status.value("state", "") + " | " +
+    md += ' ';
+    md += status.value("state", "") + " | " +
           number_text(number_at(status, "strain"), "%.2f") + " | " + steady + " | " +
           with_error(i_value, i_error) + " | " + with_error(mu_value, mu_error) + " | " +
           with_error(nu_value, nu_error) + " | " + with_error(z_value, z_error) + " |\n";

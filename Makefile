@@ -6,7 +6,7 @@ SCENE ?= examples/standard.json
 OUT ?= out/standard
 
 # Build and test dependencies, all from Debian.
-PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libspdlog-dev libeigen3-dev libboost-dev
+PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libspdlog-dev libeigen3-dev libboost-dev libvalijson-dev
 # What only the tests need beyond that: meshio reads snapshot.vtu back.
 TEST_PACKAGES := python3-meshio
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)

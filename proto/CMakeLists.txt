@@ -1,3 +1,7 @@
+# The scene schema file, built in: parse_scene validates every scene against it (valijson).
+file(READ ${CMAKE_CURRENT_SOURCE_DIR}/scene.schema.json SCENE_SCHEMA_TEXT)
+configure_file(src/scene_schema.cc.in ${CMAKE_CURRENT_BINARY_DIR}/generated/scene_schema.cc @ONLY)
+
 add_library(shearcell_proto
   src/scene.cc
   src/observables_output.cc
@@ -6,9 +10,11 @@ add_library(shearcell_proto
   src/snapshot_vtk.cc
   src/provenance.cc
   src/columns.cc
+  src/schema_check.cc
+  ${CMAKE_CURRENT_BINARY_DIR}/generated/scene_schema.cc
 )
 add_library(shearcell::proto ALIAS shearcell_proto)
-target_include_directories(shearcell_proto PUBLIC include)
+target_include_directories(shearcell_proto PUBLIC include PRIVATE src)
 target_link_libraries(shearcell_proto PUBLIC shearcell::core nlohmann_json::nlohmann_json)
 # Where the schema files live, for tools and tests that read the contract itself.
 target_compile_definitions(shearcell_proto PUBLIC SHEARCELL_PROTO_DIR="${CMAKE_CURRENT_SOURCE_DIR}")

@@ -510,6 +510,7 @@ Scene parse_scene(const json& j) {
                     s.steady_state);
 
   check_consistency(s);
+  check_scene_against_schema(j);  // the contract file itself: whatever the checks above miss
   return s;
 }
 

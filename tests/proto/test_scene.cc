@@ -799,3 +799,34 @@ TEST(SceneSchema, ExamplesUseOnlySchemaKeys) {
 }
 
 }  // namespace
+
+namespace {
+
+// The schema file itself is the contract (check_scene_against_schema, valijson): a document
+// it refuses is refused with the key path and the schema's rule, and every shipped example
+// and every scene this reader writes pass it.
+TEST(SceneSchemaFile, RefusesWhatTheFileRefusesNamingTheKey) {
+  using shearcell::proto::check_scene_against_schema;
+  using shearcell::proto::SceneError;
+  try {
+    check_scene_against_schema({{"control", {{"pressure", -1}}}});
+    ADD_FAILURE() << "a negative pressure passed the schema";
+  } catch (const SceneError& e) {
+    EXPECT_EQ(e.key_path(), "control.pressure");
+    EXPECT_NE(std::string(e.what()).find("got integer -1"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("scene.schema.json"), std::string::npos) << e.what();
+  }
+  try {
+    check_scene_against_schema({{"material", {{"frictoin", 0.3}}}});
+    ADD_FAILURE() << "an unknown key passed the schema";
+  } catch (const SceneError& e) {
+    EXPECT_NE(std::string(e.what()).find("frictoin"), std::string::npos) << e.what();
+  }
+  // The full ranges of integers (seed up to 2^64 - 1, integral floats) are the schema's too.
+  EXPECT_NO_THROW(check_scene_against_schema(
+      {{"seed", std::numeric_limits<std::uint64_t>::max()}, {"grains", {{"count", 500.0}}}}));
+  EXPECT_NO_THROW(check_scene_against_schema(
+      shearcell::proto::scene_to_json(shearcell::proto::Scene{})));
+}
+
+}  // namespace

@@ -1,6 +1,7 @@
 // The scene file: a JSON description of one plane-shear run (format "shearcell/scene/v1").
 // parse_scene() validates a JSON document against the rules of proto/scene.schema.json (plus a
-// few cross-field checks no schema can express) and fills the core definition structs;
+// few cross-field checks no schema can express), then against the schema file itself (built
+// in, valijson), and fills the core definition structs;
 // scene_to_json() writes a scene back with every default filled in. See proto/README.md.
 //
 // Units: lengths in mean grain diameters d, masses in mean grain masses m; the time unit is set
@@ -94,6 +95,12 @@ class SceneError : public std::runtime_error {
  private:
   std::string key_path_;
 };
+
+/// Validates a scene document against proto/scene.schema.json itself (built in; valijson).
+/// Throws SceneError naming the key path and the schema's rule ("control.pressure: Expected
+/// number greater than 0.000000, got -1 (proto/scene.schema.json)"). parse_scene calls it
+/// after its own checks, whose messages are the more precise.
+void check_scene_against_schema(const nlohmann::json& document);
 
 /// Validates `j` and returns the scene it describes. Every key is optional; absent keys take
 /// the defaults of definition.h / RunDef. Throws SceneError on the first problem found.

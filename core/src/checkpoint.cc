@@ -6,6 +6,7 @@
 #include <string>
 #include <type_traits>
 
+#include "byte_stream.h"
 #include "shearcell/core/simulation.h"
 
 namespace shearcell {
@@ -13,65 +14,6 @@ namespace shearcell {
 namespace {
 
 constexpr char kMagic[8] = {'S', 'H', 'E', 'A', 'R', 'C', 'K', 'P'};
-
-class Writer {
- public:
-  template <typename T>
-  void put(const T& value) {
-    static_assert(std::is_arithmetic_v<T> || std::is_enum_v<T>);
-    append(&value, sizeof value);
-  }
-  void put(bool value) { put(static_cast<std::uint8_t>(value)); }
-  template <typename T>
-  void put(const std::vector<T>& values) {
-    put(static_cast<std::uint64_t>(values.size()));
-    append(values.data(), values.size() * sizeof(T));
-  }
-  const std::string& bytes() const { return bytes_; }
-
- private:
-  void append(const void* data, std::size_t n) { bytes_.append(static_cast<const char*>(data), n); }
-  std::string bytes_;
-};
-
-class Reader {
- public:
-  explicit Reader(const std::string& bytes) : bytes_(bytes) {}
-  template <typename T>
-  void get(T& value) {
-    static_assert(std::is_arithmetic_v<T> || std::is_enum_v<T>);
-    take(&value, sizeof value);
-  }
-  void get(bool& value) {
-    std::uint8_t v;
-    get(v);
-    value = v != 0;
-  }
-  template <typename T>
-  void get(std::vector<T>& values) {
-    std::uint64_t n;
-    get(n);
-    if (n > (bytes_.size() - offset_) / sizeof(T)) throw CheckpointError("checkpoint is truncated");
-    values.resize(n);
-    take(values.data(), n * sizeof(T));
-  }
-  bool at_end() const { return offset_ == bytes_.size(); }
-
- private:
-  void take(void* out, std::size_t n) {
-    if (n > bytes_.size() - offset_) throw CheckpointError("checkpoint is truncated");
-    std::memcpy(out, bytes_.data() + offset_, n);
-    offset_ += n;
-  }
-  const std::string& bytes_;
-  std::size_t offset_ = 0;
-};
-
-std::uint64_t fnv1a(const std::string& bytes) {
-  std::uint64_t hash = 1469598103934665603ull;
-  for (unsigned char c : bytes) hash = (hash ^ c) * 1099511628211ull;
-  return hash;
-}
 
 }  // namespace
 
@@ -113,43 +55,44 @@ struct CheckpointAccess {
 };
 
 void Simulation::save(std::ostream& out) const {
-  Writer w;
-  CheckpointAccess::fields(*this, kCheckpointVersion, [&](const auto& v) { w.put(v); });
-  const std::string& payload = w.bytes();
-  const std::uint32_t version = kCheckpointVersion;
-  const std::uint64_t size = payload.size(), checksum = fnv1a(payload);
-  out.write(kMagic, sizeof kMagic);
-  out.write(reinterpret_cast<const char*>(&version), sizeof version);
-  out.write(reinterpret_cast<const char*>(&size), sizeof size);
-  out.write(payload.data(), static_cast<std::streamsize>(payload.size()));
-  out.write(reinterpret_cast<const char*>(&checksum), sizeof checksum);
+  bytes::Writer payload;
+  CheckpointAccess::fields(*this, kCheckpointVersion, [&](const auto& v) { payload(v); });
+  bytes::Writer frame;
+  frame.raw(std::string_view(kMagic, sizeof kMagic));
+  frame(kCheckpointVersion);
+  frame(static_cast<std::uint64_t>(payload.bytes().size()));
+  frame.raw(payload.bytes());
+  frame(bytes::checksum(payload.bytes()));
+  out.write(frame.bytes().data(), static_cast<std::streamsize>(frame.bytes().size()));
   if (!out) throw CheckpointError("could not write checkpoint");
 }
 
 std::unique_ptr<Simulation> Simulation::load(std::istream& in) {
   char magic[sizeof kMagic];
-  std::uint32_t version = 0;
-  std::uint64_t size = 0, checksum = 0;
   in.read(magic, sizeof magic);
   if (!in || std::memcmp(magic, kMagic, sizeof kMagic) != 0)
     throw CheckpointError("not a shearcell checkpoint (bad magic)");
-  in.read(reinterpret_cast<char*>(&version), sizeof version);
-  if (!in || version < kOldestCheckpointVersion || version > kCheckpointVersion)
+  bytes::Reader head(bytes::StreamSource(in), "checkpoint");
+  std::uint32_t version = 0;
+  head(version);
+  if (version < kOldestCheckpointVersion || version > kCheckpointVersion)
     throw CheckpointError("checkpoint format version " + std::to_string(version) +
                           " is not supported (this build reads version " +
                           std::to_string(kCheckpointVersion) + ")");
-  in.read(reinterpret_cast<char*>(&size), sizeof size);
-  if (!in || size > (std::uint64_t{1} << 40)) throw CheckpointError("checkpoint is truncated");
+  std::uint64_t size = 0;
+  head(size);
+  if (size > (std::uint64_t{1} << 40)) throw CheckpointError("checkpoint is truncated");
   std::string payload(size, '\0');
   in.read(payload.data(), static_cast<std::streamsize>(size));
-  in.read(reinterpret_cast<char*>(&checksum), sizeof checksum);
+  std::uint64_t checksum = 0;
   if (!in) throw CheckpointError("checkpoint is truncated");
-  if (fnv1a(payload) != checksum)
+  head(checksum);
+  if (bytes::checksum(payload) != checksum)
     throw CheckpointError("checkpoint is corrupt (checksum mismatch)");
 
   std::unique_ptr<Simulation> sim(new Simulation());
-  Reader r(payload);
-  CheckpointAccess::fields(*sim, version, [&](auto& v) { r.get(v); });
+  bytes::Reader r(bytes::StringSource(payload), "checkpoint");
+  CheckpointAccess::fields(*sim, version, [&](auto& v) { r(v); });
   if (!r.at_end()) throw CheckpointError("checkpoint has trailing bytes");
   if (version < 2) sim->pairs_.reference_x.clear();  // no build offset: rebuild at once
   return sim;

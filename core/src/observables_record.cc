@@ -6,6 +6,7 @@
 #include <ostream>
 #include <stdexcept>
 
+#include "byte_stream.h"
 #include "shearcell/core/checkpoint.h"
 #include "shearcell/core/observables.h"
 
@@ -270,88 +271,64 @@ namespace {
 constexpr char kRecorderMagic[8] = {'S', 'C', 'O', 'B', 'S', 'R', 'E', 'C'};
 constexpr std::uint32_t kRecorderVersion = 1;
 
-template <typename T>
-void put(std::ostream& out, const T& v) {
-  out.write(reinterpret_cast<const char*>(&v), sizeof v);
-}
-void put_vector(std::ostream& out, const std::vector<double>& v) {
-  put(out, static_cast<std::uint64_t>(v.size()));
-  out.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size() * 8));
-}
-template <typename T>
-void get(std::istream& in, T& v) {
-  if (!in.read(reinterpret_cast<char*>(&v), sizeof v))
-    throw CheckpointError("observables checkpoint is truncated");
-}
-void get_vector(std::istream& in, std::vector<double>& v) {
-  std::uint64_t n;
-  get(in, n);
-  if (n > (std::uint64_t{1} << 28)) throw CheckpointError("observables checkpoint is corrupt");
-  v.resize(n);
-  if (!in.read(reinterpret_cast<char*>(v.data()), static_cast<std::streamsize>(n * 8)))
-    throw CheckpointError("observables checkpoint is truncated");
-}
-
 }  // namespace
 
 void ObservablesRecorder::save(std::ostream& out) const {
-  out.write(kRecorderMagic, sizeof kRecorderMagic);
-  put(out, kRecorderVersion);
-  put(out, static_cast<std::uint8_t>(def_.profiles));
-  put(out, static_cast<std::uint8_t>(def_.network));
-  put(out, def_.bin_width), put(out, def_.wall_exclusion);
-  put(out, static_cast<std::int32_t>(def_.angle_bins)), put(out, def_.block_strain);
-  put(out, origin_), put(out, block_strain_);
-  put(out, static_cast<std::uint64_t>(blocks_.size()));
+  bytes::Writer w;
+  w.raw(std::string_view(kRecorderMagic, sizeof kRecorderMagic));
+  w(kRecorderVersion);
+  w(static_cast<std::uint8_t>(def_.profiles)), w(static_cast<std::uint8_t>(def_.network));
+  w(def_.bin_width), w(def_.wall_exclusion);
+  w(static_cast<std::int32_t>(def_.angle_bins)), w(def_.block_strain);
+  w(origin_), w(block_strain_);
+  w(static_cast<std::uint64_t>(blocks_.size()));
   for (const Block& b : blocks_) {
     for (double v : {b.start, b.first_strain, b.last_strain, b.length, b.gravity, b.wall_velocity, b.height, b.height2, b.energy,
                      b.energy2, b.top_fx, b.top_fy, b.bottom_fx, b.bottom_fy, b.grains,
                      b.contact_ends, b.sliding_ends, b.normal_sum, b.normal_sin2,
                      b.tangential_sum, b.tangential_cos2})
-      put(out, v);
-    put(out, b.samples);
-    put_vector(out, b.bins);
-    put_vector(out, b.angle_count);
-    put_vector(out, b.angle_normal);
-    put_vector(out, b.angle_tangential);
+      w(v);
+    w(b.samples);
+    w(b.bins), w(b.angle_count), w(b.angle_normal), w(b.angle_tangential);
   }
+  out.write(w.bytes().data(), static_cast<std::streamsize>(w.bytes().size()));
 }
 
 ObservablesRecorder ObservablesRecorder::load(std::istream& in) {
   char magic[8];
   if (!in.read(magic, sizeof magic) || !std::equal(magic, magic + 8, kRecorderMagic))
     throw CheckpointError("not an observables checkpoint");
-  std::uint32_t version;
-  get(in, version);
+  bytes::Reader r(bytes::StreamSource(in), "observables checkpoint");
+  std::uint32_t version = 0;
+  r(version);
   if (version != kRecorderVersion)
     throw CheckpointError("observables checkpoint version " + std::to_string(version) +
                           " is not supported (expected " + std::to_string(kRecorderVersion) + ")");
-  ObservablesRecorder r;
-  std::uint8_t profiles, network;
-  std::int32_t angle_bins;
-  get(in, profiles), get(in, network);
-  r.def_.profiles = profiles != 0, r.def_.network = network != 0;
-  get(in, r.def_.bin_width), get(in, r.def_.wall_exclusion);
-  get(in, angle_bins), get(in, r.def_.block_strain);
-  r.def_.angle_bins = angle_bins;
-  get(in, r.origin_), get(in, r.block_strain_);
-  std::uint64_t count;
-  get(in, count);
+  ObservablesRecorder rec;
+  std::uint8_t profiles = 0, network = 0;
+  std::int32_t angle_bins = 0;
+  r(profiles), r(network);
+  rec.def_.profiles = profiles != 0, rec.def_.network = network != 0;
+  r(rec.def_.bin_width), r(rec.def_.wall_exclusion);
+  r(angle_bins), r(rec.def_.block_strain);
+  rec.def_.angle_bins = angle_bins;
+  r(rec.origin_), r(rec.block_strain_);
+  std::uint64_t count = 0;
+  r(count);
   if (count > kMaxBlocks) throw CheckpointError("observables checkpoint is corrupt");
-  r.blocks_.resize(count);
-  for (Block& b : r.blocks_) {
+  rec.blocks_.resize(count);
+  for (Block& b : rec.blocks_) {
     for (double* v : {&b.start, &b.first_strain, &b.last_strain, &b.length, &b.gravity, &b.wall_velocity, &b.height, &b.height2,
                       &b.energy, &b.energy2, &b.top_fx, &b.top_fy, &b.bottom_fx, &b.bottom_fy,
                       &b.grains, &b.contact_ends, &b.sliding_ends, &b.normal_sum,
                       &b.normal_sin2, &b.tangential_sum, &b.tangential_cos2})
-      get(in, *v);
-    get(in, b.samples);
-    get_vector(in, b.bins);
-    get_vector(in, b.angle_count);
-    get_vector(in, b.angle_normal);
-    get_vector(in, b.angle_tangential);
+      r(*v);
+    r(b.samples);
+    for (std::vector<double>* v : {&b.bins, &b.angle_count, &b.angle_normal, &b.angle_tangential}) {
+      r.bounded(*v, std::uint64_t{1} << 28);
+    }
   }
-  return r;
+  return rec;
 }
 
 }  // namespace shearcell

@@ -1,3 +1,4 @@
+#include "byte_stream.h"
 #include "shearcell/core/shear_run.h"
 
 #include "shearcell/core/checkpoint.h"
@@ -153,16 +154,15 @@ Observables ShearRun::observables(bool* steady) const {
 
 void ShearRun::save(std::ostream& out) const {
   sim_->save(out);
-  out.write(kRunnerMagic, sizeof kRunnerMagic);
-  out.write(reinterpret_cast<const char*>(&next_time_sample_), sizeof next_time_sample_);
-  out.write(reinterpret_cast<const char*>(&next_strain_sample_), sizeof next_strain_sample_);
+  bytes::Writer w;
+  w.raw(std::string_view(kRunnerMagic, sizeof kRunnerMagic));
+  w(next_time_sample_), w(next_strain_sample_);
+  out.write(w.bytes().data(), static_cast<std::streamsize>(w.bytes().size()));
   recorder_.save(out);
   monitor_.save(out);
-  out.write(reinterpret_cast<const char*>(&restart_.step), sizeof restart_.step);
-  out.write(reinterpret_cast<const char*>(&restart_.strain), sizeof restart_.strain);
-  const std::uint64_t length = restart_.reason.size();
-  out.write(reinterpret_cast<const char*>(&length), sizeof length);
-  out.write(restart_.reason.data(), static_cast<std::streamsize>(length));
+  bytes::Writer tail;
+  tail(restart_.step), tail(restart_.strain), tail(restart_.reason);
+  out.write(tail.bytes().data(), static_cast<std::streamsize>(tail.bytes().size()));
 }
 
 std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& in) {
@@ -170,19 +170,14 @@ std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& i
   run->sim_->set_threads(def.simulation.numerics.threads);  // not part of the state
   char magic[8];
   if (in.read(magic, sizeof magic) && std::equal(magic, magic + 8, kRunnerMagic)) {
-    in.read(reinterpret_cast<char*>(&run->next_time_sample_), sizeof run->next_time_sample_);
-    in.read(reinterpret_cast<char*>(&run->next_strain_sample_), sizeof run->next_strain_sample_);
+    bytes::Reader head(bytes::StreamSource(in), "runner checkpoint");
+    head(run->next_time_sample_), head(run->next_strain_sample_);
     run->recorder_ = ObservablesRecorder::load(in);
     run->monitor_ = SteadyStateMonitor::load(in);
     StatisticsRestart& r = run->restart_;
-    std::uint64_t length = 0;
-    in.read(reinterpret_cast<char*>(&r.step), sizeof r.step);
-    in.read(reinterpret_cast<char*>(&r.strain), sizeof r.strain);
-    in.read(reinterpret_cast<char*>(&length), sizeof length);
-    if (!in || length > 4096) throw CheckpointError("runner checkpoint is truncated or corrupt");
-    r.reason.resize(length);
-    in.read(r.reason.data(), static_cast<std::streamsize>(length));
-    if (!in) throw CheckpointError("runner checkpoint is truncated");
+    bytes::Reader tail(bytes::StreamSource(in), "runner checkpoint");
+    tail(r.step), tail(r.strain), tail(r.reason);
+    if (r.reason.size() > 4096) throw CheckpointError("runner checkpoint is truncated or corrupt");
   }
   // The precision of the loaded state, so that a resumed run stops where it would have.
   run->precision_blocks_ = ~std::uint64_t{0};

@@ -1,3 +1,4 @@
+#include "byte_stream.h"
 #include "shearcell/core/steady_state.h"
 
 #include <algorithm>
@@ -32,91 +33,6 @@ constexpr std::size_t kMinTail = 16;
 // A stationary series fails it 5% of the time, which only delays the verdict by a block.
 constexpr double kOnsetShift = 2.0;
 constexpr double kOnsetBlocks = 8;
-
-// --- Little-endian byte streams ----------------------------------------------------------------
-
-std::uint64_t fnv1a(const std::string& bytes) {
-  std::uint64_t hash = 1469598103934665603ull;
-  for (unsigned char c : bytes) hash = (hash ^ c) * 1099511628211ull;
-  return hash;
-}
-
-class ByteWriter {
- public:
-  void unsigned_le(std::uint64_t value, int bytes) {
-    for (int i = 0; i < bytes; ++i) bytes_.push_back(static_cast<char>((value >> (8 * i)) & 0xff));
-  }
-  void operator()(const double& v) { unsigned_le(std::bit_cast<std::uint64_t>(v), 8); }
-  void operator()(const std::uint64_t& v) { unsigned_le(v, 8); }
-  void operator()(const std::int64_t& v) { unsigned_le(static_cast<std::uint64_t>(v), 8); }
-  void operator()(const bool& v) { unsigned_le(v ? 1 : 0, 1); }
-  void operator()(const SteadyVerdict& v) { unsigned_le(static_cast<std::uint8_t>(v), 1); }
-  void operator()(const std::string& v) {
-    unsigned_le(v.size(), 8);
-    bytes_ += v;
-  }
-  template <typename T>
-  void operator()(const std::vector<T>& values) {
-    unsigned_le(values.size(), 8);
-    for (const T& v : values) (*this)(v);
-  }
-  void variable(const std::vector<double>& values, std::uint64_t) { (*this)(values); }
-  std::string& bytes() { return bytes_; }
-
- private:
-  std::string bytes_;
-};
-
-class ByteReader {
- public:
-  explicit ByteReader(const std::string& bytes) : bytes_(bytes) {}
-  std::uint64_t unsigned_le(int bytes) {
-    if (static_cast<std::size_t>(bytes) > bytes_.size() - offset_)
-      throw CheckpointError("steady-state checkpoint is truncated");
-    std::uint64_t value = 0;
-    for (int i = 0; i < bytes; ++i)
-      value |= std::uint64_t{static_cast<unsigned char>(bytes_[offset_++])} << (8 * i);
-    return value;
-  }
-  void operator()(double& v) { v = std::bit_cast<double>(unsigned_le(8)); }
-  void operator()(std::uint64_t& v) { v = unsigned_le(8); }
-  void operator()(std::int64_t& v) { v = static_cast<std::int64_t>(unsigned_le(8)); }
-  void operator()(bool& v) { v = unsigned_le(1) != 0; }
-  void operator()(SteadyVerdict& v) {
-    const std::uint64_t raw = unsigned_le(1);
-    if (raw > static_cast<std::uint8_t>(SteadyVerdict::steady))
-      throw CheckpointError("steady-state checkpoint has an unknown verdict");
-    v = static_cast<SteadyVerdict>(raw);
-  }
-  void operator()(std::string& v) {
-    const std::uint64_t n = unsigned_le(8);
-    if (n > bytes_.size() - offset_) throw CheckpointError("steady-state checkpoint is truncated");
-    v.assign(bytes_, offset_, n);
-    offset_ += n;
-  }
-  // Vectors were sized from the configuration before the state is read: a length that
-  // differs means the state does not belong to that configuration.
-  template <typename T>
-  void operator()(std::vector<T>& values) {
-    const std::uint64_t n = unsigned_le(8);
-    if (n != values.size())
-      throw CheckpointError("steady-state checkpoint does not match its configuration");
-    for (T& v : values) (*this)(v);
-  }
-  // A vector whose length is state, not configuration: at most `max` elements.
-  void variable(std::vector<double>& values, std::uint64_t max) {
-    const std::uint64_t n = unsigned_le(8);
-    if (n > max || n * 8 > bytes_.size() - offset_)
-      throw CheckpointError("steady-state checkpoint is corrupt (stored samples)");
-    values.resize(static_cast<std::size_t>(n));
-    for (double& v : values) (*this)(v);
-  }
-  bool at_end() const { return offset_ == bytes_.size(); }
-
- private:
-  const std::string& bytes_;
-  std::size_t offset_ = 0;
-};
 
 // What a series' part after `start` is worth, from its statistical inefficiency; a verdict
 // needs `enough` samples, an error to print `reliable` ones (statistics.h).
@@ -500,8 +416,8 @@ void SteadyStateMonitor::fields(Monitor& m, Io&& io) {
   io(m.threshold_);
   io(m.started_), io(m.origin_), io(m.last_strain_);
   io(m.open_index_), io(m.open_count_), io(m.open_first_strain_), io(m.open_sums_);
-  io.variable(m.strain_, kMaxStoredSamples);
-  io.variable(m.values_, kMaxStoredSamples * m.series_count_);
+  io.bounded(m.strain_, kMaxStoredSamples);
+  io.bounded(m.values_, kMaxStoredSamples * m.series_count_);
   if constexpr (!std::is_const_v<Monitor>) {
     if (m.values_.size() != m.strain_.size() * m.series_count_)
       throw CheckpointError("steady-state checkpoint is corrupt (stored samples)");
@@ -528,51 +444,53 @@ void SteadyStateMonitor::fields(Monitor& m, Io&& io) {
 }
 
 void SteadyStateMonitor::save(std::ostream& out) const {
-  ByteWriter payload;
+  bytes::Writer payload;
   payload(config_.block_strain), payload(config_.burn_in_strain);
   payload(config_.min_effective_samples), payload(config_.false_alarm_rate);
-  payload.unsigned_le(config_.series.size(), 8);
+  payload(static_cast<std::uint64_t>(config_.series.size()));
   for (const SteadySeriesDef& s : config_.series) payload(s.name), payload(s.relative_tolerance);
   fields(*this, payload);
 
-  ByteWriter frame;
-  frame.bytes().append(kMagic, sizeof kMagic);
-  frame.unsigned_le(kFormatVersion, 4);
-  frame.unsigned_le(payload.bytes().size(), 8);
-  frame.bytes() += payload.bytes();
-  frame.unsigned_le(fnv1a(payload.bytes()), 8);
+  bytes::Writer frame;
+  frame.raw(std::string_view(kMagic, sizeof kMagic));
+  frame(static_cast<std::uint32_t>(kFormatVersion));
+  frame(static_cast<std::uint64_t>(payload.bytes().size()));
+  frame.raw(payload.bytes());
+  frame(bytes::checksum(payload.bytes()));
   out.write(frame.bytes().data(), static_cast<std::streamsize>(frame.bytes().size()));
   if (!out) throw CheckpointError("could not write steady-state checkpoint");
 }
 
 SteadyStateMonitor SteadyStateMonitor::load(std::istream& in) {
-  const auto read = [&](std::size_t n) {
-    std::string bytes(n, '\0');
-    in.read(bytes.data(), static_cast<std::streamsize>(n));
-    if (!in) throw CheckpointError("steady-state checkpoint is truncated");
-    return bytes;
-  };
-  std::string header = read(sizeof kMagic + 4 + 8);
-  if (std::memcmp(header.data(), kMagic, sizeof kMagic) != 0)
+  char magic[sizeof kMagic];
+  if (!in.read(magic, sizeof magic)) throw CheckpointError("steady-state checkpoint is truncated");
+  if (std::memcmp(magic, kMagic, sizeof kMagic) != 0)
     throw CheckpointError("not a steady-state checkpoint (bad magic)");
-  ByteReader head(header);
-  head.unsigned_le(sizeof kMagic);
-  const std::uint64_t version = head.unsigned_le(4), size = head.unsigned_le(8);
+  bytes::Reader head(bytes::StreamSource(in), "steady-state checkpoint");
+  std::uint32_t version = 0;
+  std::uint64_t size = 0;
+  head(version), head(size);
   if (version != kFormatVersion)
     throw CheckpointError("steady-state checkpoint format version " + std::to_string(version) +
                           " is not supported (this build reads version " +
                           std::to_string(kFormatVersion) + ")");
   if (size > kMaxPayload) throw CheckpointError("steady-state checkpoint is corrupt (size)");
-  const std::string payload = read(static_cast<std::size_t>(size));
-  const std::string checksum_bytes = read(8);
-  if (ByteReader(checksum_bytes).unsigned_le(8) != fnv1a(payload))
+  std::string payload(static_cast<std::size_t>(size), '\0');
+  if (!in.read(payload.data(), static_cast<std::streamsize>(size)))
+    throw CheckpointError("steady-state checkpoint is truncated");
+  std::uint64_t checksum = 0;
+  head(checksum);
+  if (checksum != bytes::checksum(payload))
     throw CheckpointError("steady-state checkpoint is corrupt (checksum mismatch)");
 
-  ByteReader r(payload);
+  // Vectors were sized from the configuration before the state is read: a length that
+  // differs means the state does not belong to that configuration.
+  bytes::Reader r(bytes::StringSource(payload), "steady-state checkpoint", /*fixed_vectors=*/true);
   SteadyStateConfig config;
   r(config.block_strain), r(config.burn_in_strain);
   r(config.min_effective_samples), r(config.false_alarm_rate);
-  const std::uint64_t series = r.unsigned_le(8);
+  std::uint64_t series = 0;
+  r(series);
   if (series > payload.size()) throw CheckpointError("steady-state checkpoint is truncated");
   config.series.resize(series);
   for (SteadySeriesDef& s : config.series) r(s.name), r(s.relative_tolerance);
@@ -584,6 +502,8 @@ SteadyStateMonitor SteadyStateMonitor::load(std::istream& in) {
                           e.what());
   }
   fields(*monitor, r);
+  if (monitor->verdict_ > SteadyVerdict::steady)
+    throw CheckpointError("steady-state checkpoint has an unknown verdict");
   if (!r.at_end()) throw CheckpointError("steady-state checkpoint has trailing bytes");
   return std::move(*monitor);
 }

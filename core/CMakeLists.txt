@@ -23,6 +23,10 @@ find_package(Threads REQUIRED)
 # Eigen (Debian libeigen3-dev): the principal axes of the stress and fabric tensors.
 find_package(Eigen3 3.3 CONFIG REQUIRED)
 target_link_libraries(shearcell_core PRIVATE Threads::Threads Eigen3::Eigen)
+# GCC 12 warns inside Eigen's own headers (a false -Wmaybe-uninitialized, hundreds of lines)
+# in the two files that use it.
+set_source_files_properties(src/principal_axes.cc src/statistics.cc
+  PROPERTIES COMPILE_OPTIONS -Wno-maybe-uninitialized)
 set(core_flags -ffp-contract=off -fno-math-errno -fopenmp-simd)
 target_compile_options(shearcell_core PRIVATE ${core_flags})
 

@@ -71,13 +71,17 @@ std::string format_number(double v) {
   return text;
 }
 
-Snapshot snapshot_of(const Simulation& sim, std::uint64_t generation, bool vtk = false) {
+/// The text of snapshot.vtk or snapshot.vtu (`file`) of these grains.
+std::string snapshot_file_text(const Simulation& sim, const std::string& file) {
+  return file == "snapshot.vtu" ? proto::vtu_snapshot(sim) : proto::vtk_snapshot(sim);
+}
+
+/// The grains' columns, and with `file` that file's text too.
+Snapshot snapshot_of(const Simulation& sim, std::uint64_t generation,
+                     const std::string& file = {}) {
   const GrainState& g = sim.grains();
   Snapshot s;
-  if (vtk) {
-    s.vtk = proto::vtk_snapshot(sim);
-    s.vtu = proto::vtu_snapshot(sim);
-  }
+  if (!file.empty()) s.file_text = snapshot_file_text(sim, file);
   s.step = sim.step_index();
   s.generation = generation;
   s.time = sim.time();
@@ -88,7 +92,7 @@ Snapshot snapshot_of(const Simulation& sim, std::uint64_t generation, bool vtk =
   s.flowing = g.flowing;
   s.kind.resize(g.size());
   for (std::size_t i = 0; i < g.size(); ++i)
-    s.kind[i] = i < g.flowing ? 0 : i < g.top_begin ? 1 : 2;
+    s.kind[i] = g.kind(i);
   return s;
 }
 
@@ -170,7 +174,7 @@ struct RunEngine::SnapshotRequest {
   std::mutex mutex;
   std::condition_variable done_cv;
   bool done = false;
-  bool vtk = false;                // also wants Snapshot::vtk
+  std::string file;  // also wants Snapshot::file_text of this file (snapshot.vtk or .vtu)
   std::optional<Snapshot> result;  // empty: the worker let go first (use the checkpoint)
 
   void fulfil(std::optional<Snapshot> s) {
@@ -295,14 +299,23 @@ class RunEngine::Worker {
  private:
   ShearRun& run() { return session_->run(); }
 
-  /// Serves snapshot requests with the grains as they are now (the VTK text made once, and
-  /// only when one of them asks for it).
+  /// Serves snapshot requests with the grains as they are now (each file's text made once,
+  /// and only when a request asks for it).
   void answer(const std::vector<std::shared_ptr<SnapshotRequest>>& requests) {
     if (requests.empty()) return;
-    bool vtk = false;
-    for (const auto& request : requests) vtk = vtk || request->vtk;
-    const Snapshot now = snapshot_of(run().simulation(), status_.observed_generation, vtk);
-    for (const auto& request : requests) request->fulfil(now);
+    const Simulation& sim = run().simulation();
+    const Snapshot now = snapshot_of(sim, status_.observed_generation);
+    std::map<std::string, std::string> texts;
+    for (const auto& request : requests) {
+      Snapshot answer = now;
+      if (!request->file.empty()) {
+        auto text = texts.find(request->file);
+        if (text == texts.end())
+          text = texts.emplace(request->file, snapshot_file_text(sim, request->file)).first;
+        answer.file_text = text->second;
+      }
+      request->fulfil(std::move(answer));
+    }
   }
 
   void build() {
@@ -1029,8 +1042,7 @@ std::optional<std::string> RunEngine::file(const std::string& id, const std::str
       if (auto stored = store_.read_file(id, name)) return stored;
     }
     try {
-      Snapshot now = latest_grains(id, /*vtk=*/true);
-      return name == "snapshot.vtk" ? now.vtk : now.vtu;
+      return latest_grains(id, name).file_text;
     } catch (const ProtoError& e) {
       if (e.code() == ErrorCode::not_found) return std::nullopt;  // not started yet
       throw;
@@ -1085,9 +1097,9 @@ std::vector<std::string> RunEngine::available_files(const std::string& id) const
   return out;
 }
 
-Snapshot RunEngine::snapshot(const std::string& id) { return latest_grains(id, false); }
+Snapshot RunEngine::snapshot(const std::string& id) { return latest_grains(id, {}); }
 
-Snapshot RunEngine::latest_grains(const std::string& id, bool vtk) {
+Snapshot RunEngine::latest_grains(const std::string& id, const std::string& file) {
   std::shared_ptr<SnapshotRequest> request;
   {
     std::lock_guard lock(mutex_);
@@ -1096,7 +1108,7 @@ Snapshot RunEngine::latest_grains(const std::string& id, bool vtk) {
       std::lock_guard flags(it->second->mutex);
       if (!it->second->released) {
         request = std::make_shared<SnapshotRequest>();
-        request->vtk = vtk;
+        request->file = file;
         it->second->snapshots.push_back(request);
       }
     }
@@ -1115,7 +1127,7 @@ Snapshot RunEngine::latest_grains(const std::string& id, bool vtk) {
   try {
     std::istringstream in(*bytes);
     const auto sim = Simulation::load(in);  // the checkpoint begins with the simulation
-    return snapshot_of(*sim, run->status.observed_generation, vtk);
+    return snapshot_of(*sim, run->status.observed_generation, file);
   } catch (const CheckpointError& e) {
     throw ProtoError(ErrorCode::internal, "run " + id + ": checkpoint.bin: " + e.what());
   }

@@ -56,8 +56,9 @@ struct Snapshot {
   std::vector<std::string> names;            ///< x, y, vx, vy, omega, r
   std::vector<std::vector<double>> columns;  ///< one per name, flowing grains then walls
   std::vector<int> kind;                     ///< 0 flowing, 1 fixed wall, 2 moving wall
-  /// snapshot.vtk and snapshot.vtu of these grains, with contacts; only when file() asks
-  std::string vtk, vtu;
+  /// The text of snapshot.vtk or snapshot.vtu of these grains, with contacts: only the one
+  /// file() asks for
+  std::string file_text;
   /// Rows [0, flowing) are the flowing grains (snapshot/v1 sends only those).
   std::size_t flowing = 0;
 };
@@ -163,8 +164,8 @@ class RunEngine {
   class Worker;            // one run being driven (run_engine.cc)
   friend class Worker;
   void worker_loop();
-  /// snapshot(), and with `vtk` its VTK texts (legacy and XML) as well.
-  Snapshot latest_grains(const std::string& id, bool vtk);
+  /// snapshot(), and with `file` (snapshot.vtk or snapshot.vtu) that file's text as well.
+  Snapshot latest_grains(const std::string& id, const std::string& file);
   void run_one(const std::string& id, Active& active);
   /// Read-modify-write of a stored run under doc_mutex_ (API and workers both change run.json:
   /// the API metadata and spec, the worker its status). Empty when the run is gone.

@@ -3,15 +3,15 @@
 // mirrored by proto/control.schema.json (tests/proto check the two agree).
 #pragma once
 
-#include <array>
 #include <string_view>
+#include <vector>
 
 #include "json_text.h"
 
 namespace shearcell::proto::detail {
 
 /// The keys of a control block, in the order the documents write them.
-inline constexpr std::array<std::string_view, 4> kControlKeys = {
+inline const std::vector<std::string_view> kControlKeys = {
     "pressure", "wall_velocity", "inertial_number", "gravity"};
 
 inline const Range kPressureRange = Range::above(0);              ///< m/T^2

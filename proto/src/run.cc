@@ -57,9 +57,6 @@ class Object {
  public:
   Object(const json& node, std::string path, std::initializer_list<std::string_view> keys)
       : Object(node, std::move(path), std::vector<std::string_view>(keys)) {}
-  template <std::size_t N>
-  Object(const json& node, std::string path, const std::array<std::string_view, N>& keys)
-      : Object(node, std::move(path), std::vector<std::string_view>(keys.begin(), keys.end())) {}
   Object(const json& node, std::string path, std::vector<std::string_view> keys)
       : node_(node), path_(std::move(path)), keys_(std::move(keys)) {
     if (!node_.is_object()) {

@@ -94,12 +94,6 @@ nlohmann::json precision_json(const Precision& p) {
   return {{"targets", targets}, {"reached", p.reached}, {"strain_needed", finite(p.strain_needed)}};
 }
 
-std::string time_series_header() { return csv_header(series_columns()); }
-
-std::string time_series_row(const RunSample& s) {
-  return csv_line(series_columns(), series_row(s));
-}
-
 nlohmann::json summary_json(const Scene& scene, const ShearRun& run, const RunOutcome& outcome) {
   const Simulation& sim = run.simulation();
   bool steady = false;

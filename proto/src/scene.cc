@@ -103,9 +103,6 @@ class Reader {
   /// Reads `node` (which must be an object with no keys outside `keys`) found at `path`.
   Reader(const json& node, std::string path, std::initializer_list<std::string_view> keys)
       : Reader(node, std::move(path), std::vector<std::string_view>(keys)) {}
-  template <std::size_t N>
-  Reader(const json& node, std::string path, const std::array<std::string_view, N>& keys)
-      : Reader(node, std::move(path), std::vector<std::string_view>(keys.begin(), keys.end())) {}
   Reader(const json& node, std::string path, std::vector<std::string_view> keys)
       : node_(node), path_(std::move(path)), keys_(std::move(keys)) {
     if (!node_.is_object()) {
@@ -128,10 +125,6 @@ class Reader {
   /// The nested object at `key` (an empty one when absent).
   Reader section(std::string_view key, std::initializer_list<std::string_view> keys) const {
     return section(key, std::vector<std::string_view>(keys));
-  }
-  template <std::size_t N>
-  Reader section(std::string_view key, const std::array<std::string_view, N>& keys) const {
-    return section(key, std::vector<std::string_view>(keys.begin(), keys.end()));
   }
   Reader section(std::string_view key, std::vector<std::string_view> keys) const {
     const json* v = find(key);

@@ -36,7 +36,7 @@ std::string vtk_snapshot(const Simulation& sim) {
   out << "SCALARS omega double 1\nLOOKUP_TABLE default\n";
   for (std::size_t i = 0; i < n; ++i) out << g.omega[i] << '\n';
   out << "SCALARS kind int 1\nLOOKUP_TABLE default\n";
-  for (std::size_t i = 0; i < n; ++i) out << (i < g.flowing ? 0 : i < g.top_begin ? 1 : 2) << '\n';
+  for (std::size_t i = 0; i < n; ++i) out << g.kind(i) << '\n';
   // Legacy VTK numbers cells vertices first, then lines: the n vertex cells get zeros.
   out << "CELL_DATA " << n + m << "\nSCALARS normal_force double 1\nLOOKUP_TABLE default\n";
   for (std::size_t i = 0; i < n; ++i) out << "0\n";
@@ -93,9 +93,7 @@ std::string vtu_snapshot(const Simulation& sim) {
   data_array(out, "Float64", "velocity", 3, n,
              [&](std::size_t i, auto& o) { o << g.vx[i] << ' ' << g.vy[i] << " 0"; });
   data_array(out, "Float64", "omega", 1, n, [&](std::size_t i, auto& o) { o << g.omega[i]; });
-  data_array(out, "Int32", "kind", 1, n, [&](std::size_t i, auto& o) {
-    o << (i < g.flowing ? 0 : i < g.top_begin ? 1 : 2);
-  });
+  data_array(out, "Int32", "kind", 1, n, [&](std::size_t i, auto& o) { o << g.kind(i); });
   out << "      </PointData>\n      <CellData>\n";
   // Cells are the n grains' vertices, then the contacts' lines: zeros on the vertices.
   const auto contact_value = [&](auto value) {

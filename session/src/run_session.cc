@@ -112,7 +112,6 @@ RunSession::RunSession(proto::Scene scene, RunSink& sink, SessionOptions options
     proto::ControlChange c;
     c.control = proto::control_of(scene_);
     c.source = {{"via", "scene"}};
-    history_.clear();
     record(std::move(c));
   }
 }

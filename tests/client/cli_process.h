@@ -15,15 +15,19 @@ struct CliResult {
   std::string output;  ///< stdout and stderr together
 };
 
-/// Runs SHEARCELL_CLI with `arguments` (a shell command line) and collects its output.
-inline CliResult run_cli(const std::string& arguments) {
-  const std::string command = std::string(SHEARCELL_CLI) + " " + arguments + " 2>&1";
+/// Runs a shell command line and collects its stdout (redirect stderr yourself).
+inline CliResult run_shell(const std::string& command) {
   FILE* pipe = popen(command.c_str(), "r");
   std::string output;
   char buffer[4096];
   while (std::size_t n = fread(buffer, 1, sizeof buffer, pipe)) output.append(buffer, n);
   const int status = pclose(pipe);
   return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, output};
+}
+
+/// Runs SHEARCELL_CLI with `arguments` (a shell command line) and collects its output.
+inline CliResult run_cli(const std::string& arguments) {
+  return run_shell(std::string(SHEARCELL_CLI) + " " + arguments + " 2>&1");
 }
 
 /// A fresh, empty directory under the system's temporary directory, unique per process.

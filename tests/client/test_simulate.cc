@@ -317,12 +317,7 @@ TEST(Simulate, CompletionScriptsCompleteTheCommandLine) {
     const std::string command = "bash -c 'source " + (dir / "c.bash").string() +
                                 "; COMP_WORDS=(" + words + "); COMP_CWORD=" +
                                 std::to_string(cword) + "; _shearcell; echo \"${COMPREPLY[*]}\"'";
-    FILE* pipe = popen(command.c_str(), "r");
-    std::string out;
-    char buffer[4096];
-    while (std::size_t n = fread(buffer, 1, sizeof buffer, pipe)) out.append(buffer, n);
-    pclose(pipe);
-    return out;
+    return shearcell::testing::run_shell(command).output;
   };
   EXPECT_EQ(complete("shearcell sim", 1), "simulate\n");
   EXPECT_EQ(complete("shearcell --server tcp://h:1 simulate --res", 4), "--resume\n");

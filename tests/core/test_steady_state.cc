@@ -134,7 +134,9 @@ TEST(SteadyState, AStepOfThreeStandardDeviationsIsDetectedAndTheSteadyPartRestar
       EXPECT_NEAR(monitor.last_change()->change_strain, change * kStrainStep, 5.0);
       EXPECT_EQ(monitor.last_change()->series, "x");
       // The steady part never reaches back before the estimated change.
-      if (monitor.steady()) EXPECT_GE(*monitor.steady_since(), monitor.last_change()->change_strain);
+      if (monitor.steady()) {
+        EXPECT_GE(*monitor.steady_since(), monitor.last_change()->change_strain);
+      }
       const long end = change + 200 * kSamplesPerBlock;
       feed(monitor, detected_at + 1, end, [&](long) { return noise.next() + step; });
       ASSERT_TRUE(monitor.steady());

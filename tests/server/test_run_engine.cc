@@ -174,7 +174,7 @@ TEST_F(RunEngineTest, SubmitRunsToSucceededWithItsFilesAndEvents) {
   EXPECT_EQ(summary["steps"], done.status.step);
   const auto series = engine.file(id, "timeseries.csv");
   ASSERT_TRUE(series);
-  EXPECT_EQ(series->rfind(proto::time_series_header(), 0), 0u);
+  EXPECT_EQ(series->rfind(proto::csv_header(proto::series_columns()), 0), 0u);
   EXPECT_NE(series->find(",shear,"), std::string::npos);
   EXPECT_TRUE(engine.file(id, "profiles.csv"));
   EXPECT_TRUE(engine.file(id, "angular.csv"));

@@ -26,6 +26,8 @@ struct GrainState {
   std::size_t top_begin = 0;     // rows [top_begin, size()) are the moving wall
 
   std::size_t size() const { return x.size(); }
+  /// What row i is, as the snapshots write it: 0 flowing, 1 fixed wall, 2 moving wall.
+  int kind(std::size_t i) const { return i < flowing ? 0 : i < top_begin ? 1 : 2; }
   void resize(std::size_t n) {
     for (auto* column : columns()) column->assign(n, 0.0);
   }

@@ -1,6 +1,6 @@
 // The files a plane-shear run writes, shared by the offline runner and the daemon:
-// summary.json (format "shearcell/summary/v4"), the rows of timeseries.csv, and the
-// steady-state verdict as JSON. Names and units: proto/OUTPUTS.md.
+// summary.json (format "shearcell/summary/v4") and the steady-state verdict as JSON (the
+// CSV files' columns: columns.h). Names and units: proto/OUTPUTS.md.
 #pragma once
 
 #include <string>
@@ -29,10 +29,6 @@ nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strai
 /// {"targets": {name: {"target", "error", "effective_samples", "reached"}}, "reached",
 ///  "strain_needed"}.
 nlohmann::json precision_json(const Precision& precision);
-
-/// The time-series columns with their units, in CSV header form, and one row.
-std::string time_series_header();
-std::string time_series_row(const RunSample& s);
 
 /// How a run ended, for its summary.
 struct RunOutcome {

@@ -17,6 +17,7 @@
 #include <zmq_addon.hpp>
 
 #include "interrupt.h"
+#include "shearcell/proto/json_reader.h"
 #include "shearcell/proto/run.h"
 
 namespace shearcell::client {
@@ -90,8 +91,8 @@ Message parse_frames(std::vector<zmq::message_t>& frames, bool with_topic) {
   std::size_t first = 0;
   if (with_topic) m.topic = frames.at(first++).to_string();
   if (frames.size() < first + 2) throw std::runtime_error("a message of too few frames");
-  m.header = json::parse(frames[first].to_string_view());
-  m.body = json::parse(frames[first + 1].to_string_view());
+  m.header = proto::parse_json_text(frames[first].to_string_view());
+  m.body = proto::parse_json_text(frames[first + 1].to_string_view());
   for (std::size_t k = first + 2; k < frames.size(); ++k) m.frames.push_back(frames[k].to_string());
   return m;
 }
@@ -118,6 +119,7 @@ int exit_code_for(const std::string& code) {
   if (code == "INVALID_ARGUMENT" || code == "PAYLOAD_TOO_LARGE") return kExitBadArguments;
   if (code == "NOT_FOUND") return kExitNotFound;
   if (code == "CONFLICT" || code == "PRECONDITION_FAILED" || code == "UNAUTHENTICATED" ||
+      code == "PERMISSION_DENIED" ||
       code == "UNAVAILABLE")
     return kExitRefused;
   if (code == "UNSUPPORTED_VERSION") return kExitProtocol;

@@ -76,7 +76,8 @@ class DaemonError : public CommandError {
 };
 
 /// The exit code for a daemon error code: INVALID_ARGUMENT, PAYLOAD_TOO_LARGE -> 2; NOT_FOUND
-/// -> 8; CONFLICT, PRECONDITION_FAILED, UNAUTHENTICATED, UNAVAILABLE -> 9; UNSUPPORTED_VERSION
+/// -> 8; CONFLICT, PRECONDITION_FAILED, UNAUTHENTICATED, PERMISSION_DENIED, UNAVAILABLE -> 9;
+/// UNSUPPORTED_VERSION
 /// -> 7; anything else -> 1.
 int exit_code_for(const std::string& daemon_code);
 

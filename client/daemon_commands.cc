@@ -19,6 +19,7 @@
 #include "interrupt.h"
 #include "run_view.h"
 #include "shearcell/proto/run.h"
+#include "shearcell/proto/json_reader.h"
 #include "shearcell/proto/scene.h"
 
 namespace shearcell::client {
@@ -96,10 +97,9 @@ json load_scene_with_overrides(const std::string& path, const std::vector<std::s
   if (in.bad()) throw CommandError(kExitIo, "cannot read scene " + path);
   json scene;
   try {
-    scene = json::parse(text.str());
-  } catch (const json::parse_error& e) {
-    throw CommandError(kExitBadArguments,
-                       "scene " + path + ": malformed JSON at byte " + std::to_string(e.byte));
+    scene = proto::parse_json_text(text.str());
+  } catch (const proto::JsonTextError& e) {
+    throw CommandError(kExitBadArguments, "scene " + path + ": " + e.what());
   }
   if (!scene.is_object()) {
     throw CommandError(kExitBadArguments, "scene " + path + ": expected a JSON object");
@@ -114,9 +114,12 @@ json load_scene_with_overrides(const std::string& path, const std::vector<std::s
     const std::string value_text = item.substr(eq + 1);
     json value;
     try {
-      value = json::parse(value_text);
-    } catch (const json::parse_error&) {
-      value = value_text;  // a bare word: a string (preparation.kind=dense)
+      value = proto::parse_json_text(value_text);
+    } catch (const proto::JsonTextError& e) {
+      // A bare word is a string (preparation.kind=dense); a number too large is an error.
+      if (!e.key_path().empty() || value_text.find_first_not_of("+-.0123456789eE") == std::string::npos)
+        throw CommandError(kExitBadArguments, "--set " + item.substr(0, eq) + ": " + e.what());
+      value = value_text;
     }
     set_at_path(scene, item.substr(0, eq), value);
   }

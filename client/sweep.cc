@@ -33,6 +33,7 @@
 #include "output_writers.h"
 #include "run_view.h"
 #include "shearcell/core/statistics.h"
+#include "shearcell/proto/json_reader.h"
 #include "shearcell/proto/run.h"
 #include "shearcell/proto/scene.h"
 
@@ -99,10 +100,11 @@ Sweep load_sweep(const std::string& path) {
   if (!in) throw CommandError(kExitIo, "cannot read sweep " + path);
   ordered_json doc;
   try {
-    doc = ordered_json::parse(in);
-  } catch (const ordered_json::parse_error& e) {
-    throw CommandError(kExitBadArguments,
-                       "sweep " + path + ": malformed JSON at byte " + std::to_string(e.byte));
+    std::ostringstream text;
+    text << in.rdbuf();
+    doc = proto::parse_ordered_json_text(text.str());
+  } catch (const proto::JsonTextError& e) {
+    throw CommandError(kExitBadArguments, "sweep " + path + ": " + e.what());
   }
   const auto fail = [&](const std::string& what) {
     throw CommandError(kExitBadArguments, "sweep " + path + ": " + what);
@@ -128,9 +130,11 @@ Sweep load_sweep(const std::string& path) {
     std::ifstream scene_in(file);
     if (!scene_in) fail("base: cannot read " + file.string());
     try {
-      base = json::parse(scene_in);
-    } catch (const json::parse_error& e) {
-      fail("base: " + file.string() + ": malformed JSON at byte " + std::to_string(e.byte));
+      std::ostringstream text;
+      text << scene_in.rdbuf();
+      base = proto::parse_json_text(text.str());
+    } catch (const proto::JsonTextError& e) {
+      fail("base: " + file.string() + ": " + e.what());
     }
   } else if (doc["base"].is_object()) {
     base = json::parse(doc["base"].dump());

@@ -11,6 +11,8 @@ add_library(shearcell_proto
   src/provenance.cc
   src/columns.cc
   src/schema_check.cc
+  src/json_reader.cc
+  src/physical_limits.cc
   ${CMAKE_CURRENT_BINARY_DIR}/generated/scene_schema.cc
 )
 add_library(shearcell::proto ALIAS shearcell_proto)

@@ -14,6 +14,8 @@
 #include <set>
 #include <sstream>
 
+#include "shearcell/proto/json_reader.h"
+
 namespace shearcell::server {
 namespace {
 
@@ -74,9 +76,9 @@ std::string numeric_bind_address(const std::string& address) {
 void apply_config_json(DaemonConfig& config, const std::string& text) {
   json doc;
   try {
-    doc = json::parse(text);
-  } catch (const json::parse_error& e) {
-    throw ConfigError("config: not valid JSON at byte " + std::to_string(e.byte) + ": " + e.what());
+    doc = proto::parse_json_text(text);
+  } catch (const proto::JsonTextError& e) {
+    throw ConfigError((e.key_path().empty() ? "config: " : "config.") + std::string(e.what()));
   }
   if (!doc.is_object()) throw ConfigError("config: expected a JSON object");
   for (const auto& [key, value] : doc.items()) {
@@ -109,6 +111,10 @@ void apply_config_json(DaemonConfig& config, const std::string& text) {
       config.checkpoint_every_seconds = value.get<double>();
     } else if (key == "token") {
       config.token = string_value(value, path);
+    } else if (key == "tokens_file") {
+      config.tokens_file = string_value(value, path);
+    } else if (key == "max_queued") {
+      config.max_queued = static_cast<std::size_t>(integer_value(value, path, 1, 1000000));
     } else if (key == "ports_file") {
       config.ports_file = string_value(value, path);
     } else if (key == "log_level") {
@@ -123,10 +129,10 @@ void apply_config_json(DaemonConfig& config, const std::string& text) {
 
 void validate(const DaemonConfig& config) {
   if (config.bind.empty()) throw ConfigError("--bind: empty address");
-  if (!is_loopback(config.bind) && config.token.empty()) {
+  if (!is_loopback(config.bind) && config.token.empty() && config.tokens_file.empty()) {
     throw ConfigError("--bind " + config.bind +
-                      ": refusing to listen beyond loopback without a token (give --token or "
-                      "SHEARCELL_TOKEN, or bind 127.0.0.1)");
+                      ": refusing to listen beyond loopback without a token (give --token, "
+                      "SHEARCELL_TOKEN or --tokens-file, or bind 127.0.0.1)");
   }
   check_port(config.http_port, "--http-port");
   check_port(config.zmq_control_port, "--zmq-control-port");
@@ -159,9 +165,10 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
                "shearcelld"};
   app.set_version_flag("--version", std::string(kVersion));
 
-  std::optional<std::string> config_file, data_root, bind, token, ports_file, log_level, proto_dir;
+  std::optional<std::string> config_file, data_root, bind, token, tokens_file, ports_file,
+      log_level, proto_dir;
   std::optional<int> http_port, zmq_control_port, zmq_data_port, zmq_snapshot_port, max_grains;
-  std::optional<std::size_t> workers, max_body_bytes;
+  std::optional<std::size_t> workers, max_body_bytes, max_queued;
   std::optional<double> checkpoint_seconds;
   bool no_zmq = false;
 
@@ -181,6 +188,12 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   app.add_option("--token", token,
                  "Bearer token, then required on /v1, /metrics and ZeroMQ, loopback too (or "
                  "SHEARCELL_TOKEN); needed to bind beyond loopback");
+  app.add_option("--tokens-file", tokens_file,
+                 "Scoped tokens, one \"<scope> <token> [name]\" per line (scopes: read, "
+                 "control, admin); reread when it changes");
+  app.add_option("--max-queued", max_queued,
+                 "PENDING runs beyond this are refused with 503 and Retry-After (default 1000)")
+      ->check(CLI::Range(std::size_t{1}, std::size_t{1000000}));
   app.add_option("--ports-file", ports_file, "Write the bound ports here as JSON");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error (default info)");
   app.add_option("--proto-dir", proto_dir, "Directory of openapi.json (or SHEARCELL_PROTO_DIR)");
@@ -228,6 +241,8 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
     config.checkpoint_every_seconds = *checkpoint_seconds;
   }
   if (token) config.token = *token;
+  if (tokens_file) config.tokens_file = *tokens_file;
+  if (max_queued) config.max_queued = *max_queued;
   if (ports_file) config.ports_file = *ports_file;
   if (log_level) config.log_level = *log_level;
   if (proto_dir) config.proto_dir = *proto_dir;

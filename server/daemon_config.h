@@ -5,8 +5,9 @@
 // silently fall back to a default.
 //
 // The daemon refuses to listen beyond loopback without a bearer token: anyone who can reach
-// the port could otherwise start and delete runs. A token, once configured, is required on
-// loopback too (every /v1 route, /metrics, and hello/v1 on ZeroMQ).
+// the port could otherwise start and delete runs. A token (--token, or any of --tokens-file),
+// once configured, is required on loopback too (every /v1 route, /metrics, and hello/v1 on
+// ZeroMQ), and its scope decides what it may do (access.h).
 #pragma once
 
 #include <cstddef>
@@ -42,7 +43,9 @@ struct DaemonConfig {
   int max_grains = 200000;         ///< larger scenes are refused (413)
   std::size_t max_body_bytes = 1 << 20;  ///< REST bodies and ZeroMQ requests (bytes)
   double checkpoint_every_seconds = 30;  ///< wall clock between checkpoints of a running run
-  std::string token;                     ///< bearer token, required once set; empty: none
+  std::string token;                     ///< admin bearer token, required once set; empty: none
+  std::filesystem::path tokens_file;     ///< scoped tokens, "<scope> <token> [name]" (access.h)
+  std::size_t max_queued = 1000;         ///< PENDING runs beyond this are refused (503)
   std::filesystem::path ports_file;      ///< written once every socket is bound: {"http": ...}
   std::string log_level = "info";        ///< trace, debug, info, warn, error, critical, off
   std::filesystem::path proto_dir;       ///< proto/ with openapi.json; default: the source tree's

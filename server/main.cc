@@ -101,12 +101,24 @@ int main(int argc, char** argv) {
     spdlog::warn("msg=\"store problem left alone\" detail={}", quoted(problem));
   }
 
+  std::shared_ptr<AccessList> access;
+  try {
+    access = std::make_shared<AccessList>(config.token, config.tokens_file);
+  } catch (const std::exception& e) {
+    spdlog::critical("msg=\"cannot read the tokens\" error={}", quoted(e.what()));
+    return kExitBadConfig;
+  }
+  access->on_problem([](const std::string& what) {
+    spdlog::warn("msg=\"tokens file\" detail={}", quoted(what));
+  });
+
   EventBus bus(kReplayPerRun);
   EngineConfig engine_config;
   engine_config.workers = config.workers > 0
                               ? config.workers
                               : std::max<std::size_t>(std::thread::hardware_concurrency(), 1);
   engine_config.max_grains = config.max_grains;
+  engine_config.max_queued = config.max_queued;
   engine_config.checkpoint_every_seconds = config.checkpoint_every_seconds;
   RunEngine engine(*store, bus, engine_config);
   engine.start();
@@ -123,7 +135,7 @@ int main(int argc, char** argv) {
       zmq_config.control_port = config.zmq_control_port;
       zmq_config.data_port = config.zmq_data_port;
       zmq_config.snapshot_port = config.zmq_snapshot_port;
-      zmq_config.token = config.token;
+      zmq_config.access = access;
       zmq_config.max_message_bytes = config.max_body_bytes;
       zmq_config.version = kVersion;
       zmq = std::make_unique<ZmqApi>(engine, bus, zmq_config);
@@ -135,7 +147,7 @@ int main(int argc, char** argv) {
     rest_config.bind = numeric_bind_address(config.bind);
     rest_config.port = config.http_port;
     rest_config.max_body_bytes = config.max_body_bytes;
-    rest_config.token = config.token;
+    rest_config.access = access;
     rest_config.proto_dir = config.proto_dir;
     rest_config.version = kVersion;
     rest_config.replay_capacity = kReplayPerRun;
@@ -150,7 +162,7 @@ int main(int argc, char** argv) {
     rest = std::make_unique<RestApi>(engine, bus, rest_config);
     http_port = rest->start();
     spdlog::info("msg=\"http listening\" address={}:{} auth={}", rest_config.bind, http_port,
-                 config.token.empty() ? "none" : "bearer");
+                 access->open() ? "none" : "bearer");
   } catch (const std::exception& e) {
     spdlog::critical("msg=\"cannot listen\" error={}", quoted(e.what()));
     rest.reset();

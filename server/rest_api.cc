@@ -26,6 +26,7 @@
 #include "run_store.h"
 #include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/run_outputs.h"
+#include "shearcell/proto/json_reader.h"
 #include "shearcell/proto/scene.h"
 
 namespace shearcell::server {
@@ -71,10 +72,10 @@ void write_run(httplib::Response& res, int status, const proto::Run& run) {
 
 json parse_body(const std::string& body) {
   try {
-    return json::parse(body);
-  } catch (const json::parse_error& e) {
+    return proto::parse_json_text(body);
+  } catch (const proto::JsonTextError& e) {
     throw ProtoError(ErrorCode::invalid_argument,
-                     "body: malformed JSON at byte " + std::to_string(e.byte) + ": " + e.what());
+                     (e.key_path().empty() ? "body: " : "body.") + std::string(e.what()));
   }
 }
 
@@ -109,16 +110,6 @@ std::optional<std::uint64_t> parse_if_match(const httplib::Request& req) {
   }
 }
 
-bool constant_time_equal(const std::string& a, const std::string& b) {
-  unsigned char diff = a.size() == b.size() ? 0 : 1;
-  const std::string& longer = a.size() >= b.size() ? a : b;
-  for (std::size_t i = 0; i < longer.size(); ++i) {
-    const unsigned char x = i < a.size() ? static_cast<unsigned char>(a[i]) : 0;
-    const unsigned char y = i < b.size() ? static_cast<unsigned char>(b[i]) : 0;
-    diff |= static_cast<unsigned char>(x ^ y);
-  }
-  return diff == 0;
-}
 
 std::string prometheus_label(const std::string& value) {
   std::string out;
@@ -213,7 +204,7 @@ struct RestApi::Impl {
   Impl(RunEngine& e, EventBus& b, RestConfig c) : engine(e), bus(b), config(std::move(c)) {}
 
   void install();
-  bool authorized(const httplib::Request& req) const;
+  std::optional<Principal> authenticate(const httplib::Request& req) const;
 
   /// Runs `handler`, turning every exception into a problem response.
   template <class Handler>
@@ -254,14 +245,21 @@ struct RestApi::Impl {
   std::string metrics_text() const;
 };
 
-bool RestApi::Impl::authorized(const httplib::Request& req) const {
-  if (config.token.empty()) return true;
+std::optional<Principal> RestApi::Impl::authenticate(const httplib::Request& req) const {
+  if (!config.access || config.access->open()) return Principal{Scope::admin, ""};
   const std::string value = req.get_header_value("Authorization");
   const std::string prefix = "Bearer ";
   if (value.size() <= prefix.size() || value.compare(0, prefix.size(), prefix) != 0) {
-    return false;
+    return std::nullopt;
   }
-  return constant_time_equal(value.substr(prefix.size()), config.token);
+  return config.access->find(std::string_view(value).substr(prefix.size()));
+}
+
+// The scope a request needs: reading is read, changing is control, deleting is admin.
+static Scope needed_scope(const std::string& method) {
+  if (method == "DELETE") return Scope::admin;
+  if (method == "POST" || method == "PATCH" || method == "PUT") return Scope::control;
+  return Scope::read;
 }
 
 void RestApi::Impl::install() {
@@ -274,13 +272,28 @@ void RestApi::Impl::install() {
   // Authentication and shutdown come before routing (and before a body is read).
   server.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
     const bool probe = req.path == "/livez" || req.path == "/readyz";
-    if (!probe && !authorized(req)) {
-      res.set_header("WWW-Authenticate", "Bearer");
-      write_problem(res, ErrorCode::unauthenticated,
-                    req.has_header("Authorization") ? "wrong bearer token"
-                                                    : "Authorization: Bearer <token> required",
-                    req.path);
-      return httplib::Server::HandlerResponse::Handled;
+    if (!probe) {
+      const auto principal = authenticate(req);
+      if (!principal) {
+        res.set_header("WWW-Authenticate", "Bearer");
+        write_problem(res, ErrorCode::unauthenticated,
+                      req.has_header("Authorization") ? "wrong bearer token"
+                                                      : "Authorization: Bearer <token> required",
+                      req.path);
+        return httplib::Server::HandlerResponse::Handled;
+      }
+      const Scope needed = needed_scope(req.method);
+      if (!principal->may(needed)) {
+        res.set_header("WWW-Authenticate",
+                       "Bearer error=\"insufficient_scope\", scope=\"" +
+                           std::string(scope_name(needed)) + "\"");
+        write_problem(res, ErrorCode::permission_denied,
+                      req.method + " " + req.path + " needs a token of scope " +
+                          std::string(scope_name(needed)) + "; this one has scope " +
+                          std::string(scope_name(principal->scope)),
+                      req.path);
+        return httplib::Server::HandlerResponse::Handled;
+      }
     }
     if (shutting_down && req.path != "/livez") {
       write_problem(res, ErrorCode::unavailable, "shearcelld is shutting down", req.path);

@@ -23,6 +23,7 @@
 #include <utility>
 #include <vector>
 
+#include "access.h"
 #include "event_bus.h"
 #include "run_documents.h"
 #include "run_engine.h"
@@ -33,7 +34,9 @@ struct RestConfig {
   std::string bind = "127.0.0.1";
   int port = 7600;                       ///< 0: any free port (port() tells which)
   std::size_t max_body_bytes = 1 << 20;  ///< larger bodies get 413
-  std::string token;                     ///< non-empty: /v1 and /metrics need the bearer token
+  /// Who may do what (access.h); null or open(): no token needed. GET needs read, POST and
+  /// PATCH control, DELETE admin.
+  std::shared_ptr<const AccessList> access;
   std::filesystem::path proto_dir;       ///< where openapi.json is read from
   std::string version = "0.1.0";         ///< of the daemon, for GET /v1
   /// ZeroMQ endpoints for GET /v1 ({"control", "data", "snapshot"}), null when ZeroMQ is off.

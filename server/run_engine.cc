@@ -30,6 +30,7 @@
 #include "shearcell/core/shear_run.h"
 #include "shearcell/proto/columns.h"
 #include "shearcell/proto/observables_output.h"
+#include "shearcell/proto/physical_limits.h"
 #include "shearcell/proto/provenance.h"
 #include "shearcell/proto/run_outputs.h"
 #include "shearcell/proto/snapshot_vtk.h"
@@ -832,6 +833,12 @@ std::pair<proto::Run, bool> RunEngine::submit(const json& scene_json,
   std::pair<proto::Run, bool> result;
   {
     std::lock_guard lock(mutex_);
+    if (queue_.size() >= config_.max_queued) {
+      throw ProtoError(ErrorCode::unavailable,
+                       "the run queue is full: " + std::to_string(queue_.size()) +
+                           " runs are waiting for a worker (--max-queued " +
+                           std::to_string(config_.max_queued) + "); retry later");
+    }
     run.metadata.id = store_.new_id();
     result = store_.create(run);
     if (!result.second) return result;  // idempotent: the run of this request id
@@ -877,6 +884,8 @@ proto::Run RunEngine::patch_control(const std::string& id, const json& patch,
                            std::to_string(*if_match));
     }
     const proto::Control control = proto::merge_control(run->spec.control, patch);
+    if (const auto v = proto::control_limit_violation(run->spec.scene, control))
+      throw ProtoError(ErrorCode::invalid_argument, v->message);
     if (control == run->spec.control) return *run;  // nothing changes: no new generation
     run->spec.control = control;
     source["patch"] = patch;

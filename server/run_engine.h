@@ -38,6 +38,7 @@ namespace shearcell::server {
 struct EngineConfig {
   std::size_t workers = 1;               ///< simulation threads (default: the cores)
   int max_grains = 200000;               ///< larger scenes are refused (payload_too_large)
+  std::size_t max_queued = 1000;         ///< PENDING runs beyond this are refused (unavailable)
   double checkpoint_every_seconds = 30;  ///< wall clock between checkpoints of a running run
   double status_every_seconds = 1;       ///< wall clock between status updates (store, stream)
   std::uint64_t steps_per_slice = 1024;  ///< most steps between looks at the mailbox and flags

@@ -109,13 +109,8 @@ void write_all(int fd, std::string_view data, const fs::path& path) {
   }
 }
 
-/// The file's bytes, nullopt when it does not exist.
-std::optional<std::string> read_if_exists(const fs::path& path) {
-  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (fd < 0) {
-    if (errno == ENOENT) return std::nullopt;
-    throw_errno("cannot open", path);
-  }
+/// All of open file `fd` (closed here); `path` names it in errors.
+std::string read_and_close(int fd, const fs::path& path) {
   std::string content;
   char buffer[1 << 16];
   for (;;) {
@@ -131,6 +126,16 @@ std::optional<std::string> read_if_exists(const fs::path& path) {
   }
   ::close(fd);
   return content;
+}
+
+/// The file's bytes, nullopt when it does not exist.
+std::optional<std::string> read_if_exists(const fs::path& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) {
+    if (errno == ENOENT) return std::nullopt;
+    throw_errno("cannot open", path);
+  }
+  return read_and_close(fd, path);
 }
 
 /// mkdir, then fsync of the parent so that the new entry survives a crash.
@@ -867,7 +872,30 @@ std::optional<std::string> RunStore::read_file(const std::string& id,
                                                const std::string& name) const {
   if (!is_plain_name(name) || name[0] == '.')
     throw StoreArgumentError("run " + id + ": \"" + name + "\" is not a file name it may read");
-  return read_if_exists(directory(id) / name);
+  // What is served must be a regular file inside the run's own directory: neither the
+  // directory nor the file may be a symbolic link (one planted there could point anywhere).
+  const fs::path dir = directory(id);
+  const int dir_fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_NOFOLLOW | O_CLOEXEC);
+  if (dir_fd < 0) {
+    if (errno == ENOENT) return std::nullopt;
+    throw_errno("cannot open (a run directory must not be a symbolic link)", dir);
+  }
+  const int fd = ::openat(dir_fd, name.c_str(), O_RDONLY | O_NOFOLLOW | O_CLOEXEC | O_NONBLOCK);
+  const int open_error = errno;
+  ::close(dir_fd);
+  if (fd < 0) {
+    if (open_error == ENOENT) return std::nullopt;
+    if (open_error == ELOOP)
+      throw StoreArgumentError("run " + id + ": " + name +
+                               " is a symbolic link; only regular files are served");
+    throw_errno("cannot open", dir / name, open_error);
+  }
+  struct stat st {};
+  if (::fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
+    ::close(fd);
+    throw StoreArgumentError("run " + id + ": " + name + " is not a regular file");
+  }
+  return read_and_close(fd, dir / name);
 }
 
 std::string RunStore::new_id() const {

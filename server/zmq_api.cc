@@ -29,6 +29,7 @@
 
 #include "run_documents.h"
 #include "run_store.h"
+#include "shearcell/proto/json_reader.h"
 
 namespace shearcell::server {
 
@@ -62,26 +63,40 @@ int port_of(const std::string& endpoint) {
   return colon == std::string::npos ? 0 : std::atoi(endpoint.c_str() + colon + 1);
 }
 
-/// The connections that said hello with the right token, per socket; bounded (the oldest
-/// are forgotten, and must say hello again).
+/// The connections that said hello with a valid token, and its principal, per socket;
+/// bounded (the oldest are forgotten, and must say hello again).
 class Sessions {
  public:
   explicit Sessions(std::size_t capacity) : capacity_(capacity) {}
-  bool contains(const std::string& id) const { return ids_.count(id) > 0; }
-  void add(const std::string& id) {
-    if (!ids_.insert(id).second) return;
+  const Principal* find(const std::string& id) const {
+    const auto it = principals_.find(id);
+    return it == principals_.end() ? nullptr : &it->second;
+  }
+  void add(const std::string& id, Principal principal) {
+    const bool fresh = !principals_.contains(id);
+    principals_[id] = std::move(principal);
+    if (!fresh) return;
     order_.push_back(id);
     while (order_.size() > capacity_) {
-      ids_.erase(order_.front());
+      principals_.erase(order_.front());
       order_.pop_front();
     }
   }
 
  private:
   std::size_t capacity_;
-  std::set<std::string> ids_;
+  std::map<std::string, Principal> principals_;
   std::deque<std::string> order_;
 };
+
+/// The scope each request type needs (hello/v1 and version/v1 need none: they authenticate).
+Scope needed_scope(const std::string& type) {
+  if (type == "delete/v1") return Scope::admin;
+  if (type == "submit/v1" || type == "patch/v1" || type == "pause/v1" || type == "resume/v1" ||
+      type == "cancel/v1")
+    return Scope::control;
+  return Scope::read;
+}
 
 struct Request {
   std::string type;
@@ -156,10 +171,10 @@ Request parse_request(const zmq::message_t& header_frame, const zmq::message_t& 
   Request r;
   json header;
   try {
-    header = json::parse(header_frame.to_string_view());
-  } catch (const json::parse_error& e) {
+    header = proto::parse_json_text(header_frame.to_string_view());
+  } catch (const proto::JsonTextError& e) {
     throw ProtoError(ErrorCode::invalid_argument,
-                     "header: malformed JSON at byte " + std::to_string(e.byte));
+                     (e.key_path().empty() ? "header: " : "header.") + std::string(e.what()));
   }
   if (!header.is_object()) throw ProtoError(ErrorCode::invalid_argument, "header: not an object");
   if (header.contains("seq") && header["seq"].is_number_unsigned()) {
@@ -189,10 +204,10 @@ Request parse_request(const zmq::message_t& header_frame, const zmq::message_t& 
     throw ProtoError(ErrorCode::invalid_argument, "header.seq: required, an integer >= 0");
   }
   try {
-    r.body = json::parse(body_frame.to_string_view());
-  } catch (const json::parse_error& e) {
+    r.body = proto::parse_json_text(body_frame.to_string_view());
+  } catch (const proto::JsonTextError& e) {
     throw ProtoError(ErrorCode::invalid_argument,
-                     "body: malformed JSON at byte " + std::to_string(e.byte));
+                     (e.key_path().empty() ? "body: " : "body.") + std::string(e.what()));
   }
   if (!r.body.is_object()) throw ProtoError(ErrorCode::invalid_argument, "body: not an object");
   return r;
@@ -297,7 +312,10 @@ std::vector<zmq::message_t> ZmqApi::Impl::answer(const std::string& peer,
     const std::string instance = (request.type.empty() ? std::string("request") : request.type) +
                                  "#" + std::to_string(request.seq);
     json header = daemon_header("error/v1", request.seq);
-    if (!request.run.empty() && is_valid_run_id(request.run)) {
+    // A caller without the right to read learns nothing of a run, not even that it exists.
+    const bool may_read = !config.access || config.access->open() ||
+                          (code != ErrorCode::unauthenticated && sessions.find(peer) != nullptr);
+    if (may_read && !request.run.empty() && is_valid_run_id(request.run)) {
       if (const auto run = engine.get(request.run)) {
         header = run_header("error/v1", request.seq, *run);
       }
@@ -335,15 +353,17 @@ std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, cons
                                                            std::string(proto::kProtocol) +
                                                            ", offered " + protocols.dump());
     }
-    if (!config.token.empty()) {
+    std::optional<Principal> principal = Principal{Scope::admin, ""};
+    if (config.access && !config.access->open()) {
       const json& token = r.body.contains("token") ? r.body["token"] : json();
-      if (!token.is_string() || token.get<std::string>() != config.token) {
+      principal = token.is_string() ? config.access->find(token.get<std::string>()) : std::nullopt;
+      if (!principal) {
         throw ProtoError(ErrorCode::unauthenticated,
                          token.is_string() ? "hello.token: wrong token"
                                            : "hello.token: this daemon requires a token");
       }
     }
-    sessions.add(peer);
+    sessions.add(peer, *principal);
     const json body = {{"server", "shearcelld " + config.version},
                        {"protocol", *chosen},
                        {"session", random_session_id()},
@@ -357,8 +377,16 @@ std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, cons
                        {"formats", formats_json()}};
     return json_frames(daemon_header("hello_reply/v1", r.seq), body);
   }
-  if (!config.token.empty() && !sessions.contains(peer)) {
-    throw ProtoError(ErrorCode::unauthenticated, "send hello/v1 with the token first");
+  if (config.access && !config.access->open()) {
+    const Principal* principal = sessions.find(peer);
+    if (!principal) throw ProtoError(ErrorCode::unauthenticated, "send hello/v1 with the token first");
+    const Scope needed = needed_scope(r.type);
+    if (!principal->may(needed)) {
+      throw ProtoError(ErrorCode::permission_denied,
+                       r.type + " needs a token of scope " + std::string(scope_name(needed)) +
+                           "; this connection's has scope " +
+                           std::string(scope_name(principal->scope)));
+    }
   }
   if (snapshot_socket) {
     if (r.type == "get_snapshot/v1") return snapshot_reply(r);

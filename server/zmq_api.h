@@ -29,6 +29,7 @@
 #include <string>
 #include <vector>
 
+#include "access.h"
 #include "event_bus.h"
 #include "run_documents.h"
 #include "run_engine.h"
@@ -41,7 +42,9 @@ struct ZmqConfig {
   int control_port = 7601;         ///< 0: any free port (start() tells which)
   int data_port = 7602;
   int snapshot_port = 7603;
-  std::string token;  ///< non-empty: a connection sends hello/v1 with it first
+  /// Who may do what (access.h); null or open(): no token. Otherwise a connection sends
+  /// hello/v1 with a token first, and its scope covers what it may ask.
+  std::shared_ptr<const AccessList> access;
   std::size_t max_message_bytes = 1 << 20;  ///< largest request (ZMQ_MAXMSGSIZE)
   int data_high_water_mark = 10000;         ///< PUB send HWM per subscriber (messages)
   int snapshot_high_water_mark = 4;         ///< snapshot replies queued per client

@@ -12,6 +12,7 @@ dt/tau_c (numerics.time_step) at which the run stays stable, with `shearcell sim
 A run is
   stable    when the runner exits 0, summary.json says "completed" and no NaN or inf appears
             in its outputs;
+  refused   when the scene reader refuses the scene (exit code 2, nothing run).
   unstable  when the blow-up guard stops it: exit code 3, summary.json "failed", the guard's
             message ("simulation blew up ...") on stderr, and still no NaN or inf in any output;
   BUG       otherwise: a NaN/inf in summary.json (written there as null or as a NaN token),
@@ -404,6 +405,8 @@ def run_one(binary, workdir, setting, params, integrator, time_step, seed, patch
         verdict = "stable"
     elif rc == 3 and status == "failed" and guard_line and not problems:
         verdict = "unstable"
+    elif rc == 2 and summary is None and "error:" in stderr:
+        verdict = "refused"  # the scene reader's limits (proto/physical_limits.h): not run
     elif rc == 5 or (rc is None and not problems):
         verdict = "inconclusive"  # wall-clock budget or timeout: too slow to tell
     else:
@@ -634,6 +637,9 @@ def markdown(results, command, cpu, wall, binary):
         "summary.json other than values, clocks and `final`.")
     add("- **unstable**: the blow-up guard stopped it (exit 3, `failed`, its message on stderr), "
         "every output still finite.")
+    add("- **refused**: the scene reader refused the scene before running it (exit 2, its "
+        "reason on stderr; proto/physical_limits.h): a step far beyond the measured limit, or "
+        "an input no physics bears. In the search it counts as not stable.")
     add("- **BUG**: anything else: a NaN or inf in an output, a crash, a timeout, an exit without "
         "the guard's message.")
     add("")

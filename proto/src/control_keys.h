@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "json_text.h"
+#include "physical_limits.h"
 
 namespace shearcell::proto::detail {
 
@@ -14,9 +15,10 @@ namespace shearcell::proto::detail {
 inline const std::vector<std::string_view> kControlKeys = {
     "pressure", "wall_velocity", "inertial_number", "gravity"};
 
-inline const Range kPressureRange = Range::above(0);              ///< m/T^2
+// kPressureRange (m/T^2) and kInertialNumberRange: physical_limits.h. The wall velocity and
+// gravity have no bound of their own: what they may be depends on the grains and the cell
+// (control_limit_violation).
 inline const Range kWallVelocityRange = Range::any();             ///< d/T
-inline const Range kInertialNumberRange = Range::open_closed(0, 10);
 inline const Range kGravityRange = Range::at_least(0);            ///< d/T^2
 
 }  // namespace shearcell::proto::detail

@@ -44,6 +44,8 @@ struct Range {
   bool lo_open = false;
   double hi = std::numeric_limits<double>::infinity();
   bool hi_open = false;
+  /// Why each bound is where it is, for people (physical_limits.h); may be empty.
+  std::string_view why_low = {}, why_high = {};
 
   static Range any() { return {}; }
   static Range at_least(double lo) { return {lo, false}; }
@@ -54,6 +56,18 @@ struct Range {
   static Range open_closed(double lo, double hi) { return {lo, true, hi, false}; }
   /// (lo, hi)
   static Range open(double lo, double hi) { return {lo, true, hi, true}; }
+  /// The same bounds, with the reasons an error gives below and above them.
+  Range because(std::string_view low, std::string_view high) const {
+    Range r = *this;
+    r.why_low = low, r.why_high = high;
+    return r;
+  }
+  /// "must be in [10, 1e8], got 5" and the reason for the bound `x` is beyond, if any.
+  std::string violation(double x, const std::string& got) const {
+    std::string_view why = x > hi || (hi_open && x == hi) ? why_high : why_low;
+    if (x <= 0 && lo > 0) why = {};  // a positive quantity given as <= 0 needs no physics
+    return "must be " + describe() + ", got " + got + (why.empty() ? "" : ": " + std::string(why));
+  }
 
   bool contains(double x) const {
     const bool lo_ok = lo_open ? x > lo : x >= lo;

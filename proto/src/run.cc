@@ -93,7 +93,7 @@ class Object {
     const double x = v.get<double>();
     if (!std::isfinite(x)) fail(path_of(key), "must be a finite number, got " + format_number(x));
     if (!range.contains(x)) {
-      fail(path_of(key), "must be " + range.describe() + ", got " + format_number(x));
+      fail(path_of(key), range.violation(x, format_number(x)));
     }
     return x;
   }
@@ -658,9 +658,10 @@ struct CodeInfo {
   std::string_view title;
 };
 
-constexpr std::array<CodeInfo, 9> kCodes = {{
+constexpr std::array<CodeInfo, 10> kCodes = {{
     {ErrorCode::invalid_argument, "INVALID_ARGUMENT", 400, "Invalid argument"},
     {ErrorCode::unauthenticated, "UNAUTHENTICATED", 401, "Unauthenticated"},
+    {ErrorCode::permission_denied, "PERMISSION_DENIED", 403, "Permission denied"},
     {ErrorCode::not_found, "NOT_FOUND", 404, "Not found"},
     {ErrorCode::conflict, "CONFLICT", 409, "Conflict with the run's state"},
     {ErrorCode::precondition_failed, "PRECONDITION_FAILED", 412, "Generation mismatch"},

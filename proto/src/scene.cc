@@ -17,6 +17,8 @@
 #include <vector>
 
 #include "control_keys.h"
+#include "shearcell/proto/json_reader.h"
+#include "shearcell/proto/physical_limits.h"
 #include "json_text.h"
 
 namespace shearcell::proto {
@@ -262,7 +264,7 @@ class Reader {
     if (!v.is_number()) fail(key, "expected a number, got " + type_description(v));
     const double x = v.get<double>();
     if (!std::isfinite(x)) fail(key, "must be a finite number, got " + format_number(x));
-    if (!range.contains(x)) fail(key, "must be " + range.describe() + ", got " + format_number(x));
+    if (!range.contains(x)) fail(key, range.violation(x, format_number(x)));
     return x;
   }
 
@@ -271,7 +273,7 @@ class Reader {
     // Bounds of integer keys are small integers or +-infinity, so the double comparison is exact
     // where it matters and only needs to tell "inside" from "far outside" elsewhere.
     if (!range.contains(static_cast<double>(value)) || !std::in_range<T>(value)) {
-      fail(key, "must be " + range.describe() + ", got " + std::to_string(value));
+      fail(key, range.violation(static_cast<double>(value), std::to_string(value)));
     }
     return static_cast<T>(value);
   }
@@ -292,10 +294,10 @@ void read_grains(const Reader& r, GrainsDef& g) {
 void read_cell(const Reader& r, CellDef& c) { r.number("length", c.length, Range::at_least(10)); }
 
 void read_material(const Reader& r, MaterialDef& m) {
-  r.number("friction", m.friction, Range::at_least(0));
-  r.number("restitution", m.restitution, Range::open_closed(0, 1));
+  r.number("friction", m.friction, detail::kFrictionRange);
+  r.number("restitution", m.restitution, detail::kRestitutionRange);
   r.number("stiffness_ratio", m.stiffness_ratio, Range::open_closed(0, 10));
-  r.number("kappa", m.kappa, Range::at_least(10));
+  r.number("kappa", m.kappa, detail::kKappaRange);
   r.boolean("clip_attractive_normal_force", m.clip_attractive_normal_force);
 }
 
@@ -323,7 +325,7 @@ void read_preparation(const Reader& r, PreparationDef& p) {
   r.number("shear_inertial_number", p.shear_inertial_number, Range::open_closed(0, 1));
   r.number("pressure_tolerance", p.pressure_tolerance, Range::open_closed(0, 0.5));
   r.number("window", p.window, Range::above(0));
-  r.number("max_time", p.max_time, Range::above(0));
+  r.number("max_time", p.max_time, detail::kMaxPreparationTimeRange);
   r.boolean("affine_start", p.affine_start);
 }
 
@@ -331,13 +333,13 @@ void read_numerics(const Reader& r, NumericsDef& n) {
   r.enumeration("integrator", n.integrator, kIntegratorKinds);
   r.number("time_step", n.time_step, Range::open_closed(0, 1));
   r.number("skin", n.skin, Range::open_closed(0, 2));
-  r.number("pressure_damping", n.pressure_damping, Range::above(0));
+  r.number("pressure_damping", n.pressure_damping, detail::kPressureDampingRange);
   r.number("max_overlap", n.max_overlap, Range::open(0, 1));
   r.integer("threads", n.threads, Range::closed(1, 256));
 }
 
 void read_run(const Reader& r, RunDef& run) {
-  r.number("shear_strain", run.shear_strain, Range::above(0));
+  r.number("shear_strain", run.shear_strain, detail::kShearStrainRange);
   r.number("steady_strain", run.steady_strain, Range::at_least(0));
   r.target_errors("target_error", run.target_error);
   r.number("sample_every_strain", run.sample_every_strain, Range::above(0));
@@ -348,7 +350,7 @@ void read_run(const Reader& r, RunDef& run) {
 void read_observables(const Reader& r, ObservablesDef& o) {
   r.boolean("profiles", o.profiles);
   r.boolean("network", o.network);
-  r.number("bin_width", o.bin_width, Range::open_closed(0, 5));
+  r.number("bin_width", o.bin_width, detail::kBinWidthRange);
   r.number("wall_exclusion", o.wall_exclusion, Range::at_least(0));
   r.integer("angle_bins", o.angle_bins, Range::closed(4, 3600));
 }
@@ -384,6 +386,7 @@ void check_consistency(const Scene& s) {
                          " so the layer is at least one grain thick",
                      "grains.count");
   }
+  if (const auto v = scene_limit_violation(s)) throw SceneError(v->message, v->key_path);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -521,10 +524,9 @@ Scene load_scene_file(const std::string& path) {
 
   json j;
   try {
-    j = json::parse(text.str());
-  } catch (const json::parse_error& e) {
-    throw SceneError(path + ": JSON syntax error at byte " + std::to_string(e.byte) + ": " +
-                     e.what());
+    j = parse_json_text(text.str());
+  } catch (const JsonTextError& e) {
+    throw SceneError(path + ": " + e.what(), e.key_path());
   }
   try {
     return parse_scene(j);

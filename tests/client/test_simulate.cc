@@ -392,7 +392,8 @@ TEST(Simulate, BadSceneExitsTwoNamingTheKey) {
 TEST(Simulate, BlowUpExitsThreeWithTheCauseInSummary) {
   const fs::path dir = scratch("blowup");
   nlohmann::json scene = small_scene(1.0);
-  scene["numerics"] = {{"time_step", 1.0}};
+  // The largest step accepted at e = 0.1 (physical_limits.h), above gear3's limit there.
+  scene["numerics"] = {{"time_step", 0.0625}};
   const Result r =
       run("simulate " + write_scene(dir, scene).string() + " -q --out " + (dir / "out").string());
   EXPECT_EQ(r.exit_code, 3) << r.output;
@@ -402,15 +403,56 @@ TEST(Simulate, BlowUpExitsThreeWithTheCauseInSummary) {
   fs::remove_all(dir);
 }
 
-TEST(Simulate, ValidButAbsurdInputsEndWithTheGuardAndNoInfiniteOutput) {
-  // Values the schema accepts but no grain survives: an enormous body force, a pressure
-  // whose stresses overflow, a massless wall. Each must end as a failed run with the guard's
-  // message (exit 3), never a crash, and no infinite number or NaN outside the cells the
-  // format leaves undefined (the central-layer columns during preparation) may be written.
+TEST(Simulate, AbsurdInputsAreRefusedNamingTheKeyAndWhy) {
+  // Values no physical scene needs, which once reached invariants inside the simulation (an
+  // uncaught exception, a grid sized from 1e292, NaN from dt^3 overflowing) or never ended:
+  // each is refused before anything runs (exit 2), naming its key and the reason.
+  const std::vector<std::pair<nlohmann::json, std::string>> absurd = {
+      {{{"control", {{"gravity", 1e300}}}}, "control.gravity"},
+      {{{"control", {{"pressure", 1e300}}}}, "control.pressure"},
+      {{{"control", {{"pressure", 1e-320}}}}, "control.pressure"},
+      {{{"control", {{"wall_velocity", 1e300}}}}, "control.wall_velocity"},
+      {{{"control", {{"wall_velocity", 0}}}}, "control.wall_velocity"},
+      {{{"control", {{"inertial_number", 10}}}}, "control.inertial_number"},
+      {{{"numerics", {{"pressure_damping", 1e-300}}}}, "numerics.pressure_damping"},
+      {{{"numerics", {{"time_step", 1.0}}}}, "numerics.time_step"},
+      {{{"material", {{"restitution", 1e-320}}}}, "material.restitution"},
+      {{{"material", {{"friction", 1e308}}}}, "material.friction"},
+      {{{"material", {{"kappa", 1e308}}}}, "material.kappa"},
+      {{{"observables", {{"bin_width", 1e-320}}}}, "observables.bin_width"},
+      {{{"steady_state", {{"block_strain", 1e-320}}}}, "steady_state.block_strain"},
+      {{{"run", {{"shear_strain", 1e308}}}}, "run.shear_strain"},
+  };
+  for (const auto& [extreme, key] : absurd) {
+    SCOPED_TRACE(extreme.dump());
+    const fs::path dir = scratch("absurd");
+    nlohmann::json scene = small_scene(0.3);
+    if (extreme.contains("control") && extreme["control"].contains("wall_velocity"))
+      scene["control"].erase("inertial_number");
+    for (const auto& [section, values] : extreme.items())
+      for (const auto& [k, value] : values.items()) scene[section][k] = value;
+    const Result r =
+        run("simulate " + write_scene(dir, scene).string() + " -q --out " + (dir / "out").string());
+    EXPECT_EQ(r.exit_code, 2) << r.output;
+    EXPECT_NE(r.output.find(key + ": "), std::string::npos) << r.output;
+    // A reason follows the bound: "must be in [a, b], got x: <why>" or a sentence of its own.
+    EXPECT_GT(r.output.size(), key.size() + 60) << r.output;
+    EXPECT_FALSE(fs::exists(dir / "out" / "summary.json"));
+    fs::remove_all(dir);
+  }
+}
+
+TEST(Simulate, ExtremeButAcceptedInputsEndCleanly) {
+  // At the edges of what is accepted: a layer whose weight nearly reaches the stiffness's
+  // limit, a nearly undamped wall, the softest and the most dissipative grains. Each ends
+  // completed or stopped by the guard with its message (exit 3), never a crash, and no
+  // infinite number or NaN outside the cells the format leaves undefined (the central-layer
+  // columns during preparation) may be written.
   const std::vector<nlohmann::json> extremes = {
-      {{"control", {{"gravity", 1e300}}}},
-      {{"control", {{"pressure", 1e300}}}},
-      {{"numerics", {{"pressure_damping", 1e-300}}}},
+      {{"control", {{"gravity", 70}}}},
+      {{"numerics", {{"pressure_damping", 1e-3}}}},
+      {{"material", {{"kappa", 10}}}},
+      {{"material", {{"restitution", 1e-3}}}},
   };
   for (const nlohmann::json& extreme : extremes) {
     SCOPED_TRACE(extreme.dump());
@@ -420,9 +462,11 @@ TEST(Simulate, ValidButAbsurdInputsEndWithTheGuardAndNoInfiniteOutput) {
       for (const auto& [key, value] : values.items()) scene[section][key] = value;
     const Result r =
         run("simulate " + write_scene(dir, scene).string() + " -q --out " + (dir / "out").string());
-    EXPECT_EQ(r.exit_code, 3) << r.output;
-    EXPECT_NE(r.output.find("simulation blew up at step"), std::string::npos) << r.output;
-    EXPECT_EQ(read_json(dir / "out" / "summary.json")["status"], "failed");
+    EXPECT_TRUE(r.exit_code == 0 || r.exit_code == 3) << r.exit_code << ": " << r.output;
+    if (r.exit_code == 3)
+      EXPECT_NE(r.output.find("simulation blew up at step"), std::string::npos) << r.output;
+    EXPECT_EQ(read_json(dir / "out" / "summary.json")["status"],
+              r.exit_code == 0 ? "completed" : "failed");
     std::ifstream series(dir / "out" / "timeseries.csv");
     std::string line;
     std::getline(series, line);

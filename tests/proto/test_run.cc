@@ -444,7 +444,7 @@ TEST(RunErrors, NameTheKeyPath) {
   expect_bad(with("/spec/scene", json::array()), "spec.scene: a scene must be a JSON object");
   expect_bad(with("/spec/control/wall_velocity", 1.0),
              "spec.control.wall_velocity and spec.control.inertial_number: mutually exclusive");
-  expect_bad(with("/spec/control/pressure", -1), "spec.control.pressure: must be > 0, got -1");
+  expect_bad(with("/spec/control/pressure", -1), "spec.control.pressure: must be in [1e-12, 1000000000000], got -1");
   expect_bad(with("/status/state", "running"), "status.state: expected one of \"PENDING\"");
   expect_bad(with("/status/phase", "done"),
              "status.phase: expected one of \"compression\", \"shear\"");
@@ -515,7 +515,7 @@ TEST(MergeControl, NullPressureAndGravityRefused) {
       [] {
         merge_control(Control{}, {{"pressure", nullptr}});
       },
-      "control.pressure: cannot be removed (null); give a number > 0");
+      "control.pressure: cannot be removed (null); give a number in [1e-12, 1000000000000]");
   expect_invalid(
       [] {
         merge_control(Control{}, {{"gravity", nullptr}});
@@ -535,7 +535,7 @@ TEST(MergeControl, UnknownKeyRefusedNamingIt) {
 TEST(MergeControl, NegativePressureRefused) {
   const auto e = error_of([] { merge_control(Control{}, {{"pressure", -1}}); });
   ASSERT_TRUE(e);
-  EXPECT_STREQ(e->what(), "control.pressure: must be > 0, got -1");
+  EXPECT_STREQ(e->what(), "control.pressure: must be in [1e-12, 1000000000000], got -1");
   EXPECT_EQ(e->code(), ErrorCode::invalid_argument);
 }
 
@@ -544,18 +544,18 @@ TEST(MergeControl, RangesAndTypes) {
       [] {
         merge_control(Control{}, {{"pressure", 0}});
       },
-      "control.pressure: must be > 0");
+      "control.pressure: must be in [1e-12, 1000000000000], got 0");
   expect_invalid(
       [] {
         merge_control(Control{}, {{"inertial_number", 0}});
       },
-      "control.inertial_number: must be in (0, 10], got 0");
+      "control.inertial_number: must be in [1e-06, 1], got 0");
   expect_invalid(
       [] {
-        merge_control(Control{}, {{"inertial_number", 10.5}});
+        merge_control(Control{}, {{"inertial_number", 1.5}});
       },
-      "control.inertial_number: must be in (0, 10]");
-  EXPECT_EQ(merge_control(Control{}, {{"inertial_number", 10}}).inertial_number, 10.0);
+      "control.inertial_number: must be in [1e-06, 1], got 1.5: above 1 the flow is no longer dense");
+  EXPECT_EQ(merge_control(Control{}, {{"inertial_number", 1}}).inertial_number, 1.0);
   expect_invalid(
       [] {
         merge_control(Control{}, {{"gravity", -0.1}});
@@ -685,7 +685,7 @@ TEST(ControlSchema, BoundsMatchMergeControl) {
       }
     }
   }
-  EXPECT_EQ(probes, 2 * (2 + 1 + 4 + 2));
+  EXPECT_EQ(probes, 2 * (4 + 1 + 4 + 2));  // pressure, wall_velocity, inertial_number, gravity
 }
 
 TEST(ControlSchema, AgreesWithSceneSchemaControl) {
@@ -733,6 +733,7 @@ TEST(RunStates, NamesRoundTrip) {
 const std::vector<std::tuple<ErrorCode, std::string, int>> kCodeTable = {
     {ErrorCode::invalid_argument, "INVALID_ARGUMENT", 400},
     {ErrorCode::unauthenticated, "UNAUTHENTICATED", 401},
+    {ErrorCode::permission_denied, "PERMISSION_DENIED", 403},
     {ErrorCode::not_found, "NOT_FOUND", 404},
     {ErrorCode::conflict, "CONFLICT", 409},
     {ErrorCode::precondition_failed, "PRECONDITION_FAILED", 412},

@@ -50,12 +50,14 @@ std::optional<SceneError> error_of(const json& j) {
   return std::nullopt;
 }
 
-/// parse_scene(j) must throw exactly `message`, about key `key_path`.
+/// parse_scene(j) must throw `message`, about key `key_path`, followed at most by the reason
+/// for the bound (physical_limits.h).
 void expect_error(const json& j, const std::string& key_path, const std::string& message) {
   SCOPED_TRACE(j.dump());
   const auto e = error_of(j);
   if (!e) return;
-  EXPECT_EQ(e->what(), message);
+  const std::string what = e->what();
+  EXPECT_EQ(what.substr(0, message.size()), message);
   EXPECT_EQ(e->key_path(), key_path);
 }
 
@@ -401,22 +403,22 @@ TEST(SceneErrors, NonIntegralIntegers) {
 
 TEST(SceneErrors, RestitutionOutOfRange) {
   expect_error({{"material", {{"restitution", 0}}}}, "material.restitution",
-               "material.restitution: must be in (0, 1], got 0");
+               "material.restitution: must be in [0.001, 1], got 0");
   expect_error({{"material", {{"restitution", 1.5}}}}, "material.restitution",
-               "material.restitution: must be in (0, 1], got 1.5");
+               "material.restitution: must be in [0.001, 1], got 1.5");
   EXPECT_EQ(parse_scene({{"material", {{"restitution", 1}}}}).simulation.material.restitution, 1.0);
 }
 
 TEST(SceneErrors, NegativeFriction) {
   expect_error({{"material", {{"friction", -0.1}}}}, "material.friction",
-               "material.friction: must be >= 0, got -0.1");
+               "material.friction: must be in [0, 1000], got -0.1");
 }
 
 TEST(SceneErrors, NonPositivePressure) {
   expect_error({{"control", {{"pressure", 0}}}}, "control.pressure",
-               "control.pressure: must be > 0, got 0");
+               "control.pressure: must be in [1e-12, 1000000000000], got 0");
   expect_error({{"control", {{"pressure", -1}}}}, "control.pressure",
-               "control.pressure: must be > 0, got -1");
+               "control.pressure: must be in [1e-12, 1000000000000], got -1");
 }
 
 TEST(SceneErrors, OtherRanges) {
@@ -431,7 +433,7 @@ TEST(SceneErrors, OtherRanges) {
   expect_error({{"numerics", {{"threads", 0}}}}, "numerics.threads",
                "numerics.threads: must be in [1, 256], got 0");
   expect_error({{"material", {{"kappa", 5}}}}, "material.kappa",
-               "material.kappa: must be >= 10, got 5");
+               "material.kappa: must be in [10, 100000000], got 5: grains overlap");
 }
 
 TEST(SceneErrors, NonFiniteNumbers) {
@@ -536,7 +538,7 @@ TEST(SceneFiles, InvalidSceneNamesFileAndKey) {
     load_scene_file(path);
     FAIL() << "no error";
   } catch (const SceneError& e) {
-    EXPECT_EQ(std::string(e.what()), path + ": material.restitution: must be in (0, 1], got 1.5");
+    EXPECT_EQ(std::string(e.what()), path + ": material.restitution: must be in [0.001, 1], got 1.5");
     EXPECT_EQ(e.key_path(), "material.restitution");
   }
 }
@@ -668,9 +670,15 @@ bool out_of_range(const Path& path, const json& value) {
   } catch (const SceneError& e) {
     const std::string what = e.what();
     if (e.key_path() == dotted(path) && what.find(": must be ") != std::string::npos) return true;
-    EXPECT_TRUE(what.find("too few grains") != std::string::npos ||
-                what.find("too few blocks") != std::string::npos)
-        << "unexpected error: " << what;
+    // The rules of several keys (physical_limits.h): the probed value is in its own range.
+    const bool several_keys = what.find("too few grains") != std::string::npos ||
+                              what.find("too few blocks") != std::string::npos ||
+                              what.find("stability limit") != std::string::npos ||
+                              what.find("samples, more than") != std::string::npos ||
+                              what.find("a block would hold no sample") != std::string::npos ||
+                              what.find("would shear this layer") != std::string::npos ||
+                              what.find("before its first average") != std::string::npos;
+    EXPECT_TRUE(several_keys) << "unexpected error: " << what;
   }
   return false;
 }

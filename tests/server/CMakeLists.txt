@@ -15,24 +15,23 @@ target_link_libraries(test_server_run_engine PRIVATE shearcell::server_engine GT
 gtest_discover_tests(test_server_run_engine)
 
 # The daemon end to end: the real shearcelld on free loopback ports, over HTTP and ZeroMQ
-# (PkgConfig::HTTPLIB is server/'s, imported GLOBAL).
+# (PkgConfig::HTTPLIB is server/'s, imported GLOBAL). The daemon as a child process and the
+# request helpers: daemon_process.h.
 find_package(cppzmq CONFIG REQUIRED)
-add_executable(test_server_daemon test_daemon.cc)
-target_link_libraries(test_server_daemon PRIVATE PkgConfig::HTTPLIB cppzmq
-  nlohmann_json::nlohmann_json GTest::gtest_main)
-target_compile_definitions(test_server_daemon PRIVATE
-  SHEARCELLD="$<TARGET_FILE:shearcelld>"
-  SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
-add_dependencies(test_server_daemon shearcelld)
-gtest_discover_tests(test_server_daemon PROPERTIES TIMEOUT 120)
+function(shearcell_daemon_test target source)
+  add_executable(${target} ${source})
+  target_link_libraries(${target} PRIVATE PkgConfig::HTTPLIB cppzmq nlohmann_json::nlohmann_json
+    GTest::gtest_main)
+  target_compile_definitions(${target} PRIVATE
+    SHEARCELLD="$<TARGET_FILE:shearcelld>"
+    SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
+  add_dependencies(${target} shearcelld)
+  gtest_discover_tests(${target} PROPERTIES TIMEOUT 120)
+endfunction()
 
+shearcell_daemon_test(test_server_daemon test_daemon.cc)
 # The daemon under abuse (issue #4): kill -9 mid-run, slow subscribers, bad input on every
-# surface. The daemon as a child process and the request helpers: daemon_process.h.
-add_executable(test_server_daemon_robustness test_daemon_robustness.cc)
-target_link_libraries(test_server_daemon_robustness PRIVATE PkgConfig::HTTPLIB cppzmq
-  nlohmann_json::nlohmann_json GTest::gtest_main)
-target_compile_definitions(test_server_daemon_robustness PRIVATE
-  SHEARCELLD="$<TARGET_FILE:shearcelld>"
-  SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
-add_dependencies(test_server_daemon_robustness shearcelld)
-gtest_discover_tests(test_server_daemon_robustness PROPERTIES TIMEOUT 120)
+# surface.
+shearcell_daemon_test(test_server_daemon_robustness test_daemon_robustness.cc)
+# Who may do what (issue 14): scoped tokens, the tokens file, the queue limit, served files.
+shearcell_daemon_test(test_server_daemon_access test_daemon_access.cc)

@@ -409,6 +409,24 @@ TEST(DaemonRobustness, BadInputLeavesEveryRunUnharmed) {
                  "INVALID_ARGUMENT", "request_id");
   expect_problem(post(json{{"scene", "tiny"}}.dump()), 400, "INVALID_ARGUMENT", "scene");
   expect_problem(post("[1, 2, 3]"), 400, "INVALID_ARGUMENT");
+  // A number beyond a double, and values no physics bears: 400 naming the key, never 500.
+  expect_problem(post(R"({"scene": {"run": {"shear_strain": 1e999}}})"), 400, "INVALID_ARGUMENT",
+                 "scene.run.shear_strain");
+  expect_problem(post(R"({"scene": {"control": {"pressure": -1e999}}})"), 400, "INVALID_ARGUMENT",
+                 "beyond the range of a double");
+  expect_problem(post(std::string(100, '[') + std::string(100, ']')), 400, "INVALID_ARGUMENT",
+                 "nested deeper");
+  for (const auto& [key, value] : std::vector<std::pair<std::string, json>>{
+           {"material.kappa", 1e308},
+           {"material.restitution", 1e-320},
+           {"numerics.time_step", 1.0},
+           {"observables.bin_width", 1e-320},
+           {"steady_state.block_strain", 1e-320}}) {
+    scene = tiny_scene(1);
+    scene[json::json_pointer("/" + key.substr(0, key.find('.')) + "/" +
+                             key.substr(key.find('.') + 1))] = value;
+    expect_problem(post(json{{"scene", scene}}.dump()), 400, "INVALID_ARGUMENT", key);
+  }
   const std::string huge =
       json{{"scene", tiny_scene(1)}, {"labels", {{"pad", std::string(4 * kMaxBody, 'x')}}}}.dump();
   expect_problem(post(huge), 413, "PAYLOAD_TOO_LARGE");
@@ -438,6 +456,17 @@ TEST(DaemonRobustness, BadInputLeavesEveryRunUnharmed) {
   expect_problem(patch(R"({"pressure": "high"})"), 400, "INVALID_ARGUMENT", "control.pressure");
   expect_problem(patch(R"({"pressure": null})"), 400, "INVALID_ARGUMENT", "pressure");
   expect_problem(patch(R"({"pressure": )"), 400, "INVALID_ARGUMENT");
+  expect_problem(patch(R"({"pressure": 1e999})"), 400, "INVALID_ARGUMENT", "body.pressure");
+  // The stiffness k_n = kappa P is fixed by the scene: P may not take kappa below 10.
+  expect_problem(patch(R"({"pressure": 1e308})"), 400, "INVALID_ARGUMENT", "control.pressure");
+  expect_problem(patch(R"({"pressure": 1e4})"), 400, "INVALID_ARGUMENT", "kappa");
+  expect_problem(patch(R"({"pressure": 1e-320})"), 400, "INVALID_ARGUMENT", "control.pressure");
+  expect_problem(patch(R"({"wall_velocity": 1e308})"), 400, "INVALID_ARGUMENT",
+                 "control.wall_velocity");
+  expect_problem(patch(R"({"wall_velocity": 0})"), 400, "INVALID_ARGUMENT", "pause the run");
+  expect_problem(patch(R"({"inertial_number": 2})"), 400, "INVALID_ARGUMENT",
+                 "control.inertial_number");
+  expect_problem(patch(R"({"gravity": 1e300})"), 400, "INVALID_ARGUMENT", "control.gravity");
   expect_problem(patch("[]"), 400, "INVALID_ARGUMENT");
   expect_problem(patch(R"({"pad": ")" + std::string(2 * kMaxBody, 'x') + "\"}"), 413,
                  "PAYLOAD_TOO_LARGE");
@@ -519,6 +548,12 @@ TEST(DaemonRobustness, BadInputLeavesEveryRunUnharmed) {
                "INVALID_ARGUMENT", "presure");
   expect_error(ask(dealer, request_header("patch/v1", 9, id), {{"control", "pressure=2"}}),
                "INVALID_ARGUMENT", "control");
+  expect_error(ask_raw(dealer, {request_header("patch/v1", 9, id).dump(),
+                                R"({"control": {"pressure": 1e999}, "if_generation": null})"}),
+               "INVALID_ARGUMENT", "body.control.pressure");
+  expect_error(ask(dealer, request_header("patch/v1", 9, id),
+                   {{"control", {{"wall_velocity", 1e308}}}, {"if_generation", nullptr}}),
+               "INVALID_ARGUMENT", "control.wall_velocity");
   // Unknown runs.
   std::uint64_t seq = 10;
   for (const char* type : {"get_state/v1", "patch/v1", "pause/v1", "resume/v1", "cancel/v1"}) {

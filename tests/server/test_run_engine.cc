@@ -668,7 +668,7 @@ TEST_F(RunEngineTest, ABlowUpFailsTheRunWithItsMessage) {
   RunEngine engine(*store_, bus, test_config());
   engine.start();
   json scene = tiny_scene();
-  scene["numerics"] = {{"time_step", 1.0}};
+  scene["numerics"] = {{"time_step", 0.0625}};  // accepted, above gear3's limit at e = 0.1
   const std::string id = engine.submit(scene, {}, "").first.metadata.id;
   ASSERT_TRUE(reaches(engine, id, RunState::failed));
   const proto::Run failed = *engine.get(id);

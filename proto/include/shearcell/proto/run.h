@@ -162,6 +162,7 @@ CreateRequest parse_create_request(const nlohmann::json& body);
 enum class ErrorCode : std::uint8_t {
   invalid_argument,     ///< 400: malformed request or scene
   unauthenticated,      ///< 401: missing or wrong token
+  permission_denied,    ///< 403: the token's scope does not cover the request
   not_found,            ///< 404
   conflict,             ///< 409: state does not allow it (resume a SUCCEEDED run ...)
   precondition_failed,  ///< 412: If-Match generation differs

@@ -17,8 +17,8 @@ target_link_libraries(shearcell_client_files
 find_package(cppzmq CONFIG REQUIRED)
 
 add_executable(shearcell main.cc completion.cc simulate.cc daemon_client.cc daemon_commands.cc interrupt.cc
-  run_view.cc watch.cc fetch.cc sweep.cc)
+  run_view.cc watch.cc fetch.cc sweep.cc keygen.cc)
 target_include_directories(shearcell PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell PRIVATE shearcell_client_files shearcell::core shearcell::proto
-  shearcell::session
+  shearcell::session shearcell::curve_keys
   CLI11::CLI11 nlohmann_json::nlohmann_json cppzmq)

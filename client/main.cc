@@ -1,6 +1,6 @@
 // shearcell: the command-line client. Offline: simulate, scene, render; against shearcelld
 // (daemon_commands.h): submit, list, get, set, watch, pause, resume, cancel, delete, logs,
-// fetch, sweep; and completion. Bad arguments exit 2, as bad scenes do. Every command takes
+// fetch, sweep; keygen (CURVE keys) and completion. Bad arguments exit 2, as bad scenes do. Every command takes
 // --output json (-o json), and then reports its errors as JSON too (cli_output.h).
 #include <CLI/CLI.hpp>
 
@@ -9,6 +9,7 @@
 #include "cli_output.h"
 #include "completion.h"
 #include "daemon_commands.h"
+#include "keygen.h"
 #include "render.h"
 #include "shearcell/proto/scene.h"
 #include "simulate.h"
@@ -78,6 +79,14 @@ int main(int argc, char** argv) {
       ->required()
       ->check(CLI::IsMember({"bash", "zsh"}));
 
+  shearcell::client::KeygenOptions keygen;
+  CLI::App* keygen_cmd = app.add_subcommand(
+      "keygen", "Make a CURVE keypair for shearcelld's ZeroMQ sockets: FILE and FILE.pub");
+  keygen_cmd->add_option("--out", keygen.out, "Keypair file (FILE.pub gets the public key)")
+      ->required();
+  keygen_cmd->add_flag("--force", keygen.force, "Replace FILE and FILE.pub if they exist");
+  add_output(keygen_cmd, keygen.output, "the public key and the files");
+
   shearcell::client::DaemonCommands daemon_commands(app);
 
   shearcell::client::set_json_errors(shearcell::client::wants_json_output(argc, argv));
@@ -96,6 +105,7 @@ int main(int argc, char** argv) {
     return 0;
   }
 
+  if (*keygen_cmd) return shearcell::client::run_keygen(keygen);
   if (const auto code = daemon_commands.run()) return *code;
   if (*simulate_cmd) return shearcell::client::run_simulate(simulate);
   if (*render_cmd) return shearcell::client::run_render(render);

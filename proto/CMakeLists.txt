@@ -37,3 +37,10 @@ add_custom_target(shearcell_build_info
   COMMENT "build info (git commit)" VERBATIM)
 add_dependencies(shearcell_proto shearcell_build_info)
 target_include_directories(shearcell_proto PRIVATE ${build_info_dir})
+
+# CURVE key files (shearcelld's and the CLI's): a library of its own, since it needs libzmq.
+find_package(cppzmq CONFIG REQUIRED)
+add_library(shearcell_curve_keys STATIC src/curve_keys.cc)
+add_library(shearcell::curve_keys ALIAS shearcell_curve_keys)
+target_include_directories(shearcell_curve_keys PUBLIC include)
+target_link_libraries(shearcell_curve_keys PUBLIC cppzmq)

@@ -6,9 +6,10 @@ SCENE ?= examples/standard.json
 OUT ?= out/standard
 
 # Build and test dependencies, all from Debian.
-PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libspdlog-dev libeigen3-dev libboost-dev libvalijson-dev
-# What only the tests need beyond that: meshio reads snapshot.vtu back.
-TEST_PACKAGES := python3-meshio
+PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libssl-dev libspdlog-dev libeigen3-dev libboost-dev libvalijson-dev
+# What only the tests need beyond that: meshio reads snapshot.vtu back; openssl makes the
+# TLS tests' throwaway CA.
+TEST_PACKAGES := python3-meshio openssl
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
 .PHONY: bench vs-lammps accuracy stability coverage finite-size all deps configure build tools run run-offline test clean validation validation-quick

@@ -20,19 +20,28 @@ target_link_libraries(shearcell_server_engine
 
 # The transports and the executable shearcelld. Debian's cpp-httplib has no CMake config, and
 # its shared library is built with OpenSSL, zlib and Brotli: pkg-config gives the matching
-# -DCPPHTTPLIB_* flags, which every user of httplib.h must share (GLOBAL: the daemon's
-# integration tests talk HTTP with httplib::Client).
+# -DCPPHTTPLIB_* flags (CPPHTTPLIB_OPENSSL_SUPPORT among them: httplib::SSLServer and
+# SSLClient), which every user of httplib.h must share (GLOBAL: the daemon's integration tests
+# talk HTTP and HTTPS with httplib::Client).
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
+if(NOT "${HTTPLIB_CFLAGS}" MATCHES "CPPHTTPLIB_OPENSSL_SUPPORT")
+  message(FATAL_ERROR "cpp-httplib without OpenSSL: shearcelld's HTTPS needs CPPHTTPLIB_OPENSSL_SUPPORT")
+endif()
 find_package(cppzmq CONFIG REQUIRED)
 find_package(spdlog CONFIG REQUIRED)
+# TLS for REST (tls_context.cc loads the credentials into httplib's SSL_CTX). Debian:
+# libssl-dev. libzmq's CURVE (libsodium) needs nothing more here.
+find_package(OpenSSL REQUIRED)
 
-add_library(shearcell_server_api STATIC run_documents.cc rest_api.cc zmq_api.cc daemon_config.cc)
+add_library(shearcell_server_api STATIC run_documents.cc rest_api.cc zmq_api.cc daemon_config.cc
+  tls_context.cc zap_authenticator.cc)
 add_library(shearcell::server_api ALIAS shearcell_server_api)
 target_include_directories(shearcell_server_api PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell_server_api
   PUBLIC shearcell::server_engine
-  PRIVATE PkgConfig::HTTPLIB cppzmq CLI11::CLI11 Threads::Threads)
+  PRIVATE PkgConfig::HTTPLIB cppzmq CLI11::CLI11 Threads::Threads shearcell::curve_keys
+  OpenSSL::SSL OpenSSL::Crypto spdlog::spdlog)
 
 add_executable(shearcelld main.cc)
 target_link_libraries(shearcelld PRIVATE shearcell::server_api spdlog::spdlog)

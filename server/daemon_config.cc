@@ -14,6 +14,9 @@
 #include <set>
 #include <sstream>
 
+#include "shearcell/proto/curve_keys.h"
+#include "tls_context.h"
+
 namespace shearcell::server {
 namespace {
 
@@ -115,6 +118,17 @@ void apply_config_json(DaemonConfig& config, const std::string& text) {
       config.log_level = string_value(value, path);
     } else if (key == "proto_dir") {
       config.proto_dir = string_value(value, path);
+    } else if (key == "tls_cert") {
+      config.tls_cert = string_value(value, path);
+    } else if (key == "tls_key") {
+      config.tls_key = string_value(value, path);
+    } else if (key == "curve_secret_key") {
+      config.curve_secret_key = string_value(value, path);
+    } else if (key == "curve_authorized_keys") {
+      config.curve_authorized_keys = string_value(value, path);
+    } else if (key == "insecure") {
+      if (!value.is_boolean()) throw ConfigError(path + ": expected true or false");
+      config.insecure = value.get<bool>();
     } else {
       throw ConfigError(path + ": unknown key");
     }
@@ -127,6 +141,34 @@ void validate(const DaemonConfig& config) {
     throw ConfigError("--bind " + config.bind +
                       ": refusing to listen beyond loopback without a token (give --token or "
                       "SHEARCELL_TOKEN, or bind 127.0.0.1)");
+  }
+  if (config.tls_cert.empty() != config.tls_key.empty()) {
+    throw ConfigError(config.tls_cert.empty()
+                          ? "--tls-key: given without --tls-cert (HTTPS needs both)"
+                          : "--tls-cert: given without --tls-key (HTTPS needs both)");
+  }
+  if (config.curve_secret_key.empty() != config.curve_authorized_keys.empty()) {
+    throw ConfigError(config.curve_secret_key.empty()
+                          ? "--curve-authorized-keys: given without --curve-secret-key (CURVE "
+                            "needs the server's keypair and the clients' public keys)"
+                          : "--curve-secret-key: given without --curve-authorized-keys (CURVE "
+                            "needs the server's keypair and the clients' public keys)");
+  }
+  if (config.curve() && !config.zmq) {
+    throw ConfigError("--curve-secret-key: ZeroMQ is off (--no-zmq); drop one of them");
+  }
+  if (!is_loopback(config.bind) && !config.insecure) {
+    if (!config.tls()) {
+      throw ConfigError("--bind " + config.bind +
+                        ": refusing to serve REST beyond loopback in clear text (give --tls-cert "
+                        "and --tls-key, or --insecure on a network protected otherwise)");
+    }
+    if (config.zmq && !config.curve()) {
+      throw ConfigError("--bind " + config.bind +
+                        ": refusing to serve ZeroMQ beyond loopback in clear text (give "
+                        "--curve-secret-key and --curve-authorized-keys, --no-zmq, or "
+                        "--insecure on a network protected otherwise)");
+    }
   }
   check_port(config.http_port, "--http-port");
   check_port(config.zmq_control_port, "--zmq-control-port");
@@ -154,16 +196,45 @@ void validate(const DaemonConfig& config) {
   if (config.data_root.empty()) throw ConfigError("--data-root: empty path");
 }
 
+void load_key_files(DaemonConfig& config) {
+  if (config.tls()) {
+    try {
+      check_tls_credentials(config.tls_cert, config.tls_key);
+    } catch (const std::exception& e) {
+      throw ConfigError(e.what());
+    }
+  }
+  if (!config.curve()) return;
+  if (!proto::curve_available()) {
+    throw ConfigError("--curve-secret-key: this libzmq was built without CURVE (libsodium)");
+  }
+  try {
+    const proto::CurveKeypair keys = proto::read_keypair_file(config.curve_secret_key);
+    config.curve_server_secret = keys.secret_key;
+    config.curve_server_public = keys.public_key;
+  } catch (const proto::KeyError& e) {
+    throw ConfigError(std::string("--curve-secret-key ") + e.what());
+  }
+  try {
+    const proto::AuthorizedKeys keys = proto::read_authorized_keys(config.curve_authorized_keys);
+    // Strict at start; a reload skips a bad line instead (zap_authenticator.h).
+    if (!keys.problems.empty()) throw proto::KeyError(keys.problems.front());
+  } catch (const proto::KeyError& e) {
+    throw ConfigError(std::string("--curve-authorized-keys ") + e.what());
+  }
+}
+
 ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   CLI::App app{"shearcelld: the shearcell daemon (runs as REST and ZeroMQ resources)",
                "shearcelld"};
   app.set_version_flag("--version", std::string(kVersion));
 
-  std::optional<std::string> config_file, data_root, bind, token, ports_file, log_level, proto_dir;
+  std::optional<std::string> config_file, data_root, bind, token, ports_file, log_level, proto_dir,
+      tls_cert, tls_key, curve_secret_key, curve_authorized_keys;
   std::optional<int> http_port, zmq_control_port, zmq_data_port, zmq_snapshot_port, max_grains;
   std::optional<std::size_t> workers, max_body_bytes;
   std::optional<double> checkpoint_seconds;
-  bool no_zmq = false;
+  bool no_zmq = false, insecure = false;
 
   app.add_option("--config", config_file, "JSON config file (keys: the flags, '_' for '-')");
   app.add_option("--data-root", data_root, "Store directory (default ./shearcell-data)");
@@ -184,6 +255,16 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   app.add_option("--ports-file", ports_file, "Write the bound ports here as JSON");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error (default info)");
   app.add_option("--proto-dir", proto_dir, "Directory of openapi.json (or SHEARCELL_PROTO_DIR)");
+  app.add_option("--tls-cert", tls_cert,
+                 "PEM certificate (chain) for HTTPS; with --tls-key, REST is HTTPS only");
+  app.add_option("--tls-key", tls_key, "PEM private key of --tls-cert (not encrypted)");
+  app.add_option("--curve-secret-key", curve_secret_key,
+                 "The daemon's CURVE keypair file (shearcell keygen): every ZeroMQ socket "
+                 "encrypted and authenticated");
+  app.add_option("--curve-authorized-keys", curve_authorized_keys,
+                 "Client public keys admitted by CURVE, one per line (reloaded when it changes)");
+  app.add_flag("--insecure", insecure,
+               "Allow a non-loopback --bind without TLS or CURVE (logs a warning)");
 
   ParsedCommandLine parsed;
   try {
@@ -231,11 +312,17 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   if (ports_file) config.ports_file = *ports_file;
   if (log_level) config.log_level = *log_level;
   if (proto_dir) config.proto_dir = *proto_dir;
+  if (tls_cert) config.tls_cert = *tls_cert;
+  if (tls_key) config.tls_key = *tls_key;
+  if (curve_secret_key) config.curve_secret_key = *curve_secret_key;
+  if (curve_authorized_keys) config.curve_authorized_keys = *curve_authorized_keys;
+  if (insecure) config.insecure = true;
 #ifdef SHEARCELL_PROTO_DIR
   if (config.proto_dir.empty()) config.proto_dir = SHEARCELL_PROTO_DIR;
 #endif
 
   validate(config);
+  load_key_files(config);
   return parsed;
 }
 

@@ -7,6 +7,11 @@
 // The daemon refuses to listen beyond loopback without a bearer token: anyone who can reach
 // the port could otherwise start and delete runs. A token, once configured, is required on
 // loopback too (every /v1 route, /metrics, and hello/v1 on ZeroMQ).
+//
+// Beyond loopback it also refuses to send that token and the runs' data in clear text: REST
+// needs TLS (--tls-cert, --tls-key) and ZeroMQ needs CURVE (--curve-secret-key,
+// --curve-authorized-keys) unless --no-zmq; --insecure overrides this (with a warning in the
+// log) for a network that is protected otherwise. On loopback the keys are optional.
 #pragma once
 
 #include <cstddef>
@@ -46,6 +51,17 @@ struct DaemonConfig {
   std::filesystem::path ports_file;      ///< written once every socket is bound: {"http": ...}
   std::string log_level = "info";        ///< trace, debug, info, warn, error, critical, off
   std::filesystem::path proto_dir;       ///< proto/ with openapi.json; default: the source tree's
+  std::filesystem::path tls_cert;        ///< PEM certificate chain; with tls_key: HTTPS only
+  std::filesystem::path tls_key;         ///< PEM private key of tls_cert (unencrypted)
+  std::filesystem::path curve_secret_key;       ///< keypair file (shearcell keygen): CURVE
+  std::filesystem::path curve_authorized_keys;  ///< client public keys admitted by CURVE
+  bool insecure = false;  ///< beyond loopback without TLS or CURVE (a warning is logged)
+
+  /// Filled by load_key_files from curve_secret_key (empty without CURVE).
+  std::string curve_server_secret, curve_server_public;
+
+  bool tls() const { return !tls_cert.empty(); }
+  bool curve() const { return !curve_secret_key.empty(); }
 };
 
 /// Parses the command line (argv[0] is skipped). `help` is set and the usage text returned
@@ -61,9 +77,14 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv);
 /// ConfigError naming the key ("config.http_port: expected an integer in [0, 65535], got -1").
 void apply_config_json(DaemonConfig& config, const std::string& text);
 
-/// Rules that involve several settings (token needed beyond loopback, distinct fixed ports,
-/// a known log level). Throws ConfigError.
+/// Rules that involve several settings (token, TLS and CURVE needed beyond loopback, key
+/// options given in pairs, distinct fixed ports, a known log level). Throws ConfigError.
 void validate(const DaemonConfig& config);
+
+/// Reads and checks the key files (the TLS certificate and key with OpenSSL, the CURVE
+/// keypair and authorised keys), filling curve_server_secret/public. Throws ConfigError
+/// naming the flag, the file and why. parse_command_line calls it after validate.
+void load_key_files(DaemonConfig& config);
 
 /// True for the loopback addresses the daemon may serve without a token: 127.0.0.0/8, ::1,
 /// localhost.

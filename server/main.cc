@@ -6,6 +6,7 @@
 // why), the engine checkpoints every running run (they stay RUNNING in the store and resume
 // at the next start), then the servers close. Exit 0.
 #include <signal.h>
+#include <sys/stat.h>
 #include <spdlog/sinks/stdout_sinks.h>
 #include <spdlog/spdlog.h>
 #include <unistd.h>
@@ -97,6 +98,17 @@ int main(int argc, char** argv) {
       quoted(store->root().string()), r.index_recreated, r.rows_inserted, r.rows_refreshed,
       r.rows_dropped, r.removals_completed, r.incomplete_removed, r.temporaries_removed,
       r.problems.size());
+  if (config.insecure && !is_loopback(config.bind)) {
+    spdlog::warn("msg=\"--insecure: serving beyond loopback{}{}; anyone on the path can read the "
+                 "token and the runs\" bind={}",
+                 config.tls() ? "" : ", REST in clear text",
+                 config.zmq && !config.curve() ? ", ZeroMQ in clear text" : "", config.bind);
+  }
+  if (struct ::stat st {}; config.curve() && ::stat(config.curve_secret_key.c_str(), &st) == 0 &&
+                           (st.st_mode & 077) != 0) {
+    spdlog::warn("msg=\"the CURVE secret key file is readable by others (chmod 600 it)\" file={}",
+                 quoted(config.curve_secret_key.string()));
+  }
   for (const std::string& problem : r.problems) {
     spdlog::warn("msg=\"store problem left alone\" detail={}", quoted(problem));
   }
@@ -126,10 +138,14 @@ int main(int argc, char** argv) {
       zmq_config.token = config.token;
       zmq_config.max_message_bytes = config.max_body_bytes;
       zmq_config.version = kVersion;
+      zmq_config.curve_secret_key = config.curve_server_secret;
+      zmq_config.curve_authorized_keys = config.curve_authorized_keys;
       zmq = std::make_unique<ZmqApi>(engine, bus, zmq_config);
       endpoints = zmq->start();
-      spdlog::info("msg=\"zeromq listening\" control={} data={} snapshot={}", endpoints.control,
-                   endpoints.data, endpoints.snapshot);
+      spdlog::info("msg=\"zeromq listening\" control={} data={} snapshot={} security={}{}",
+                   endpoints.control, endpoints.data, endpoints.snapshot,
+                   config.curve() ? "curve" : "none",
+                   config.curve() ? " server_key=" + config.curve_server_public : "");
     }
     RestConfig rest_config;
     rest_config.bind = numeric_bind_address(config.bind);
@@ -139,6 +155,8 @@ int main(int argc, char** argv) {
     rest_config.proto_dir = config.proto_dir;
     rest_config.version = kVersion;
     rest_config.replay_capacity = kReplayPerRun;
+    rest_config.tls_cert = config.tls_cert;
+    rest_config.tls_key = config.tls_key;
     if (zmq) {
       rest_config.zmq_endpoints = {{"control", endpoints.control},
                                    {"data", endpoints.data},
@@ -149,7 +167,8 @@ int main(int argc, char** argv) {
     }
     rest = std::make_unique<RestApi>(engine, bus, rest_config);
     http_port = rest->start();
-    spdlog::info("msg=\"http listening\" address={}:{} auth={}", rest_config.bind, http_port,
+    spdlog::info("msg=\"http listening\" address={}:{} scheme={} auth={}", rest_config.bind,
+                 http_port, config.tls() ? "https" : "http",
                  config.token.empty() ? "none" : "bearer");
   } catch (const std::exception& e) {
     spdlog::critical("msg=\"cannot listen\" error={}", quoted(e.what()));

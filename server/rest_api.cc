@@ -27,6 +27,7 @@
 #include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/run_outputs.h"
 #include "shearcell/proto/scene.h"
+#include "tls_context.h"
 
 namespace shearcell::server {
 
@@ -197,7 +198,8 @@ struct RestApi::Impl {
   RunEngine& engine;
   EventBus& bus;
   const RestConfig config;
-  httplib::Server server;
+  std::unique_ptr<httplib::Server> owned_server;  // an SSLServer with TLS
+  httplib::Server& server;
   std::thread thread;
   std::atomic<bool> shutting_down{false};
   std::atomic<bool> stopped{false};
@@ -210,7 +212,14 @@ struct RestApi::Impl {
   std::uint64_t closed_stream_drops = 0;
   std::set<std::shared_ptr<EventQueue>> stream_queues;
 
-  Impl(RunEngine& e, EventBus& b, RestConfig c) : engine(e), bus(b), config(std::move(c)) {}
+  Impl(RunEngine& e, EventBus& b, RestConfig c)
+      : engine(e),
+        bus(b),
+        config(std::move(c)),
+        owned_server(make_server(config)),
+        server(*owned_server) {}
+
+  static std::unique_ptr<httplib::Server> make_server(const RestConfig& config);
 
   void install();
   bool authorized(const httplib::Request& req) const;
@@ -799,6 +808,24 @@ std::string RestApi::Impl::metrics_text() const {
   }
   if (config.extra_metrics) out << config.extra_metrics();
   return out.str();
+}
+
+std::unique_ptr<httplib::Server> RestApi::Impl::make_server(const RestConfig& config) {
+  if (config.tls_cert.empty()) return std::make_unique<httplib::Server>();
+  std::string error;
+  auto server = std::make_unique<httplib::SSLServer>([&](SSL_CTX& ctx) {
+    try {
+      load_tls_credentials(ctx, config.tls_cert, config.tls_key);
+      return true;
+    } catch (const std::exception& e) {
+      error = e.what();
+      return false;
+    }
+  });
+  if (!server->is_valid()) {
+    throw std::runtime_error("cannot serve HTTPS: " + (error.empty() ? "OpenSSL failed" : error));
+  }
+  return server;
 }
 
 // ---------------------------------------------------------------------------------------------

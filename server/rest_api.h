@@ -49,6 +49,8 @@ struct RestConfig {
   std::function<std::string()> extra_metrics;
   /// Events dropped by the ZeroMQ publisher, for shearcell_events_dropped_total; may be empty.
   std::function<std::uint64_t()> zmq_dropped;
+  /// Both set: HTTPS only (tls_context.h), with this PEM certificate chain and private key.
+  std::filesystem::path tls_cert, tls_key;
 };
 
 class RestApi {

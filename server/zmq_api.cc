@@ -29,6 +29,7 @@
 
 #include "run_documents.h"
 #include "run_store.h"
+#include "zap_authenticator.h"
 
 namespace shearcell::server {
 
@@ -110,6 +111,8 @@ struct ZmqApi::Impl {
   std::thread control_thread, data_thread, snapshot_thread;
   std::atomic<bool> stopping{false};
   bool started = false;
+  std::unique_ptr<ZapAuthenticator> zap;  // with CURVE only
+  std::atomic<std::uint64_t> revoked_requests{0};
   ZmqEndpoints endpoints;
   std::shared_ptr<EventQueue> queue;
 
@@ -354,7 +357,8 @@ std::vector<zmq::message_t> ZmqApi::Impl::dispatch(const std::string& peer, cons
                        {"heartbeat_interval", config.heartbeat_seconds},
                        {"data_high_water_mark", config.data_high_water_mark},
                        {"max_message_bytes", config.max_message_bytes},
-                       {"formats", formats_json()}};
+                       {"formats", formats_json()},
+                       {"security", zap ? "curve" : "none"}};
     return json_frames(daemon_header("hello_reply/v1", r.seq), body);
   }
   if (!config.token.empty() && !sessions.contains(peer)) {
@@ -553,6 +557,19 @@ void ZmqApi::Impl::serve_requests(zmq::socket_t& socket, bool snapshot_socket) {
         break;
       }
       if (!got || frames.empty()) break;
+      // A key removed from the authorised keys since this connection's handshake gets
+      // nothing more (ZAP only sees handshakes); the user id ZAP gave is the key.
+      if (zap && frames.size() > 1) {
+        const char* key = nullptr;
+        try {
+          key = frames.back().gets("User-Id");
+        } catch (const zmq::error_t&) {
+        }
+        if (!key || !zap->authorized(key)) {
+          ++revoked_requests;
+          continue;
+        }
+      }
       const std::string peer(static_cast<const char*>(frames[0].data()), frames[0].size());
       std::vector<zmq::message_t> reply =
           answer(peer, std::move(frames), sessions, snapshot_socket);
@@ -628,8 +645,15 @@ ZmqEndpoints ZmqApi::start() {
   Impl& s = *impl_;
   const std::string address = s.config.bind == "localhost" ? "127.0.0.1" : s.config.bind;
   const bool loopback = address == "::1" || address.rfind("127.", 0) == 0;
-  // The PUB socket has no access control: beyond loopback it is served on loopback only.
-  const std::string data_address = loopback ? address : "127.0.0.1";
+  const bool curve = !s.config.curve_secret_key.empty();
+  // Without CURVE the PUB socket has no access control: beyond loopback it is served on
+  // loopback only. With CURVE, ZAP admits its subscribers as it does the other sockets'.
+  const std::string data_address = loopback || curve ? address : "127.0.0.1";
+  if (curve) {
+    // Before any CURVE socket binds: libzmq admits a handshake when no handler is bound.
+    s.zap = std::make_unique<ZapAuthenticator>(s.context, s.config.curve_authorized_keys);
+    s.zap->start();
+  }
 
   // Options first: a listener hands the options it was bound with to the connections it
   // accepts, so a limit set after bind() would not apply to them.
@@ -638,6 +662,11 @@ ZmqEndpoints ZmqApi::start() {
     zmq::socket_t socket(s.context, type);
     socket.set(zmq::sockopt::linger, 0);
     if (at.find(':') != std::string::npos) socket.set(zmq::sockopt::ipv6, true);
+    if (curve) {
+      socket.set(zmq::sockopt::curve_server, true);
+      socket.set(zmq::sockopt::curve_secretkey, s.config.curve_secret_key);
+      socket.set(zmq::sockopt::zap_domain, "shearcell");
+    }
     configure(socket);
     const std::string endpoint = endpoint_for(at, port);
     try {
@@ -686,10 +715,13 @@ void ZmqApi::stop() {
   s.control.reset();
   s.snapshots.reset();
   s.data.reset();
+  if (s.zap) s.zap->stop();
   s.context.close();
 }
 
 std::uint64_t ZmqApi::dropped() const { return impl_->dropped(); }
+
+bool ZmqApi::curve() const { return impl_->zap != nullptr; }
 
 std::string ZmqApi::metrics_text() const {
   const Impl& s = *impl_;
@@ -709,6 +741,16 @@ std::string ZmqApi::metrics_text() const {
   for (const auto& [key, n] : s.requests) {
     out << "shearcell_zmq_requests_total{type=\"" << key.first << "\",code=\"" << key.second
         << "\"} " << n << "\n";
+  }
+  if (s.zap) {
+    out << "# HELP shearcell_zmq_curve_handshakes_total CURVE handshakes by ZAP's answer.\n"
+           "# TYPE shearcell_zmq_curve_handshakes_total counter\n"
+        << "shearcell_zmq_curve_handshakes_total{result=\"admitted\"} " << s.zap->admitted()
+        << "\nshearcell_zmq_curve_handshakes_total{result=\"refused\"} " << s.zap->refused()
+        << "\n# HELP shearcell_zmq_revoked_requests_total Requests dropped: their key was "
+           "removed after the handshake.\n"
+           "# TYPE shearcell_zmq_revoked_requests_total counter\n"
+        << "shearcell_zmq_revoked_requests_total " << s.revoked_requests << "\n";
   }
   return out.str();
 }

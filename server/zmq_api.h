@@ -19,11 +19,17 @@
 // subscriber past its send high-water mark, which a subscriber sees as a gap in seq.
 // Requests are capped at max_message_bytes (ZMQ_MAXMSGSIZE drops the connection).
 //
+// With curve_secret_key set, all three sockets are CURVE servers: traffic is encrypted and
+// only the clients whose public keys are in curve_authorized_keys complete the handshake
+// (zap_authenticator.h); every socket then binds where REST does. Without it, beyond
+// loopback the data socket (no access control of its own) is served on loopback only.
+//
 // The envelope helpers (run_documents.h) are the wire format shared with the REST event
 // stream, which sends the same {header, body} as JSON.
 #pragma once
 
 #include <cstdint>
+#include <filesystem>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -50,6 +56,10 @@ struct ZmqConfig {
   std::size_t max_sessions = 4096;           ///< authenticated connections remembered
   std::size_t max_observable_rows = 10000;   ///< per observables/v1 reply (REST's limit too)
   std::string version = "0.1.0";
+  /// CURVE on every socket: the server's secret key (Z85); empty: none (plain ZMTP).
+  std::string curve_secret_key;
+  /// The client public keys admitted with CURVE (reloaded when the file changes).
+  std::filesystem::path curve_authorized_keys;
 };
 
 /// What start() bound: ZeroMQ endpoints ("tcp://127.0.0.1:7601") and their ports.
@@ -76,6 +86,8 @@ class ZmqApi {
   std::string metrics_text() const;
   /// Events the publisher's queue dropped (it fell behind the bus).
   std::uint64_t dropped() const;
+  /// Whether the sockets are CURVE servers.
+  bool curve() const;
 
  private:
   struct Impl;

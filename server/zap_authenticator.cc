@@ -1,0 +1,167 @@
+#include "zap_authenticator.h"
+
+#include <spdlog/spdlog.h>
+
+#include <array>
+#include <chrono>
+#include <nlohmann/json.hpp>
+#include <vector>
+#include <zmq.hpp>
+#include <zmq_addon.hpp>
+
+#include "shearcell/proto/curve_keys.h"
+
+namespace shearcell::server {
+namespace {
+
+std::string json_quoted(const std::string& s) { return nlohmann::json(s).dump(); }
+
+bool same_file_state(const struct ::stat& a, const struct ::stat& b) {
+  return a.st_ino == b.st_ino && a.st_dev == b.st_dev && a.st_size == b.st_size &&
+         a.st_mtim.tv_sec == b.st_mtim.tv_sec && a.st_mtim.tv_nsec == b.st_mtim.tv_nsec &&
+         a.st_ctim.tv_sec == b.st_ctim.tv_sec && a.st_ctim.tv_nsec == b.st_ctim.tv_nsec;
+}
+
+std::string z85_of(const zmq::message_t& key) {
+  if (key.size() != 32) return "";
+  std::array<char, 41> text{};
+  if (zmq_z85_encode(text.data(), static_cast<const std::uint8_t*>(key.data()), 32) == nullptr) {
+    return "";
+  }
+  return text.data();
+}
+
+}  // namespace
+
+ZapAuthenticator::ZapAuthenticator(zmq::context_t& context, std::filesystem::path authorized_keys)
+    : context_(context), path_(std::move(authorized_keys)) {
+  if (::stat(path_.c_str(), &seen_) != 0) {
+    throw proto::KeyError(path_.string() + ": cannot read the authorized-keys file");
+  }
+  proto::AuthorizedKeys read = proto::read_authorized_keys(path_);
+  if (!read.problems.empty()) throw proto::KeyError(read.problems.front());
+  keys_ = std::move(read.keys);
+}
+
+ZapAuthenticator::~ZapAuthenticator() { stop(); }
+
+void ZapAuthenticator::refresh() {
+  struct ::stat now {};
+  std::lock_guard lock(mutex_);
+  if (::stat(path_.c_str(), &now) != 0) {
+    if (readable_) {
+      spdlog::error("msg=\"authorized-keys file gone: admitting no CURVE client\" file={}",
+                    json_quoted(path_.string()));
+    }
+    readable_ = false;
+    keys_.clear();
+    seen_ = {};
+    return;
+  }
+  if (readable_ && same_file_state(now, seen_)) return;
+  try {
+    proto::AuthorizedKeys read = proto::read_authorized_keys(path_);
+    for (const std::string& problem : read.problems) {
+      spdlog::warn("msg=\"authorized-keys line skipped\" detail={}", json_quoted(problem));
+    }
+    keys_ = std::move(read.keys);
+    readable_ = true;
+    seen_ = now;
+    spdlog::info("msg=\"authorized keys reloaded\" file={} keys={}", json_quoted(path_.string()),
+                 keys_.size());
+  } catch (const proto::KeyError& e) {
+    if (readable_) {
+      spdlog::error("msg=\"authorized-keys file unreadable: admitting no CURVE client\" error={}",
+                    json_quoted(e.what()));
+    }
+    readable_ = false;
+    keys_.clear();
+    seen_ = {};
+  }
+}
+
+bool ZapAuthenticator::authorized(const std::string& z85_public_key) {
+  refresh();
+  std::lock_guard lock(mutex_);
+  return keys_.count(z85_public_key) > 0;
+}
+
+std::size_t ZapAuthenticator::key_count() const {
+  std::lock_guard lock(mutex_);
+  return keys_.size();
+}
+
+void ZapAuthenticator::start() {
+  if (started_) return;
+  socket_ = std::make_unique<zmq::socket_t>(context_, zmq::socket_type::rep);
+  socket_->set(zmq::sockopt::linger, 0);
+  socket_->bind("inproc://zeromq.zap.01");
+  started_ = true;
+  thread_ = std::thread([this] { serve(); });
+}
+
+void ZapAuthenticator::stop() {
+  if (!started_ || stopping_.exchange(true)) return;
+  if (thread_.joinable()) thread_.join();
+  socket_.reset();
+}
+
+void ZapAuthenticator::serve() {
+  using Clock = std::chrono::steady_clock;
+  auto next_look = Clock::now();
+  while (!stopping_) {
+    // Looked at even when nobody connects, so that a reload is logged when it happens.
+    if (Clock::now() >= next_look) {
+      refresh();
+      next_look = Clock::now() + std::chrono::milliseconds(250);
+    }
+    zmq::pollitem_t item{socket_->handle(), 0, ZMQ_POLLIN, 0};
+    try {
+      zmq::poll(&item, 1, std::chrono::milliseconds(100));
+    } catch (const zmq::error_t& e) {
+      if (e.num() == ETERM) break;
+      continue;
+    }
+    if (!(item.revents & ZMQ_POLLIN)) continue;
+    std::vector<zmq::message_t> request;
+    try {
+      if (!zmq::recv_multipart(*socket_, std::back_inserter(request), zmq::recv_flags::dontwait)) {
+        continue;
+      }
+    } catch (const zmq::error_t&) {
+      continue;
+    }
+    // RFC 27: version, request id, domain, address, routing id, mechanism, credentials...
+    const std::string request_id = request.size() > 1 ? request[1].to_string() : "";
+    const std::string address = request.size() > 3 ? request[3].to_string() : "";
+    const std::string mechanism = request.size() > 5 ? request[5].to_string() : "";
+    std::string key, status = "400", text = "unknown CURVE key";
+    if (request.size() < 7 || request[0].to_string() != "1.0") {
+      text = "malformed ZAP request";
+    } else if (mechanism != "CURVE") {
+      text = "CURVE required";  // our sockets are all CURVE servers; a safeguard
+    } else {
+      key = z85_of(request[6]);
+      if (!key.empty() && authorized(key)) status = "200", text = "OK";
+    }
+    if (status == "200") {
+      ++admitted_;
+      spdlog::debug("msg=\"curve client admitted\" peer={} key={}", address, key);
+    } else {
+      ++refused_;
+      spdlog::warn("msg=\"curve client refused\" peer={} key={} reason={}", address,
+                   key.empty() ? "none" : key, json_quoted(text));
+    }
+    // The user id is the key, so that a request can be checked against the list later.
+    std::array<zmq::message_t, 6> reply{zmq::message_t(std::string("1.0")),
+                                        zmq::message_t(request_id), zmq::message_t(status),
+                                        zmq::message_t(text),       zmq::message_t(key),
+                                        zmq::message_t()};
+    try {
+      zmq::send_multipart(*socket_, reply);
+    } catch (const zmq::error_t&) {
+    }
+  }
+}
+
+}  // namespace shearcell::server

@@ -17,6 +17,7 @@
 #include <zmq_addon.hpp>
 
 #include "interrupt.h"
+#include "shearcell/proto/curve_keys.h"
 #include "shearcell/proto/run.h"
 
 namespace shearcell::client {
@@ -83,6 +84,7 @@ std::string seconds_text(double s) {
 struct NoReply {
   std::string reason;
   bool hopeless;  ///< refused or not a ZeroMQ peer: a retry will not help
+  int exit = kExitUnreachable;
 };
 
 Message parse_frames(std::vector<zmq::message_t>& frames, bool with_topic) {
@@ -182,13 +184,16 @@ struct DaemonClient::Socket {
   zmq::socket_t socket, monitor;
   std::string endpoint;
   bool connected = false, handshake_ok = false, handshake_failed = false, lost = false;
+  bool auth_refused = false;        ///< ZAP said no to our CURVE key
+  bool mechanism_mismatch = false;  ///< one side CURVE, the other not
   int retried = 0;
 
-  Socket(zmq::context_t& context, const std::string& at, int serial)
+  Socket(zmq::context_t& context, const std::string& at, int serial, const DaemonClient& client)
       : socket(context, zmq::socket_type::dealer),
         monitor(context, zmq::socket_type::pair),
         endpoint(at) {
     socket.set(zmq::sockopt::linger, 0);
+    client.secure(socket);
     if (at.find('[') != std::string::npos) socket.set(zmq::sockopt::ipv6, true);
     const std::string address = "inproc://shearcell-monitor-" + std::to_string(serial);
     if (zmq_socket_monitor(socket.handle(), address.c_str(), ZMQ_EVENT_ALL) != 0) {
@@ -213,6 +218,13 @@ struct DaemonClient::Socket {
       if (!got || frames.empty() || frames[0].size() < 2) return;
       std::uint16_t event = 0;
       std::memcpy(&event, frames[0].data(), sizeof event);
+      std::uint32_t value = 0;
+      if (frames[0].size() >= 6) std::memcpy(&value, frames[0].data<char>() + 2, sizeof value);
+      if (event == ZMQ_EVENT_HANDSHAKE_FAILED_AUTH) auth_refused = true;
+      if (event == ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL &&
+          value == ZMQ_PROTOCOL_ERROR_ZMTP_MECHANISM_MISMATCH) {
+        mechanism_mismatch = true;
+      }
       switch (event) {
         case ZMQ_EVENT_CONNECTED:
           connected = true;
@@ -249,6 +261,37 @@ DaemonClient::DaemonClient(ConnectionOptions options)
     throw CommandError(kExitBadArguments, "--timeout: must be > 0 seconds");
   }
   if (options_.retries < 0) throw CommandError(kExitBadArguments, "--retries: must be >= 0");
+  if (options_.server_key.empty() != options_.client_key_file.empty()) {
+    throw CommandError(kExitBadArguments,
+                       options_.server_key.empty()
+                           ? "--client-key: given without --server-key (CURVE needs the "
+                             "daemon's public key too)"
+                           : "--server-key: given without --client-key (CURVE needs this "
+                             "client's keypair too: make one with `shearcell keygen`)");
+  }
+  if (!options_.server_key.empty()) {
+    if (!proto::curve_available()) {
+      throw CommandError(kExitBadArguments,
+                         "--server-key: this libzmq was built without CURVE (libsodium)");
+    }
+    try {
+      curve_server_ = proto::read_public_key(options_.server_key, "--server-key");
+      const proto::CurveKeypair mine = proto::read_keypair_file(options_.client_key_file);
+      curve_public_ = mine.public_key;
+      curve_secret_ = mine.secret_key;
+    } catch (const proto::KeyError& e) {
+      const std::string what = e.what();
+      throw CommandError(kExitBadArguments,
+                         what.rfind("--", 0) == 0 ? what : "--client-key " + what);
+    }
+  }
+}
+
+void DaemonClient::secure(zmq::socket_t& socket) const {
+  if (curve_server_.empty()) return;
+  socket.set(zmq::sockopt::curve_serverkey, curve_server_);
+  socket.set(zmq::sockopt::curve_publickey, curve_public_);
+  socket.set(zmq::sockopt::curve_secretkey, curve_secret_);
 }
 
 DaemonClient::~DaemonClient() {
@@ -275,12 +318,34 @@ std::unique_ptr<DaemonClient::Socket> DaemonClient::open(const std::string& endp
   ::freeaddrinfo(found);
   static int serial = 0;
   try {
-    return std::make_unique<Socket>(*context_, e.text(), ++serial);
+    return std::make_unique<Socket>(*context_, e.text(), ++serial, *this);
   } catch (const zmq::error_t& err) {
     throw CommandError(kExitUnreachable,
                        "cannot reach shearcelld at " + endpoint + ": " + err.what());
   }
 }
+
+namespace {
+/// Why a handshake failed, as far as the monitor tells: a refused CURVE key, CURVE on one
+/// side only, or a peer that is no ZeroMQ socket at all.
+NoReply handshake_failure(bool auth_refused, bool mechanism_mismatch, bool curve) {
+  if (auth_refused) {
+    return {"the daemon refused this client's CURVE key (its public key is not in the daemon's "
+            "--curve-authorized-keys)",
+            true, kExitRefused};
+  }
+  if (mechanism_mismatch) {
+    return {curve ? "the daemon does not use CURVE here (leave out --server-key and --client-key)"
+                  : "the daemon requires CURVE encryption: give --server-key and --client-key "
+                    "(or SHEARCELL_SERVER_KEY and SHEARCELL_CLIENT_KEY)",
+            true, kExitRefused};
+  }
+  if (curve) {
+    return {"no CURVE handshake (a wrong --server-key, or not a shearcelld ZeroMQ port?)", true};
+  }
+  return {"no ZeroMQ handshake (is this the REST port, or another program?)", true};
+}
+}  // namespace
 
 Message DaemonClient::exchange(Socket& s, const std::string& type,
                                const std::optional<std::string>& run, const json& body,
@@ -302,9 +367,7 @@ Message DaemonClient::exchange(Socket& s, const std::string& type,
       if (!s.connected) {
         throw NoReply{"no connection within " + seconds_text(options_.timeout_seconds), false};
       }
-      if (!s.handshake_ok) {
-        throw NoReply{"no ZeroMQ handshake (is this the REST port, or another program?)", true};
-      }
+      if (!s.handshake_ok) throw handshake_failure(s.auth_refused, s.mechanism_mismatch, curve());
       throw NoReply{"no reply to " + type + " within " + seconds_text(options_.timeout_seconds),
                     false};
     }
@@ -333,12 +396,10 @@ Message DaemonClient::exchange(Socket& s, const std::string& type,
     // Refused, or connected to something that is not a ZeroMQ peer: give up early.
     if (Clock::now() - start > kRefusedGrace) {
       if (!s.connected && s.retried >= 2) throw NoReply{"connection refused", true};
-      if (s.handshake_failed && !s.handshake_ok) {
-        throw NoReply{"no ZeroMQ handshake (is this the REST port, or another program?)", true};
-      }
+      if (s.handshake_failed && !s.handshake_ok) throw handshake_failure(s.auth_refused, s.mechanism_mismatch, curve());
     }
     if (s.connected && !s.handshake_ok && Clock::now() - start > kHandshakeGrace) {
-      throw NoReply{"no ZeroMQ handshake (is this the REST port, or another program?)", true};
+      throw handshake_failure(s.auth_refused, s.mechanism_mismatch, curve());
     }
     if (s.lost) {
       s.lost = false;
@@ -392,8 +453,7 @@ void DaemonClient::connect() {
   try {
     connect_once();
   } catch (const NoReply& e) {
-    throw CommandError(kExitUnreachable,
-                       "cannot reach shearcelld at " + options_.server + ": " + e.reason);
+    throw CommandError(e.exit, "cannot reach shearcelld at " + options_.server + ": " + e.reason);
   }
 }
 
@@ -419,7 +479,7 @@ Message DaemonClient::request(const std::string& type, const std::optional<std::
         } else if (attempt > 1) {
           message += " (" + std::to_string(attempt) + " attempts)";
         }
-        throw CommandError(kExitUnreachable, message);
+        throw CommandError(e.exit, message);
       }
       continue;
     }
@@ -462,8 +522,8 @@ Message DaemonClient::snapshot_request(const std::string& run) {
     } catch (const NoReply& e) {
       snapshots_.reset();
       if (e.hopeless || attempt >= attempts) {
-        throw CommandError(kExitUnreachable, "cannot reach shearcelld's snapshot socket at " +
-                                                 snapshot_endpoint() + ": " + e.reason);
+        throw CommandError(e.exit, "cannot reach shearcelld's snapshot socket at " +
+                                       snapshot_endpoint() + ": " + e.reason);
       }
     }
   }
@@ -515,6 +575,7 @@ void RunFollower::connect_sub() {
   client_.connect();
   sub_ = std::make_unique<zmq::socket_t>(client_.context(), zmq::socket_type::sub);
   sub_->set(zmq::sockopt::linger, 0);
+  client_.secure(*sub_);
   sub_->set(zmq::sockopt::rcvhwm, 100000);
   sub_->set(zmq::sockopt::subscribe, "r/" + run_ + "/");
   sub_->set(zmq::sockopt::subscribe, "sys/hb/");

@@ -15,8 +15,9 @@
 //
 // Failures are CommandErrors carrying the CLI's exit code (exit_codes below): 6 when the
 // daemon cannot be reached (with the reason: refused, unresolvable host, no reply, not a
-// ZeroMQ peer), 7 when it speaks another protocol version, and the mapping of the daemon's
-// error codes (DaemonError) to 2, 8 and 9.
+// ZeroMQ peer), 7 when it speaks another protocol version, 9 when its CURVE handshake refuses
+// this client (no key, or a key it does not list), and the mapping of the daemon's error
+// codes (DaemonError) to 2, 8 and 9.
 #pragma once
 
 #include <chrono>
@@ -83,6 +84,11 @@ int exit_code_for(const std::string& daemon_code);
 struct ConnectionOptions {
   std::string server = "tcp://127.0.0.1:7601";  ///< the control endpoint
   std::string token;                            ///< sent in hello/v1; empty: null
+  /// CURVE (proto/curve_keys.h): the daemon's public key, Z85 or a file holding it, and this
+  /// client's keypair file. Both or neither; set, every socket (DEALER, SUB, snapshot) is a
+  /// CURVE client of that key.
+  std::string server_key;
+  std::string client_key_file;
   double timeout_seconds = 10;                  ///< per attempt of a request
   int retries = 2;                              ///< further attempts of idempotent requests
   std::string client_name = "shearcell 0.1.0";
@@ -140,6 +146,9 @@ class DaemonClient {
   std::string snapshot_endpoint() const;
   double heartbeat_seconds() const;
   zmq::context_t& context();
+  /// Sets the CURVE options on a socket before it connects (nothing without CURVE).
+  void secure(zmq::socket_t& socket) const;
+  bool curve() const { return !curve_server_.empty(); }
 
  private:
   struct Socket;
@@ -153,6 +162,7 @@ class DaemonClient {
   Endpoint endpoint_;
   std::unique_ptr<zmq::context_t> context_;
   std::unique_ptr<Socket> control_, snapshots_;
+  std::string curve_server_, curve_public_, curve_secret_;  ///< Z85; empty without CURVE
   nlohmann::json hello_;
   std::uint64_t next_seq_ = 1;
 };

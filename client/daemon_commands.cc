@@ -331,6 +331,16 @@ DaemonCommands::DaemonCommands(CLI::App& app) : impl_(std::make_unique<Impl>()) 
                  "Access token, when the daemon has one (it must, beyond loopback)")
       ->envname("SHEARCELL_TOKEN")
       ->group(group);
+  app.add_option("--server-key", s.connection.server_key,
+                 "The daemon's CURVE public key (Z85, or a file: its .pub of `shearcell "
+                 "keygen`); with --client-key, ZeroMQ is encrypted and authenticated")
+      ->envname("SHEARCELL_SERVER_KEY")
+      ->group(group);
+  app.add_option("--client-key", s.connection.client_key_file,
+                 "This client's CURVE keypair file (`shearcell keygen`), whose public key the "
+                 "daemon lists in --curve-authorized-keys")
+      ->envname("SHEARCELL_CLIENT_KEY")
+      ->group(group);
   app.add_option("--timeout", s.connection.timeout_seconds, "Seconds to wait for each reply")
       ->capture_default_str()
       ->group(group);

@@ -1,6 +1,7 @@
 // The subcommands that talk to shearcelld (issue #5): submit, list, get, set, watch, pause,
 // resume, cancel, delete, logs, fetch and sweep, with the global connection options
-// (--server / SHEARCELL_SERVER, --token / SHEARCELL_TOKEN, --timeout, --retries). Human
+// (--server / SHEARCELL_SERVER, --token / SHEARCELL_TOKEN, --server-key / SHEARCELL_SERVER_KEY
+// and --client-key / SHEARCELL_CLIENT_KEY for CURVE, --timeout, --retries). Human
 // output by default, `--output json` for scripts; exit codes in daemon_client.h.
 #pragma once
 

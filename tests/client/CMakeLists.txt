@@ -32,3 +32,16 @@ gtest_discover_tests(test_client_daemon_cli PROPERTIES TIMEOUT 120)
 add_test(NAME SnapshotReaders.MeshioReadsTheVtuAsTheVtkSays
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/snapshot_readers.py
           $<TARGET_FILE:shearcell> ${CMAKE_CURRENT_BINARY_DIR}/snapshot_readers)
+
+# HTTPS and CURVE end to end (issue #14): a throwaway CA made with the openssl command, CURVE
+# keys with `shearcell keygen`; the keypair reader checks what keygen wrote.
+add_executable(test_client_daemon_security test_daemon_security.cc)
+target_link_libraries(test_client_daemon_security PRIVATE PkgConfig::HTTPLIB cppzmq
+  shearcell::curve_keys nlohmann_json::nlohmann_json GTest::gtest_main)
+target_include_directories(test_client_daemon_security PRIVATE ${PROJECT_SOURCE_DIR}/tests/server)
+target_compile_definitions(test_client_daemon_security PRIVATE
+  SHEARCELL_CLI="$<TARGET_FILE:shearcell>"
+  SHEARCELLD="$<TARGET_FILE:shearcelld>"
+  SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
+add_dependencies(test_client_daemon_security shearcell shearcelld)
+gtest_discover_tests(test_client_daemon_security PROPERTIES TIMEOUT 120)

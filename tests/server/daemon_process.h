@@ -1,6 +1,6 @@
 // The helpers of the daemon's integration tests: shearcelld as a child process on free
 // loopback ports (--http-port 0 ... and --ports-file, read back once written), stopped with
-// SIGTERM or killed with SIGKILL to stage a crash; HTTP requests with httplib::Client, the
+// SIGTERM or killed with SIGKILL to stage a crash; HTTP(S) requests with httplib::Client, the
 // event stream parsed into SseEvents, ZeroMQ requests on a DEALER and published messages on a
 // SUB. For test_daemon.cc, test_daemon_robustness.cc, tests/client/test_daemon_cli.cc and
 // bench/daemon_measure.cc.
@@ -137,12 +137,23 @@ inline std::vector<std::string> daemon_command(const std::string& binary, const 
   return args;
 }
 
+/// An HTTP client of the daemon on loopback `port`; with `ca_file`, HTTPS that verifies the
+/// daemon's certificate against that CA (and that it names 127.0.0.1).
+inline httplib::Client http_client(int port, const fs::path& ca_file = {}) {
+  if (ca_file.empty()) return httplib::Client("127.0.0.1", port);
+  httplib::Client c("https://127.0.0.1:" + std::to_string(port));
+  c.set_ca_cert_path(ca_file.string());
+  c.enable_server_certificate_verification(true);
+  return c;
+}
+
 /// Waits until the daemon `pid` has written `ports_file` (read into `ports`) and, with
-/// `http_ready`, its /readyz answers 200. An empty string once ready; otherwise what went wrong
-/// (the daemon exited, or `timeout` passed), with its log.
+/// `http_ready`, its /readyz answers 200 (over HTTPS verified by `ca_file` when given). An
+/// empty string once ready; otherwise what went wrong (the daemon exited, or `timeout`
+/// passed), with its log.
 inline std::string await_ready(pid_t pid, const fs::path& ports_file, const fs::path& log,
                                json& ports, std::chrono::milliseconds timeout = 20s,
-                               bool http_ready = true) {
+                               bool http_ready = true, const fs::path& ca_file = {}) {
   const auto deadline = Clock::now() + timeout;
   while (!fs::exists(ports_file)) {
     if (wait_exit(pid, 0ms) != -1) return "shearcelld exited:\n" + read_text(log);
@@ -151,7 +162,7 @@ inline std::string await_ready(pid_t pid, const fs::path& ports_file, const fs::
   }
   ports = json::parse(read_text(ports_file));
   while (http_ready) {
-    httplib::Client c("127.0.0.1", ports.at("http").get<int>());
+    httplib::Client c = http_client(ports.at("http").get<int>(), ca_file);
     const auto r = c.Get("/readyz");
     if (r && r->status == 200) break;
     if (Clock::now() > deadline) return "shearcelld never ready:\n" + read_text(log);
@@ -185,6 +196,9 @@ class Daemon {
 
   /// Simulation threads of the next start() (2 unless set).
   void set_workers(int workers) { workers_ = workers; }
+  /// The daemon serves HTTPS (--tls-cert in `extra`): client() and start() verify its
+  /// certificate against this CA.
+  void set_tls_ca(fs::path ca_file) { tls_ca_ = std::move(ca_file); }
 
   /// Starts it and waits until the ports file appears and /readyz answers 200.
   void start() {
@@ -199,7 +213,7 @@ class Daemon {
                                       SHEARCELL_PROTO_DIR};
     extra.insert(extra.end(), extra_.begin(), extra_.end());
     pid_ = spawn(daemon_command(SHEARCELLD, data_root_, ports_file, extra), log_);
-    const std::string error = await_ready(pid_, ports_file, log_, ports_);
+    const std::string error = await_ready(pid_, ports_file, log_, ports_, 20s, true, tls_ca_);
     ASSERT_EQ(error, "");
   }
 
@@ -223,7 +237,7 @@ class Daemon {
     return zmq_endpoint_of(ports_, socket);
   }
   httplib::Client client() const {
-    httplib::Client c("127.0.0.1", http_port());
+    httplib::Client c = http_client(http_port(), tls_ca_);
     c.set_read_timeout(30, 0);
     c.set_write_timeout(30, 0);
     return c;
@@ -232,7 +246,7 @@ class Daemon {
   const fs::path& data_root() const { return data_root_; }
 
  private:
-  fs::path dir_, data_root_, log_;
+  fs::path dir_, data_root_, log_, tls_ca_;
   std::vector<std::string> extra_;
   pid_t pid_ = -1;
   int starts_ = 0;

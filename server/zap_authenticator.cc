@@ -4,6 +4,8 @@
 
 #include <array>
 #include <chrono>
+#include <cstdio>
+#include <cstring>
 #include <nlohmann/json.hpp>
 #include <vector>
 #include <zmq.hpp>
@@ -91,11 +93,31 @@ std::size_t ZapAuthenticator::key_count() const {
   return keys_.size();
 }
 
-void ZapAuthenticator::start() {
-  if (started_) return;
+void ZapAuthenticator::bind() {
+  if (socket_) return;
   socket_ = std::make_unique<zmq::socket_t>(context_, zmq::socket_type::rep);
   socket_->set(zmq::sockopt::linger, 0);
   socket_->bind("inproc://zeromq.zap.01");
+}
+
+void ZapAuthenticator::watch(zmq::socket_t& socket, const std::string& name) {
+  const std::string address = "inproc://shearcell-curve-monitor-" + name;
+  if (zmq_socket_monitor(socket.handle(), address.c_str(),
+                         ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL |
+                             ZMQ_EVENT_HANDSHAKE_FAILED_NO_DETAIL) != 0) {
+    throw zmq::error_t();
+  }
+  Monitor m;
+  m.name = name;
+  m.pair = std::make_unique<zmq::socket_t>(context_, zmq::socket_type::pair);
+  m.pair->set(zmq::sockopt::linger, 0);
+  m.pair->connect(address);
+  monitors_.push_back(std::move(m));
+}
+
+void ZapAuthenticator::start() {
+  if (started_) return;
+  bind();
   started_ = true;
   thread_ = std::thread([this] { serve(); });
 }
@@ -103,7 +125,48 @@ void ZapAuthenticator::start() {
 void ZapAuthenticator::stop() {
   if (!started_ || stopping_.exchange(true)) return;
   if (thread_.joinable()) thread_.join();
+  monitors_.clear();
   socket_.reset();
+}
+
+void ZapAuthenticator::drain(std::size_t index) {
+  Monitor& m = monitors_[index];
+  while (true) {
+    std::vector<zmq::message_t> frames;
+    try {
+      if (!zmq::recv_multipart(*m.pair, std::back_inserter(frames), zmq::recv_flags::dontwait)) {
+        break;
+      }
+    } catch (const zmq::error_t&) {
+      break;
+    }
+    if (frames.empty() || frames[0].size() < 6) continue;
+    std::uint16_t event = 0;
+    std::uint32_t value = 0;
+    std::memcpy(&event, frames[0].data(), sizeof event);
+    std::memcpy(&value, frames[0].data<char>() + 2, sizeof value);
+    // MONITOR_STOPPED comes unasked when the socket closes.
+    if (event != ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL &&
+        event != ZMQ_EVENT_HANDSHAKE_FAILED_NO_DETAIL) {
+      continue;
+    }
+    ++m.unlogged;
+    ++refused_;
+    char code[16];
+    std::snprintf(code, sizeof code, "0x%08x", value);
+    m.reason = event == ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL &&
+                          value == ZMQ_PROTOCOL_ERROR_ZMTP_MECHANISM_MISMATCH
+                      ? "a client without CURVE"
+                      : std::string("a failed CURVE handshake (a wrong server key?), error ") +
+                            code;
+  }
+  const auto now = std::chrono::steady_clock::now();
+  if (m.unlogged > 0 && now - m.last_log >= std::chrono::seconds(1)) {
+    spdlog::warn("msg=\"zeromq handshake refused\" socket={} reason={} count={}", m.name,
+                 json_quoted(m.reason), m.unlogged);
+    m.unlogged = 0;
+    m.last_log = now;
+  }
 }
 
 void ZapAuthenticator::serve() {
@@ -115,14 +178,18 @@ void ZapAuthenticator::serve() {
       refresh();
       next_look = Clock::now() + std::chrono::milliseconds(250);
     }
-    zmq::pollitem_t item{socket_->handle(), 0, ZMQ_POLLIN, 0};
+    std::vector<zmq::pollitem_t> items{{socket_->handle(), 0, ZMQ_POLLIN, 0}};
+    for (const Monitor& m : monitors_) items.push_back({m.pair->handle(), 0, ZMQ_POLLIN, 0});
     try {
-      zmq::poll(&item, 1, std::chrono::milliseconds(100));
+      zmq::poll(items.data(), items.size(), std::chrono::milliseconds(100));
     } catch (const zmq::error_t& e) {
       if (e.num() == ETERM) break;
       continue;
     }
-    if (!(item.revents & ZMQ_POLLIN)) continue;
+    for (std::size_t k = 0; k < monitors_.size(); ++k) {
+      if ((items[k + 1].revents & ZMQ_POLLIN) || monitors_[k].unlogged > 0) drain(k);
+    }
+    if (!(items[0].revents & ZMQ_POLLIN)) continue;
     std::vector<zmq::message_t> request;
     try {
       if (!zmq::recv_multipart(*socket_, std::back_inserter(request), zmq::recv_flags::dontwait)) {

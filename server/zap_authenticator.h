@@ -9,12 +9,14 @@
 // at a reload (so one typo cannot lock every client out or keep a revoked key in), while at
 // start it is an error. A file that cannot be read at a reload admits nobody until it can.
 // Connections already made are not cut by ZAP itself; the ZeroMQ side checks the key of
-// every request against authorized() for that (zmq_api.cc).
+// every request against authorized() for that (zmq_api.cc). Handshakes that fail before ZAP
+// is asked (no CURVE at all, a wrong server key) are logged from socket monitors.
 #pragma once
 
 #include <sys/stat.h>
 
 #include <atomic>
+#include <chrono>
 #include <cstdint>
 #include <filesystem>
 #include <memory>
@@ -22,6 +24,7 @@
 #include <set>
 #include <string>
 #include <thread>
+#include <vector>
 
 namespace zmq {
 class context_t;
@@ -39,8 +42,13 @@ class ZapAuthenticator {
   ZapAuthenticator(const ZapAuthenticator&) = delete;
   ZapAuthenticator& operator=(const ZapAuthenticator&) = delete;
 
-  /// Binds inproc://zeromq.zap.01 and starts answering. Before the CURVE sockets bind: a
-  /// handshake that finds no handler is admitted by libzmq.
+  /// Binds inproc://zeromq.zap.01. Before the CURVE sockets bind: a handshake that finds no
+  /// handler is admitted by libzmq.
+  void bind();
+  /// Also logs the handshakes that never reach ZAP (a client without CURVE, a wrong server
+  /// key) on `socket` (named `name` in the log), through a monitor of it. Before start().
+  void watch(zmq::socket_t& socket, const std::string& name);
+  /// Starts answering (bind() first if not done).
   void start();
   /// Joins the thread and closes its socket (before the context is closed). Idempotent.
   void stop();
@@ -55,9 +63,20 @@ class ZapAuthenticator {
   void serve();
   /// Reads the file again when its stat changed.
   void refresh();
+  /// Logs a monitor's handshake failures, at most one line a second per socket.
+  void drain(std::size_t monitor);
+
+  struct Monitor {
+    std::string name;
+    std::unique_ptr<zmq::socket_t> pair;
+    std::string reason;  ///< of the latest failure
+    std::uint64_t unlogged = 0;
+    std::chrono::steady_clock::time_point last_log{};
+  };
 
   zmq::context_t& context_;
   std::unique_ptr<zmq::socket_t> socket_;
+  std::vector<Monitor> monitors_;
   const std::filesystem::path path_;
   mutable std::mutex mutex_;
   std::set<std::string> keys_;

@@ -652,7 +652,7 @@ ZmqEndpoints ZmqApi::start() {
   if (curve) {
     // Before any CURVE socket binds: libzmq admits a handshake when no handler is bound.
     s.zap = std::make_unique<ZapAuthenticator>(s.context, s.config.curve_authorized_keys);
-    s.zap->start();
+    s.zap->bind();
   }
 
   // Options first: a listener hands the options it was bound with to the connections it
@@ -687,6 +687,13 @@ ZmqEndpoints ZmqApi::start() {
   s.data = make(zmq::socket_type::pub, data_address, s.config.data_port, [&](zmq::socket_t& z) {
     z.set(zmq::sockopt::sndhwm, s.config.data_high_water_mark);
   });
+
+  if (s.zap) {
+    s.zap->watch(*s.control, "control");
+    s.zap->watch(*s.snapshots, "snapshot");
+    s.zap->watch(*s.data, "data");
+    s.zap->start();
+  }
 
   s.endpoints.control = s.control->get(zmq::sockopt::last_endpoint);
   s.endpoints.snapshot = s.snapshots->get(zmq::sockopt::last_endpoint);
@@ -743,7 +750,8 @@ std::string ZmqApi::metrics_text() const {
         << "\"} " << n << "\n";
   }
   if (s.zap) {
-    out << "# HELP shearcell_zmq_curve_handshakes_total CURVE handshakes by ZAP's answer.\n"
+    out << "# HELP shearcell_zmq_curve_handshakes_total CURVE handshakes admitted and refused "
+           "(by ZAP, or failed before it: no CURVE, a wrong server key).\n"
            "# TYPE shearcell_zmq_curve_handshakes_total counter\n"
         << "shearcell_zmq_curve_handshakes_total{result=\"admitted\"} " << s.zap->admitted()
         << "\nshearcell_zmq_curve_handshakes_total{result=\"refused\"} " << s.zap->refused()

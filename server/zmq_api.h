@@ -43,7 +43,7 @@
 namespace shearcell::server {
 
 struct ZmqConfig {
-  std::string bind = "127.0.0.1";  ///< numeric address or localhost; data binds loopback only
+  std::string bind = "127.0.0.1";  ///< numeric address or localhost; data: loopback without CURVE
   int control_port = 7601;         ///< 0: any free port (start() tells which)
   int data_port = 7602;
   int snapshot_port = 7603;

@@ -364,6 +364,9 @@ TEST(SecureDaemon, RefusesClientsWithoutTheKeysOnEverySocket) {
   const std::string log = dt::read_text(d.process().log());
   EXPECT_NE(log.find("curve client refused"), std::string::npos);
   EXPECT_NE(log.find(keypair(stranger).public_key), std::string::npos);  // named in the log
+  EXPECT_NE(log.find("socket=control reason=\"a client without CURVE\""),
+            std::string::npos)
+      << log;
 }
 
 TEST(SecureDaemon, RotationAddsAndRevokesKeysWithoutARestart) {

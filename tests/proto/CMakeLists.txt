@@ -21,3 +21,8 @@ gtest_discover_tests(test_proto_run)
 add_executable(test_proto_columns test_columns.cc)
 target_link_libraries(test_proto_columns PRIVATE shearcell::proto GTest::gtest_main)
 gtest_discover_tests(test_proto_columns)
+
+# CURVE key files (shearcelld's and the CLI's).
+add_executable(test_proto_curve_keys test_curve_keys.cc)
+target_link_libraries(test_proto_curve_keys PRIVATE shearcell::curve_keys GTest::gtest_main)
+gtest_discover_tests(test_proto_curve_keys)

@@ -6,7 +6,10 @@
 #include <chrono>
 #include <cstdio>
 #include <cstring>
+#include <ctime>
+#include <fstream>
 #include <nlohmann/json.hpp>
+#include <sstream>
 #include <vector>
 #include <zmq.hpp>
 #include <zmq_addon.hpp>
@@ -40,7 +43,12 @@ ZapAuthenticator::ZapAuthenticator(zmq::context_t& context, std::filesystem::pat
   if (::stat(path_.c_str(), &seen_) != 0) {
     throw proto::KeyError(path_.string() + ": cannot read the authorized-keys file");
   }
-  proto::AuthorizedKeys read = proto::read_authorized_keys(path_);
+  std::ifstream in(path_, std::ios::binary);
+  std::stringstream text;
+  text << in.rdbuf();
+  if (!in) throw proto::KeyError(path_.string() + ": cannot read the authorized-keys file");
+  content_ = text.str();
+  proto::AuthorizedKeys read = proto::parse_authorized_keys(content_, path_.string());
   if (!read.problems.empty()) throw proto::KeyError(read.problems.front());
   keys_ = std::move(read.keys);
 }
@@ -60,26 +68,34 @@ void ZapAuthenticator::refresh() {
     seen_ = {};
     return;
   }
-  if (readable_ && same_file_state(now, seen_)) return;
-  try {
-    proto::AuthorizedKeys read = proto::read_authorized_keys(path_);
-    for (const std::string& problem : read.problems) {
-      spdlog::warn("msg=\"authorized-keys line skipped\" detail={}", json_quoted(problem));
-    }
-    keys_ = std::move(read.keys);
-    readable_ = true;
-    seen_ = now;
-    spdlog::info("msg=\"authorized keys reloaded\" file={} keys={}", json_quoted(path_.string()),
-                 keys_.size());
-  } catch (const proto::KeyError& e) {
+  // File times are coarse (a few ms): two writes inside one tick with the same size look
+  // alike. So for a while after a change the text itself is compared (git's "racy" rule).
+  const bool racy = std::time(nullptr) - now.st_mtim.tv_sec < 2;
+  if (readable_ && same_file_state(now, seen_) && !racy) return;
+  std::ifstream in(path_, std::ios::binary);
+  std::stringstream text;
+  text << in.rdbuf();
+  if (!in) {
     if (readable_) {
-      spdlog::error("msg=\"authorized-keys file unreadable: admitting no CURVE client\" error={}",
-                    json_quoted(e.what()));
+      spdlog::error("msg=\"authorized-keys file unreadable: admitting no CURVE client\" file={}",
+                    json_quoted(path_.string()));
     }
     readable_ = false;
     keys_.clear();
     seen_ = {};
+    return;
   }
+  seen_ = now;
+  if (readable_ && text.str() == content_) return;
+  content_ = text.str();
+  proto::AuthorizedKeys read = proto::parse_authorized_keys(content_, path_.string());
+  for (const std::string& problem : read.problems) {
+    spdlog::warn("msg=\"authorized-keys line skipped\" detail={}", json_quoted(problem));
+  }
+  keys_ = std::move(read.keys);
+  readable_ = true;
+  spdlog::info("msg=\"authorized keys reloaded\" file={} keys={}", json_quoted(path_.string()),
+               keys_.size());
 }
 
 bool ZapAuthenticator::authorized(const std::string& z85_public_key) {

@@ -80,6 +80,7 @@ class ZapAuthenticator {
   const std::filesystem::path path_;
   mutable std::mutex mutex_;
   std::set<std::string> keys_;
+  std::string content_;  ///< the file's text when last read
   struct ::stat seen_ {};
   bool readable_ = true;
   std::thread thread_;

@@ -63,6 +63,13 @@ struct Keys {
 
   static const Keys& get() {
     static const Keys keys = make();
+    static const struct Cleanup {
+      fs::path dir;
+      ~Cleanup() {
+        std::error_code ec;
+        fs::remove_all(dir, ec);
+      }
+    } cleanup{keys.dir};
     return keys;
   }
 
@@ -414,7 +421,7 @@ TEST(SecureDaemonConfig, BadKeyOptionsAreExit2NamingTheFlagAndWhy) {
   const std::string curve = " --curve-secret-key " + k.server_curve.string() +
                             " --curve-authorized-keys " + (dir / "authorized").string();
   const std::string tls = " --tls-cert " + k.cert.string() + " --tls-key " + k.key.string();
-  const std::vector<std::pair<std::string, std::string>> cases = {
+  std::vector<std::pair<std::string, std::string>> cases = {
       {"--tls-cert " + k.cert.string(), "--tls-cert: given without --tls-key"},
       {"--tls-key " + k.key.string(), "--tls-key: given without --tls-cert"},
       {"--tls-cert " + (dir / "missing.pem").string() + " --tls-key " + k.key.string(),
@@ -435,6 +442,14 @@ TEST(SecureDaemonConfig, BadKeyOptionsAreExit2NamingTheFlagAndWhy) {
       {"--bind 0.0.0.0 --token t", "refusing to serve REST beyond loopback in clear text"},
       {"--bind 0.0.0.0 --token t" + tls, "refusing to serve ZeroMQ beyond loopback"},
   };
+  // The config file's keys, as the flags.
+  std::ofstream(dir / "config.json") << json({{"tls_cert", k.cert.string()}}).dump();
+  cases.push_back({"--config " + (dir / "config.json").string(), "--tls-cert: given without"});
+  std::ofstream(dir / "config2.json") << json({{"curve_secret_key", k.server_curve.string()},
+                                               {"curve_authorized_keys", "/nonexistent/keys"}})
+                                             .dump();
+  cases.push_back({"--config " + (dir / "config2.json").string(),
+                   "--curve-authorized-keys /nonexistent/keys: cannot read the file"});
   for (const auto& [flags, expected] : cases) {
     const CliResult r = run_shell(std::string(SHEARCELLD) + " --data-root " +
                                   (dir / "data").string() + " " + flags + " 2>&1");

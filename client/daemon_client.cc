@@ -330,9 +330,10 @@ namespace {
 /// side only, or a peer that is no ZeroMQ socket at all.
 NoReply handshake_failure(bool auth_refused, bool mechanism_mismatch, bool curve) {
   if (auth_refused) {
-    return {"the daemon refused this client's CURVE key (its public key is not in the daemon's "
-            "--curve-authorized-keys)",
-            true, kExitRefused};
+    return {
+        "the daemon refused this client's CURVE key (its public key is not in the daemon's "
+        "--curve-authorized-keys)",
+        true, kExitRefused};
   }
   if (mechanism_mismatch) {
     return {curve ? "the daemon does not use CURVE here (leave out --server-key and --client-key)"
@@ -396,7 +397,8 @@ Message DaemonClient::exchange(Socket& s, const std::string& type,
     // Refused, or connected to something that is not a ZeroMQ peer: give up early.
     if (Clock::now() - start > kRefusedGrace) {
       if (!s.connected && s.retried >= 2) throw NoReply{"connection refused", true};
-      if (s.handshake_failed && !s.handshake_ok) throw handshake_failure(s.auth_refused, s.mechanism_mismatch, curve());
+      if (s.handshake_failed && !s.handshake_ok)
+        throw handshake_failure(s.auth_refused, s.mechanism_mismatch, curve());
     }
     if (s.connected && !s.handshake_ok && Clock::now() - start > kHandshakeGrace) {
       throw handshake_failure(s.auth_refused, s.mechanism_mismatch, curve());

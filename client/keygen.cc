@@ -31,8 +31,8 @@ int run_keygen(const KeygenOptions& options) {
                             .c_str());
   } else {
     std::printf("%s\n", keys.public_key.c_str());
-    std::fprintf(stderr, "wrote %s (keypair, mode 0600) and %s (public key)\n",
-                 options.out.c_str(), pub.c_str());
+    std::fprintf(stderr, "wrote %s (keypair, mode 0600) and %s (public key)\n", options.out.c_str(),
+                 pub.c_str());
   }
   return kExitOk;
 }

@@ -6,9 +6,9 @@
 // why), the engine checkpoints every running run (they stay RUNNING in the store and resume
 // at the next start), then the servers close. Exit 0.
 #include <signal.h>
-#include <sys/stat.h>
 #include <spdlog/sinks/stdout_sinks.h>
 #include <spdlog/spdlog.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <csignal>
@@ -98,14 +98,15 @@ int main(int argc, char** argv) {
       quoted(store->root().string()), r.index_recreated, r.rows_inserted, r.rows_refreshed,
       r.rows_dropped, r.removals_completed, r.incomplete_removed, r.temporaries_removed,
       r.problems.size());
-  if (config.insecure && !is_loopback(config.bind)) {
-    spdlog::warn("msg=\"--insecure: serving beyond loopback{}{}; anyone on the path can read the "
-                 "token and the runs\" bind={}",
-                 config.tls() ? "" : ", REST in clear text",
-                 config.zmq && !config.curve() ? ", ZeroMQ in clear text" : "", config.bind);
+  if (!is_loopback(config.bind) && (!config.tls() || (config.zmq && !config.curve()))) {
+    spdlog::warn(
+        "msg=\"--insecure: serving beyond loopback{}{}; anyone on the path can read the "
+        "token and the runs\" bind={}",
+        config.tls() ? "" : ", REST in clear text",
+        config.zmq && !config.curve() ? ", ZeroMQ in clear text" : "", config.bind);
   }
-  if (struct ::stat st {}; config.curve() && ::stat(config.curve_secret_key.c_str(), &st) == 0 &&
-                           (st.st_mode & 077) != 0) {
+  if (struct ::stat st{}; config.curve() && ::stat(config.curve_secret_key.c_str(), &st) == 0 &&
+                          (st.st_mode & 077) != 0) {
     spdlog::warn("msg=\"the CURVE secret key file is readable by others (chmod 600 it)\" file={}",
                  quoted(config.curve_secret_key.string()));
   }

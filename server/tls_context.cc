@@ -45,8 +45,8 @@ void load_tls_credentials(SSL_CTX& ctx, const std::filesystem::path& cert,
   // told apart.
   const std::unique_ptr<BIO, decltype(&BIO_free)> bio(BIO_new_file(key.c_str(), "r"), &BIO_free);
   const std::unique_ptr<EVP_PKEY, decltype(&EVP_PKEY_free)> pkey(
-      bio ? PEM_read_bio_PrivateKey(bio.get(), nullptr, [](char*, int, int, void*) { return 0; },
-                                    nullptr)
+      bio ? PEM_read_bio_PrivateKey(
+                bio.get(), nullptr, [](char*, int, int, void*) { return 0; }, nullptr)
           : nullptr,
       &EVP_PKEY_free);
   if (!pkey) {

@@ -3,8 +3,9 @@
 // bad file is a configuration error naming it), then loaded again by the HTTPS server itself.
 #pragma once
 
-#include <filesystem>
 #include <openssl/ssl.h>
+
+#include <filesystem>
 
 namespace shearcell::server {
 

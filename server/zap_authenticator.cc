@@ -118,9 +118,9 @@ void ZapAuthenticator::bind() {
 
 void ZapAuthenticator::watch(zmq::socket_t& socket, const std::string& name) {
   const std::string address = "inproc://shearcell-curve-monitor-" + name;
-  if (zmq_socket_monitor(socket.handle(), address.c_str(),
-                         ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL |
-                             ZMQ_EVENT_HANDSHAKE_FAILED_NO_DETAIL) != 0) {
+  if (zmq_socket_monitor(
+          socket.handle(), address.c_str(),
+          ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL | ZMQ_EVENT_HANDSHAKE_FAILED_NO_DETAIL) != 0) {
     throw zmq::error_t();
   }
   Monitor m;
@@ -171,10 +171,9 @@ void ZapAuthenticator::drain(std::size_t index) {
     char code[16];
     std::snprintf(code, sizeof code, "0x%08x", value);
     m.reason = event == ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL &&
-                          value == ZMQ_PROTOCOL_ERROR_ZMTP_MECHANISM_MISMATCH
-                      ? "a client without CURVE"
-                      : std::string("a failed CURVE handshake (a wrong server key?), error ") +
-                            code;
+                       value == ZMQ_PROTOCOL_ERROR_ZMTP_MECHANISM_MISMATCH
+                   ? "a client without CURVE"
+                   : std::string("a failed CURVE handshake (a wrong server key?), error ") + code;
   }
   const auto now = std::chrono::steady_clock::now();
   if (m.unlogged > 0 && now - m.last_log >= std::chrono::seconds(1)) {
@@ -237,8 +236,10 @@ void ZapAuthenticator::serve() {
     }
     // The user id is the key, so that a request can be checked against the list later.
     std::array<zmq::message_t, 6> reply{zmq::message_t(std::string("1.0")),
-                                        zmq::message_t(request_id), zmq::message_t(status),
-                                        zmq::message_t(text),       zmq::message_t(key),
+                                        zmq::message_t(request_id),
+                                        zmq::message_t(status),
+                                        zmq::message_t(text),
+                                        zmq::message_t(key),
                                         zmq::message_t()};
     try {
       zmq::send_multipart(*socket_, reply);

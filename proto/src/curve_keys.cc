@@ -103,12 +103,14 @@ CurveKeypair read_keypair_file(const std::filesystem::path& path) {
     const auto eq = t.find('=');
     const std::string name = eq == std::string::npos ? t : trim(t.substr(0, eq));
     if (is_z85_key(t.substr(0, t.find_first_of(" \t")))) {
-      throw KeyError(where + "a public key alone (a .pub file?); the keypair file of `shearcell "
-                             "keygen` is needed, with its secret= line");
+      throw KeyError(where +
+                     "a public key alone (a .pub file?); the keypair file of `shearcell "
+                     "keygen` is needed, with its secret= line");
     }
     if (eq == std::string::npos || (name != "public" && name != "secret")) {
-      throw KeyError(where + "expected public=KEY or secret=KEY (a keypair file of `shearcell "
-                             "keygen`)");
+      throw KeyError(where +
+                     "expected public=KEY or secret=KEY (a keypair file of `shearcell "
+                     "keygen`)");
     }
     const std::string value = trim(t.substr(eq + 1));
     if (!is_z85_key(value)) {
@@ -118,13 +120,14 @@ CurveKeypair read_keypair_file(const std::filesystem::path& path) {
     (name == "public" ? keys.public_key : keys.secret_key) = value;
   }
   if (keys.secret_key.empty()) {
-    throw KeyError(path.string() + ": no secret= line (is this a .pub file? a keypair file of "
-                                   "`shearcell keygen` is needed)");
+    throw KeyError(path.string() +
+                   ": no secret= line (is this a .pub file? a keypair file of "
+                   "`shearcell keygen` is needed)");
   }
   std::array<char, kZ85KeyLength + 1> derived{};
   if (zmq_curve_public(derived.data(), keys.secret_key.c_str()) != 0) {
-    throw KeyError(path.string() + ": cannot derive the public key (" +
-                   zmq_strerror(zmq_errno()) + ")");
+    throw KeyError(path.string() + ": cannot derive the public key (" + zmq_strerror(zmq_errno()) +
+                   ")");
   }
   if (keys.public_key.empty()) keys.public_key = derived.data();
   if (keys.public_key != derived.data()) {

@@ -122,7 +122,6 @@ void write_authorized(const fs::path& path, const std::vector<fs::path>& files) 
   for (const fs::path& f : files) out << dt::read_text(f.string() + ".pub");
 }
 
-
 /// zmq socket of `type`; with `client` (a keypair file) a CURVE client of the test server key.
 zmq::socket_t zmq_socket(zmq::context_t& context, zmq::socket_type type,
                          const fs::path& client = {}) {
@@ -139,8 +138,7 @@ zmq::socket_t zmq_socket(zmq::context_t& context, zmq::socket_type type,
 
 /// Sends [header][body] on a DEALER and returns the reply (empty when none within `wait`).
 std::vector<zmq::message_t> ask(zmq::socket_t& dealer, const std::string& type, std::uint64_t seq,
-                                const json& run, const json& body,
-                                std::chrono::milliseconds wait) {
+                                const json& run, const json& body, std::chrono::milliseconds wait) {
   std::array<zmq::message_t, 2> out{zmq::message_t(dt::request_header(type, seq, run).dump()),
                                     zmq::message_t(body.dump())};
   zmq::send_multipart(dealer, out, zmq::send_flags::dontwait);
@@ -238,8 +236,8 @@ TEST(SecureDaemon, DrivesTheWholeApiOverHttpsAndCurve) {
   ASSERT_TRUE(info && info->status == 200) << dt::describe(info);
   const std::string id = dt::submit(c, {{"scene", tiny_scene(5000)}})["metadata"]["id"];
   dt::wait_shearing(c, id);
-  const auto patched = c.Patch(("/v1/runs/" + id).c_str(), R"({"pressure": 1.5})",
-                               "application/merge-patch+json");
+  const auto patched =
+      c.Patch(("/v1/runs/" + id).c_str(), R"({"pressure": 1.5})", "application/merge-patch+json");
   ASSERT_TRUE(patched && patched->status == 200) << dt::describe(patched);
   EXPECT_EQ(dt::body_of(patched)["spec"]["control"]["pressure"], 1.5);
   const std::vector<dt::SseEvent> events = dt::read_events(d.process(), id, std::nullopt, 4, 15s);
@@ -257,8 +255,7 @@ TEST(SecureDaemon, DrivesTheWholeApiOverHttpsAndCurve) {
   ASSERT_EQ(reply.size(), 2u);
   const json hello = dt::frame_json(reply[1]);
   EXPECT_EQ(hello["security"], "curve") << hello.dump();
-  zmq::socket_t snapshots =
-      zmq_socket(context, zmq::socket_type::dealer, Keys::get().client_curve);
+  zmq::socket_t snapshots = zmq_socket(context, zmq::socket_type::dealer, Keys::get().client_curve);
   snapshots.connect(d.endpoint("snapshot"));
   reply = ask(snapshots, "get_snapshot/v1", 2, id, json::object(), 10s);
   ASSERT_EQ(reply.size(), 8u);
@@ -334,8 +331,7 @@ TEST(SecureDaemon, RefusesClientsWithoutTheKeysOnEverySocket) {
       dealer.connect(d.endpoint(socket));
       // A listed key's reply comes within milliseconds on loopback.
       EXPECT_TRUE(ask(dealer, "hello/v1", 1, nullptr, dt::hello_body(), 1s).empty()) << socket;
-      EXPECT_TRUE(ask(dealer, "get_snapshot/v1", 2, id, json::object(), 300ms).empty())
-          << socket;
+      EXPECT_TRUE(ask(dealer, "get_snapshot/v1", 2, id, json::object(), 300ms).empty()) << socket;
     }
   }
   for (const char* socket : {"control", "snapshot"}) {  // the control: a listed key
@@ -371,9 +367,7 @@ TEST(SecureDaemon, RefusesClientsWithoutTheKeysOnEverySocket) {
   const std::string log = dt::read_text(d.process().log());
   EXPECT_NE(log.find("curve client refused"), std::string::npos);
   EXPECT_NE(log.find(keypair(stranger).public_key), std::string::npos);  // named in the log
-  EXPECT_NE(log.find("socket=control reason=\"a client without CURVE\""),
-            std::string::npos)
-      << log;
+  EXPECT_NE(log.find("socket=control reason=\"a client without CURVE\""), std::string::npos) << log;
 }
 
 TEST(SecureDaemon, RotationAddsAndRevokesKeysWithoutARestart) {
@@ -414,9 +408,9 @@ TEST(SecureDaemonConfig, BadKeyOptionsAreExit2NamingTheFlagAndWhy) {
   const Keys& k = Keys::get();
   const fs::path dir = dt::scratch("badkeys");
   std::ofstream(dir / "garbage.pem") << "not a certificate\n";
-  std::ofstream(dir / "bad_authorized") << "# one good, one bad\n"
-                                        << dt::read_text(k.client_curve.string() + ".pub")
-                                        << "tooshort\n";
+  std::ofstream(dir / "bad_authorized")
+      << "# one good, one bad\n"
+      << dt::read_text(k.client_curve.string() + ".pub") << "tooshort\n";
   write_authorized(dir / "authorized", {k.client_curve});
   const std::string curve = " --curve-secret-key " + k.server_curve.string() +
                             " --curve-authorized-keys " + (dir / "authorized").string();

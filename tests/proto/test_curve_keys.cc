@@ -64,7 +64,7 @@ TEST_F(CurveKeys, KeypairFilesRoundTripAndRefuseAMismatchedPair) {
   EXPECT_EQ(read.secret_key, a.secret_key);
   EXPECT_EQ(read_public_key(path.string() + ".pub", "--server-key"), a.public_key);
   EXPECT_EQ(read_public_key(path.string(), "--server-key"), a.public_key);  // public= line
-  EXPECT_EQ(read_public_key(a.public_key, "--server-key"), a.public_key);    // the key itself
+  EXPECT_EQ(read_public_key(a.public_key, "--server-key"), a.public_key);   // the key itself
   EXPECT_NE(error_of([&] { write_keypair_files(path, b, false); }).find("exists already"),
             std::string::npos);
 
@@ -77,24 +77,24 @@ TEST_F(CurveKeys, KeypairFilesRoundTripAndRefuseAMismatchedPair) {
             b.public_key);
   const std::string short_key =
       error_of([&] { read_keypair_file(file("short.key", "secret=abc\n")); });
-  EXPECT_NE(short_key.find("short.key:1: secret: not a CURVE key"), std::string::npos)
-      << short_key;
-  EXPECT_NE(error_of([&] { read_keypair_file(file("other.key", "private=x\n")); })
-                .find("other.key:1: expected public=KEY or secret=KEY"),
+  EXPECT_NE(short_key.find("short.key:1: secret: not a CURVE key"), std::string::npos) << short_key;
+  EXPECT_NE(error_of([&] {
+              read_keypair_file(file("other.key", "private=x\n"));
+            }).find("other.key:1: expected public=KEY or secret=KEY"),
             std::string::npos);
   EXPECT_NE(error_of([&] { read_keypair_file(dir_ / "absent.key"); }).find("cannot read"),
             std::string::npos);
-  EXPECT_NE(error_of([&] { read_public_key("nonsense", "--server-key"); })
-                .find("--server-key: \"nonsense\" is neither a CURVE public key"),
+  EXPECT_NE(error_of([&] {
+              read_public_key("nonsense", "--server-key");
+            }).find("--server-key: \"nonsense\" is neither a CURVE public key"),
             std::string::npos);
 }
 
 TEST_F(CurveKeys, AuthorizedKeysSkipCommentsAndNameBadLines) {
   const CurveKeypair a = generate_curve_keypair(), b = generate_curve_keypair();
-  const AuthorizedKeys keys = parse_authorized_keys("# lab clients\n\n" + a.public_key +
-                                                        " alice laptop\n  \t" + b.public_key +
-                                                        "\nnot-a-key\n",
-                                                    "authorized");
+  const AuthorizedKeys keys = parse_authorized_keys(
+      "# lab clients\n\n" + a.public_key + " alice laptop\n  \t" + b.public_key + "\nnot-a-key\n",
+      "authorized");
   EXPECT_EQ(keys.keys.size(), 2u);
   EXPECT_TRUE(keys.keys.count(a.public_key));
   EXPECT_TRUE(keys.keys.count(b.public_key));

@@ -20,10 +20,12 @@
 // list() filters in SQL: state with the index, labels with one json_each() EXISTS clause per
 // pair. The SQL text only varies by how many such clauses there are; every value is bound.
 //
-// remove() writes the tombstone .removing into the run directory first: from then on the
-// removal is decided, and open() finishes it (row deleted, directory moved to trash/ and
-// deleted) whatever step a crash interrupted. Without the tombstone a crash between the row
-// and the directory would bring the run back at the next open.
+// remove() renames the run directory into trash/ first: from then on the removal is decided
+// (open() drops a row whose directory is gone, and restarts the deletion of what trash/
+// holds), then deletes the row, and leaves the deletion of the directory's files to a
+// background thread (TrashRemover). The rename needs no free space, so a full disk can still
+// be cleared by deleting runs. Older builds wrote a tombstone .removing into the directory
+// first; open() still finishes those.
 //
 // A rebuild from the directories alone (index.sqlite lost) orders the runs by create_time,
 // then id: the original seq is not kept in the files.
@@ -64,8 +66,13 @@ constexpr const char* kTombstone = ".removing";
 // ---------------------------------------------------------------------------------------------
 // POSIX helpers
 
+bool is_no_space(int error) { return error == ENOSPC || error == EDQUOT; }
+
+/// StorageFullError for lack of space (the write may succeed later), StoreError otherwise.
 [[noreturn]] void throw_errno(const std::string& what, const fs::path& path, int error = errno) {
-  throw StoreError(what + " " + path.string() + ": " + std::strerror(error));
+  const std::string message = what + " " + path.string() + ": " + std::strerror(error);
+  if (is_no_space(error)) throw StorageFullError(message, path.string(), std::strerror(error));
+  throw StoreError(message);
 }
 
 std::mt19937_64& thread_rng() {
@@ -174,9 +181,17 @@ class IndexError : public StoreError {
 
 [[noreturn]] void throw_index(sqlite3* db, const std::string& what) {
   const char* file = db ? sqlite3_db_filename(db, "main") : nullptr;
-  throw IndexError(db ? sqlite3_extended_errcode(db) : SQLITE_ERROR,
-                   "index " + std::string(file ? file : "?") + ": " + what + ": " +
-                       (db ? sqlite3_errmsg(db) : "out of memory"));
+  const std::string path = file ? file : "?";
+  const std::string reason = db ? sqlite3_errmsg(db) : "out of memory";
+  const std::string message = "index " + path + ": " + what + ": " + reason;
+  const int code = db ? sqlite3_extended_errcode(db) : SQLITE_ERROR;
+  // SQLITE_FULL, or an I/O error whose cause was ENOSPC (a WAL or journal that cannot grow).
+  if ((code & 0xff) == SQLITE_FULL ||
+      ((code & 0xff) == SQLITE_IOERR && is_no_space(sqlite3_system_errno(db))))
+    throw StorageFullError(message, path,
+                           (code & 0xff) == SQLITE_FULL ? reason
+                                                        : std::strerror(sqlite3_system_errno(db)));
+  throw IndexError(code, message);
 }
 
 /// A prepared statement; values are only ever bound, never spliced into the SQL text.
@@ -376,7 +391,8 @@ void write_file_durably(const fs::path& path, const std::string& content) {
   fsync_directory(dir);
 }
 
-RunStore::RunStore(const fs::path& root) {
+RunStore::RunStore(const fs::path& root, StoreOptions options)
+    : options_(options), remover_(std::move(options.remove_tree)) {
   std::error_code ec;
   root_ = fs::absolute(root, ec);
   if (ec) throw StoreError("bad data root " + root.string() + ": " + ec.message());
@@ -487,13 +503,11 @@ void RunStore::rebuild_index_locked() {
   const fs::path trash_dir = root_ / "trash";
   std::error_code ec;
 
-  // Deletions that a crash interrupted after the move to trash/.
+  // Deletions that a stop or crash interrupted after the move to trash/: restarted in the
+  // background, so that a large one does not hold up the start.
   for (const auto& entry : fs::directory_iterator(trash_dir, ec)) {
-    std::error_code remove_ec;
-    fs::remove_all(entry.path(), remove_ec);
-    if (remove_ec)
-      recovery_.problems.push_back("cannot delete " + entry.path().string() + ": " +
-                                   remove_ec.message());
+    remover_.enqueue(entry.path());
+    ++recovery_.removals_completed;
   }
   if (ec) throw StoreError("cannot list " + trash_dir.string() + ": " + ec.message());
 
@@ -621,22 +635,42 @@ void RunStore::finish_removal_locked(const std::string& id) {
     if (errno == ENOENT) return;
     throw_errno("cannot move to trash", dir);
   }
-  fsync_directory(root_ / "runs");
-  fsync_directory(root_ / "trash");
-  // The removal is decided and the directory out of runs/: a failure here leaves only
-  // garbage in trash/, which the next open() deletes.
-  std::error_code ec;
-  fs::remove_all(trash, ec);
+  // The removal is decided and the directory out of runs/: what is left is garbage in
+  // trash/, deleted in the background (and by the next open() if that is cut short).
+  remover_.enqueue(trash);
+  try {
+    fsync_directory(root_ / "runs");
+    fsync_directory(root_ / "trash");
+  } catch (const StoreError&) {
+    // The rename is done and visible; only its survival of a power cut is less sure.
+  }
+}
+
+void RunStore::delete_removed_rows_locked() {
+  for (auto it = removed_rows_.begin(); it != removed_rows_.end();) {
+    try {
+      delete_row(db_, *it);
+    } catch (const StoreError&) {
+      return;  // still full: the next write tries again
+    }
+    it = removed_rows_.erase(it);
+  }
+}
+
+void RunStore::injected_failure(const fs::path& path) const {
+  if (!options_.inject_write_error) return;
+  if (const int error = options_.inject_write_error(path)) throw_errno("cannot write", path, error);
 }
 
 bool RunStore::id_in_use_locked(const std::string& id) const {
+  if (removed_rows_.count(id)) return true;
   if (row_document(db_, "SELECT id FROM runs WHERE id = ?1", id)) return true;
   std::error_code ec;
   return fs::exists(root_ / "runs" / id, ec) || ec;
 }
 
 std::optional<proto::Run> RunStore::get_locked(const std::string& id) const {
-  if (!is_valid_run_id(id)) return std::nullopt;
+  if (!is_valid_run_id(id) || removed_rows_.count(id)) return std::nullopt;
   const auto document = row_document(db_, "SELECT document FROM runs WHERE id = ?1", id);
   if (!document) return std::nullopt;
   return decode(*document, "run " + id);
@@ -650,6 +684,7 @@ std::pair<proto::Run, bool> RunStore::create(const proto::Run& run) {
   const Encoded encoded = encode(stored);
 
   std::lock_guard lock(mutex_);
+  delete_removed_rows_locked();
   if (!run.metadata.request_id.empty()) {
     const auto existing = row_document(db_, "SELECT document FROM runs WHERE request_id = ?1",
                                        run.metadata.request_id);
@@ -658,6 +693,7 @@ std::pair<proto::Run, bool> RunStore::create(const proto::Run& run) {
   if (id_in_use_locked(id)) throw StoreError("run " + id + " already exists");
 
   const fs::path dir = directory(id);
+  injected_failure(dir / kRunFile);
   make_directory_durably(dir);
   try {
     write_file_durably(dir / kRunFile, encoded.file);
@@ -708,7 +744,9 @@ ListPage RunStore::list(const ListQuery& query) const {
       break;
     }
     last_seq = select.integer(0);
-    page.runs.push_back(decode(select.text(1), "index row " + std::to_string(last_seq)));
+    proto::Run run = decode(select.text(1), "index row " + std::to_string(last_seq));
+    if (removed_rows_.count(run.metadata.id)) continue;  // removed; its row not yet deleted
+    page.runs.push_back(std::move(run));
   }
   return page;
 }
@@ -717,29 +755,47 @@ void RunStore::update(const proto::Run& run) {
   const std::string& id = run.metadata.id;
   const Encoded encoded = encode(run);
   std::lock_guard lock(mutex_);
-  if (!is_valid_run_id(id) || !row_document(db_, "SELECT id FROM runs WHERE id = ?1", id))
+  delete_removed_rows_locked();
+  if (!is_valid_run_id(id) || removed_rows_.count(id) ||
+      !row_document(db_, "SELECT id FROM runs WHERE id = ?1", id))
     throw StoreError("unknown run " + id);
+  injected_failure(directory(id) / kRunFile);
   write_file_durably(directory(id) / kRunFile, encoded.file);
   update_row(db_, run, encoded.row);
 }
 
 bool RunStore::remove(const std::string& id) {
   std::lock_guard lock(mutex_);
-  if (!is_valid_run_id(id) || !row_document(db_, "SELECT id FROM runs WHERE id = ?1", id))
+  if (!is_valid_run_id(id) || removed_rows_.count(id) ||
+      !row_document(db_, "SELECT id FROM runs WHERE id = ?1", id))
     return false;
-  const fs::path dir = directory(id);
-  std::error_code ec;
-  if (fs::is_directory(dir, ec)) write_file_durably(dir / kTombstone, id + "\n");
-  delete_row(db_, id);
+  // The rename decides the removal: a crash after it leaves a row without its directory,
+  // which the next open() drops, and the directory in trash/, which it deletes.
   finish_removal_locked(id);
+  removed_rows_.insert(id);
+  delete_removed_rows_locked();
   return true;
+}
+
+void RunStore::probe_space() {
+  {
+    std::lock_guard lock(mutex_);
+    delete_removed_rows_locked();
+  }
+  const fs::path probe = root_ / ".space-probe";
+  injected_failure(probe);
+  write_file_durably(probe, std::string(4096, '\0'));
+  ::unlink(probe.c_str());
 }
 
 std::vector<proto::Run> RunStore::all() const {
   std::lock_guard lock(mutex_);
   std::vector<proto::Run> runs;
   Statement select(db_, "SELECT id, document FROM runs ORDER BY seq");
-  while (select.step()) runs.push_back(decode(select.text(1), "run " + select.text(0)));
+  while (select.step()) {
+    if (removed_rows_.count(select.text(0))) continue;
+    runs.push_back(decode(select.text(1), "run " + select.text(0)));
+  }
   return runs;
 }
 
@@ -787,6 +843,7 @@ void RunStore::append_record(const std::string& id, const char* file, const char
   std::lock_guard lock(mutex_);
   std::error_code ec;
   if (!fs::is_directory(dir, ec)) throw StoreError("unknown run " + id + ": no " + dir.string());
+  injected_failure(path);
   const bool existed = fs::exists(path, ec);
   const int fd = ::open(path.c_str(), O_RDWR | O_CREAT | O_APPEND | O_CLOEXEC, 0644);
   if (fd < 0) throw_errno("cannot open", path);
@@ -815,8 +872,18 @@ void RunStore::append_record(const std::string& id, const char* file, const char
         if (::ftruncate(fd, keep) != 0) throw_errno("cannot truncate", path);
       }
     }
-    write_all(fd, line, path);
-    if (::fsync(fd) != 0) throw_errno("cannot fsync", path);
+    // A write or fsync that fails (a full disk) may leave part of the line, or all of it
+    // unacknowledged: cut the file back to its last good record, so that a retry neither
+    // glues to a torn line nor repeats a record.
+    struct stat before {};
+    if (::fstat(fd, &before) != 0) throw_errno("cannot stat", path);
+    try {
+      write_all(fd, line, path);
+      if (::fsync(fd) != 0) throw_errno("cannot fsync", path);
+    } catch (...) {
+      if (::ftruncate(fd, before.st_size) == 0) ::fsync(fd);
+      throw;
+    }
   } catch (...) {
     ::close(fd);
     throw;
@@ -860,6 +927,7 @@ void RunStore::write_file(const std::string& id, const std::string& name,
   const fs::path dir = directory(id);
   std::error_code ec;
   if (!fs::is_directory(dir, ec)) throw StoreError("unknown run " + id + ": no " + dir.string());
+  injected_failure(dir / name);
   write_file_durably(dir / name, content);
 }
 

@@ -14,8 +14,9 @@
 //                                       {"wall_time", "generation", "step", "sim_time",
 //                                        "level", "source", "message"}
 //   <root>/runs/<id>/<name>             checkpoint.bin, timeseries.csv, summary.json, ...
-//   <root>/runs/<id>/.removing          tombstone: remove() began; open() finishes it
-//   <root>/trash/                       directories being deleted (emptied by open())
+//   <root>/runs/<id>/.removing          tombstone of older builds' remove(); open() finishes it
+//   <root>/trash/                       directories of removed runs, deleted in the background
+//                                       (trash_remover.h); open() restarts what is left
 //
 // Names in a run directory that start with '.' or end with ".tmp" belong to the store
 // (temporaries are "<name>.<random>.tmp" and are deleted by open()).
@@ -28,16 +29,19 @@
 
 #include <cstddef>
 #include <filesystem>
+#include <functional>
 #include <map>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <set>
 #include <stdexcept>
 #include <string>
 #include <utility>
 #include <vector>
 
 #include "shearcell/proto/run.h"
+#include "trash_remover.h"
 
 struct sqlite3;
 
@@ -48,6 +52,20 @@ namespace shearcell::server {
 class StoreError : public std::runtime_error {
  public:
   using std::runtime_error::runtime_error;
+};
+
+/// A write failed for lack of space: ENOSPC or EDQUOT from the OS, SQLITE_FULL from the index.
+/// Nothing is wrong with the run and the same write may succeed once space returns; the file
+/// it was writing is left as it was (a temporary is deleted, an appended record cut off).
+class StorageFullError : public StoreError {
+ public:
+  StorageFullError(const std::string& message, std::string path, std::string os_error)
+      : StoreError(message), path_(std::move(path)), os_error_(std::move(os_error)) {}
+  const std::string& path() const { return path_; }          ///< what could not be written
+  const std::string& os_error() const { return os_error_; }  ///< strerror's text, or SQLite's
+
+ private:
+  std::string path_, os_error_;
 };
 
 /// A request the store refuses (malformed page token, limit out of range, malformed run id
@@ -76,17 +94,27 @@ struct RecoveryReport {
   std::size_t rows_inserted = 0;        ///< run directories the index lacked
   std::size_t rows_refreshed = 0;       ///< rows older than their run.json
   std::size_t rows_dropped = 0;         ///< rows whose directory was gone
-  std::size_t removals_completed = 0;   ///< tombstoned directories deleted
+  /// Removals a stop or crash interrupted, finished by this open: directories left in trash/
+  /// (their deletion restarted in the background) and tombstoned run directories.
+  std::size_t removals_completed = 0;
   std::size_t incomplete_removed = 0;   ///< empty directories of a create() cut short
   std::size_t temporaries_removed = 0;  ///< *.tmp files of interrupted writes
   std::vector<std::string> problems;    ///< left alone (unreadable run.json ...), naming paths
+};
+
+struct StoreOptions {
+  /// Deletes a removed run's directory (in the background); tests inject a slow one.
+  TrashRemover::RemoveTree remove_tree = TrashRemover::remove_tree;
+  /// Test hook: called before each write of a run's files, run.json and records and of the
+  /// space probe with the path; a non-zero errno (ENOSPC) fails that write as the OS would.
+  std::function<int(const std::filesystem::path&)> inject_write_error;
 };
 
 class RunStore {
  public:
   /// Opens (creating if needed) the store at `root`, then reconciles the index with the run
   /// directories. Throws StoreError naming the path, also when another process has it open.
-  explicit RunStore(const std::filesystem::path& root);
+  explicit RunStore(const std::filesystem::path& root, StoreOptions options = {});
   ~RunStore();
   RunStore(const RunStore&) = delete;
   RunStore& operator=(const RunStore&) = delete;
@@ -101,8 +129,16 @@ class RunStore {
   /// Replaces the stored resource (run.json and its index row: state, labels, document; the
   /// row keeps its request id). Throws StoreError if unknown.
   void update(const proto::Run& run);
-  /// Removes the run's directory and index row; false when unknown.
+  /// Removes the run at once (false when unknown): its directory is renamed into trash/ (the
+  /// decision: from then on the run is gone, also for the next open), its row deleted, and
+  /// the directory deleted in the background. Needs no free space: a row that cannot be
+  /// deleted (SQLITE_FULL) is hidden until a later write deletes it, or the next open drops it.
   bool remove(const std::string& id);
+  /// Removed directories not yet deleted (queued or being deleted).
+  std::size_t pending_removals() const { return remover_.pending(); }
+  /// Writes and deletes a small file in the data root: throws StorageFullError while the disk
+  /// has no room for it. Also retries the row deletions that SQLITE_FULL refused.
+  void probe_space();
   /// Every stored run in creation order, for recovery at start-up.
   std::vector<proto::Run> all() const;
 
@@ -138,6 +174,10 @@ class RunStore {
   bool id_in_use_locked(const std::string& id) const;
   std::optional<proto::Run> get_locked(const std::string& id) const;
   void finish_removal_locked(const std::string& id);
+  /// Deletes the rows of removed runs that a full index refused (removed_rows_).
+  void delete_removed_rows_locked();
+  /// Throws as the OS would when options_.inject_write_error says so.
+  void injected_failure(const std::filesystem::path& path) const;
   /// One JSON line appended to <run dir>/<file> and fsync'ed; `what` names it in errors.
   void append_record(const std::string& id, const char* file, const char* what,
                      const nlohmann::json& record);
@@ -145,10 +185,13 @@ class RunStore {
                                       const char* what) const;
 
   std::filesystem::path root_;
+  StoreOptions options_;
   int lock_fd_ = -1;
   sqlite3* db_ = nullptr;
   RecoveryReport recovery_;
   mutable std::mutex mutex_;
+  std::set<std::string> removed_rows_;  // removed runs whose row could not be deleted yet
+  TrashRemover remover_;                // last: stops first, before the index closes
 };
 
 /// Writes `content` to `path` durably: temporary file in the same directory, fsync, rename,

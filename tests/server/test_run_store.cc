@@ -8,10 +8,17 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
+#include <chrono>
+#include <cstdlib>
+#include <cstring>
+#include <functional>
+#include <memory>
 #include <atomic>
 #include <filesystem>
 #include <fstream>
 #include <set>
+#include <stdexcept>
 #include <sstream>
 #include <string>
 #include <thread>
@@ -55,6 +62,36 @@ void spill(const fs::path& path, const std::string& content) {
   std::ofstream out(path, std::ios::binary | std::ios::trunc);
   out << content;
 }
+
+/// Polls until `done` holds (true) or `seconds` pass (false).
+bool eventually(const std::function<bool()>& done, double seconds = 10) {
+  const auto until = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  while (std::chrono::steady_clock::now() < until) {
+    if (done()) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  return done();
+}
+
+/// A remover that takes `seconds` before it deletes and says when it began; once `cut` is
+/// set it gives up without deleting, as a daemon killed mid-deletion would.
+struct SlowRemover {
+  double seconds;
+  std::shared_ptr<std::atomic<int>> started = std::make_shared<std::atomic<int>>(0);
+  std::shared_ptr<std::atomic<bool>> cut = std::make_shared<std::atomic<bool>>(false);
+  TrashRemover::RemoveTree tree() const {
+    return [seconds = seconds, started = started, cut = cut](const fs::path& directory) {
+      ++*started;
+      const auto until =
+          std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+      while (std::chrono::steady_clock::now() < until) {
+        if (*cut) throw std::runtime_error("cut short");
+        std::this_thread::sleep_for(std::chrono::milliseconds(5));
+      }
+      TrashRemover::remove_tree(directory);
+    };
+  }
+};
 
 class RunStoreTest : public ::testing::Test {
  protected:
@@ -237,7 +274,8 @@ TEST_F(RunStoreTest, RemoveDeletesRowAndDirectory) {
   EXPECT_TRUE(store.remove("r-000000000001"));
   EXPECT_FALSE(store.get("r-000000000001"));
   EXPECT_FALSE(fs::exists(root_ / "runs" / "r-000000000001"));
-  EXPECT_TRUE(fs::is_empty(root_ / "trash"));
+  EXPECT_TRUE(eventually([&] { return fs::is_empty(root_ / "trash"); }));
+  EXPECT_EQ(store.pending_removals(), 0u);
   EXPECT_FALSE(store.remove("r-000000000001"));
   EXPECT_FALSE(store.remove("../runs"));
   EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000002"});
@@ -498,11 +536,142 @@ TEST_F(RunStoreTest, TombstonedRemovalIsCompletedOnReopen) {
   spill(root_ / "trash" / "r-000000000007.deadbeef" / "run.json", "{}");
 
   RunStore store(root_);
-  EXPECT_EQ(store.recovery().removals_completed, 2u);
+  EXPECT_EQ(store.recovery().removals_completed, 3u) << "two tombstones and one in trash/";
   EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000003"});
   EXPECT_FALSE(fs::exists(root_ / "runs" / "r-000000000001"));
   EXPECT_FALSE(fs::exists(root_ / "runs" / "r-000000000002"));
-  EXPECT_TRUE(fs::is_empty(root_ / "trash"));
+  EXPECT_TRUE(eventually([&] { return fs::is_empty(root_ / "trash"); }));
+}
+
+// Issue 14, defect 8: a removal answers at once however long deleting the files takes; the
+// run is gone from get/list/all at once, and a stop or crash mid-deletion is finished by the
+// next open, in the background as well.
+TEST_F(RunStoreTest, RemoveAnswersAtOnceAndDeletesInTheBackground) {
+  const SlowRemover slow{1.5};
+  {
+    StoreOptions options;
+    options.remove_tree = slow.tree();
+    RunStore store(root_, options);
+    store.create(make_run("r-000000000001"));
+    store.create(make_run("r-000000000002"));
+    store.write_file("r-000000000001", "checkpoint.bin", std::string(1 << 20, 'x'));
+
+    const auto begin = std::chrono::steady_clock::now();
+    EXPECT_TRUE(store.remove("r-000000000001"));
+    const double took =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - begin).count();
+    EXPECT_LT(took, 0.5) << "remove() waited for the deletion";
+    EXPECT_FALSE(store.get("r-000000000001"));
+    EXPECT_EQ(ids_of(store.list({}).runs), std::vector<std::string>{"r-000000000002"});
+    EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000002"});
+    EXPECT_FALSE(fs::exists(root_ / "runs" / "r-000000000001"));
+    EXPECT_THROW(store.write_file("r-000000000001", "x.csv", "late"), StoreError);
+    ASSERT_TRUE(eventually([&] { return *slow.started == 1; }));
+    EXPECT_EQ(store.pending_removals(), 1u) << "still deleting";
+    EXPECT_FALSE(fs::is_empty(root_ / "trash"));
+    *slow.cut = true;
+  }  // closed mid-deletion: the directory stays in trash/
+  ASSERT_FALSE(fs::is_empty(root_ / "trash"));
+
+  RunStore store(root_);  // the next open finishes it, in the background
+  EXPECT_EQ(store.recovery().removals_completed, 1u);
+  EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000002"});
+  EXPECT_TRUE(eventually([&] { return fs::is_empty(root_ / "trash"); }));
+  EXPECT_EQ(store.pending_removals(), 0u);
+}
+
+// A crash after the directory went to trash/ but before its row was deleted: the next open
+// drops the row (the directory is gone) and deletes what trash/ holds.
+TEST_F(RunStoreTest, RemovalCutShortAfterTheMoveIsFinishedOnReopen) {
+  {
+    RunStore store(root_);
+    store.create(make_run("r-000000000001"));
+    store.create(make_run("r-000000000002"));
+  }
+  fs::rename(root_ / "runs" / "r-000000000001", root_ / "trash" / "r-000000000001.0badf00d");
+  RunStore store(root_);
+  EXPECT_EQ(store.recovery().rows_dropped, 1u);
+  EXPECT_EQ(store.recovery().removals_completed, 1u);
+  EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000002"});
+  EXPECT_TRUE(eventually([&] { return fs::is_empty(root_ / "trash"); }));
+}
+
+// Issue 14, defect 2: a write that fails for lack of space is a StorageFullError naming the
+// path and the OS's reason, and leaves the file as it was: no temporary, no torn record.
+TEST_F(RunStoreTest, WritesFailingForLackOfSpaceLeaveTheFilesAsTheyWere) {
+  auto full = std::make_shared<std::atomic<bool>>(false);
+  StoreOptions options;
+  options.inject_write_error = [full](const fs::path&) { return full->load() ? ENOSPC : 0; };
+  RunStore store(root_, options);
+  store.create(make_run("r-000000000001"));
+  store.write_file("r-000000000001", "checkpoint.bin", "good");
+  store.append_control("r-000000000001", {{"generation", 1}});
+  store.create(make_run("r-000000000003"));
+
+  *full = true;
+  try {
+    store.write_file("r-000000000001", "checkpoint.bin", "new");
+    ADD_FAILURE() << "no StorageFullError";
+  } catch (const StorageFullError& e) {
+    EXPECT_EQ(e.path(), (root_ / "runs" / "r-000000000001" / "checkpoint.bin").string());
+    EXPECT_EQ(e.os_error(), std::strerror(ENOSPC));
+    EXPECT_NE(std::string(e.what()).find(e.path()), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(store.append_control("r-000000000001", {{"generation", 2}}), StorageFullError);
+  EXPECT_THROW(store.update(make_run("r-000000000001", RunState::running)), StorageFullError);
+  EXPECT_THROW(store.create(make_run("r-000000000002")), StorageFullError);
+  EXPECT_THROW(store.probe_space(), StorageFullError);
+  // A full disk still lets runs be deleted (a rename needs no space).
+  EXPECT_TRUE(store.remove("r-000000000003"));
+  EXPECT_FALSE(store.get("r-000000000003"));
+  *full = false;
+  EXPECT_EQ(*store.read_file("r-000000000001", "checkpoint.bin"), "good");
+  EXPECT_EQ(store.control_log("r-000000000001").size(), 1u);
+  EXPECT_EQ(store.get("r-000000000001")->status.state, RunState::pending);
+  EXPECT_FALSE(store.get("r-000000000002"));
+  EXPECT_FALSE(fs::exists(root_ / "runs" / "r-000000000002")) << "a refused create leaves nothing";
+  for (const auto& entry : fs::directory_iterator(root_ / "runs" / "r-000000000001"))
+    EXPECT_FALSE(entry.path().string().ends_with(".tmp")) << entry.path();
+  store.probe_space();
+  store.write_file("r-000000000001", "checkpoint.bin", "new");
+  EXPECT_EQ(*store.read_file("r-000000000001", "checkpoint.bin"), "new");
+}
+
+// The same on a real full file system (tmpfs, root only): a torn control record is cut back
+// off, so a retry appends exactly one record after the good ones.
+TEST_F(RunStoreTest, AFullTmpfsTearsNoRecordAndLeavesNoTemporary) {
+  if (::geteuid() != 0) GTEST_SKIP() << "mounting a tmpfs needs root";
+  fs::create_directories(root_);
+  if (std::system(("mount -t tmpfs -o size=1m tmpfs " + root_.string()).c_str()) != 0)
+    GTEST_SKIP() << "cannot mount a tmpfs on " << root_;
+  struct Unmount {
+    fs::path dir;
+    ~Unmount() { std::system(("umount " + dir.string()).c_str()); }
+  } unmount{root_};
+  {
+    RunStore store(root_ / "data");
+    store.create(make_run("r-000000000001"));
+    store.write_file("r-000000000001", "checkpoint.bin", "good");
+    store.append_control("r-000000000001", {{"generation", 1}});
+    {
+      std::ofstream filler(root_ / "filler", std::ios::binary);
+      const std::string block(1 << 16, 'f');
+      while (filler.write(block.data(), static_cast<std::streamsize>(block.size()))) {
+      }
+    }
+    // A record larger than what is left.
+    const nlohmann::json big = {{"generation", 2}, {"pad", std::string(256 << 10, 'p')}};
+    EXPECT_THROW(store.append_control("r-000000000001", big), StorageFullError);
+    EXPECT_THROW(store.write_file("r-000000000001", "checkpoint.bin", std::string(256 << 10, 'c')),
+                 StorageFullError);
+    EXPECT_EQ(*store.read_file("r-000000000001", "checkpoint.bin"), "good");
+    EXPECT_EQ(store.control_log("r-000000000001").size(), 1u);
+    for (const auto& entry : fs::directory_iterator(root_ / "data" / "runs" / "r-000000000001"))
+      EXPECT_FALSE(entry.path().string().ends_with(".tmp")) << entry.path();
+    fs::remove(root_ / "filler");
+    store.append_control("r-000000000001", big);
+    EXPECT_EQ(store.control_log("r-000000000001").size(), 2u);
+  }
 }
 
 TEST_F(RunStoreTest, ConcurrentCreatesGiveDistinctRuns) {

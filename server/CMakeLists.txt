@@ -12,7 +12,7 @@ target_link_libraries(shearcell_server_store
   PRIVATE SQLite::SQLite3)
 
 # The engine: event bus and run workers, before any transport (REST and ZeroMQ build on it).
-add_library(shearcell_server_engine STATIC event_bus.cc run_engine.cc)
+add_library(shearcell_server_engine STATIC event_bus.cc run_engine.cc storage_health.cc)
 add_library(shearcell::server_engine ALIAS shearcell_server_engine)
 target_include_directories(shearcell_server_engine PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell_server_engine

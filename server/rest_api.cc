@@ -328,10 +328,12 @@ void RestApi::Impl::install() {
     res.set_content("ok\n", "text/plain");
   });
   server.Get("/readyz", [this](const httplib::Request& req, httplib::Response& res) {
-    if (engine.ready() && !shutting_down) {
+    const std::optional<std::string> storage = engine.storage_problem();  // a full disk
+    if (engine.ready() && !shutting_down && !storage) {
       res.set_content("ok\n", "text/plain");
     } else {
-      write_problem(res, ErrorCode::unavailable, shutting_down ? "shutting down" : "starting",
+      write_problem(res, ErrorCode::unavailable,
+                    shutting_down ? "shutting down" : !engine.ready() ? "starting" : *storage,
                     req.path);
     }
   });

@@ -14,8 +14,14 @@
 // change); checkpoints every checkpoint_every_seconds. The time series is kept in memory
 // (Active::series, served live by file()) and written with each checkpoint, before it: a
 // crash between the two leaves rows past the checkpoint, which a resume cuts off.
+//
+// A write that fails for lack of space goes through Worker::durably(): the worker stays on
+// the run without advancing it (so nothing computed is lost and the trajectory is the same),
+// serves pause, cancel, delete, shutdown and snapshots every 50 ms, and retries the write
+// every storage_retry_seconds; see wait_for_space().
 #include "run_engine.h"
 
+#include <spdlog/spdlog.h>
 #include <time.h>
 
 #include <algorithm>
@@ -153,6 +159,47 @@ void set_condition(proto::RunStatus& s, proto::Condition c) {
     s.conditions.push_back(std::move(c));
 }
 
+/// A write that failed for lack of space, from the store or through the session's sink.
+struct NoSpace {
+  std::string path, os_error, message;
+};
+
+std::optional<NoSpace> no_space_of(const std::exception& e) {
+  if (const auto* full = dynamic_cast<const StorageFullError*>(&e))
+    return NoSpace{full->path(), full->os_error(), full->what()};
+  if (const auto* full = dynamic_cast<const session::SinkFullError*>(&e))
+    return NoSpace{full->path(), full->os_error(), full->what()};
+  return std::nullopt;
+}
+
+std::string quoted(const std::string& s) { return json(s).dump(); }
+
+constexpr const char* kStorageFull = "StorageFull";
+
+/// StorageFull True while `full` fails, False (space again) without it.
+proto::Condition storage_condition(const NoSpace* full, const proto::Condition* previous,
+                                   double retry_seconds) {
+  proto::Condition c;
+  c.type = kStorageFull;
+  if (full) {
+    c.status = "True";
+    c.reason = "NoSpace";
+    c.message = full->message + "; the run waits PAUSED and resumes by itself once the write "
+                "succeeds (retried every " + format_number(retry_seconds) + " s)";
+    c.path = full->path;
+    c.os_error = full->os_error;
+  } else {
+    c.status = "False";
+    c.reason = "SpaceAvailable";
+    c.message = "the run's writes succeed again; it took up where it waited";
+  }
+  c.last_transition_time =
+      previous && previous->status == c.status && !previous->last_transition_time.empty()
+          ? previous->last_transition_time
+          : utc_now_rfc3339();
+  return c;
+}
+
 constexpr const char* kServedFiles[] = {"timeseries.csv", "profiles.csv", "angular.csv",
                                         "summary.json", "snapshot.vtk", "snapshot.vtu"};
 
@@ -197,10 +244,12 @@ struct RunEngine::Active {
   };
   std::optional<Mail> mailbox;  // latest only
   bool pause = false, cancel = false;
+  bool abandon = false;  // remove(): let go at once, writing nothing more
   std::vector<std::shared_ptr<SnapshotRequest>> snapshots;
   // The worker's side.
   bool leaving = false;   // decided to let go (pause, cancel, shutdown, end): flags are moot
   bool released = false;  // let go: no more requests are served
+  bool waiting_for_space = false;  // in Worker::wait_for_space()
   double strain = 0, target_strain = 0, steps_per_second = 0;
   // The run's session, for its live time series (RunSession::series() is thread-safe).
   std::shared_ptr<const session::RunSession> session;
@@ -219,6 +268,8 @@ class StoreSink : public session::RunSink {
   void write(const std::string& name, const std::string& content) override {
     try {
       store_.write_file(id_, name, content);
+    } catch (const StorageFullError& e) {
+      throw session::SinkFullError(e.what(), e.path(), e.os_error());
     } catch (const StoreError& e) {
       throw session::SinkError(e.what());
     }
@@ -226,6 +277,8 @@ class StoreSink : public session::RunSink {
   void append_control(const json& record) override {
     try {
       store_.append_control(id_, record);
+    } catch (const StorageFullError& e) {
+      throw session::SinkFullError(e.what(), e.path(), e.os_error());
     } catch (const StoreError& e) {
       throw session::SinkError(e.what());
     }
@@ -261,13 +314,21 @@ class RunEngine::Worker {
 
   void drive() {
     try {
+      drive_run();
+    } catch (const LetGo& let_go) {
+      if (let_go.why == LetGo::cancel) cancel_while_waiting();
+    }
+  }
+
+  void drive_run() {
+    try {
       const auto doc = store_.get(id_);
       if (!doc) return;  // removed while queued
       doc_ = *doc;
       if (doc_.status.state != RunState::pending && doc_.status.state != RunState::running) return;
       status_ = doc_.status;
       try {
-        build();
+        durably([&] { build(); });
       } catch (const std::exception& e) {
         fail(std::string("cannot start the run: ") + e.what());
         return;
@@ -297,7 +358,146 @@ class RunEngine::Worker {
   }
 
  private:
+  /// Thrown out of a wait for space when the run is to be let go at once (not a
+  /// std::exception, so that no error handler on the way takes it for a failure).
+  struct LetGo {
+    enum Why { abandon, stop, cancel } why;
+  };
+
   ShearRun& run() { return session_->run(); }
+
+  /// Runs `write` (a write of the run's files, records or status). When it fails for lack of
+  /// space, waits for space (wait_for_space) and returns once it succeeded; other errors
+  /// propagate. Throws LetGo when the run is removed, cancelled or the daemon stops meanwhile.
+  void durably(const std::function<void()>& write) {
+    try {
+      write();
+    } catch (const std::exception& e) {
+      const std::optional<NoSpace> full = no_space_of(e);
+      if (!full) throw;
+      wait_for_space(write, *full);
+    }
+  }
+
+  /// `write` failed for lack of space (`full`). The run does not advance: it is shown PAUSED
+  /// (a terminal state as it is) with StorageFull True, from memory while the store cannot
+  /// take it; pause, cancel, delete, shutdown and snapshots are served every 50 ms, and
+  /// `write` is tried again every storage_retry_seconds. Once it succeeds the state before is
+  /// taken up again with StorageFull False, and the caller goes on where it was, so nothing is
+  /// lost and the trajectory is that of an uninterrupted run.
+  void wait_for_space(const std::function<void()>& write, const NoSpace& full) {
+    const RunState state_before = status_.state;
+    const auto started = Clock::now();
+    show_waiting(full, state_before);
+    spdlog::warn(
+        "msg=\"no space left: run paused until its write succeeds\" run={} path={} error={} "
+        "retry_seconds={}",
+        id_, quoted(full.path), quoted(full.os_error), config_.storage_retry_seconds);
+    log("warning", "no space left: " + full.message + "; paused until the write succeeds");
+    set_waiting(true);
+    struct Leave {  // however the wait ends
+      Worker& worker;
+      ~Leave() {
+        worker.set_waiting(false);
+        worker.engine_.clear_unsaved_status(worker.id_);
+        worker.engine_.health_.clear("run " + worker.id_);
+      }
+    } leave{*this};
+    const auto retry = std::chrono::duration_cast<Clock::duration>(
+        std::chrono::duration<double>(std::max(config_.storage_retry_seconds, 0.01)));
+    auto next_try = Clock::now() + retry;
+    for (;;) {
+      const auto nap = std::min<Clock::duration>(std::chrono::milliseconds(50),
+                                                 std::max(next_try - Clock::now(), Clock::duration(0)));
+      std::this_thread::sleep_for(nap);
+      serve_while_waiting();
+      if (Clock::now() < next_try) continue;
+      next_try = Clock::now() + retry;
+      try {
+        write();
+        status_.state = state_before;
+        set_condition(status_, storage_condition(nullptr, find_condition(status_, kStorageFull),
+                                                 config_.storage_retry_seconds));
+        write_status();
+        break;
+      } catch (const std::exception& e) {
+        const std::optional<NoSpace> again = no_space_of(e);
+        if (!again) {
+          status_.state = state_before;
+          throw;
+        }
+        show_waiting(*again, state_before);
+      }
+    }
+    const double waited = seconds_since(started);
+    spdlog::info("msg=\"space available again: run resumed\" run={} waited_seconds={:.2f}", id_,
+                 waited);
+    log("info", "space available again after " + format_number(waited) +
+                    " s: the write succeeded, the run goes on");
+  }
+
+  /// The status while waiting for space: in memory for get() and list(), in the store too if
+  /// it takes so small a write, and on the stream.
+  void show_waiting(const NoSpace& full, RunState state_before) {
+    if (state_before == RunState::running) status_.state = RunState::paused;
+    if (session_) fill_status();
+    status_.steps_per_second = 0;
+    set_condition(status_, storage_condition(&full, find_condition(status_, kStorageFull),
+                                             config_.storage_retry_seconds));
+    engine_.health_.report("run " + id_, full.path, full.os_error);
+    engine_.set_unsaved_status(id_, status_);
+    engine_.note_state(id_, status_.state);
+    try {
+      write_status();  // publishes the state event when stored
+      return;
+    } catch (const std::exception&) {
+      // The store cannot take it either (or the run is gone): shown from memory.
+    }
+    proto::Run shown = doc_;
+    shown.status = status_;
+    engine_.publish_state(shown);
+  }
+
+  /// What a waiting worker serves: snapshots; delete, shutdown and cancel end the wait.
+  void serve_while_waiting() {
+    bool abandon, cancel;
+    std::vector<std::shared_ptr<SnapshotRequest>> snapshots;
+    {
+      std::lock_guard lock(active_.mutex);
+      abandon = active_.abandon;
+      cancel = active_.cancel;
+      snapshots.swap(active_.snapshots);
+    }
+    if (session_)
+      answer(snapshots);
+    else
+      for (const auto& request : snapshots) request->fulfil(std::nullopt);
+    if (abandon) throw LetGo{LetGo::abandon};
+    if (engine_.stopping_) throw LetGo{LetGo::stop};  // stays as stored: resumed at next start
+    if (cancel && !terminal_) throw LetGo{LetGo::cancel};
+  }
+
+  /// Tells pause() and cancel() waiting on released_ that this worker waits for space.
+  void set_waiting(bool waiting) {
+    {
+      std::lock_guard lock(active_.mutex);
+      active_.waiting_for_space = waiting;
+    }
+    if (!waiting) return;
+    { std::lock_guard lock(engine_.mutex_); }  // so that no waiter misses the notification
+    engine_.released_.notify_all();
+  }
+
+  /// A cancel that came while the run waited for space.
+  void cancel_while_waiting() {
+    try {
+      finish_cancelled();
+    } catch (const LetGo&) {
+      // Removed, or the daemon stops: the cancel is stored once space returns, or not at all.
+    } catch (const std::exception& e) {
+      log("error", std::string("cancel not stored: ") + e.what());
+    }
+  }
 
   /// Serves snapshot requests with the grains as they are now (each file's text made once,
   /// and only when a request asks for it).
@@ -357,7 +557,7 @@ class RunEngine::Worker {
     } else {
       status_.observed_generation = doc_.metadata.generation;
       if (!session_->resumed()) publish_control(session_->control_history().back());
-      write_status();
+      durably([&] { write_status(); });
     }
     log("info", session_->resumed()
                     ? "resumed from checkpoint at step " + std::to_string(sim.step_index()) +
@@ -396,14 +596,14 @@ class RunEngine::Worker {
       maybe_publish_profile();
       if (seconds_since(last_status_) >= config_.status_every_seconds || status_changed()) {
         try {
-          write_status();
+          durably([&] { write_status(); });
         } catch (const StoreError& e) {
           log("warning", std::string("status not written: ") + e.what());
         }
       }
       if (seconds_since(last_checkpoint_) >= config_.checkpoint_every_seconds) {
         try {
-          checkpoint();
+          durably([&] { checkpoint(); });
         } catch (const session::SinkError& e) {
           log("warning", std::string("checkpoint not written: ") + e.what());
         }
@@ -413,7 +613,7 @@ class RunEngine::Worker {
 
   /// Looks at the mailbox and the flags; false when the run is let go.
   bool boundary() {
-    bool cancel, pause;
+    bool cancel, pause, abandon;
     const bool stopping = engine_.stopping_.load();
     std::optional<Active::Mail> mail;
     std::vector<std::shared_ptr<SnapshotRequest>> snapshots;
@@ -421,11 +621,13 @@ class RunEngine::Worker {
       std::lock_guard lock(active_.mutex);
       cancel = active_.cancel;
       pause = active_.pause;
+      abandon = active_.abandon;
       mail.swap(active_.mailbox);
       snapshots.swap(active_.snapshots);
-      if (cancel || pause || stopping) active_.leaving = true;
+      if (cancel || pause || stopping || abandon) active_.leaving = true;
     }
     answer(snapshots);
+    if (abandon) return false;  // removed: nothing more to write
     if (cancel) {
       finish_cancelled();
       return false;
@@ -433,17 +635,24 @@ class RunEngine::Worker {
     if (mail && mail->generation > status_.observed_generation)
       apply_control(mail->control, mail->generation, mail->source, /*restart=*/true);
     if (pause) {
-      checkpoint();
+      durably([&] { checkpoint(); });
       status_.state = RunState::paused;
-      write_status();
+      durably([&] { write_status(); });
       log("info", "paused at step " + std::to_string(run().simulation().step_index()));
       return false;
     }
     if (stopping) {
-      checkpoint();
-      write_status(/*publish=*/false);  // stays RUNNING: the next start() resumes it
-      log("info", "checkpointed at step " + std::to_string(run().simulation().step_index()) +
-                      " for shutdown");
+      // No waiting for space here: without this checkpoint the run resumes from its last one.
+      try {
+        checkpoint();
+        write_status(/*publish=*/false);  // stays RUNNING: the next start() resumes it
+        log("info", "checkpointed at step " + std::to_string(run().simulation().step_index()) +
+                        " for shutdown");
+      } catch (const std::exception& e) {
+        if (!no_space_of(e)) throw;
+        log("warning", std::string("not checkpointed for shutdown: ") + e.what() +
+                           "; the run resumes from its last checkpoint");
+      }
       return false;
     }
     return true;
@@ -460,11 +669,16 @@ class RunEngine::Worker {
 
   void apply_control(const proto::Control& c, std::uint64_t generation, json source,
                      bool restart) {
-    const proto::ControlChange& change =
-        session_->apply_control(c, generation, std::move(source), restart);
+    try {
+      session_->apply_control(c, generation, std::move(source), restart);
+    } catch (const session::SinkFullError&) {
+      // In force and in the history already; only its record waits for space (below).
+    }
+    if (!session_->control_saved()) durably([&] { session_->save_control(); });
+    const proto::ControlChange& change = session_->control_history().back();
     status_.observed_generation = generation;
     publish_control(change);
-    write_status();
+    durably([&] { write_status(); });
     log("info", "setpoints of generation " + std::to_string(generation) + " in force from step " +
                     std::to_string(change.step));
   }
@@ -552,30 +766,35 @@ class RunEngine::Worker {
       std::lock_guard lock(active_.mutex);
       active_.leaving = true;
     }
+    terminal_ = true;  // a cancel while its files wait for space comes too late
     status_.end_time = utc_now_rfc3339();
     proto::RunOutcome o = session_->outcome(status, stop_reason);
     o.end_time = status_.end_time;
-    session_->finish(o);  // the summary last: a run with its summary is complete
+    durably([&] { session_->finish(o); });  // the summary last: with it the run is complete
     publish_profile();
     status_.state = RunState::succeeded;
-    write_status();
+    durably([&] { write_status(); });
     const Simulation& sim = run().simulation();
     log("info", "finished (" + stop_reason + ") at step " + std::to_string(sim.step_index()) +
                     ", strain " + format_number(sim.shear_strain()));
   }
 
   void finish_cancelled() {
+    terminal_ = true;
+    status_.state = RunState::cancelled;  // shown so while its files wait for space
     status_.end_time = utc_now_rfc3339();
-    try {  // the checkpoint is kept as it is; the series and a summary say how far it got
-      proto::RunOutcome o = session_->outcome("cancelled", "cancelled");
-      o.end_time = status_.end_time;
-      session_->finish(o);
-    } catch (const session::SinkError& e) {
-      log("warning", std::string("cancelled run's files not written: ") + e.what());
+    if (session_) {
+      try {  // the checkpoint is kept as it is; the series and a summary say how far it got
+        proto::RunOutcome o = session_->outcome("cancelled", "cancelled");
+        o.end_time = status_.end_time;
+        durably([&] { session_->finish(o); });
+      } catch (const session::SinkError& e) {
+        log("warning", std::string("cancelled run's files not written: ") + e.what());
+      }
     }
-    status_.state = RunState::cancelled;
-    write_status();
-    log("info", "cancelled at step " + std::to_string(run().simulation().step_index()));
+    durably([&] { write_status(); });
+    log("info", "cancelled at step " +
+                    std::to_string(session_ ? run().simulation().step_index() : status_.step));
   }
 
   /// FAILED with `message`; a failed run keeps its last good checkpoint.
@@ -584,6 +803,7 @@ class RunEngine::Worker {
       std::lock_guard lock(active_.mutex);
       active_.leaving = true;
     }
+    terminal_ = true;
     status_.end_time = utc_now_rfc3339();
     if (session_) {
       try {
@@ -596,7 +816,7 @@ class RunEngine::Worker {
     }
     status_.state = RunState::failed;
     status_.error = message;
-    write_status();
+    durably([&] { write_status(); });
     log("error", message);
   }
 
@@ -636,6 +856,7 @@ class RunEngine::Worker {
   Clock::time_point last_status_, last_checkpoint_;
   std::uint64_t status_step_ = 0, slice_ = 64;
   double next_profile_strain_ = 0;
+  bool terminal_ = false;  // SUCCEEDED, CANCELLED or FAILED decided: only its writes are left
 };
 
 // ---------------------------------------------------------------------------------------------
@@ -656,8 +877,14 @@ void RunEngine::start() {
   }
   // RUNNING first (they were interrupted: PENDING again until a worker resumes them from their
   // checkpoint, proto/DAEMON.md), then PENDING, each in creation order.
+  // A run paused by a full disk (StorageFull True) waits for space again, as it did.
+  const auto waits_for_space = [](const proto::Run& r) {
+    for (const proto::Condition& c : r.status.conditions)
+      if (c.type == kStorageFull && c.status == "True") return r.status.state == RunState::paused;
+    return false;
+  };
   for (const proto::Run& r : runs) {
-    if (r.status.state != RunState::running) continue;
+    if (r.status.state != RunState::running && !waits_for_space(r)) continue;
     const auto requeued = modify(r.metadata.id, [](proto::Run& run) {
       run.status.state = RunState::pending;
       run.status.steps_per_second = 0;
@@ -705,11 +932,21 @@ void RunEngine::worker_loop() {
       active_[id] = active;
     }
     run_one(id, *active);
+    clear_unsaved_status(id);  // the worker stored it, or let go without (remove, shutdown)
+    bool removed;
     {
       std::lock_guard lock(mutex_);
       active_.erase(id);
+      std::lock_guard flags(active->mutex);
+      removed = active->abandon;
     }
     released_.notify_all();
+    if (removed) {
+      // Events it published after remove() forgot them.
+      bus_.forget(id);
+      std::lock_guard states(states_mutex_);
+      states_.erase(id);
+    }
   }
 }
 
@@ -790,6 +1027,19 @@ void RunEngine::unqueue_locked(const std::string& id) {
   queue_.erase(std::remove(queue_.begin(), queue_.end(), id), queue_.end());
 }
 
+template <class Write>
+decltype(auto) RunEngine::api_write(Write&& write) {
+  try {
+    return write();
+  } catch (const StorageFullError& e) {
+    health_.report("api", e.path(), e.os_error());
+    spdlog::warn("msg=\"no space left: request refused\" path={} error={}", quoted(e.path()),
+                 quoted(e.os_error()));
+    throw ProtoError(ErrorCode::unavailable, std::string("no space left on the data root: ") +
+                                                 e.what() + "; try again once space is freed");
+  }
+}
+
 std::pair<proto::Run, bool> RunEngine::submit(const json& scene_json,
                                               const std::map<std::string, std::string>& labels,
                                               const std::string& request_id) {
@@ -833,7 +1083,7 @@ std::pair<proto::Run, bool> RunEngine::submit(const json& scene_json,
   {
     std::lock_guard lock(mutex_);
     run.metadata.id = store_.new_id();
-    result = store_.create(run);
+    result = api_write([&] { return store_.create(run); });
     if (!result.second) return result;  // idempotent: the run of this request id
     note_state(result.first.metadata.id, RunState::pending);
     if (started_ && !stopping_) queue_.push_back(result.first.metadata.id);
@@ -845,15 +1095,60 @@ std::pair<proto::Run, bool> RunEngine::submit(const json& scene_json,
 
 std::optional<proto::Run> RunEngine::get(const std::string& id) const {
   if (!is_valid_run_id(id)) return std::nullopt;
-  return store_.get(id);
+  std::optional<proto::Run> run = store_.get(id);
+  if (run) apply_unsaved_status(*run);
+  return run;
 }
 
 ListPage RunEngine::list(const ListQuery& query) const {
+  ListPage page;
   try {
-    return store_.list(query);
+    page = store_.list(query);
   } catch (const StoreArgumentError& e) {
     throw ProtoError(ErrorCode::invalid_argument, e.what());
   }
+  for (proto::Run& run : page.runs) apply_unsaved_status(run);
+  // The store filtered by the stored state; a run whose state it could not store yet is
+  // listed under the state it has (only where the stored one matched the query, though).
+  if (query.state)
+    std::erase_if(page.runs, [&](const proto::Run& r) { return r.status.state != *query.state; });
+  return page;
+}
+
+void RunEngine::set_unsaved_status(const std::string& id, const proto::RunStatus& status) {
+  std::lock_guard lock(unsaved_mutex_);
+  unsaved_status_[id] = status;
+}
+
+void RunEngine::clear_unsaved_status(const std::string& id) {
+  std::lock_guard lock(unsaved_mutex_);
+  unsaved_status_.erase(id);
+}
+
+void RunEngine::apply_unsaved_status(proto::Run& run) const {
+  std::lock_guard lock(unsaved_mutex_);
+  if (const auto it = unsaved_status_.find(run.metadata.id); it != unsaved_status_.end())
+    run.status = it->second;
+}
+
+std::optional<std::string> RunEngine::storage_problem() {
+  if (health_.failure("api")) {
+    // The API's writes are not retried: a small probe write says when space returned.
+    std::lock_guard lock(probe_mutex_);
+    const auto now = std::chrono::steady_clock::now();
+    if (now - last_probe_ >= std::chrono::duration<double>(config_.storage_retry_seconds)) {
+      last_probe_ = now;
+      try {
+        store_.probe_space();
+        health_.clear("api");
+      } catch (const StorageFullError& e) {
+        health_.report("api", e.path(), e.os_error());
+      } catch (const StoreError&) {
+        // Not a lack of space: not this report's business.
+      }
+    }
+  }
+  return health_.problem();
 }
 
 proto::Run RunEngine::patch_control(const std::string& id, const json& patch,
@@ -882,7 +1177,7 @@ proto::Run RunEngine::patch_control(const std::string& id, const json& patch,
     source["patch"] = patch;
     run->spec.control_source = source;
     ++run->metadata.generation;
-    store_.update(*run);
+    api_write([&] { store_.update(*run); });
     if (const auto it = active_.find(id); it != active_.end()) {
       std::lock_guard mail(it->second->mutex);
       it->second->mailbox = Active::Mail{control, run->metadata.generation, source};
@@ -909,11 +1204,25 @@ std::optional<proto::Run> RunEngine::stop_worker(std::unique_lock<std::mutex>& l
                                                  const std::string& id, bool Active::*flag) {
   const auto it = active_.find(id);
   if (it == active_.end()) return std::nullopt;
+  const std::shared_ptr<Active> active = it->second;
   {
-    std::lock_guard flags(it->second->mutex);
-    (*it->second).*flag = true;
+    std::lock_guard flags(active->mutex);
+    (*active).*flag = true;
   }
-  wait_released(lock, id, std::chrono::duration<double>(config_.wait_seconds));
+  // A worker waiting for space keeps the run: a pause is noted (the run stays PAUSED when
+  // space returns), a cancel is shown once the worker took it up.
+  const auto acted = [&] {
+    if (active_.find(id) == active_.end()) return true;
+    {
+      std::lock_guard flags(active->mutex);
+      if (!active->waiting_for_space) return false;
+    }
+    if (flag == &Active::pause) return true;
+    std::lock_guard unsaved(unsaved_mutex_);
+    const auto shown = unsaved_status_.find(id);
+    return shown != unsaved_status_.end() && proto::is_terminal(shown->second.state);
+  };
+  released_.wait_for(lock, std::chrono::duration<double>(config_.wait_seconds), acted);
   lock.unlock();
   auto run = get(id);
   if (!run) not_found(id);
@@ -924,13 +1233,16 @@ proto::Run RunEngine::pause(const std::string& id) {
   std::unique_lock lock(mutex_);
   auto run = get(id);
   if (!run) not_found(id);
-  if (run->status.state == RunState::paused) return *run;
+  // A held run shown PAUSED waits for space: the pause still goes to its worker.
+  if (run->status.state == RunState::paused && !active_.count(id)) return *run;
   refuse_if_terminal(*run, "paused");
   if (auto stopped = stop_worker(lock, id, &Active::pause)) return *stopped;
   unqueue_locked(id);
-  auto updated = modify(id, [](proto::Run& r) {
-    r.status.state = RunState::paused;
-    r.status.steps_per_second = 0;
+  auto updated = api_write([&] {
+    return modify(id, [](proto::Run& r) {
+      r.status.state = RunState::paused;
+      r.status.steps_per_second = 0;
+    });
   });
   if (!updated) not_found(id);
   lock.unlock();
@@ -947,7 +1259,13 @@ proto::Run RunEngine::resume(const std::string& id) {
       leaving = it->second->leaving;
       if (!leaving) it->second->pause = false;  // a pause not acted on yet is withdrawn
     }
-    if (leaving) wait_released(lock, id, std::chrono::duration<double>(config_.wait_seconds));
+    if (!leaving) {
+      // Its worker goes on with it (one waiting for space shows it PAUSED until then).
+      auto run = get(id);
+      if (!run) not_found(id);
+      return *run;
+    }
+    wait_released(lock, id, std::chrono::duration<double>(config_.wait_seconds));
   }
   auto run = get(id);
   if (!run) not_found(id);
@@ -957,7 +1275,8 @@ proto::Run RunEngine::resume(const std::string& id) {
                                               std::string(proto::state_name(run->status.state)) +
                                               ": only a PAUSED run can be resumed");
   }
-  auto updated = modify(id, [](proto::Run& r) { r.status.state = RunState::pending; });
+  auto updated =
+      api_write([&] { return modify(id, [](proto::Run& r) { r.status.state = RunState::pending; }); });
   if (!updated) not_found(id);
   if (started_ && !stopping_ && !queued_locked(id)) queue_.push_back(id);
   lock.unlock();
@@ -974,10 +1293,12 @@ proto::Run RunEngine::cancel(const std::string& id) {
   refuse_if_terminal(*run, "cancelled");
   if (auto stopped = stop_worker(lock, id, &Active::cancel)) return *stopped;
   unqueue_locked(id);
-  auto updated = modify(id, [](proto::Run& r) {
-    r.status.state = RunState::cancelled;
-    r.status.steps_per_second = 0;
-    r.status.end_time = utc_now_rfc3339();
+  auto updated = api_write([&] {
+    return modify(id, [](proto::Run& r) {
+      r.status.state = RunState::cancelled;
+      r.status.steps_per_second = 0;
+      r.status.end_time = utc_now_rfc3339();
+    });
   });
   if (!updated) not_found(id);
   lock.unlock();
@@ -988,18 +1309,19 @@ proto::Run RunEngine::cancel(const std::string& id) {
 void RunEngine::remove(const std::string& id) {
   std::unique_lock lock(mutex_);
   if (!get(id)) not_found(id);
+  // Its worker (if any) lets go at its next slice boundary, or at once when waiting for
+  // space, writing nothing more: its writes meanwhile fail harmlessly (the run is gone) or
+  // land in the directory already moved to trash/. Nothing here waits for it.
   if (const auto it = active_.find(id); it != active_.end()) {
-    {
-      std::lock_guard flags(it->second->mutex);
-      it->second->cancel = true;
-    }
-    wait_released(lock, id, std::nullopt);
+    std::lock_guard flags(it->second->mutex);
+    it->second->abandon = true;
   }
   unqueue_locked(id);
   {
     std::lock_guard doc(doc_mutex_);
     if (!store_.remove(id)) not_found(id);
   }
+  clear_unsaved_status(id);
   {
     std::lock_guard states(states_mutex_);
     states_.erase(id);

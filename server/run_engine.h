@@ -8,6 +8,13 @@
 // RunStore: a worker checkpoints every `checkpoint_every_seconds` and at pause/shutdown;
 // start() resumes the runs that were RUNNING from their last checkpoint.
 //
+// A full disk: a worker whose write fails for lack of space (StorageFullError) stops
+// advancing, shows the run PAUSED with the condition StorageFull (path, OS error), retries the
+// write every storage_retry_seconds and takes the run up again where it stopped once the
+// write succeeds, so the trajectory and the outputs are those of an uninterrupted run. While
+// the store cannot take the status either, get() and list() show the worker's status from
+// memory. storage_problem() says what fails, for /readyz.
+//
 // Errors are proto::ProtoError with the shared codes (not_found, conflict,
 // precondition_failed, payload_too_large, invalid_argument, unavailable).
 #pragma once
@@ -30,6 +37,7 @@
 #include "event_bus.h"
 #include "run_store.h"
 #include "shearcell/core/observables.h"
+#include "storage_health.h"
 #include "shearcell/proto/columns.h"
 #include "shearcell/proto/run.h"
 
@@ -47,6 +55,8 @@ struct EngineConfig {
   double slice_seconds = 0.25;
   /// How long pause(), cancel() and snapshot() wait for the worker of a running run to act.
   double wait_seconds = 5;
+  /// How often a write that failed for lack of space is tried again (the run waits meanwhile).
+  double storage_retry_seconds = 1;
 };
 
 /// The latest grain columns of a run, as the snapshot stream and GET /snapshot send them.
@@ -122,8 +132,9 @@ class RunEngine {
   /// as by pause; its checkpoint is kept, summary.json says "cancelled"). CANCELLED: no
   /// change; SUCCEEDED/FAILED: conflict.
   proto::Run cancel(const std::string& id);
-  /// Cancels a running run and waits until its worker let it go, then deletes the run and its
-  /// files and forgets its events. In any state (the transports refuse active runs first).
+  /// Deletes the run in any state, at once: it is gone from get() and list() when this
+  /// returns, its directory deleted in the background (RunStore::remove). A worker holding it
+  /// lets it go at its next slice boundary without writing anything more. Forgets its events.
   void remove(const std::string& id);
 
   /// A file of the run, as the offline runner writes it (proto/OUTPUTS.md): timeseries.csv
@@ -157,6 +168,10 @@ class RunEngine {
 
   EngineMetrics metrics() const;
   bool ready() const;  ///< started and not shutting down
+  /// Empty while every write succeeds; else which write fails for lack of space and why (a
+  /// run waiting for space, or an API request refused for it; the latter cleared once a
+  /// probe write in the data root succeeds, tried at most every storage_retry_seconds).
+  std::optional<std::string> storage_problem();
 
  private:
   struct Active;           // per-run state shared with its worker (mailbox, flags, progress)
@@ -175,6 +190,14 @@ class RunEngine {
   void publish_log(const proto::Run& run, const std::string& level, const std::string& message,
                    const std::string& source);
   void note_state(const std::string& id, proto::RunState state);
+  /// The worker's status of a run whose stored status is behind (a full disk), shown by get()
+  /// and list() until the worker can store it.
+  void set_unsaved_status(const std::string& id, const proto::RunStatus& status);
+  void clear_unsaved_status(const std::string& id);
+  void apply_unsaved_status(proto::Run& run) const;
+  /// Runs a store write of an API request; StorageFullError becomes `unavailable` (503).
+  template <class Write>
+  decltype(auto) api_write(Write&& write);
   /// Waits (mutex_ held by `lock`) until no worker holds `id`, at most `timeout` (or forever).
   bool wait_released(std::unique_lock<std::mutex>& lock, const std::string& id,
                      std::optional<std::chrono::duration<double>> timeout);
@@ -193,6 +216,11 @@ class RunEngine {
   mutable std::mutex mutex_;  // queue_, active_, started_
   std::mutex doc_mutex_;      // serialises read-modify-write of run.json
   mutable std::mutex states_mutex_;
+  mutable std::mutex unsaved_mutex_;  // unsaved_status_; a leaf
+  std::map<std::string, proto::RunStatus> unsaved_status_;
+  StorageHealth health_;
+  std::mutex probe_mutex_;
+  std::chrono::steady_clock::time_point last_probe_{};
   std::condition_variable work_;      // queue_ grew, or stopping
   std::condition_variable released_;  // a worker let a run go
   std::deque<std::string> queue_;

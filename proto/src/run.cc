@@ -310,12 +310,15 @@ json condition_to_json(const Condition& c) {
   if (!c.reason.empty()) j["reason"] = c.reason;
   if (!c.message.empty()) j["message"] = c.message;
   if (!c.last_transition_time.empty()) j["last_transition_time"] = c.last_transition_time;
+  if (!c.path.empty()) j["path"] = c.path;
+  if (!c.os_error.empty()) j["os_error"] = c.os_error;
   return j;
 }
 
 Condition read_condition(const json& j, const std::string& path) {
   const Object o(j, path,
-                 {"type", "status", "since_strain", "reason", "message", "last_transition_time"});
+                 {"type", "status", "since_strain", "reason", "message", "last_transition_time",
+                  "path", "os_error"});
   Condition c;
   c.type = o.string("type");
   if (c.type.empty() || !is_upper(c.type.front()) ||
@@ -328,6 +331,8 @@ Condition read_condition(const json& j, const std::string& path) {
   c.reason = o.optional_string("reason");
   c.message = o.optional_string("message");
   c.last_transition_time = timestamp(o, "last_transition_time", false);
+  c.path = o.optional_string("path");
+  c.os_error = o.optional_string("os_error");
   return c;
 }
 

@@ -152,10 +152,20 @@ void RunSession::record(proto::ControlChange change) {
   if (history_.empty() && !resumed_) {
     sink_.clear_control();
   }
-  sink_.append_control(proto::control_change_to_json(change));
+  // In force and in the history first: the change took effect whether or not its record
+  // could be written (save_control() writes it once the sink takes it).
+  unsaved_control_.push_back(proto::control_change_to_json(change));
   control_ = change.control;
   generation_ = change.generation;
   history_.push_back(std::move(change));
+  save_control();
+}
+
+void RunSession::save_control() {
+  while (!unsaved_control_.empty()) {
+    sink_.append_control(unsaved_control_.front());
+    unsaved_control_.erase(unsaved_control_.begin());
+  }
 }
 
 StopReason RunSession::advance(std::uint64_t steps,

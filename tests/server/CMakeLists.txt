@@ -14,6 +14,12 @@ add_executable(test_server_run_engine test_run_engine.cc)
 target_link_libraries(test_server_run_engine PRIVATE shearcell::server_engine GTest::gtest_main)
 gtest_discover_tests(test_server_run_engine)
 
+# A full disk (injected ENOSPC) and deletes that answer at once (issue 14).
+add_executable(test_server_run_engine_storage test_run_engine_storage.cc)
+target_link_libraries(test_server_run_engine_storage PRIVATE shearcell::server_engine
+  GTest::gtest_main)
+gtest_discover_tests(test_server_run_engine_storage PROPERTIES TIMEOUT 300)
+
 # The daemon end to end: the real shearcelld on free loopback ports, over HTTP and ZeroMQ
 # (PkgConfig::HTTPLIB is server/'s, imported GLOBAL).
 find_package(cppzmq CONFIG REQUIRED)
@@ -36,3 +42,14 @@ target_compile_definitions(test_server_daemon_robustness PRIVATE
   SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
 add_dependencies(test_server_daemon_robustness shearcelld)
 gtest_discover_tests(test_server_daemon_robustness PROPERTIES TIMEOUT 120)
+
+# The daemon and its disk (issue 14): a full tmpfs as the data root (root only, skipped
+# otherwise), and deletes that answer at once.
+add_executable(test_server_daemon_storage test_daemon_storage.cc)
+target_link_libraries(test_server_daemon_storage PRIVATE PkgConfig::HTTPLIB cppzmq
+  nlohmann_json::nlohmann_json GTest::gtest_main)
+target_compile_definitions(test_server_daemon_storage PRIVATE
+  SHEARCELLD="$<TARGET_FILE:shearcelld>"
+  SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
+add_dependencies(test_server_daemon_storage shearcelld)
+gtest_discover_tests(test_server_daemon_storage PROPERTIES TIMEOUT 300)

@@ -574,7 +574,8 @@ TEST_F(RunEngineTest, RemoveDeletesTheRunAndItsEvents) {
   engine.remove(running);
   EXPECT_FALSE(engine.get(running));
   EXPECT_FALSE(fs::exists(store_->directory(running)));
-  EXPECT_TRUE(engine.metrics().running.empty());
+  EXPECT_TRUE(eventually([&] { return engine.metrics().running.empty(); }))
+      << "its worker lets go at its next slice boundary";
   EXPECT_EQ(engine.metrics().runs_by_state.at(RunState::succeeded), 0u);
 }
 

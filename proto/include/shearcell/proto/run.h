@@ -63,6 +63,8 @@ struct Condition {
   std::optional<double> since_strain;  ///< shear strain where the steady part began
   std::string reason, message;         ///< reason: CamelCase word; message: for people
   std::string last_transition_time;    ///< RFC 3339, UTC
+  /// StorageFull: the file that could not be written, and the OS's (or SQLite's) reason.
+  std::string path, os_error;
   bool operator==(const Condition&) const = default;
 };
 

@@ -71,6 +71,12 @@ class RunSession {
   const proto::ControlChange& apply_control(const proto::Control& c, std::uint64_t generation,
                                             nlohmann::json source, bool restart = true);
 
+  /// Writes the control records that a failed append left unwritten (SinkError again while
+  /// the sink still refuses them). apply_control() throws after the change took effect; a
+  /// driver calls this until it succeeds before it advances or checkpoints.
+  void save_control();
+  bool control_saved() const { return unsaved_control_.empty(); }
+
   /// Advances at most `steps` steps; each sample becomes a row of timeseries.csv, then goes to
   /// `on_sample`. Returns why the run is done (none: not yet). SimulationError propagates.
   StopReason advance(std::uint64_t steps,
@@ -115,6 +121,7 @@ class RunSession {
   proto::Control control_;
   std::uint64_t generation_ = 1;
   std::vector<proto::ControlChange> history_;
+  std::vector<nlohmann::json> unsaved_control_;  // records the sink refused, oldest first
   mutable std::mutex series_mutex_;
   std::vector<proto::SeriesRow> series_;
   std::string start_time_;

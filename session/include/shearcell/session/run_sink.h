@@ -9,6 +9,7 @@
 #include <optional>
 #include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace shearcell::session {
@@ -17,6 +18,18 @@ namespace shearcell::session {
 class SinkError : public std::runtime_error {
  public:
   using std::runtime_error::runtime_error;
+};
+
+/// A write failed for lack of space (ENOSPC, EDQUOT, SQLITE_FULL): nothing is wrong with the
+/// run, and the same write may succeed once space returns (the daemon retries it).
+class SinkFullError : public SinkError {
+ public:
+  SinkFullError(const std::string& message, std::string path, std::string os_error)
+      : SinkError(message), path_(std::move(path)), os_error_(std::move(os_error)) {}
+  const std::string& path() const { return path_; }          ///< the file that could not be written
+  const std::string& os_error() const { return os_error_; }  ///< strerror's text, or SQLite's
+ private:
+  std::string path_, os_error_;
 };
 
 class RunSink {

@@ -149,8 +149,20 @@ TEST(DaemonStorage, AFullDiskPausesTheRunThenItResumesWithTheFilesOfAnUninterrup
       EXPECT_TRUE(read_text(mine) == read_text(theirs))
           << name << " differs from the uninterrupted run's";
     }
-    EXPECT_EQ(json::parse(read_text(full.data_root() / "runs" / id / "summary.json"))["status"],
-              "completed");
+    // summary.json: the same but for its clocks (wall, CPU, rate; start and end times).
+    const auto without_clocks = [](json summary) {
+      for (const char* key : {"wall_seconds", "cpu_seconds", "particle_steps_per_second"})
+        summary.erase(key);
+      summary["provenance"].erase("start_time");
+      summary["provenance"].erase("end_time");
+      for (json& change : summary["control"]["history"]) change.erase("wall_time");
+      return summary;
+    };
+    const json summary = json::parse(read_text(full.data_root() / "runs" / id / "summary.json"));
+    EXPECT_EQ(summary["status"], "completed");
+    const json reference_summary =
+        json::parse(read_text(roomy.data_root() / "runs" / reference / "summary.json"));
+    EXPECT_EQ(without_clocks(summary).dump(2), without_clocks(reference_summary).dump(2));
     // No temporary left behind by the failed writes.
     for (const auto& entry : fs::directory_iterator(full.data_root() / "runs" / id))
       EXPECT_FALSE(entry.path().string().ends_with(".tmp")) << entry.path();

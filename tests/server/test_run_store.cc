@@ -651,6 +651,7 @@ TEST_F(RunStoreTest, AFullTmpfsTearsNoRecordAndLeavesNoTemporary) {
   {
     RunStore store(root_ / "data");
     store.create(make_run("r-000000000001"));
+    store.create(make_run("r-000000000002"));
     store.write_file("r-000000000001", "checkpoint.bin", "good");
     store.append_control("r-000000000001", {{"generation", 1}});
     {
@@ -668,10 +669,20 @@ TEST_F(RunStoreTest, AFullTmpfsTearsNoRecordAndLeavesNoTemporary) {
     EXPECT_EQ(store.control_log("r-000000000001").size(), 1u);
     for (const auto& entry : fs::directory_iterator(root_ / "data" / "runs" / "r-000000000001"))
       EXPECT_FALSE(entry.path().string().ends_with(".tmp")) << entry.path();
+    // Deleting a run frees space on a full disk: the rename needs none, and a row the full
+    // index cannot delete yet is hidden until it can.
+    EXPECT_TRUE(store.remove("r-000000000002"));
+    EXPECT_FALSE(store.get("r-000000000002"));
+    EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000001"});
+    EXPECT_EQ(ids_of(store.list({}).runs), std::vector<std::string>{"r-000000000001"});
     fs::remove(root_ / "filler");
     store.append_control("r-000000000001", big);
     EXPECT_EQ(store.control_log("r-000000000001").size(), 2u);
+    store.probe_space();
   }
+  RunStore store(root_ / "data");
+  EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000001"});
+  EXPECT_TRUE(eventually([&] { return fs::is_empty(root_ / "data" / "trash"); }));
 }
 
 TEST_F(RunStoreTest, ConcurrentCreatesGiveDistinctRuns) {

@@ -380,7 +380,7 @@ class RunEngine::Worker {
   }
 
   /// `write` failed for lack of space (`full`). The run does not advance: it is shown PAUSED
-  /// (a terminal state as it is) with StorageFull True, from memory while the store cannot
+  /// (a terminal or paused state as it is) with StorageFull True, from memory while the store cannot
   /// take it; pause, cancel, delete, shutdown and snapshots are served every 50 ms, and
   /// `write` is tried again every storage_retry_seconds. Once it succeeds the state before is
   /// taken up again with StorageFull False, and the caller goes on where it was, so nothing is
@@ -439,7 +439,8 @@ class RunEngine::Worker {
   /// The status while waiting for space: in memory for get() and list(), in the store too if
   /// it takes so small a write, and on the stream.
   void show_waiting(const NoSpace& full, RunState state_before) {
-    if (state_before == RunState::running) status_.state = RunState::paused;
+    if (state_before == RunState::running || state_before == RunState::pending)
+      status_.state = RunState::paused;  // also one that cannot even start for lack of space
     if (session_) fill_status();
     status_.steps_per_second = 0;
     set_condition(status_, storage_condition(&full, find_condition(status_, kStorageFull),

@@ -503,6 +503,8 @@ void RunStore::rebuild_index_locked() {
   const fs::path trash_dir = root_ / "trash";
   std::error_code ec;
 
+  fs::remove(root_ / ".space-probe", ec);  // left by a crash in probe_space()
+  ec.clear();
   // Deletions that a stop or crash interrupted after the move to trash/: restarted in the
   // background, so that a large one does not hold up the start.
   for (const auto& entry : fs::directory_iterator(trash_dir, ec)) {

@@ -258,6 +258,21 @@ TEST_F(EngineStorageTest, CancelAndDeleteActWhileTheDiskIsFull) {
   *disk.full = false;
 }
 
+TEST_F(EngineStorageTest, ARunThatCannotStartForLackOfSpaceWaitsAndStartsLater) {
+  FullableStore disk(root_);
+  EventBus bus;
+  RunEngine engine(*disk.store, bus, test_config());
+  const std::string id = engine.submit(tiny_scene(0.5), {}, "").first.metadata.id;
+  *disk.full = true;
+  engine.start();  // its first control record cannot be written
+  ASSERT_GE(seconds_to_storage_pause(engine, id), 0);
+  EXPECT_EQ(engine.get(id)->status.step, 0u);
+  EXPECT_TRUE(engine.storage_problem());
+  *disk.full = false;
+  ASSERT_TRUE(eventually([&] { return engine.get(id)->status.state == RunState::succeeded; }));
+  EXPECT_EQ(engine.control_log(id).size(), 1u) << "the first setpoints, once";
+}
+
 TEST_F(EngineStorageTest, RequestsRefusedForLackOfSpaceAreUnavailableUntilAProbeSucceeds) {
   FullableStore disk(root_);
   EventBus bus;

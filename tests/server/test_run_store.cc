@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <cerrno>
 #include <chrono>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <functional>
@@ -646,7 +647,7 @@ TEST_F(RunStoreTest, AFullTmpfsTearsNoRecordAndLeavesNoTemporary) {
     GTEST_SKIP() << "cannot mount a tmpfs on " << root_;
   struct Unmount {
     fs::path dir;
-    ~Unmount() { std::system(("umount " + dir.string()).c_str()); }
+    ~Unmount() { std::system(("umount -l " + dir.string()).c_str()); }
   } unmount{root_};
   {
     RunStore store(root_ / "data");
@@ -675,10 +676,31 @@ TEST_F(RunStoreTest, AFullTmpfsTearsNoRecordAndLeavesNoTemporary) {
     EXPECT_FALSE(store.get("r-000000000002"));
     EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000001"});
     EXPECT_EQ(ids_of(store.list({}).runs), std::vector<std::string>{"r-000000000001"});
+    // Whether the index could delete the row (its WAL must grow: SQLITE_FULL on a full
+    // tmpfs), as another connection sees it.
+    const auto row_count = [&] {
+      sqlite3* db = nullptr;
+      int count = -1;
+      if (sqlite3_open_v2((root_ / "data" / "index.sqlite").c_str(), &db, SQLITE_OPEN_READONLY,
+                          nullptr) == SQLITE_OK) {
+        sqlite3_stmt* stmt = nullptr;
+        if (sqlite3_prepare_v2(db, "SELECT count(*) FROM runs WHERE id = 'r-000000000002'", -1,
+                               &stmt, nullptr) == SQLITE_OK &&
+            sqlite3_step(stmt) == SQLITE_ROW)
+          count = sqlite3_column_int(stmt, 0);
+        sqlite3_finalize(stmt);
+      }
+      sqlite3_close(db);
+      return count;
+    };
+    const int left = row_count();
+    std::printf("row of the removed run on the full disk: %s\n",
+                left == 1 ? "kept (SQLITE_FULL), hidden" : "deleted");
     fs::remove(root_ / "filler");
     store.append_control("r-000000000001", big);
     EXPECT_EQ(store.control_log("r-000000000001").size(), 2u);
-    store.probe_space();
+    store.probe_space();  // deletes a row the full index refused
+    EXPECT_EQ(row_count(), 0);
   }
   RunStore store(root_ / "data");
   EXPECT_EQ(ids_of(store.all()), std::vector<std::string>{"r-000000000001"});

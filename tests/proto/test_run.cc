@@ -272,6 +272,15 @@ proto::Run full_run() {
   steady.message = "all four series stationary";
   steady.last_transition_time = "2025-06-02T09:16:00.5Z";
   run.status.conditions.push_back(steady);
+  Condition full;  // a disk that filled, then had room again
+  full.type = "StorageFull";
+  full.status = "False";
+  full.reason = "SpaceAvailable";
+  full.message = "the run's writes succeed again";
+  full.path = "/var/lib/shearcell/runs/r-0123456789ab/checkpoint.bin";
+  full.os_error = "No space left on device";
+  full.last_transition_time = "2025-06-02T09:17:00Z";
+  run.status.conditions.push_back(full);
   Observables o;
   o.has_bulk = true;
   o.has_network = true;
@@ -947,8 +956,11 @@ TEST(RunSchema, PropertyNamesMatchEmittedKeysAtEveryLevel) {
   EXPECT_EQ(property_names(at({"spec"})), keys_of(full["spec"]));
   EXPECT_EQ(property_names(at({"status"})), keys_of(full["status"]));
   const Located condition = schemas().deref(at({"status", "conditions"}));
+  std::set<std::string> condition_keys;  // SteadyState's and StorageFull's together
+  for (const json& c : full["status"]["conditions"])
+    for (const std::string& k : keys_of(c)) condition_keys.insert(k);
   EXPECT_EQ(property_names({condition.file, condition.root, &condition.node->at("items")}),
-            keys_of(full["status"]["conditions"][0]));
+            condition_keys);
   // The observables object is observables_to_json's, with every part measured.
   const json& obs = full["status"]["observables"];
   const Located observables = at({"status", "observables"});

@@ -37,9 +37,9 @@
 #include "event_bus.h"
 #include "run_store.h"
 #include "shearcell/core/observables.h"
-#include "storage_health.h"
 #include "shearcell/proto/columns.h"
 #include "shearcell/proto/run.h"
+#include "storage_health.h"
 
 namespace shearcell::server {
 

@@ -14,11 +14,22 @@ add_executable(test_server_run_engine test_run_engine.cc)
 target_link_libraries(test_server_run_engine PRIVATE shearcell::server_engine GTest::gtest_main)
 gtest_discover_tests(test_server_run_engine)
 
+# A full disk (injected ENOSPC) and deletes that answer at once (issue 14).
+add_executable(test_server_run_engine_storage test_run_engine_storage.cc)
+target_link_libraries(test_server_run_engine_storage PRIVATE shearcell::server_engine
+  GTest::gtest_main)
+gtest_discover_tests(test_server_run_engine_storage PROPERTIES TIMEOUT 300)
+
 # The daemon end to end: the real shearcelld on free loopback ports, over HTTP and ZeroMQ
 # (PkgConfig::HTTPLIB is server/'s, imported GLOBAL). The daemon as a child process and the
 # request helpers: daemon_process.h.
 find_package(cppzmq CONFIG REQUIRED)
+# shearcell_daemon_test(target source [timeout_seconds, default 120])
 function(shearcell_daemon_test target source)
+  set(timeout 120)
+  if(ARGC GREATER 2)
+    set(timeout ${ARGV2})
+  endif()
   add_executable(${target} ${source})
   target_link_libraries(${target} PRIVATE PkgConfig::HTTPLIB cppzmq nlohmann_json::nlohmann_json
     GTest::gtest_main)
@@ -26,7 +37,7 @@ function(shearcell_daemon_test target source)
     SHEARCELLD="$<TARGET_FILE:shearcelld>"
     SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
   add_dependencies(${target} shearcelld)
-  gtest_discover_tests(${target} PROPERTIES TIMEOUT 120)
+  gtest_discover_tests(${target} PROPERTIES TIMEOUT ${timeout})
 endfunction()
 
 shearcell_daemon_test(test_server_daemon test_daemon.cc)
@@ -35,3 +46,6 @@ shearcell_daemon_test(test_server_daemon test_daemon.cc)
 shearcell_daemon_test(test_server_daemon_robustness test_daemon_robustness.cc)
 # Who may do what (issue 14): scoped tokens, the tokens file, the queue limit, served files.
 shearcell_daemon_test(test_server_daemon_access test_daemon_access.cc)
+# The daemon and its disk (issue 14): a full tmpfs as the data root (root only, skipped
+# otherwise), and deletes that answer at once.
+shearcell_daemon_test(test_server_daemon_storage test_daemon_storage.cc 300)

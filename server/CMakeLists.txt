@@ -27,7 +27,8 @@ pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 find_package(cppzmq CONFIG REQUIRED)
 find_package(spdlog CONFIG REQUIRED)
 
-add_library(shearcell_server_api STATIC run_documents.cc rest_api.cc zmq_api.cc daemon_config.cc)
+add_library(shearcell_server_api STATIC run_documents.cc rest_api.cc zmq_api.cc zmq_envelope.cc
+  daemon_config.cc)
 add_library(shearcell::server_api ALIAS shearcell_server_api)
 target_include_directories(shearcell_server_api PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell_server_api

@@ -29,28 +29,19 @@
 
 #include "run_documents.h"
 #include "run_store.h"
+#include "zmq_envelope.h"
 
 namespace shearcell::server {
 
 using nlohmann::json;
 using proto::ErrorCode;
 using proto::ProtoError;
+using zmq_envelope::parse_protocol;
+using zmq_envelope::parse_request;
+using zmq_envelope::read_header_echo;
+using zmq_envelope::Request;
 
 namespace {
-
-/// "shearcell/1.0" -> {1, 0}; nullopt when malformed.
-std::optional<std::pair<int, int>> parse_protocol(const std::string& text) {
-  const std::string prefix = "shearcell/";
-  if (text.rfind(prefix, 0) != 0) return std::nullopt;
-  const std::string version = text.substr(prefix.size());
-  const std::size_t dot = version.find('.');
-  if (dot == std::string::npos || dot == 0 || dot + 1 == version.size()) return std::nullopt;
-  for (std::size_t i = 0; i < version.size(); ++i) {
-    if (i != dot && !std::isdigit(static_cast<unsigned char>(version[i]))) return std::nullopt;
-  }
-  if (version.size() > 12) return std::nullopt;
-  return std::pair{std::stoi(version.substr(0, dot)), std::stoi(version.substr(dot + 1))};
-}
 
 std::string endpoint_for(const std::string& address, int port) {
   const std::string host = address.find(':') != std::string::npos ? "[" + address + "]" : address;
@@ -81,13 +72,6 @@ class Sessions {
   std::size_t capacity_;
   std::set<std::string> ids_;
   std::deque<std::string> order_;
-};
-
-struct Request {
-  std::string type;
-  std::uint64_t seq = 0;
-  std::string run;  // empty when null
-  json body;
 };
 
 std::string random_session_id() {
@@ -150,52 +134,6 @@ std::vector<zmq::message_t> json_frames(const json& header, const json& body) {
   out.emplace_back(header.dump(-1, ' ', false, json::error_handler_t::replace));
   out.emplace_back(body.dump(-1, ' ', false, json::error_handler_t::replace));
   return out;
-}
-
-Request parse_request(const zmq::message_t& header_frame, const zmq::message_t& body_frame) {
-  Request r;
-  json header;
-  try {
-    header = json::parse(header_frame.to_string_view());
-  } catch (const json::parse_error& e) {
-    throw ProtoError(ErrorCode::invalid_argument,
-                     "header: malformed JSON at byte " + std::to_string(e.byte));
-  }
-  if (!header.is_object()) throw ProtoError(ErrorCode::invalid_argument, "header: not an object");
-  if (header.contains("seq") && header["seq"].is_number_unsigned()) {
-    r.seq = header["seq"].get<std::uint64_t>();
-  }
-  if (header.contains("type") && header["type"].is_string()) r.type = header["type"];
-  if (header.contains("run") && header["run"].is_string()) r.run = header["run"];
-  if (!header.contains("protocol") || !header["protocol"].is_string()) {
-    throw ProtoError(ErrorCode::invalid_argument,
-                     "header.protocol: required, \"shearcell/<major>.<minor>\"");
-  }
-  const auto version = parse_protocol(header["protocol"]);
-  if (!version) {
-    throw ProtoError(ErrorCode::invalid_argument,
-                     "header.protocol: expected \"shearcell/<major>.<minor>\", got " +
-                         header["protocol"].dump());
-  }
-  if (version->first != proto::kProtocolMajor) {
-    throw ProtoError(ErrorCode::unsupported_version, "header.protocol: this daemon speaks " +
-                                                         std::string(proto::kProtocol) + ", got " +
-                                                         header["protocol"].get<std::string>());
-  }
-  if (r.type.empty()) {
-    throw ProtoError(ErrorCode::invalid_argument, "header.type: required, e.g. \"hello/v1\"");
-  }
-  if (!header.contains("seq") || !header["seq"].is_number_unsigned()) {
-    throw ProtoError(ErrorCode::invalid_argument, "header.seq: required, an integer >= 0");
-  }
-  try {
-    r.body = json::parse(body_frame.to_string_view());
-  } catch (const json::parse_error& e) {
-    throw ProtoError(ErrorCode::invalid_argument,
-                     "body: malformed JSON at byte " + std::to_string(e.byte));
-  }
-  if (!r.body.is_object()) throw ProtoError(ErrorCode::invalid_argument, "body: not an object");
-  return r;
 }
 
 const std::string& require_run_id(const Request& r) {
@@ -271,17 +209,11 @@ std::vector<zmq::message_t> ZmqApi::Impl::answer(const std::string& peer,
                                                         std::to_string(frames.size() - first));
     }
     try {
-      request = parse_request(frames[first], frames[first + 1]);
+      request =
+          parse_request(frames[first].to_string_view(), frames[first + 1].to_string_view());
     } catch (const ProtoError&) {
       // Still echo what could be read of the header in the error.
-      try {
-        const json h = json::parse(frames[first].to_string_view());
-        if (h.is_object()) {
-          if (h.contains("type") && h["type"].is_string()) request.type = h["type"];
-          if (h.contains("seq") && h["seq"].is_number_unsigned()) request.seq = h["seq"];
-        }
-      } catch (const json::exception&) {
-      }
+      read_header_echo(frames[first].to_string_view(), request);
       throw;
     }
     payload = dispatch(peer, request, sessions, snapshot_socket);

@@ -1,6 +1,8 @@
 #include "zmq_envelope.h"
 
 #include <cctype>
+#include <charconv>
+#include <system_error>
 
 #include "shearcell/proto/run.h"
 
@@ -20,7 +22,16 @@ std::optional<std::pair<int, int>> parse_protocol(const std::string& text) {
     if (i != dot && !std::isdigit(static_cast<unsigned char>(version[i]))) return std::nullopt;
   }
   if (version.size() > 12) return std::nullopt;
-  return std::pair{std::stoi(version.substr(0, dot)), std::stoi(version.substr(dot + 1))};
+  // Digits that overflow an int are malformed too (std::stoi threw out_of_range, so that
+  // "shearcell/9999999999.0" was answered INTERNAL).
+  int major = 0, minor = 0;
+  const char* begin = version.data();
+  const char* end = begin + version.size();
+  if (std::from_chars(begin, begin + dot, major).ec != std::errc() ||
+      std::from_chars(begin + dot + 1, end, minor).ec != std::errc()) {
+    return std::nullopt;
+  }
+  return std::pair{major, minor};
 }
 
 json parse_frame_json(std::string_view frame, const std::string& name) {
@@ -29,6 +40,10 @@ json parse_frame_json(std::string_view frame, const std::string& name) {
   } catch (const json::parse_error& e) {
     throw ProtoError(ErrorCode::invalid_argument,
                      name + ": malformed JSON at byte " + std::to_string(e.byte));
+  } catch (const json::out_of_range& e) {
+    // A number no double holds ("1e999"): valid JSON syntax, so not a parse_error; it escaped
+    // as INTERNAL (issue 14, defect 3; found by fuzz/control_patch.cc).
+    throw ProtoError(ErrorCode::invalid_argument, name + ": number out of range: " + e.what());
   }
 }
 

@@ -14,6 +14,11 @@ add_executable(test_server_run_engine test_run_engine.cc)
 target_link_libraries(test_server_run_engine PRIVATE shearcell::server_engine GTest::gtest_main)
 gtest_discover_tests(test_server_run_engine)
 
+# The ZeroMQ request envelope alone (its fuzz target: fuzz/zmq_envelope.cc).
+add_executable(test_server_zmq_envelope test_zmq_envelope.cc)
+target_link_libraries(test_server_zmq_envelope PRIVATE shearcell::server_api GTest::gtest_main)
+gtest_discover_tests(test_server_zmq_envelope)
+
 # The daemon end to end: the real shearcelld on free loopback ports, over HTTP and ZeroMQ
 # (PkgConfig::HTTPLIB is server/'s, imported GLOBAL).
 find_package(cppzmq CONFIG REQUIRED)

@@ -4,6 +4,8 @@ examples and schemas, so that they follow the formats as those change.
 
     fuzz/seeds.py OUT     writes OUT/seeds/<target>/* and OUT/shearcell.dict
 
+The seeds: the examples, and fuzz/regressions/<target>/*, inputs that once broke a target.
+
 Seeds are rewritten every time; the corpora libFuzzer grows live beside them
 (OUT/corpus/<target>) and are kept.
 """
@@ -104,7 +106,12 @@ def main():
     targets = {"scene_reader": scene_seeds(), "control_patch": control_seeds(),
                "zmq_envelope": envelope_seeds()}
     for target, seeds in targets.items():
-        write_seeds(os.path.join(out, "seeds", target), list(seeds))
+        seeds = list(seeds)
+        # Inputs that once broke a target (fuzz/regressions/<target>/): tried on every run.
+        for path in sorted(glob.glob(os.path.join(ROOT, "fuzz", "regressions", target, "*"))):
+            with open(path, "rb") as f:
+                seeds.append(f.read())
+        write_seeds(os.path.join(out, "seeds", target), seeds)
         os.makedirs(os.path.join(out, "corpus", target), exist_ok=True)
     with open(os.path.join(ROOT, "fuzz", "json.dict"), encoding="utf-8") as f:
         dictionary = f.read()

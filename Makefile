@@ -13,7 +13,7 @@ FUZZ_PACKAGES := clang libclang-rt-14-dev
 TEST_PACKAGES := python3-meshio $(FUZZ_PACKAGES)
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: fuzz fuzz-build fuzz-ci bench vs-lammps accuracy stability coverage finite-size all deps configure build tools run run-offline test clean validation validation-quick
+.PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench vs-lammps accuracy stability coverage finite-size all deps configure build tools run run-offline test clean validation validation-quick
 
 # $(call install-missing,PACKAGES): installs the Debian packages of the list that are missing.
 install-missing = missing=""; for p in $(1); do \
@@ -125,6 +125,13 @@ validation-quick: tools
 	@$(call install-missing,$(VALIDATION_PACKAGES))
 	$(VALIDATION_PYTHON) validation/sweep.py --quick
 	$(VALIDATION_PYTHON) validation/analyze.py validation/out/quick/results.json --doc docs/validation-quick.md --figures docs/figures/validation-quick
+
+# The kill -9 campaign (validation/README.md): shearcelld killed at random moments while it
+# runs small scenes; no run may be lost, every result must equal `shearcell simulate`'s.
+# KILL_CAMPAIGN_ARGS: e.g. --seed 1414 to repeat a campaign, --kills 100.
+KILL_CAMPAIGN_ARGS ?=
+kill-campaign: tools
+	/usr/bin/python3 validation/kill_campaign.py --build $(BUILD_DIR) $(KILL_CAMPAIGN_ARGS)
 
 # Speed (bench/, docs/performance.md) and the trade against accuracy (docs/accuracy.md) and
 # stability (docs/stability.md): measurements, not tests.

@@ -8,11 +8,13 @@ OUT ?= out/standard
 # Build and test dependencies, all from Debian.
 PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libssl-dev libspdlog-dev libeigen3-dev libboost-dev libvalijson-dev
 # What only the tests need beyond that: meshio reads snapshot.vtu back; openssl makes the
-# TLS tests' throwaway CA.
-TEST_PACKAGES := python3-meshio openssl
+# TLS tests' throwaway CA; clang and its libFuzzer runtime (a recommendation of clang's, so
+# named) build the fuzz targets (fuzz/).
+FUZZ_PACKAGES := clang libclang-rt-14-dev
+TEST_PACKAGES := python3-meshio openssl $(FUZZ_PACKAGES)
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: bench vs-lammps accuracy stability coverage finite-size all deps configure build tools run run-offline test clean validation validation-quick
+.PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench vs-lammps accuracy stability coverage finite-size all deps configure build tools run run-offline test clean validation validation-quick
 
 # $(call install-missing,PACKAGES): installs the Debian packages of the list that are missing.
 install-missing = missing=""; for p in $(1); do \
@@ -74,6 +76,36 @@ run-offline: tools
 test: build
 	@$(call install-missing,$(TEST_PACKAGES))
 	cd $(BUILD_DIR) && ctest --output-on-failure -j $(JOBS) --timeout 600
+	@$(MAKE) --no-print-directory fuzz-ci
+
+# The libFuzzer targets (fuzz/README.md): a clang build of the readers alone, in FUZZ_DIR, with
+# the main build's core library. Corpora grow under FUZZ_DIR/corpus and are kept; an input
+# that breaks an invariant is kept under FUZZ_DIR/crashes and fails the target.
+FUZZ_DIR ?= $(BUILD_DIR)/fuzz
+FUZZ_TARGETS := scene_reader control_patch zmq_envelope
+FUZZ_RUNS ?= 1000000
+FUZZ_SECONDS ?= 20
+fuzz-build: configure
+	@$(call install-missing,$(FUZZ_PACKAGES))
+	cmake --build $(BUILD_DIR) -j $(JOBS) --target shearcell_core
+	cmake -S fuzz -B $(FUZZ_DIR) -DCMAKE_CXX_COMPILER=clang++ \
+	  -DSHEARCELL_CORE_LIBRARY=$(abspath $(BUILD_DIR))/core/libshearcell_core.a > /dev/null
+	cmake --build $(FUZZ_DIR) -j $(JOBS)
+	/usr/bin/python3 fuzz/seeds.py $(FUZZ_DIR)
+
+# `make fuzz`: each target for FUZZ_RUNS inputs, one after the other (`make -j2 fuzz`: two at
+# once).
+fuzz: $(addprefix fuzz-run-,$(FUZZ_TARGETS))
+fuzz-run-%: fuzz-build
+	@fuzz/run.sh $(FUZZ_DIR) $* -runs=$(FUZZ_RUNS)
+
+# What `make test` adds: every target for FUZZ_SECONDS, all at once.
+fuzz-ci: fuzz-build
+	@echo "fuzzing each target for $(FUZZ_SECONDS) s"
+	@pids=""; for t in $(FUZZ_TARGETS); do \
+	  fuzz/run.sh $(FUZZ_DIR) $$t \
+	    -max_total_time=$(FUZZ_SECONDS) & pids="$$pids $$!"; \
+	done; status=0; for p in $$pids; do wait $$p || status=1; done; exit $$status
 
 clean:
 	rm -rf $(BUILD_DIR)
@@ -91,6 +123,13 @@ validation-quick: tools
 	@$(call install-missing,$(VALIDATION_PACKAGES))
 	$(VALIDATION_PYTHON) validation/sweep.py --quick
 	$(VALIDATION_PYTHON) validation/analyze.py validation/out/quick/results.json --doc docs/validation-quick.md --figures docs/figures/validation-quick
+
+# The kill -9 campaign (validation/README.md): shearcelld killed at random moments while it
+# runs small scenes; no run may be lost, every result must equal `shearcell simulate`'s.
+# KILL_CAMPAIGN_ARGS: e.g. --seed 1414 to repeat a campaign, --kills 100.
+KILL_CAMPAIGN_ARGS ?=
+kill-campaign: tools
+	/usr/bin/python3 validation/kill_campaign.py --build $(BUILD_DIR) $(KILL_CAMPAIGN_ARGS)
 
 # Speed (bench/, docs/performance.md) and the trade against accuracy (docs/accuracy.md) and
 # stability (docs/stability.md): measurements, not tests.

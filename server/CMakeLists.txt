@@ -36,7 +36,7 @@ find_package(cppzmq CONFIG REQUIRED)
 find_package(OpenSSL REQUIRED)
 
 add_library(shearcell_server_api STATIC access.cc run_documents.cc rest_api.cc zmq_api.cc
-  daemon_config.cc tls_context.cc zap_authenticator.cc)
+  zmq_envelope.cc daemon_config.cc tls_context.cc zap_authenticator.cc)
 add_library(shearcell::server_api ALIAS shearcell_server_api)
 target_include_directories(shearcell_server_api PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell_server_api

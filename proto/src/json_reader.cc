@@ -12,17 +12,22 @@ namespace {
 template <typename json>
 class PathTrackingSax {
  public:
+  using number_integer_t = typename json::number_integer_t;
+  using number_unsigned_t = typename json::number_unsigned_t;
+  using number_float_t = typename json::number_float_t;
+  using binary_t = typename json::binary_t;
+
   explicit PathTrackingSax(json& result) : dom_(result, /*allow_exceptions=*/false) {}
 
   bool null() { return scalar(dom_.null()); }
   bool boolean(bool v) { return scalar(dom_.boolean(v)); }
-  bool number_integer(json::number_integer_t v) { return scalar(dom_.number_integer(v)); }
-  bool number_unsigned(json::number_unsigned_t v) { return scalar(dom_.number_unsigned(v)); }
-  bool number_float(json::number_float_t v, const std::string& s) {
+  bool number_integer(number_integer_t v) { return scalar(dom_.number_integer(v)); }
+  bool number_unsigned(number_unsigned_t v) { return scalar(dom_.number_unsigned(v)); }
+  bool number_float(number_float_t v, const std::string& s) {
     return scalar(dom_.number_float(v, s));
   }
   bool string(std::string& v) { return scalar(dom_.string(v)); }
-  bool binary(json::binary_t& v) { return scalar(dom_.binary(v)); }
+  bool binary(binary_t& v) { return scalar(dom_.binary(v)); }
   bool start_object(std::size_t n) { return open(true) && dom_.start_object(n); }
   bool key(std::string& k) {
     frames_.back().key = k;

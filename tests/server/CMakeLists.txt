@@ -20,6 +20,11 @@ target_link_libraries(test_server_run_engine_storage PRIVATE shearcell::server_e
   GTest::gtest_main)
 gtest_discover_tests(test_server_run_engine_storage PROPERTIES TIMEOUT 300)
 
+# The ZeroMQ request envelope alone (its fuzz target: fuzz/zmq_envelope.cc).
+add_executable(test_server_zmq_envelope test_zmq_envelope.cc)
+target_link_libraries(test_server_zmq_envelope PRIVATE shearcell::server_api GTest::gtest_main)
+gtest_discover_tests(test_server_zmq_envelope)
+
 # The daemon end to end: the real shearcelld on free loopback ports, over HTTP and ZeroMQ
 # (PkgConfig::HTTPLIB is server/'s, imported GLOBAL). The daemon as a child process and the
 # request helpers: daemon_process.h.

@@ -33,7 +33,8 @@ PLAN = [
     (0.1, {"time_step": 0.01}),
     (0.1, {"time_step": 0.02}),
     (0.1, {"time_step": 0.05}),
-    (0.1, {"time_step": 0.1}),
+    # gear3 at dt = 0.1 tau_c blew up in the map of docs/accuracy.md; the scene reader now
+    # refuses it (above 1.25 times gear3's measured limit at e = 0.1: physical_limits.h).
     (0.1, {"integrator": "velocity_verlet", "time_step": 0.01}),
     (0.1, {"integrator": "velocity_verlet", "time_step": 0.05}),
     (0.1, {"kappa": 1e2, "time_step": 0.01}),

@@ -3,6 +3,8 @@
 // environment, then the flags that were given.
 #include "daemon_config.h"
 
+#include <unistd.h>
+
 #include <arpa/inet.h>
 
 #include <CLI/CLI.hpp>
@@ -111,6 +113,25 @@ void apply_config_json(DaemonConfig& config, const std::string& text) {
         throw ConfigError(path + ": expected a number > 0, got " + describe(value));
       }
       config.checkpoint_every_seconds = value.get<double>();
+    } else if (key == "executor") {
+      config.executor.kind = string_value(value, path);
+    } else if (key == "worker_endpoint") {
+      config.executor.worker_endpoint = string_value(value, path);
+    } else if (key == "worker_binary") {
+      config.executor.worker_binary = string_value(value, path);
+    } else if (key == "worker_timeout_seconds") {
+      if (!value.is_number() || !(value.get<double>() >= 1 && value.get<double>() <= 86400))
+        throw ConfigError(path + ": expected a number of seconds in [1, 86400], got " +
+                          describe(value));
+      config.executor.worker_timeout_seconds = value.get<double>();
+    } else if (key == "max_attempts") {
+      config.executor.max_attempts = static_cast<std::uint64_t>(integer_value(value, path, 1, 100));
+    } else if (key == "slurm_partition") {
+      config.executor.slurm_partition = string_value(value, path);
+    } else if (key == "slurm_account") {
+      config.executor.slurm_account = string_value(value, path);
+    } else if (key == "sbatch") {
+      config.executor.sbatch = string_value(value, path);
     } else if (key == "token") {
       config.token = string_value(value, path);
     } else if (key == "tokens_file") {
@@ -142,6 +163,19 @@ void apply_config_json(DaemonConfig& config, const std::string& text) {
 
 void validate(const DaemonConfig& config) {
   if (config.bind.empty()) throw ConfigError("--bind: empty address");
+  const ExecutorConfig& x = config.executor;
+  if (x.kind != "threads" && x.kind != "process" && x.kind != "slurm")
+    throw ConfigError("--executor: expected threads, process or slurm, got \"" + x.kind + "\"");
+  if (x.kind != "threads") {
+    if (x.worker_binary.empty() || ::access(x.worker_binary.c_str(), X_OK) != 0)
+      throw ConfigError("--worker-binary " + x.worker_binary.string() +
+                        ": not an executable file (the " + x.kind +
+                        " executor starts shearcelld-worker for every run)");
+    if (!x.worker_endpoint.empty() && x.worker_endpoint.rfind("tcp://", 0) != 0 &&
+        x.worker_endpoint.rfind("ipc://", 0) != 0)
+      throw ConfigError("--worker-endpoint " + x.worker_endpoint +
+                        ": expected tcp://host:port or ipc://path");
+  }
   if (!is_loopback(config.bind) && config.token.empty() && config.tokens_file.empty()) {
     throw ConfigError("--bind " + config.bind +
                       ": refusing to listen beyond loopback without a token (give --token, "
@@ -238,7 +272,10 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
       log_level, proto_dir, tls_cert, tls_key, curve_secret_key, curve_authorized_keys;
   std::optional<int> http_port, zmq_control_port, zmq_data_port, zmq_snapshot_port, max_grains;
   std::optional<std::size_t> workers, max_body_bytes, max_queued;
-  std::optional<double> checkpoint_seconds;
+  std::optional<double> checkpoint_seconds, worker_timeout;
+  std::optional<std::string> executor, worker_endpoint, worker_binary, slurm_partition,
+      slurm_account, sbatch;
+  std::optional<std::uint64_t> max_attempts;
   bool no_zmq = false, insecure = false;
 
   app.add_option("--config", config_file, "JSON config file (keys: the flags, '_' for '-')");
@@ -274,6 +311,25 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
                  "encrypted and authenticated");
   app.add_option("--curve-authorized-keys", curve_authorized_keys,
                  "Client public keys admitted by CURVE, one per line (reloaded when it changes)");
+  app.add_option("--executor", executor,
+                 "Where runs execute: threads (of the daemon, default), process (a worker "
+                 "process each), slurm (a Slurm job each)");
+  app.add_option("--worker-endpoint", worker_endpoint,
+                 "The worker socket (process, slurm; default tcp://127.0.0.1:<any>, kept in "
+                 "the data root; Slurm nodes other than this one need a reachable address)");
+  app.add_option("--worker-binary", worker_binary,
+                 "shearcelld-worker (default: beside shearcelld; for slurm, on every node)");
+  app.add_option("--worker-timeout-seconds", worker_timeout,
+                 "A worker silent this long is lost and started again (default 30)")
+      ->check(CLI::Range(1.0, 86400.0));
+  app.add_option("--max-attempts", max_attempts,
+                 "Workers started per run before it FAILS (default 3)")
+      ->check(CLI::Range(std::uint64_t{1}, std::uint64_t{100}));
+  app.add_option("--slurm-partition", slurm_partition, "sbatch --partition of every job");
+  app.add_option("--slurm-account", slurm_account, "sbatch --account of every job");
+  app.add_option("--sbatch", sbatch,
+                 "The sbatch command (default sbatch on PATH; squeue, scancel, scontrol are "
+                 "taken from its directory)");
   app.add_flag("--insecure", insecure,
                "Allow a non-loopback --bind without TLS or CURVE (logs a warning)");
 
@@ -330,6 +386,19 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   if (curve_secret_key) config.curve_secret_key = *curve_secret_key;
   if (curve_authorized_keys) config.curve_authorized_keys = *curve_authorized_keys;
   if (insecure) config.insecure = true;
+  if (executor) config.executor.kind = *executor;
+  if (worker_endpoint) config.executor.worker_endpoint = *worker_endpoint;
+  if (worker_binary) config.executor.worker_binary = *worker_binary;
+  if (worker_timeout) config.executor.worker_timeout_seconds = *worker_timeout;
+  if (max_attempts) config.executor.max_attempts = *max_attempts;
+  if (slurm_partition) config.executor.slurm_partition = *slurm_partition;
+  if (slurm_account) config.executor.slurm_account = *slurm_account;
+  if (sbatch) config.executor.sbatch = *sbatch;
+  if (config.executor.kind != "threads" && config.executor.worker_binary.empty()) {
+    std::error_code ec;
+    const auto self = std::filesystem::read_symlink("/proc/self/exe", ec);
+    if (!ec) config.executor.worker_binary = self.parent_path() / "shearcelld-worker";
+  }
 #ifdef SHEARCELL_PROTO_DIR
   if (config.proto_dir.empty()) config.proto_dir = SHEARCELL_PROTO_DIR;
 #endif

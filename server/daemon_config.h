@@ -21,6 +21,8 @@
 #include <string>
 #include <vector>
 
+#include "executor.h"
+
 namespace shearcell::server {
 
 /// A configuration the daemon cannot start with: a bad flag, an unreadable or malformed file,
@@ -58,6 +60,7 @@ struct DaemonConfig {
   std::filesystem::path tls_key;         ///< PEM private key of tls_cert (unencrypted)
   std::filesystem::path curve_secret_key;       ///< keypair file (shearcell keygen): CURVE
   std::filesystem::path curve_authorized_keys;  ///< client public keys admitted by CURVE
+  ExecutorConfig executor;  ///< --executor and the worker and Slurm flags (executor.h)
   bool insecure = false;  ///< beyond loopback without TLS or CURVE (a warning is logged)
 
   /// Filled by load_key_files from curve_secret_key (empty without CURVE).

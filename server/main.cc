@@ -133,9 +133,11 @@ int main(int argc, char** argv) {
   engine_config.max_grains = config.max_grains;
   engine_config.max_queued = config.max_queued;
   engine_config.checkpoint_every_seconds = config.checkpoint_every_seconds;
+  engine_config.executor = config.executor;
   RunEngine engine(*store, bus, engine_config);
   engine.start();
-  spdlog::info("msg=\"engine started\" workers={}", engine_config.workers);
+  spdlog::info("msg=\"engine started\" workers={} executor={}", engine_config.workers,
+               engine_config.executor.kind);
 
   std::unique_ptr<ZmqApi> zmq;
   ZmqEndpoints endpoints;

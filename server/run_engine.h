@@ -30,18 +30,27 @@
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
 
 #include "event_bus.h"
+#include "executor.h"
+#include "run_driver.h"
 #include "run_store.h"
 #include "shearcell/core/observables.h"
 #include "shearcell/proto/columns.h"
 #include "shearcell/proto/run.h"
 #include "storage_health.h"
 
+namespace zmq {
+class context_t;
+}
+
 namespace shearcell::server {
+
+class WorkerHub;
 
 struct EngineConfig {
   std::size_t workers = 1;               ///< simulation threads (default: the cores)
@@ -58,20 +67,9 @@ struct EngineConfig {
   double wait_seconds = 5;
   /// How often a write that failed for lack of space is tried again (the run waits meanwhile).
   double storage_retry_seconds = 1;
-};
-
-/// The latest grain columns of a run, as the snapshot stream and GET /snapshot send them.
-struct Snapshot {
-  std::uint64_t step = 0, generation = 0;    ///< generation: of the setpoints in use
-  double time = 0, length = 0, height = 0;   ///< length: the cell's L; height: H (d)
-  std::vector<std::string> names;            ///< x, y, vx, vy, omega, r
-  std::vector<std::vector<double>> columns;  ///< one per name, flowing grains then walls
-  std::vector<int> kind;                     ///< 0 flowing, 1 fixed wall, 2 moving wall
-  /// The text of snapshot.vtk or snapshot.vtu of these grains, with contacts: only the one
-  /// file() asks for
-  std::string file_text;
-  /// Rows [0, flowing) are the flowing grains (snapshot/v1 sends only those).
-  std::size_t flowing = 0;
+  /// Where runs execute: threads of this process (the default), worker processes, or Slurm
+  /// jobs (executor.h).
+  ExecutorConfig executor;
 };
 
 struct EngineMetrics {
@@ -175,10 +173,15 @@ class RunEngine {
   std::optional<std::string> storage_problem();
 
  private:
-  struct Active;           // per-run state shared with its worker (mailbox, flags, progress)
-  struct SnapshotRequest;  // one snapshot() waiting for a worker
-  class Worker;            // one run being driven (run_engine.cc)
-  friend class Worker;
+  using Active = HeldRun;  // per-run state shared with its driver (mailbox, flags, progress)
+  class LocalHost;         // the engine as a driver's host (run_engine.cc)
+  friend class LocalHost;
+  class RemoteLink;        // a run held by a worker process (run_engine_remote.cc)
+  friend class RemoteLink;
+  void run_remote(const std::string& id, Active& active, bool reattach);
+  /// The worker socket and the launcher of the process and slurm executors (start()).
+  void start_executor(const std::vector<proto::Run>& runs);
+  DriverConfig driver_config() const;
   void worker_loop();
   /// snapshot(), and with `file` (snapshot.vtk or snapshot.vtu) that file's text as well.
   Snapshot latest_grains(const std::string& id, const std::string& file);
@@ -230,10 +233,11 @@ class RunEngine {
   std::vector<std::thread> workers_;
   std::atomic<bool> stopping_{false};
   bool started_ = false;
+  // The process and slurm executors (empty for threads).
+  std::unique_ptr<zmq::context_t> zmq_;
+  std::unique_ptr<WorkerHub> hub_;
+  std::unique_ptr<Launcher> launcher_;
+  std::set<std::string> reattach_;  // queued runs whose worker still runs (mutex_)
 };
-
-/// The profile/v1 body of time-averaged observables (proto/messages/profile.schema.json):
-/// the columns of profiles.csv as arrays, null where not finite.
-nlohmann::json profile_json(const Observables& observables, bool steady);
 
 }  // namespace shearcell::server

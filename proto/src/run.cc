@@ -292,6 +292,7 @@ constexpr std::array<std::pair<std::string_view, RunState>, 6> kStates = {{
 }};
 
 constexpr std::array<std::string_view, 2> kPhases = {"compression", "shear"};
+constexpr std::array<std::string_view, 3> kExecutorKinds = {"threads", "process", "slurm"};
 constexpr std::array<std::string_view, 3> kConditionStatuses = {"True", "False", "Unknown"};
 
 template <std::size_t N>
@@ -341,7 +342,7 @@ RunStatus read_status(const json& j, const std::string& path) {
       j, path,
       {"state", "phase", "step", "time", "strain", "observed_generation", "steps_per_second",
        "conditions", "observables", "statistics", "error", "start_time", "end_time",
-       "provenance"});
+       "provenance", "executor"});
   RunStatus s;
   {
     const std::string name = o.string("state");
@@ -391,6 +392,14 @@ RunStatus read_status(const json& j, const std::string& path) {
     if (!provenance->is_object())
       fail(o.path_of("provenance"), "expected an object, got " + type_description(*provenance));
     s.provenance = *provenance;
+  }
+  if (const json* executor = o.find("executor")) {
+    const Object e(*executor, o.path_of("executor"), {"kind", "attempt", "job_id", "pid", "host"});
+    s.executor.kind = one_of(e, "kind", kExecutorKinds);
+    s.executor.attempt = e.count("attempt");
+    s.executor.job_id = e.optional_string("job_id");
+    if (e.find("pid")) s.executor.pid = static_cast<std::int64_t>(e.count("pid"));
+    s.executor.host = e.optional_string("host");
   }
   s.error = o.optional_string("error");
   s.start_time = timestamp(o, "start_time", false);
@@ -546,6 +555,13 @@ json status_to_json(const RunStatus& s) {
   };
   if (s.statistics.is_object()) j["statistics"] = s.statistics;
   if (s.provenance.is_object()) j["provenance"] = s.provenance;
+  if (!s.executor.kind.empty()) {
+    json e = {{"kind", s.executor.kind}, {"attempt", s.executor.attempt}};
+    if (!s.executor.job_id.empty()) e["job_id"] = s.executor.job_id;
+    if (s.executor.pid > 0) e["pid"] = s.executor.pid;
+    if (!s.executor.host.empty()) e["host"] = s.executor.host;
+    j["executor"] = std::move(e);
+  }
   if (!s.error.empty()) j["error"] = s.error;
   if (!s.start_time.empty()) j["start_time"] = s.start_time;
   if (!s.end_time.empty()) j["end_time"] = s.end_time;

@@ -68,6 +68,16 @@ struct Condition {
   bool operator==(const Condition&) const = default;
 };
 
+/// Where a run executes (the daemon's --executor): empty kind until one takes it.
+struct ExecutorStatus {
+  std::string kind;           ///< "threads", "process" or "slurm"
+  std::uint64_t attempt = 0;  ///< workers started for the run so far (1 for the first)
+  std::string job_id;         ///< the Slurm job (slurm); empty otherwise
+  std::int64_t pid = 0;       ///< the worker process (process, slurm once connected); 0: none
+  std::string host;           ///< the worker's host name, once connected
+  bool operator==(const ExecutorStatus&) const = default;
+};
+
 struct RunStatus {
   RunState state = RunState::pending;
   std::uint64_t step = 0;
@@ -84,6 +94,7 @@ struct RunStatus {
   /// {"software", "host"} of the build and machine that run it (proto/provenance.h), or null
   /// before a worker took it.
   nlohmann::json provenance;
+  ExecutorStatus executor;           ///< left out of JSON while kind is empty
   std::string error;                 ///< why the run FAILED; empty otherwise (left out of JSON)
   std::string start_time, end_time;  ///< RFC 3339, UTC; empty until then (left out of JSON)
 };

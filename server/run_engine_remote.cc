@@ -89,6 +89,7 @@ class RunEngine::RemoteLink {
     }
     engine_.hub_->close(id_);
     release();
+    settle_worker();
   }
 
  private:
@@ -170,6 +171,22 @@ class RunEngine::RemoteLink {
     store_executor();
     log("info", "worker started: " + where() + ", attempt " + std::to_string(r.attempt));
     return true;
+  }
+
+  /// A worker process that let go exits once its last message is acknowledged: waited for
+  /// (reaped), and killed if it lingers. A Slurm job ends by itself, or goes on after a
+  /// daemon shutdown.
+  void settle_worker() {
+    if (engine_.launcher_->kind() != "process" || executor_.pid <= 0) return;
+    if (engine_.stopping_ && !stop_sent_) return;  // it goes on; the next daemon reattaches
+    const auto until = Clock::now() + std::chrono::seconds(5);
+    while (Clock::now() < until) {
+      if (engine_.launcher_->poll(id_, executor_).phase == WorkerState::Phase::gone) return;
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    engine_.launcher_->kill(executor_);
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    engine_.launcher_->poll(id_, executor_);
   }
 
   std::string where() const {

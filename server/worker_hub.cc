@@ -8,7 +8,18 @@ namespace shearcell::server {
 
 namespace {
 using Clock = std::chrono::steady_clock;
+
+/// A routing id for the log (ROUTER-made ones are binary).
+std::string hex(const std::string& bytes) {
+  static constexpr char kHex[] = "0123456789abcdef";
+  std::string out;
+  for (unsigned char b : bytes) {
+    out += kHex[b >> 4];
+    out += kHex[b & 0xf];
+  }
+  return out;
 }
+}  // namespace
 
 std::vector<wire::Message> WorkerHub::Channel::wait(std::chrono::milliseconds timeout) {
   std::unique_lock lock(mutex_);
@@ -70,7 +81,14 @@ std::shared_ptr<WorkerHub::Channel> WorkerHub::open(const std::string& run,
 
 void WorkerHub::close(const std::string& run) {
   std::lock_guard lock(mutex_);
-  channels_.erase(run);
+  const auto it = channels_.find(run);
+  if (it == channels_.end()) return;
+  const std::shared_ptr<Channel> channel = it->second;
+  channels_.erase(it);
+  for (auto peer = peers_.begin(); peer != peers_.end();) {
+    const auto held = peer->second.lock();
+    peer = !held || held == channel ? peers_.erase(peer) : std::next(peer);
+  }
 }
 
 void WorkerHub::set_known(std::function<bool(const std::string&)> known) {
@@ -113,7 +131,13 @@ void WorkerHub::loop() {
       if (frames.size() != 3) continue;  // not a message of ours
       auto m = wire::parse(frames[1], frames[2]);
       if (!m) continue;
-      route(frames[0].to_string(), std::move(*m));
+      try {
+        route(frames[0].to_string(), std::move(*m));
+      } catch (const std::exception& e) {
+        // A message that reads as JSON but not as ours: dropped, never fatal.
+        spdlog::warn("msg=\"worker socket: message dropped\" peer={} error=\"{}\"",
+                     hex(frames[0].to_string()), e.what());
+      }
     }
   }
 }
@@ -137,8 +161,9 @@ void WorkerHub::route(const std::string& peer, wire::Message m) {
       return;
     }
     if (!constant_time_equal(secret, channel->secret_)) {
-      spdlog::warn("msg=\"worker refused: wrong secret\" run={} peer={}", run,
-                   nlohmann::json(peer).dump());
+      spdlog::warn("msg=\"worker refused: wrong secret\" run={} peer={}",
+                   nlohmann::json(run).dump(-1, ' ', false, nlohmann::json::error_handler_t::replace),
+                   hex(peer));
       queue_out(peer, "refused", {{"reason", "wrong secret for run " + run}});
       return;
     }

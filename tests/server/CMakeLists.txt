@@ -54,3 +54,6 @@ shearcell_daemon_test(test_server_daemon_access test_daemon_access.cc)
 # The daemon and its disk (issue 14): a full tmpfs as the data root (root only, skipped
 # otherwise), and deletes that answer at once.
 shearcell_daemon_test(test_server_daemon_storage test_daemon_storage.cc 300)
+# Runs in worker processes (issue 15): the process executor, a worker's death, the daemon's.
+shearcell_daemon_test(test_server_daemon_executor test_daemon_executor.cc 180)
+add_dependencies(test_server_daemon_executor shearcelld-worker)

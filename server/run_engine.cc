@@ -733,7 +733,9 @@ std::optional<std::string> RunEngine::file(const std::string& id, const std::str
     if (!run) not_found(id);
     if (const auto it = active_.find(id); it != active_.end()) active = it->second;
   }
-  if (active && name == "timeseries.csv") {
+  // Live while the run goes on; once it ended its stored file is complete (a worker process
+  // may still be sending its last rows when the terminal status is stored).
+  if (active && name == "timeseries.csv" && !proto::is_terminal(run->status.state)) {
     std::shared_ptr<const LiveSeries> series;
     {
       std::lock_guard lock(active->mutex);
@@ -761,8 +763,10 @@ std::vector<proto::SeriesRow> RunEngine::series_rows(const std::string& id,
   std::shared_ptr<Active> active;
   {
     std::lock_guard lock(mutex_);
-    if (!get(id)) not_found(id);
-    if (const auto it = active_.find(id); it != active_.end()) active = it->second;
+    const auto run = get(id);
+    if (!run) not_found(id);
+    if (const auto it = active_.find(id); it != active_.end())
+      if (!proto::is_terminal(run->status.state)) active = it->second;  // see file()
   }
   std::shared_ptr<const LiveSeries> series;
   if (active) {

@@ -452,6 +452,35 @@ DaemonCommands::DaemonCommands(CLI::App& app) : impl_(std::make_unique<Impl>()) 
                           "Directory for results.csv and results.md (default: sweep-<name>)");
   s.sweep_cmd->add_flag("--no-wait", s.sweep.no_wait, "Submit and print the run ids only");
   add_output_option(s.sweep_cmd, s.sweep.output);
+  // Headless on a cluster, no daemon: one Slurm array task per point (sweep.cc; README,
+  // "Sweeps on a Slurm cluster, without a daemon").
+  CLI::Option* emit = s.sweep_cmd->add_option(
+      "--emit-slurm-array", s.sweep.emit_dir,
+      "No daemon: write DIR/sweep.sbatch, a Slurm job array whose task K runs "
+      "`shearcell simulate SWEEP --index K --out DIR/points/KKK`");
+  CLI::Option* collect = s.sweep_cmd->add_option(
+      "--collect", s.sweep.collect_dir,
+      "No daemon: tabulate the points run under DIR (DIR/points/KKK) into --out (default DIR)"
+      "/results.{csv,md}, naming the points missing or failed");
+  emit->excludes(collect);
+  s.sweep_cmd->add_flag("--submit", s.sweep.submit, "--emit-slurm-array: then sbatch it")
+      ->needs(emit);
+  for (CLI::Option* o : {
+           s.sweep_cmd->add_option("--partition", s.sweep.partition,
+                                   "--emit-slurm-array: #SBATCH --partition"),
+           s.sweep_cmd->add_option("--account", s.sweep.account,
+                                   "--emit-slurm-array: #SBATCH --account"),
+           s.sweep_cmd->add_option("--time", s.sweep.time_limit,
+                                   "--emit-slurm-array: #SBATCH --time per task, e.g. 02:00:00 "
+                                   "(default: estimated from the scenes)"),
+           s.sweep_cmd->add_option("--mem", s.sweep.memory,
+                                   "--emit-slurm-array: #SBATCH --mem per task, e.g. 2G "
+                                   "(default: estimated from the scenes)"),
+           s.sweep_cmd->add_option("--cpus-per-task", s.sweep.cpus_per_task,
+                                   "--emit-slurm-array: CPUs per task (default: the largest "
+                                   "numerics.threads)"),
+       })
+    o->needs(emit);
 }
 
 DaemonCommands::~DaemonCommands() = default;
@@ -475,6 +504,15 @@ std::optional<int> DaemonCommands::run() {
   if (*s.fetch_cmd) chosen = [&](DaemonClient& c) { return run_fetch(c, s.fetch); };
   if (*s.sweep_cmd) chosen = [&](DaemonClient& c) { return run_sweep(c, s.sweep); };
   if (!chosen) return std::nullopt;
+  if (*s.sweep_cmd && (!s.sweep.emit_dir.empty() || !s.sweep.collect_dir.empty())) {
+    try {
+      return run_sweep_headless(s.sweep);  // no daemon to connect to
+    } catch (const CommandError& e) {
+      std::fflush(stdout);
+      print_error(e.what(), e.exit_code());
+      return e.exit_code();
+    }
+  }
   try {
     DaemonClient client(s.connection);
     return chosen(client);

@@ -78,8 +78,17 @@ struct SweepOptions {
   std::string out_dir;  ///< where results.csv and results.md go; default: the sweep's name
   bool no_wait = false;
   std::string output = "table";
+  // Headless, no daemon (a Slurm job array, sweep.cc):
+  std::string emit_dir;     ///< --emit-slurm-array DIR: write DIR/sweep.sbatch
+  bool submit = false;      ///< then sbatch it
+  std::string collect_dir;  ///< --collect DIR: tabulate DIR/points/KKK
+  std::string partition, account, time_limit, memory;  ///< #SBATCH lines; empty: none/estimated
+  int cpus_per_task = 0;                               ///< 0: the largest numerics.threads
 };
 /// `shearcell sweep SWEEP.json` (sweep.cc).
 int run_sweep(DaemonClient& client, const SweepOptions& options);
+/// `shearcell sweep SWEEP.json --emit-slurm-array DIR [--submit]` and `--collect DIR`
+/// (sweep.cc): no daemon. Throws CommandError.
+int run_sweep_headless(const SweepOptions& options);
 
 }  // namespace shearcell::client

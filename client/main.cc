@@ -22,9 +22,15 @@ int main(int argc, char** argv) {
   shearcell::client::SimulateOptions simulate;
   CLI::App* simulate_cmd =
       app.add_subcommand("simulate", "Run a scene in this process, without a server");
-  simulate_cmd->add_option("scene", simulate.scene_path, "Scene file (JSON, shearcell/scene/v1)")
+  simulate_cmd
+      ->add_option("scene", simulate.scene_path,
+                   "Scene file (JSON, shearcell/scene/v1); with --index, a sweep file")
       ->required()
       ->check(CLI::ExistingFile);
+  simulate_cmd->add_option(
+      "--index", simulate.index,
+      "Run point INDEX (0 to points-1) of the sweep file given instead of a scene, into --out "
+      "(what task INDEX of `sweep --emit-slurm-array` runs)");
   simulate_cmd->add_option("--out", simulate.out_dir, "Output directory")->required();
   simulate_cmd->add_flag("--quiet,-q", simulate.quiet, "No progress on stderr");
   simulate_cmd->add_flag("--resume", simulate.resume,
@@ -107,7 +113,16 @@ int main(int argc, char** argv) {
 
   if (*keygen_cmd) return shearcell::client::run_keygen(keygen);
   if (const auto code = daemon_commands.run()) return *code;
-  if (*simulate_cmd) return shearcell::client::run_simulate(simulate);
+  if (*simulate_cmd) {
+    if (!simulate.index) return shearcell::client::run_simulate(simulate);
+    if (!simulate.overrides.empty()) {  // collect would tabulate values the sweep does not say
+      shearcell::client::print_error(
+          "simulate --index: --set is not allowed (change the sweep file's \"set\" instead)",
+          shearcell::client::kExitBadArguments);
+      return shearcell::client::kExitBadArguments;
+    }
+    return shearcell::client::run_sweep_point(simulate);
+  }
   if (*render_cmd) return shearcell::client::run_render(render);
   if (*scene_cmd) {
     try {

@@ -17,6 +17,13 @@
 // number was swept, the fits of the paper's friction law mu* = mu_min + b I and dilatancy
 // law nu = nu_max - a I (Sec. V; weighted least squares on the measured I, the errors
 // floored at 0.002 as validation/analyze.py does, covariance scaled by chi2/dof).
+//
+// Headless, without a daemon (a Slurm job array): `--emit-slurm-array DIR` writes
+// DIR/sweep.sbatch, whose task K runs `shearcell simulate SWEEP --index K --out
+// DIR/points/KKK` (the point's scene and the outputs of an offline simulate, plus point.json:
+// which point of which sweep); `--collect DIR` reads each DIR/points/KKK/summary.json and
+// writes the same tables and fits from them (write_results, the one home of both).
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -32,6 +39,8 @@
 #include "interrupt.h"
 #include "output_writers.h"
 #include "run_view.h"
+#include "simulate.h"
+#include "shearcell/session/resource_estimate.h"
 #include "shearcell/core/statistics.h"
 #include "shearcell/proto/json_reader.h"
 #include "shearcell/proto/run.h"
@@ -428,7 +437,320 @@ void write_results(const Sweep& sweep, const fs::path& out) {
   }
 }
 
+/// DIR/points/KKK: point K's directory (at most 1000 points: three digits). The batch script
+/// names it the same way (printf %03d).
+fs::path point_dir(const fs::path& root, std::size_t index) {
+  char buf[16];
+  std::snprintf(buf, sizeof buf, "%03zu", index);
+  return root / "points" / buf;
+}
+
+std::string point_where(const Point& p) {
+  std::string where;
+  for (const auto& [key, v] : p.values)
+    where += (where.empty() ? "" : ", ") + key + "=" + value_text(v);
+  return where;
+}
+
+/// The fields of a run resource that write_results reads, from a point's summary.json, as the
+/// daemon's status says them (server/run_engine.cc): completed, and stopped at
+/// run.max_wall_seconds, are SUCCEEDED there; the SteadyState condition from the verdict.
+json run_of_summary(const std::string& id, const json& summary) {
+  const std::string status = summary.value("status", "");
+  const std::string state = status == "completed" || status == "stopped" ? "SUCCEEDED"
+                            : status == "failed"                        ? "FAILED"
+                            : status == "interrupted"                   ? "INTERRUPTED"
+                                                                        : "UNKNOWN";
+  const json steady = summary.value("steady_state", json::object());
+  const std::string verdict = steady.value("verdict", "unknown");
+  json condition = {{"type", "SteadyState"},
+                    {"status", verdict == "steady"      ? "True"
+                               : verdict == "transient" ? "False"
+                                                        : "Unknown"}};
+  if (verdict == "steady") condition["since_strain"] = steady.value("steady_since", json());
+  json st = {{"state", state},
+             {"strain", summary.value("shear_strain", json())},
+             {"observables", summary.value("observables", json())},
+             {"conditions", json::array({condition})}};
+  if (summary.contains("error")) st["error"] = summary["error"];
+  return {{"metadata", {{"id", id}}}, {"status", st}};
+}
+
+/// A value written into the batch script verbatim: letters, digits and `extra` only.
+void check_slurm_word(const std::string& option, const std::string& v, const std::string& extra,
+                      const std::string& example) {
+  bool ok = !v.empty();
+  for (const char c : v)
+    ok = ok && (std::isalnum(static_cast<unsigned char>(c)) || extra.find(c) != std::string::npos);
+  if (!ok)
+    throw CommandError(kExitBadArguments, option + ": letters, digits and \"" + extra +
+                                              "\" only (e.g. " + example + "), got \"" + v + "\"");
+}
+
+/// Single-quoted for bash.
+std::string shell_quote(const std::string& s) {
+  std::string out = "'";
+  for (const char c : s) out += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return out + "'";
+}
+
+/// Seconds as Slurm's D-HH:MM:SS, rounded up to the minute.
+std::string slurm_time(double seconds) {
+  const auto minutes = static_cast<long long>(std::ceil(seconds / 60));
+  char buf[48];
+  std::snprintf(buf, sizeof buf, "%lld-%02lld:%02lld:00", minutes / 1440, minutes / 60 % 24,
+                minutes % 60);
+  return buf;
+}
+
+/// `sbatch --parsable SCRIPT`: the job id, or CommandError with what sbatch said.
+std::string submit_script(const fs::path& script) {
+  const std::string command = "sbatch --parsable " + shell_quote(script.string()) + " 2>&1";
+  FILE* pipe = ::popen(command.c_str(), "r");
+  if (!pipe) throw CommandError(kExitFailure, "--submit: cannot run sbatch");
+  std::string output;
+  char buf[512];
+  while (const std::size_t n = std::fread(buf, 1, sizeof buf, pipe)) output.append(buf, n);
+  const int status = ::pclose(pipe);
+  while (!output.empty() && std::isspace(static_cast<unsigned char>(output.back())))
+    output.pop_back();
+  const int code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  if (code == 127)
+    throw CommandError(kExitFailure, "--submit: sbatch not found (is Slurm's client installed "
+                                     "and on PATH?); the script is " + script.string());
+  if (code != 0)
+    throw CommandError(kExitFailure, "--submit: sbatch " + script.string() + " failed (exit " +
+                                         std::to_string(code) + "): " + output);
+  // --parsable: "jobid" or "jobid;cluster"
+  return output.substr(0, output.find(';'));
+}
+
+int emit_slurm_array(const Sweep& sweep, const SweepOptions& options) {
+  if (!options.out_dir.empty())
+    throw CommandError(kExitBadArguments,
+                       "--out: not with --emit-slurm-array (the points go to DIR/points, the "
+                       "tables to --collect's --out)");
+  if (!options.partition.empty())
+    check_slurm_word("--partition", options.partition, "_.,-", "gpu,cpu");
+  if (!options.account.empty()) check_slurm_word("--account", options.account, "_.-", "lab-42");
+  if (!options.time_limit.empty())
+    check_slurm_word("--time", options.time_limit, ":-", "02:00:00 or 1-00:00:00");
+  if (!options.memory.empty()) check_slurm_word("--mem", options.memory, "", "2G or 500M");
+  if (options.cpus_per_task < 0)
+    throw CommandError(kExitBadArguments, "--cpus-per-task: at least 1, got " +
+                                              std::to_string(options.cpus_per_task));
+  // One script serves every task: the largest need of any point.
+  session::ResourceEstimate need;
+  for (const Point& p : sweep.points) {
+    const session::ResourceEstimate e = session::estimate_resources(proto::parse_scene(p.scene));
+    need.cpus = std::max(need.cpus, e.cpus);
+    need.steps = std::max(need.steps, e.steps);
+    need.seconds = std::max(need.seconds, e.seconds);
+    need.memory_bytes = std::max(need.memory_bytes, e.memory_bytes);
+  }
+  const int cpus = options.cpus_per_task > 0 ? options.cpus_per_task : need.cpus;
+  const std::string time_limit =
+      options.time_limit.empty() ? slurm_time(need.seconds) : options.time_limit;
+  const std::string memory =
+      options.memory.empty()
+          ? std::to_string((need.memory_bytes + (1u << 20) - 1) >> 20) + "M"
+          : options.memory;
+
+  std::error_code ec;
+  const fs::path self = fs::read_symlink("/proc/self/exe", ec);
+  if (ec)
+    throw CommandError(kExitIo, "cannot find this shearcell binary (/proc/self/exe): " + ec.message());
+  const fs::path root = fs::absolute(options.emit_dir).lexically_normal();
+  const fs::path sweep_file = fs::absolute(options.sweep_path).lexically_normal();
+  const fs::path script_path = root / "sweep.sbatch";
+  const std::string collect_command =
+      "shearcell sweep " + shell_quote(sweep_file.string()) + " --collect " + shell_quote(root.string());
+  std::string script = "#!/bin/bash\n";
+  script += "#SBATCH --job-name=shearcell-" + sweep.name + "\n";
+  script += "#SBATCH --array=0-" + std::to_string(sweep.points.size() - 1) + "\n";
+  // %A the array job, %a the task: one log per task, kept across resubmissions.
+  script += "#SBATCH --output=" + (root / "logs" / "%A_%a.out").string() + "\n";
+  script += "#SBATCH --cpus-per-task=" + std::to_string(cpus) + "\n";
+  script += "#SBATCH --mem=" + memory + "\n";
+  script += "#SBATCH --time=" + time_limit + "\n";
+  if (!options.partition.empty()) script += "#SBATCH --partition=" + options.partition + "\n";
+  if (!options.account.empty()) script += "#SBATCH --account=" + options.account + "\n";
+  script += text_of(
+      "# Written by `shearcell sweep --emit-slurm-array`: sweep %s, %zu points; task K runs point\n"
+      "# K into %s/points/KKK. --mem and --time %s: at most %.3g steps per point\n"
+      "# (session/resource_estimate.h). Locally, without Slurm: SLURM_ARRAY_TASK_ID=K bash %s\n"
+      "# When the tasks have ended: %s\n",
+      sweep.name.c_str(), sweep.points.size(), root.c_str(),
+      options.time_limit.empty() || options.memory.empty() ? "estimated from the scenes"
+                                                           : "given",
+      need.steps, script_path.c_str(), collect_command.c_str());
+  script +=
+      "set -euo pipefail\n"
+      ": \"${SLURM_ARRAY_TASK_ID:?not set: submit with sbatch, or set it to the point to run}\"\n"
+      "out=" + shell_quote(root.string()) + "/points/$(printf %03d \"$SLURM_ARRAY_TASK_ID\")\n"
+      "# A task requeued (preempted, its node lost) continues from its checkpoint.\n"
+      "resume=()\n"
+      "if [ -f \"$out/checkpoint.bin\" ]; then resume=(--resume); fi\n"
+      "exec " + shell_quote(self.string()) + " simulate " + shell_quote(sweep_file.string()) +
+      " --index \"$SLURM_ARRAY_TASK_ID\" --out \"$out\" --quiet \"${resume[@]}\"\n";
+  try {
+    // Slurm does not create the --output directory: without it every task fails unlogged.
+    fs::create_directories(root / "logs");
+    write_file_atomically(script_path, script);
+    fs::permissions(script_path, fs::perms::owner_exec | fs::perms::group_exec,
+                    fs::perm_options::add);
+  } catch (const std::exception& e) {
+    throw CommandError(kExitIo, "cannot write " + script_path.string() + ": " + e.what());
+  }
+  const std::string job = options.submit ? submit_script(script_path) : "";
+  if (options.output == "json") {
+    json reply = {{"sweep", sweep.name},
+                  {"points", sweep.points.size()},
+                  {"script", script_path.string()},
+                  {"cpus_per_task", cpus},
+                  {"mem", memory},
+                  {"time", time_limit},
+                  {"collect", collect_command}};
+    if (options.submit) reply["job_id"] = job;
+    else reply["submit"] = "sbatch " + shell_quote(script_path.string());
+    std::printf("%s\n", reply.dump(2).c_str());
+  } else {
+    if (options.submit) std::printf("%s\n", job.c_str());
+    else std::printf("sbatch %s\n", shell_quote(script_path.string()).c_str());
+    std::fprintf(stderr,
+                 "sweep %s: %zu points, %s: a job array of %zu tasks (%d CPUs, --mem %s, --time "
+                 "%s each)%s; when they have ended: %s\n",
+                 sweep.name.c_str(), sweep.points.size(), script_path.c_str(),
+                 sweep.points.size(), cpus, memory.c_str(), time_limit.c_str(),
+                 options.submit ? (", submitted as job " + job).c_str() : "",
+                 collect_command.c_str());
+  }
+  return kExitOk;
+}
+
+int collect(Sweep& sweep, const SweepOptions& options) {
+  const fs::path root(options.collect_dir);
+  if (!fs::is_directory(root / "points"))
+    throw CommandError(kExitIo, "--collect: " + (root / "points").string() +
+                                    " is not a directory (no point of this sweep has run there)");
+  std::vector<std::string> problems;
+  for (Point& p : sweep.points) {
+    const fs::path dir = point_dir(root, p.index);
+    p.id = (fs::path("points") / dir.filename()).string();
+    const std::string where = "point " + std::to_string(p.index) + " (" + point_where(p) + ")";
+    const auto not_there = [&](const std::string& state, const std::string& why) {
+      p.run = {{"metadata", {{"id", p.id}}}, {"status", {{"state", state}}}};
+      problems.push_back(where + ": " + state + ": " + why);
+    };
+    // point.json names the scene the point ran: after a change of the sweep file (another
+    // scene at this index) the old result must not be tabulated under the new values.
+    std::ifstream point_in(dir / "point.json");
+    if (!point_in) {
+      not_there("MISSING", "no " + (dir / "point.json").string() +
+                               " (the task has not started; its log is under " +
+                               (root / "logs").string() + ")");
+      continue;
+    }
+    try {
+      const json point = json::parse(point_in);
+      if (point.value("request_id", "") != p.request_id) {
+        not_there("STALE", (dir / "point.json").string() + " is of another scene (" +
+                               point.value("request_id", "?") + "; the sweep file now makes " +
+                               p.request_id + "): run the point again");
+        continue;
+      }
+    } catch (const json::exception& e) {
+      not_there("UNREADABLE", (dir / "point.json").string() + ": " + e.what());
+      continue;
+    }
+    std::ifstream summary_in(dir / "summary.json");
+    if (!summary_in) {
+      not_there("MISSING", "no " + (dir / "summary.json").string() +
+                               " (the task is running, or died before its end; its log is under " +
+                               (root / "logs").string() + ")");
+      continue;
+    }
+    try {
+      p.run = run_of_summary(p.id, json::parse(summary_in));
+    } catch (const json::exception& e) {
+      not_there("UNREADABLE", (dir / "summary.json").string() + ": " + e.what());
+      continue;
+    }
+    const std::string state = string_at(p.run, "status.state");
+    if (state != "SUCCEEDED") {
+      const std::string error = string_at(p.run, "status.error");
+      problems.push_back(where + ": " + state + (error.empty() ? "" : ": " + error) + " (" +
+                         (dir / "summary.json").string() + ")");
+    }
+  }
+  const fs::path out = options.out_dir.empty() ? root : fs::path(options.out_dir);
+  write_results(sweep, out);
+  if (options.output == "json") {
+    json runs = json::array();
+    for (const Point& p : sweep.points) runs.push_back(p.run);
+    std::printf("%s\n",
+                json{{"sweep", sweep.name}, {"runs", runs}, {"problems", problems}}.dump(2).c_str());
+  } else {
+    std::printf("%s", read_text_file(out / "results.md").c_str());
+  }
+  std::fprintf(stderr, "wrote %s/results.csv and %s/results.md\n", out.c_str(), out.c_str());
+  for (const std::string& line : problems) std::fprintf(stderr, "%s\n", line.c_str());
+  if (!problems.empty()) {
+    print_error(text_of("%zu of %zu points did not succeed", problems.size(), sweep.points.size()),
+                kExitRunFailed);
+    return kExitRunFailed;
+  }
+  return kExitOk;
+}
+
 }  // namespace
+
+int run_sweep_headless(const SweepOptions& options) {
+  if (options.no_wait)
+    throw CommandError(kExitBadArguments, "--no-wait: only for a sweep on the daemon");
+  Sweep sweep = load_sweep(options.sweep_path);
+  return options.emit_dir.empty() ? collect(sweep, options) : emit_slurm_array(sweep, options);
+}
+
+int run_sweep_point(const SimulateOptions& options) {
+  Sweep sweep;
+  try {
+    sweep = load_sweep(options.scene_path);
+  } catch (const CommandError& e) {
+    print_error(e.what(), e.exit_code());
+    return e.exit_code();
+  }
+  if (*options.index >= sweep.points.size()) {
+    print_error(text_of("--index %zu: out of range; sweep %s (%s) has %zu points, 0 to %zu",
+                        *options.index, sweep.name.c_str(), options.scene_path.c_str(),
+                        sweep.points.size(), sweep.points.size() - 1),
+                kExitBadArguments);
+    return kExitBadArguments;
+  }
+  const Point& p = sweep.points[*options.index];
+  const fs::path dir(options.out_dir);
+  json values = json::object();
+  for (const auto& [key, v] : p.values) values[key] = v;
+  try {
+    fs::create_directories(dir);
+    write_file_atomically(dir / "scene.json", p.scene.dump(2) + "\n");
+    write_file_atomically(dir / "point.json", json{{"sweep", sweep.name},
+                                                   {"index", p.index},
+                                                   {"values", values},
+                                                   {"request_id", p.request_id}}
+                                                      .dump(2) +
+                                                  "\n");
+  } catch (const std::exception& e) {
+    print_error(text_of("cannot write %s: %s", dir.c_str(), e.what()), kExitIo);
+    return kExitIo;
+  }
+  std::fprintf(stderr, "sweep %s point %zu of %zu (%s) -> %s\n", sweep.name.c_str(), p.index,
+                 sweep.points.size(), point_where(p).c_str(), dir.c_str());
+  SimulateOptions one = options;
+  one.scene_path = (dir / "scene.json").string();
+  one.index.reset();
+  return run_simulate(one);
+}
 
 int run_sweep(DaemonClient& client, const SweepOptions& options) {
   Sweep sweep = load_sweep(options.sweep_path);

@@ -45,3 +45,16 @@ target_compile_definitions(test_client_daemon_security PRIVATE
   SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
 add_dependencies(test_client_daemon_security shearcell shearcelld)
 gtest_discover_tests(test_client_daemon_security PROPERTIES TIMEOUT 120)
+
+# The headless sweep (issue 15): --emit-slurm-array, its tasks run here one by one, --collect,
+# against the daemon's sweep of the same file. On a real Slurm cluster: tests/cluster.
+add_executable(test_client_sweep_headless test_sweep_headless.cc)
+target_link_libraries(test_client_sweep_headless PRIVATE PkgConfig::HTTPLIB cppzmq
+  nlohmann_json::nlohmann_json GTest::gtest_main)
+target_include_directories(test_client_sweep_headless PRIVATE ${PROJECT_SOURCE_DIR}/tests/server)
+target_compile_definitions(test_client_sweep_headless PRIVATE
+  SHEARCELL_CLI="$<TARGET_FILE:shearcell>"
+  SHEARCELLD="$<TARGET_FILE:shearcelld>"
+  SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
+add_dependencies(test_client_sweep_headless shearcell shearcelld)
+gtest_discover_tests(test_client_sweep_headless PROPERTIES TIMEOUT 120)

@@ -12,14 +12,18 @@ namespace shearcell::session {
 namespace {
 
 // The whole run of the standard scene (examples/standard.json, 1000 grains, gear3, observables
-// and outputs included) goes at about 3e7 particle-steps/s on one core of the 2.1 GHz AMD EPYC
-// of docs/performance.md (summary.json's particle_steps_per_second); the step loop alone at
-// 7.5e7. 1e7 leaves a factor 3 for a slower or shared core.
+// and outputs included) went at 2.7e7 particle-steps/s on one core of the 2.1 GHz AMD EPYC of
+// docs/performance.md, shared with other work (summary.json's particle_steps_per_second, to
+// strain 2); the step loop alone at 7.5e7. 1e7 leaves a factor 2.7 for a slower or busier
+// core. The bound on the steps is the larger margin: the standard scene to strain 2 took
+// 2.9e5 steps (its preparation converged at t = 60 of the 2000 allowed), the bound is 7.3e6,
+// so the time asked for is 24 minutes for a run of 11 s (docs/slurm-sweep.md).
 constexpr double kMinParticleStepsPerSecond = 1e7;
 constexpr double kTimeMargin = 1.5;
 constexpr double kStartupSeconds = 300;  // loading, first neighbour list, final files; queue jitter
-// Peak RSS of `shearcell simulate` on the standard scene: 1000 grains about 12 MB, 10000
-// about 25 MB (GNU time's maximum resident set size); the ask is about 4x that.
+// Peak RSS of `shearcell simulate` (GNU time's maximum resident set size): the standard scene
+// (1000 grains, to strain 2) 12 MB; 10000 grains (L = 100, 15 s of preparation) 20 MB. The ask
+// is 72 MB and 142 MB: the time series, profiles and files grow with the strain, not the grains.
 constexpr double kBaseBytes = 64.0 * 1024 * 1024;
 constexpr double kBytesPerGrain = 8.0 * 1024;
 

@@ -42,11 +42,17 @@ fs::path write_sweep(const fs::path& dir) {
 }
 
 /// A results file with the run column dropped: the daemon names runs r-..., the headless
-/// sweep points/KKK; every other cell must be the same.
+/// sweep points/KKK; every other cell, and the fits, must be the same.
 std::string without_run_column(const std::string& text, char separator) {
   std::istringstream in(text);
   std::string line, out;
+  bool fits = false;  // results.md's fit table, after "## Fits", has no run column
   while (std::getline(in, line)) {
+    fits = fits || line.rfind("## ", 0) == 0;
+    if (fits) {
+      out += line + "\n";
+      continue;
+    }
     // csv: index,run,...; md rows: | index | run | ...
     const std::size_t skip = separator == ',' ? 1 : 2;
     std::size_t from = std::string::npos, at = 0;

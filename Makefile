@@ -164,3 +164,9 @@ coverage: tools
 # (docs/finite-size.md; about 40 CPU minutes). Standard library only.
 finite-size: tools
 	$(VALIDATION_PYTHON) validation/finite_size.py --cli $(BUILD_DIR)/client/shearcell
+
+# The headless Slurm sweep's throughput (bench/slurm_array.sh, docs/slurm-sweep.md): 8 short
+# standard runs as a job array on the localhost cluster against one after another. Root.
+.PHONY: slurm-bench
+slurm-bench: tools
+	bench/slurm_array.sh $(BUILD_DIR)

@@ -59,7 +59,7 @@ grep -q 'mu_min = ' "$dir/array/results.md" || fail "no fit in results.md"
 mkdir -p "$dir/local"
 sed "s|$dir/array|$dir/local|g" "$dir/array/sweep.sbatch" > "$dir/local/sweep.sbatch"
 for k in 0 1 2 3; do
-  SLURM_ARRAY_TASK_ID=$k bash "$dir/local/sweep.sbatch" 2>/dev/null || fail "local task $k"
+  SLURM_ARRAY_TASK_ID=$k bash "$dir/local/sweep.sbatch" >/dev/null 2>&1 || fail "local task $k"
 done
 "$cli" sweep "$dir/sweep.json" --collect "$dir/local" >/dev/null 2>&1 || fail "local collect"
 cmp "$dir/array/results.csv" "$dir/local/results.csv" || fail "results.csv differ: Slurm vs local"

@@ -457,11 +457,13 @@ DaemonCommands::DaemonCommands(CLI::App& app) : impl_(std::make_unique<Impl>()) 
   CLI::Option* emit = s.sweep_cmd->add_option(
       "--emit-slurm-array", s.sweep.emit_dir,
       "No daemon: write DIR/sweep.sbatch, a Slurm job array whose task K runs "
-      "`shearcell simulate SWEEP --index K --out DIR/points/KKK`");
+      "`shearcell simulate SWEEP --index K --out DIR/points/KKK`")
+      ->type_name("DIR");
   CLI::Option* collect = s.sweep_cmd->add_option(
       "--collect", s.sweep.collect_dir,
       "No daemon: tabulate the points run under DIR (DIR/points/KKK) into --out (default DIR)"
-      "/results.{csv,md}, naming the points missing or failed");
+      "/results.{csv,md}, naming the points missing or failed")
+      ->type_name("DIR");
   emit->excludes(collect);
   s.sweep_cmd->add_flag("--submit", s.sweep.submit, "--emit-slurm-array: then sbatch it")
       ->needs(emit);

@@ -148,6 +148,15 @@ TEST(SweepHeadless, TasksRunLocallyThenCollectTabulateAsTheDaemonSweep) {
   const std::string partial_csv = read_text(dir / "partial" / "results.csv");
   EXPECT_NE(partial_csv.find("\n1,points/001,0.1,MISSING,"), std::string::npos) << partial_csv;
   EXPECT_NE(partial_csv.find("\n2,points/002,0.2,FAILED,"), std::string::npos) << partial_csv;
+  // The sweep file changed since the points ran (another seed): their results are not its.
+  json changed = json::parse(read_text(sweep));
+  changed["base"]["seed"] = 7;
+  std::ofstream(dir / "changed.json") << changed.dump(2);
+  const CliResult stale = run_cli("sweep " + (dir / "changed.json").string() + " --collect " +
+                                  root.string() + " --out " + (dir / "stale").string());
+  EXPECT_EQ(stale.exit_code, 3) << stale.output;
+  EXPECT_NE(stale.output.find("point 0 (control.inertial_number=0.05): STALE: "), std::string::npos)
+      << stale.output;
   fs::remove_all(dir);
 }
 
@@ -182,6 +191,9 @@ TEST(SweepHeadless, BadIndexAndOptionsAreRefusedNamingWhatIsWrong) {
   EXPECT_NE(partition.output.find("--partition: letters, digits"), std::string::npos)
       << partition.output;
   EXPECT_NE(partition.output.find("got \"a b\""), std::string::npos) << partition.output;
+  const CliResult out = run_cli(emit + " --out " + (dir / "elsewhere").string());
+  EXPECT_EQ(out.exit_code, 2) << out.output;
+  EXPECT_NE(out.output.find("--out: not with --emit-slurm-array"), std::string::npos) << out.output;
   const CliResult cpus = run_cli("sweep " + sweep.string() + " --cpus-per-task 2");
   EXPECT_EQ(cpus.exit_code, 2) << cpus.output;  // only with --emit-slurm-array
   EXPECT_NE(cpus.output.find("--emit-slurm-array"), std::string::npos) << cpus.output;

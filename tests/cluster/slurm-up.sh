@@ -70,6 +70,9 @@ SelectType=select/cons_tres
 SelectTypeParameters=CR_Core
 ReturnToService=2
 SchedulerType=sched/backfill
+# Start a batch job at once, not after the default batch_sched_delay of up to 3 s: an 8-task
+# array of 2 s tasks took 13.9 s instead of 10.4 s on this 2-CPU node (bench/slurm_array.sh).
+SchedulerParameters=batch_sched_delay=0,sched_min_interval=0
 AccountingStorageType=accounting_storage/none
 JobAcctGatherType=jobacct_gather/none
 JobCompType=jobcomp/none

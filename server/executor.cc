@@ -227,20 +227,6 @@ std::unique_ptr<Launcher> make_launcher(const ExecutorConfig& config) {
   return nullptr;
 }
 
-ResourceEstimate estimate_resources(const proto::Scene& scene) {
-  ResourceEstimate e;
-  // Memory: the process and its libraries, then per grain its state, neighbour and contact
-  // lists and the time series (a few KiB); generous, since a job over it is killed.
-  const double grains = scene.simulation.grains.count;
-  e.memory_mb = static_cast<std::int64_t>(std::ceil(256 + grains * 16.0 / 1024));
-  // Time: the scene's own wall budget with a margin, else a day (a job over it is stopped
-  // by Slurm, and requeued work resumes from its checkpoint).
-  const double budget = scene.run.max_wall_seconds;
-  e.time_minutes =
-      budget > 0 ? static_cast<std::int64_t>(std::ceil(budget * 1.1 / 60.0)) + 10 : 24 * 60;
-  return e;
-}
-
 CommandResult run_command(const std::vector<std::string>& argv) {
   int out_pipe[2], err_pipe[2];
   if (::pipe2(out_pipe, O_CLOEXEC) != 0) throw std::runtime_error("pipe: " + errno_text(errno));

@@ -57,12 +57,6 @@ class Launcher {
 /// A launcher of `config.kind` (process or slurm).
 std::unique_ptr<Launcher> make_launcher(const ExecutorConfig& config);
 
-/// The memory limit (MiB) and time limit (minutes) of a worker for `scene`.
-struct ResourceEstimate {
-  std::int64_t memory_mb = 0, time_minutes = 0;
-};
-ResourceEstimate estimate_resources(const proto::Scene& scene);
-
 /// Runs `argv` (no shell), waits, returns its exit status and what it wrote to stdout and
 /// stderr. Throws std::runtime_error when it cannot be started.
 struct CommandResult {

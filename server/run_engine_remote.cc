@@ -13,6 +13,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <limits>
@@ -21,6 +22,7 @@
 #include "executor.h"
 #include "run_engine.h"
 #include "shearcell/proto/columns.h"
+#include "shearcell/session/resource_estimate.h"
 #include "shearcell/session/run_session.h"
 #include "worker_hub.h"
 
@@ -152,9 +154,10 @@ class RunEngine::RemoteLink {
     r.endpoint = engine_.hub_->endpoint();
     r.attempt = executor_.attempt + 1;
     r.threads = doc_.spec.scene.simulation.numerics.threads;
-    const ResourceEstimate estimate = estimate_resources(doc_.spec.scene);
-    r.memory_mb = estimate.memory_mb;
-    r.time_minutes = estimate.time_minutes;
+    // The sweep's cost model (session/resource_estimate.h): an upper bound of what it needs.
+    const session::ResourceEstimate estimate = session::estimate_resources(doc_.spec.scene);
+    r.memory_mb = static_cast<std::int64_t>((estimate.memory_bytes + (1u << 20) - 1) >> 20);
+    r.time_minutes = static_cast<std::int64_t>(std::ceil(estimate.seconds / 60.0));
     proto::ExecutorStatus next = executor_;
     next.kind = engine_.launcher_->kind();
     next.attempt = r.attempt;

@@ -13,3 +13,15 @@ add_test(NAME SlurmArray.SweepRunsAsAJobArrayAndCollects
           ${CMAKE_CURRENT_BINARY_DIR}/slurm_array)
 set_tests_properties(SlurmArray.SweepRunsAsAJobArrayAndCollects PROPERTIES
   FIXTURES_REQUIRED slurm SKIP_RETURN_CODE 77 TIMEOUT 300)
+
+# The daemon's slurm executor (issue 15): each run a job of shearcelld-worker.
+find_package(cppzmq CONFIG REQUIRED)
+add_executable(test_cluster_daemon_slurm test_daemon_slurm.cc)
+target_link_libraries(test_cluster_daemon_slurm PRIVATE PkgConfig::HTTPLIB cppzmq
+  nlohmann_json::nlohmann_json GTest::gtest_main)
+target_compile_definitions(test_cluster_daemon_slurm PRIVATE
+  SHEARCELLD="$<TARGET_FILE:shearcelld>"
+  SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
+add_dependencies(test_cluster_daemon_slurm shearcelld shearcelld-worker)
+gtest_discover_tests(test_cluster_daemon_slurm PROPERTIES FIXTURES_REQUIRED slurm TIMEOUT 300
+  SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")

@@ -257,6 +257,7 @@ proto::Run full_run() {
                              {"peer", "127.0.0.1:50000"},
                              {"patch", {{"pressure", 2.0}}}};
   run.status.provenance = proto::provenance_json();
+  run.status.executor = {"slurm", 2, "4711", 31337, "node-7"};
   run.status.state = RunState::running;
   run.status.step = 123456789012ULL;
   run.status.time = 12.5;
@@ -435,6 +436,11 @@ TEST(RunErrors, NameTheKeyPath) {
   expect_bad(json::array(), "document: expected an object");
   expect_bad(with("/frobnicate", 1), "frobnicate: unknown key; known keys: format, metadata");
   expect_bad(with("/status/frobnicate", 1), "status.frobnicate: unknown key");
+  expect_bad(with("/status/executor", {{"kind", "docker"}, {"attempt", 1}}),
+             "status.executor.kind: expected one of \"threads\", \"process\", \"slurm\"");
+  expect_bad(with("/status/executor", {{"kind", "slurm"}}), "status.executor.attempt: ");
+  expect_bad(with("/status/executor", {{"kind", "slurm"}, {"attempt", -1}}),
+             "status.executor.attempt: must be >= 0");
   expect_bad(with("/format", "shearcell/run/v2"), "format: unsupported run format version");
   expect_bad(with("/format", "other"), "format: unknown format");
   expect_bad(with("/metadata/id", "r-XYZ"), "metadata.id: expected \"r-\" and 12");

@@ -110,6 +110,15 @@ fuzz-ci: fuzz-build
 clean:
 	rm -rf $(BUILD_DIR)
 
+# The container image (docs/scale-out.md): built from the sources with docker, podman or
+# buildah, not from BUILD_DIR, and slow (a full Release build inside), so not part of `test`.
+IMAGE ?= shearcell
+.PHONY: image image-smoke
+image:
+	docker/build.sh $(IMAGE)
+image-smoke:
+	docker/smoke-test.sh $(IMAGE)
+
 # The paper's sweep (validation/sweep.py) and its report (validation/analyze.py): numpy, scipy
 # and matplotlib from Debian, run with Debian's interpreter, which sees those packages.
 VALIDATION_PACKAGES := python3-numpy python3-scipy python3-matplotlib

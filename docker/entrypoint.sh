@@ -27,9 +27,12 @@ fi
 
 # The container's defaults, each unless the arguments name it (shearcelld takes a flag once).
 # The HEALTHCHECK probes SHEARCELL_HTTP_PORT: set the port there, not with --http-port.
-given() { for a in $args; do case $a in "$1"|"$1="*) return 0 ;; esac; done; return 1; }
-args="$*"
-given --http-port || set -- --http-port "${SHEARCELL_HTTP_PORT:-7600}" "$@"
-given --data-root || set -- --data-root "${SHEARCELL_DATA_ROOT:-/data}" "$@"
-given --bind || set -- --bind "${SHEARCELL_BIND:-0.0.0.0}" "$@"
+given() {
+  flag=$1; shift
+  for a; do case $a in "$flag"|"$flag="*) return 0 ;; esac; done
+  return 1
+}
+given --http-port "$@" || set -- --http-port "${SHEARCELL_HTTP_PORT:-7600}" "$@"
+given --data-root "$@" || set -- --data-root "${SHEARCELL_DATA_ROOT:-/data}" "$@"
+given --bind "$@" || set -- --bind "${SHEARCELL_BIND:-0.0.0.0}" "$@"
 exec /usr/local/bin/shearcelld "$@"

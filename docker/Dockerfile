@@ -49,8 +49,13 @@ RUN for lib in $(ldd /out/bin/* | awk '$3 ~ /^\// { print $3 }' | sort -u); do \
 FROM ${BASE} AS runtime
 ENV DEBIAN_FRONTEND=noninteractive
 COPY --from=build /out/runtime-packages /usr/local/share/shearcell/runtime-packages
-# curl is the HEALTHCHECK's (HTTP or HTTPS /livez); nothing else beyond the libraries.
-RUN apt-get update -q \
+# curl is the HEALTHCHECK's (HTTP or HTTPS /livez); nothing else beyond the libraries. The
+# packages' manuals, translations and documentation are left out (dpkg path-exclude), the
+# copyright files kept.
+RUN printf '%s\n' 'path-exclude=/usr/share/doc/*' 'path-include=/usr/share/doc/*/copyright' \
+      'path-exclude=/usr/share/man/*' 'path-exclude=/usr/share/info/*' \
+      'path-exclude=/usr/share/locale/*' > /etc/dpkg/dpkg.cfg.d/shearcell-slim \
+ && apt-get update -q \
  && apt-get install -y -q --no-install-recommends curl \
       $(cat /usr/local/share/shearcell/runtime-packages) \
  && rm -rf /var/lib/apt/lists/* /var/cache/apt/archives/*.deb \

@@ -41,7 +41,7 @@ if ! have_base; then
   echo "build.sh: $base is neither local nor pullable: making it with debootstrap --variant=minbase bookworm from $mirror"
   command -v debootstrap >/dev/null 2>&1 || { echo "build.sh: needs debootstrap (apt-get install debootstrap) and root" >&2; exit 1; }
   root=$(mktemp -d /tmp/shearcell-base.XXXXXX)
-  trap 'rm -rf "$root"' EXIT
+  trap 'umount "$root/proc" 2>/dev/null; rm -rf "$root"' EXIT
   debootstrap --variant=minbase bookworm "$root" "$mirror" >"$root.log" 2>&1 \
     || { echo "build.sh: debootstrap failed, see $root.log" >&2; exit 1; }
   # debootstrap's sources.list has bookworm alone: add the updates and the security archive,
@@ -49,6 +49,17 @@ if ! have_base; then
   printf 'deb %s bookworm main\ndeb %s bookworm-updates main\ndeb %s bookworm-security main\n' \
     "$mirror" "$mirror" "${DEBIAN_SECURITY_MIRROR:-http://deb.debian.org/debian-security}" \
     > "$root/etc/apt/sources.list"
+  # ... and their updates in the base itself, as the registry's image has them: the image's
+  # apt-get install would otherwise upgrade libc6 and the like in a layer of its own, on top
+  # of the old copies (measured: 255 MB instead of under 250). No service starts in there.
+  echo "build.sh: apt-get upgrade in the new base (bookworm-updates, bookworm-security)"
+  cp /etc/resolv.conf "$root/etc/resolv.conf"
+  printf '#!/bin/sh\nexit 101\n' > "$root/usr/sbin/policy-rc.d"; chmod 0755 "$root/usr/sbin/policy-rc.d"
+  mount -t proc proc "$root/proc" 2>/dev/null || true
+  chroot "$root" sh -c 'apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get -y -q upgrade' \
+    >>"$root.log" 2>&1 || { echo "build.sh: apt-get upgrade in the base failed, see $root.log" >&2; exit 1; }
+  umount "$root/proc" 2>/dev/null || true
+  rm -f "$root/usr/sbin/policy-rc.d"; : > "$root/etc/resolv.conf"
   rm -rf "$root"/var/cache/apt/archives/*.deb "$root"/var/lib/apt/lists/*
   # /dev, /proc and /sys empty: the container runtime provides them (and device nodes may not
   # unpack where the build runs unprivileged).

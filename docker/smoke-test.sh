@@ -18,6 +18,7 @@ pass() { echo "PASS $1"; }
 fail() { echo "FAIL $1"; fails=$((fails + 1)); }
 
 work=$(mktemp -d /tmp/shearcell-smoke.XXXXXX)
+chmod 0755 "$work"  # the container's user (uid 10001) reads the scripts mounted from here
 ctr=$(buildah from --pull=never "$tag") || { echo "FAIL buildah from $tag"; exit 1; }
 trap 'buildah rm "$ctr" >/dev/null 2>&1; rm -rf "$work"' EXIT
 run() { buildah run --isolation chroot "$@"; }
@@ -27,10 +28,10 @@ short="--set grains.count=100 --set cell.length=10 --set run.shear_strain=0.5"
 scene=/usr/local/share/shearcell/examples/standard.json
 
 # 1. The config as a runtime reads it (docker format: the HEALTHCHECK is kept).
-buildah inspect --type image --format '{{json .Docker.Config}}' "$tag" > "$work/config.json"
-if /usr/bin/python3 - "$work/config.json" <<'EOF'
+buildah inspect --type image "$tag" > "$work/inspect.json"
+if /usr/bin/python3 - "$work/inspect.json" <<'EOF'
 import json, sys
-c = json.load(open(sys.argv[1]))
+c = json.load(open(sys.argv[1]))["Docker"]["config"]
 assert c["Entrypoint"] == ["/usr/local/bin/shearcelld-entrypoint"], c["Entrypoint"]
 assert sorted(c["ExposedPorts"]) == ["7600/tcp", "7601/tcp", "7602/tcp", "7603/tcp"], c["ExposedPorts"]
 assert c["Healthcheck"]["Test"] == ["CMD", "/usr/local/bin/shearcell-healthcheck"], c.get("Healthcheck")

@@ -14,7 +14,8 @@ ARG BASE=debian:12
 
 # ---- build: the Makefile's PACKAGES (compilers, -dev packages) and a Release build -----------
 FROM ${BASE} AS build
-ARG DEBIAN_FRONTEND=noninteractive  # for apt-get while building; not in the image's environment
+# For apt-get while building; an ARG, so not in the image's environment.
+ARG DEBIAN_FRONTEND=noninteractive
 WORKDIR /src
 # The Makefile alone first: `make deps` installs its PACKAGES in a layer that is kept while the
 # Makefile is unchanged, so that a source change recompiles without reinstalling.
@@ -47,7 +48,8 @@ RUN for lib in $(ldd /out/bin/* | awk '$3 ~ /^\// { print $3 }' | sort -u); do \
 
 # ---- runtime: those packages, the binaries, the proto documents and the examples --------------
 FROM ${BASE} AS runtime
-ARG DEBIAN_FRONTEND=noninteractive  # for apt-get while building; not in the image's environment
+# For apt-get while building; an ARG, so not in the image's environment.
+ARG DEBIAN_FRONTEND=noninteractive
 COPY --from=build /out/runtime-packages /usr/local/share/shearcell/runtime-packages
 # curl is the HEALTHCHECK's (HTTP or HTTPS /livez); nothing else beyond the libraries. The
 # packages' manuals, translations and documentation are left out (dpkg path-exclude), the

@@ -6,7 +6,8 @@
 #   BASE=debian:12                           the base image of both stages
 # When the base image is neither local nor pullable (no registry, as in sandboxes), it is made
 # with debootstrap (Debian: apt-get install debootstrap; root) from a Debian mirror
-# (DEBIAN_MIRROR, default http://deb.debian.org/debian) and imported under that name.
+# (DEBIAN_MIRROR, default http://deb.debian.org/debian), upgraded from bookworm-updates and
+# bookworm-security (DEBIAN_SECURITY_MIRROR) and imported under that name.
 set -eu
 cd "$(dirname "$0")/.."
 tag=${1:-shearcell}

@@ -2,7 +2,8 @@
 # Smoke test of a built image, with buildah (no docker daemon needed): docker/smoke-test.sh [TAG]
 # (default shearcell). Each check prints PASS or FAIL; the exit status is the number of FAILs.
 #  1. the image's config: entrypoint, exposed ports, HEALTHCHECK, user
-#  2. shearcelld --help and shearcell --help from PATH; no compiler and no -dev package inside
+#  2. shearcelld --help and shearcell --help from PATH (shearcelld-worker --help where the
+#     build has it); no compiler and no -dev package inside
 #  3. the entrypoint's default (beyond loopback, no TLS or CURVE) is refused by shearcelld
 #  4. shearcell simulate of a small scene (examples/standard.json made short with --set)
 #  5. shearcelld on loopback with a token, the HEALTHCHECK script, a run submitted with the CLI
@@ -45,7 +46,12 @@ if run "$ctr" -- shearcelld --help > "$work/d.txt" 2>&1 && grep -q -- '--bind' "
   pass "shearcelld --help"; else fail "shearcelld --help"; cat "$work/d.txt"; fi
 if run "$ctr" -- shearcell --help > "$work/c.txt" 2>&1 && grep -q simulate "$work/c.txt"; then
   pass "shearcell --help"; else fail "shearcell --help"; cat "$work/c.txt"; fi
-run "$ctr" -- sh -c 'ls /usr/local/bin; command -v shearcelld-worker || echo "  (no shearcelld-worker in this build)"' | sed 's/^/  /'
+run "$ctr" -- ls /usr/local/bin | sed 's/^/  /'
+# The worker exists once the CMake project has the target; the Dockerfile takes it when it does.
+if run "$ctr" -- sh -c 'command -v shearcelld-worker' > /dev/null 2>&1; then
+  if run "$ctr" -- shearcelld-worker --help > "$work/w.txt" 2>&1; then pass "shearcelld-worker --help"
+  else fail "shearcelld-worker --help"; cat "$work/w.txt"; fi
+else echo "  (no shearcelld-worker: this source tree has no such target)"; fi
 if run "$ctr" -- sh -c 'for c in cc gcc g++ c++ cmake make ld; do command -v $c && exit 1; done; dpkg-query -W -f "\${Package}\n" | grep -- "-dev$" && exit 1; exit 0'; then
   pass "no compiler, no -dev package"; else fail "no compiler, no -dev package (found the above)"; fi
 

@@ -40,7 +40,8 @@ metadata:
   labels: {app.kubernetes.io/name: shearcell, app.kubernetes.io/component: sweep}
 spec:
   # The pods may run on different nodes and all write under ROOT: a ReadWriteMany class
-  # (NFS, CephFS, a cloud file share), named here where the default class is not one.
+  # (NFS, CephFS, a cloud file share), named here where the default class is not one. Some of
+  # them (NFS) ignore fsGroup: the share must then be writable by uid 10001 itself.
   accessModes: [ReadWriteMany]
   resources:
     requests:

@@ -1,5 +1,5 @@
 # A sweep without the daemon: an Indexed Job whose pod N runs point N of the sweep file
-# (`shearcell simulate --sweep SWEEP --index N --out ROOT`, as a Slurm array task of
+# (`shearcell simulate SWEEP --index N --out ROOT/points/NNN`, as a Slurm array task of
 # `shearcell sweep --emit-slurm-array` does), into ROOT/points/NNN on a shared volume; then
 # sweep-collect.yaml builds the tables and fits (`shearcell sweep SWEEP --collect ROOT`).
 # Written on paper: no cluster was at hand to apply it (docs/scale-out.md).
@@ -76,8 +76,10 @@ spec:
             - /bin/sh
             - -c
             - >-
-              exec shearcell simulate --sweep /etc/shearcell/sweep/ig.json
-              --index "$JOB_COMPLETION_INDEX" --out /results/ig --quiet
+              out=/results/ig/points/$(printf %03d "$JOB_COMPLETION_INDEX");
+              resume=; [ -f "$out/checkpoint.bin" ] && resume=--resume;
+              exec shearcell simulate /etc/shearcell/sweep/ig.json
+              --index "$JOB_COMPLETION_INDEX" --out "$out" --quiet $resume
           # One core per point: numerics.threads defaults to 1. Memory: docs/scale-out.md,
           # "Limits" (not measured yet, so not requested here).
           resources:

@@ -199,8 +199,18 @@ class RunEngine::RemoteLink {
 
   void loop() {
     auto next_beat = Clock::now(), next_poll = Clock::now();
+    const auto beat = [&] {
+      if (Clock::now() < next_beat) return;
+      next_beat = Clock::now() + std::chrono::milliseconds(500);
+      channel_->send("heartbeat", {{"acked", seq_}});
+    };
     while (!released_) {
-      for (wire::Message& m : channel_->wait(std::chrono::milliseconds(50))) handle(m);
+      // A long batch (status writes queue on the store) must not hold the acks back: the
+      // worker takes a silent daemon for a restarted one and sends everything again.
+      for (wire::Message& m : channel_->wait(std::chrono::milliseconds(50))) {
+        handle(m);
+        beat();
+      }
       if (released_) break;
       if (abandoned()) return;
       if (engine_.stopping_) {
@@ -209,8 +219,7 @@ class RunEngine::RemoteLink {
       }
       forward();
       if (Clock::now() >= next_beat) {
-        next_beat = Clock::now() + std::chrono::milliseconds(500);
-        channel_->send("heartbeat", {{"acked", seq_}});
+        beat();
         retry_unsaved_status();
       }
       if (Clock::now() >= next_poll) {

@@ -52,11 +52,14 @@ class Outbox {
     std::string type;
     json body;
   };
-  void post(const std::string& type, json body, bool sequenced) {
+  /// Queues a message; its sequence number (0 when not kept).
+  std::uint64_t post(const std::string& type, json body, bool sequenced) {
     std::lock_guard lock(mutex_);
     Entry e{sequenced ? next_seq_++ : 0, type, std::move(body)};
     if (e.seq) e.body["seq"] = e.seq;
+    const std::uint64_t seq = e.seq;
     unsent_.push_back(std::move(e));
+    return seq;
   }
   std::deque<Entry> take() {
     std::lock_guard lock(mutex_);
@@ -115,8 +118,11 @@ class RemoteHost : public RunHost {
     return std::filesystem::exists(dir_ / "checkpoint.bin", ec);
   }
   session::RunSink& sink() override { return sink_; }
+  /// The sequence number of the last status sent.
+  std::uint64_t last_status_seq() const { return last_status_seq_; }
   std::optional<proto::Run> store_status(const proto::RunStatus& status, bool publish) override {
-    out_.post("status", {{"status", proto::status_to_json(status)}, {"publish", publish}}, true);
+    last_status_seq_ =
+        out_.post("status", {{"status", proto::status_to_json(status)}, {"publish", publish}}, true);
     std::lock_guard lock(mutex_);
     doc_.status = status;
     return doc_;
@@ -164,12 +170,15 @@ class RemoteHost : public RunHost {
   std::atomic<bool>& stopping_;
   std::mutex mutex_;
   proto::Run doc_;
+  std::atomic<std::uint64_t> last_status_seq_{0};
 };
 
 struct Options {
   std::string endpoint, run, run_dir, secret_file;
   std::uint64_t attempt = 1;
-  double daemon_timeout = 3;    // no word from the daemon this long: say hello again
+  // No word from the daemon this long: say hello again (it restarted). Well above the
+  // heartbeat's 0.5 s, so that a daemon merely busy is not sent everything again.
+  double daemon_timeout = 10;
   double orphan_seconds = 600;  // ... and this long: checkpoint and exit
 };
 
@@ -208,6 +217,7 @@ int worker_main(const Options& o) {
   std::string last_profile;
   std::vector<std::pair<std::uint64_t, std::shared_ptr<SnapshotRequest>>> snapshots;
   auto heard = Clock::now(), last_hello = Clock::now(), next_beat = Clock::now();
+  auto released_at = Clock::now();
   const auto started = Clock::now();
 
   const auto hello = [&] {
@@ -351,8 +361,14 @@ int worker_main(const Options& o) {
       driver_thread.join();
       out.post("released", {{"stopped", stopping || g_signalled}}, true);
       released_posted = true;
+      released_at = Clock::now();
     }
     if (released_posted && out.all_acked() && snapshots.empty()) return 0;
+    // The run's last status is the daemon's: what is left (a log line) is not worth holding
+    // the job's resources for a daemon that went away meanwhile.
+    if (released_posted && out.acked() >= host.last_status_seq() &&
+        seconds_since(released_at) > 5)
+      return 0;
     if (released_posted && silent > o.orphan_seconds) return 5;  // the daemon never came back
   }
 }

@@ -85,6 +85,17 @@ std::string job_of(httplib::Client& c, const std::string& id) {
   return run["status"]["executor"].value("job_id", "");
 }
 
+/// RUNNING and shearing past `strain`; a job may wait in Slurm's queue first.
+void shearing_past(httplib::Client& c, const std::string& id, double strain) {
+  wait_for(
+      c, id,
+      [&](const json& r) {
+        return state_of(r) == "RUNNING" && r["status"]["phase"] == "shear" &&
+               r["status"]["strain"].get<double>() > strain;
+      },
+      120s);
+}
+
 /// Jobs Slurm has queued or running under the run's name.
 std::size_t jobs_named(const std::string& id) {
   std::istringstream lines(shell("squeue -h -n " + id + " -o %i 2>/dev/null"));
@@ -126,7 +137,7 @@ TEST(SlurmExecutor, TakesALivePressureChangeAtAStep) {
   d.start();
   auto c = d.client();
   const std::string id = submit(c, {{"scene", tiny_scene(5000)}})["metadata"]["id"];
-  wait_shearing(c, id, 0.2);
+  shearing_past(c, id, 0.2);
   const auto patched = c.Patch(("/v1/runs/" + id).c_str(), R"({"pressure": 1.5})",
                                "application/merge-patch+json");
   ASSERT_TRUE(patched);
@@ -152,7 +163,7 @@ TEST(SlurmExecutor, ScancelOfARunningJobLeavesItsRunCancelled) {
   auto c = d.client();
   const std::string id = submit(c, {{"scene", tiny_scene(5000)}})["metadata"]["id"];
   const std::string job = job_of(c, id);
-  wait_shearing(c, id, 0.1);
+  wait_for(c, id, [](const json& r) { return r["status"]["phase"] == "shear"; }, 120s);
   shell("scancel " + job);
   const json cancelled = wait_state(c, id, "CANCELLED", 60s);
   EXPECT_EQ(cancelled["status"]["executor"]["job_id"], job);
@@ -161,7 +172,7 @@ TEST(SlurmExecutor, ScancelOfARunningJobLeavesItsRunCancelled) {
 
 TEST(SlurmExecutor, AWorkerKilledInItsJobResumesInANewJobWithTheSameTrajectory) {
   REQUIRE_CLUSTER();
-  const json scene = tiny_scene(20);
+  const json scene = tiny_scene(40);  // some 10 s of shear: time to kill it midway
   const auto reference = threads_reference({scene});
   const fs::path dir = scratch("slurm_kill_worker");
   Daemon d(dir, dir / "data", slurm_flags());
@@ -192,7 +203,7 @@ TEST(SlurmExecutor, ADaemonKilledWhileJobsRunReattachesWithoutADuplicateJob) {
   auto c = std::make_unique<httplib::Client>(d.client());
   const std::string id = submit(*c, {{"scene", scene}})["metadata"]["id"];
   const std::string job = job_of(*c, id);
-  wait_shearing(*c, id, 1);
+  shearing_past(*c, id, 1);
   d.kill9();
   std::this_thread::sleep_for(1s);
   EXPECT_EQ(jobs_named(id), 1u) << "the job runs on without its daemon";

@@ -93,7 +93,7 @@ TEST(ProcessExecutor, GivesTheOutputsOfTheThreadsExecutor) {
 }
 
 TEST(ProcessExecutor, AKilledWorkerResumesFromItsCheckpointWithTheSameTrajectory) {
-  const json scene = tiny_scene(20);
+  const json scene = tiny_scene(40);  // some 10 s of shear: time to kill it midway
   const auto reference = threads_reference(scene);
 
   const fs::path dir = scratch("process_kill");

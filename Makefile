@@ -14,7 +14,7 @@ FUZZ_PACKAGES := clang libclang-rt-14-dev
 TEST_PACKAGES := python3-meshio openssl $(FUZZ_PACKAGES)
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench vs-lammps accuracy stability coverage finite-size all deps configure build tools run run-offline test clean validation validation-quick
+.PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench worker-load vs-lammps accuracy stability coverage finite-size all deps configure build tools run run-offline test clean validation validation-quick
 
 # $(call install-missing,PACKAGES): installs the Debian packages of the list that are missing.
 install-missing = missing=""; for p in $(1); do \
@@ -130,6 +130,13 @@ validation-quick: tools
 KILL_CAMPAIGN_ARGS ?=
 kill-campaign: tools
 	/usr/bin/python3 validation/kill_campaign.py --build $(BUILD_DIR) $(KILL_CAMPAIGN_ARGS)
+
+# The daemon's limit in worker traffic (docs/scale-out.md, "Limits"): fake workers on its worker
+# socket, no simulation; minutes, a measurement, not a test. WORKER_LOAD_ARGS: e.g. --plan 10:500.
+WORKER_LOAD_ARGS ?=
+worker-load: tools
+	@$(call install-missing,python3-zmq)
+	/usr/bin/python3 bench/worker_socket_load.py --daemon $(BUILD_DIR)/server/shearcelld $(WORKER_LOAD_ARGS)
 
 # Speed (bench/, docs/performance.md) and the trade against accuracy (docs/accuracy.md) and
 # stability (docs/stability.md): measurements, not tests.

@@ -41,7 +41,7 @@ build: configure
 
 # Only what `make run` runs: the daemon and the CLI.
 tools: configure
-	cmake --build $(BUILD_DIR) -j $(JOBS) --target shearcelld shearcell
+	cmake --build $(BUILD_DIR) -j $(JOBS) --target shearcelld shearcelld-worker shearcell
 
 # `make run`: shearcelld on loopback (free ports, a scratch data root), SCENE submitted with the
 # CLI and followed live to its end, its result printed and fetched into OUT; the daemon is
@@ -186,3 +186,11 @@ finite-size: tools
 .PHONY: slurm-bench
 slurm-bench: tools
 	bench/slurm_array.sh $(BUILD_DIR)
+
+# The executors' throughput (bench/executor_throughput.py, docs/scale-out.md): 8 short
+# standard runs through a slurm (or process) daemon against one after another on a threads
+# daemon, in pairs. The slurm executor needs the localhost cluster (tests/cluster/slurm-up.sh).
+EXECUTOR_BENCH_ARGS ?= --executor slurm --runs 8 --strain 2 --pairs 2
+.PHONY: executor-bench
+executor-bench: tools
+	/usr/bin/python3 bench/executor_throughput.py --build $(BUILD_DIR) $(EXECUTOR_BENCH_ARGS)

@@ -159,8 +159,10 @@ class SlurmLauncher : public Launcher {
                                      "--requeue"};
     if (r.memory_mb > 0) argv.push_back("--mem=" + std::to_string(r.memory_mb) + "M");
     if (r.time_minutes > 0) argv.push_back("--time=" + std::to_string(r.time_minutes));
-    if (!config_.slurm_partition.empty()) argv.push_back("--partition=" + config_.slurm_partition);
-    if (!config_.slurm_account.empty()) argv.push_back("--account=" + config_.slurm_account);
+    const std::string& partition = r.partition.empty() ? config_.slurm_partition : r.partition;
+    const std::string& account = r.account.empty() ? config_.slurm_account : r.account;
+    if (!partition.empty()) argv.push_back("--partition=" + partition);
+    if (!account.empty()) argv.push_back("--account=" + account);
     argv.push_back(path.string());
     const CommandResult result = run_command(argv);
     if (result.status != 0)

@@ -33,6 +33,9 @@ struct LaunchRequest {
   int threads = 1;            ///< numerics.threads: CPUs of the job
   std::int64_t memory_mb = 0;  ///< the job's memory limit
   std::int64_t time_minutes = 0;  ///< the job's time limit
+  /// This run's sbatch --partition and --account (its labels slurm/partition and
+  /// slurm/account); empty: the daemon's --slurm-partition and --slurm-account.
+  std::string partition, account;
 };
 
 /// Whether a started worker still exists, as its executor sees it.

@@ -154,6 +154,9 @@ class RunEngine::RemoteLink {
     r.endpoint = engine_.hub_->endpoint();
     r.attempt = executor_.attempt + 1;
     r.threads = doc_.spec.scene.simulation.numerics.threads;
+    const auto& labels = doc_.metadata.labels;
+    if (const auto it = labels.find("slurm/partition"); it != labels.end()) r.partition = it->second;
+    if (const auto it = labels.find("slurm/account"); it != labels.end()) r.account = it->second;
     // The sweep's cost model (session/resource_estimate.h): an upper bound of what it needs.
     const session::ResourceEstimate estimate = session::estimate_resources(doc_.spec.scene);
     r.memory_mb = static_cast<std::int64_t>((estimate.memory_bytes + (1u << 20) - 1) >> 20);

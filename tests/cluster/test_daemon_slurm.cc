@@ -155,6 +155,26 @@ TEST(SlurmExecutor, TakesALivePressureChangeAtAStep) {
   EXPECT_EQ(state_of(wait_state(c, id, "CANCELLED", 30s)), "CANCELLED");
 }
 
+TEST(SlurmExecutor, TakesThePartitionOfARunFromItsLabelsAndSaysWhySlurmRefusesIt) {
+  REQUIRE_CLUSTER();
+  const fs::path dir = scratch("slurm_partition");
+  Daemon d(dir, dir / "data", slurm_flags());
+  d.start();
+  auto c = d.client();
+  // The cluster has the partition "debug" alone.
+  const std::string good =
+      submit(c, {{"scene", tiny_scene(0.5)}, {"labels", {{"slurm/partition", "debug"}}}})
+          ["metadata"]["id"];
+  const std::string bad =
+      submit(c, {{"scene", tiny_scene(0.5)}, {"labels", {{"slurm/partition", "nosuchpart"}}}})
+          ["metadata"]["id"];
+  EXPECT_EQ(state_of(wait_state(c, good, "SUCCEEDED", 120s)), "SUCCEEDED");
+  const json failed = wait_state(c, bad, "FAILED", 60s);
+  const std::string error = failed["status"].value("error", "");
+  EXPECT_NE(error.find("sbatch failed"), std::string::npos) << error;
+  EXPECT_NE(error.find("artition"), std::string::npos) << "names the partition: " << error;
+}
+
 TEST(SlurmExecutor, ScancelOfARunningJobLeavesItsRunCancelled) {
   REQUIRE_CLUSTER();
   const fs::path dir = scratch("slurm_scancel");

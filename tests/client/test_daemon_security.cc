@@ -435,6 +435,14 @@ TEST(SecureDaemonConfig, BadKeyOptionsAreExit2NamingTheFlagAndWhy) {
       // Beyond loopback: a token is not enough, nor TLS without CURVE.
       {"--bind 0.0.0.0 --token t", "refusing to serve REST beyond loopback in clear text"},
       {"--bind 0.0.0.0 --token t" + tls, "refusing to serve ZeroMQ beyond loopback"},
+      // Executors: a known one, a worker binary that exists, a worker socket on loopback
+      // unless said otherwise (it is not encrypted).
+      {"--executor docker", "--executor: expected threads, process or slurm, got \"docker\""},
+      {"--executor process --worker-binary /nonexistent/worker",
+       "--worker-binary /nonexistent/worker: not an executable file"},
+      {"--executor slurm --worker-endpoint tcp://0.0.0.0:7610",
+       "--worker-endpoint tcp://0.0.0.0:7610: the worker socket is not encrypted"},
+      {"--executor slurm --worker-endpoint udp://x", "expected tcp://host:port or ipc://path"},
   };
   // The config file's keys, as the flags.
   std::ofstream(dir / "config.json") << json({{"tls_cert", k.cert.string()}}).dump();

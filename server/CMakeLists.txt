@@ -52,5 +52,5 @@ target_link_libraries(shearcelld PRIVATE shearcell::server_api spdlog::spdlog)
 # The worker process of the process and slurm executors: one run's driver, talking to the
 # daemon over the worker socket (worker_wire.h).
 add_executable(shearcelld-worker worker_main.cc)
-target_link_libraries(shearcelld-worker PRIVATE shearcell::server_engine CLI11::CLI11
-  spdlog::spdlog)
+target_link_libraries(shearcelld-worker PRIVATE shearcell::server_engine shearcell::curve_keys
+  CLI11::CLI11 spdlog::spdlog)

@@ -176,17 +176,18 @@ void validate(const DaemonConfig& config) {
       throw ConfigError("--worker-endpoint " + x.worker_endpoint +
                         ": expected tcp://host:port or ipc://path");
     if (x.worker_endpoint.rfind("tcp://", 0) == 0) {
-      // The worker socket authenticates each worker with its run's secret but is not
-      // encrypted: beyond loopback only on a network protected otherwise, said so.
+      // The worker socket authenticates each worker with its run's secret; it is encrypted
+      // with the daemon's CURVE key when there is one. Clear text beyond loopback: said so.
       const std::string hostport = x.worker_endpoint.substr(6);
       const auto colon = hostport.rfind(':');
       std::string host = colon == std::string::npos ? hostport : hostport.substr(0, colon);
       if (host.size() > 2 && host.front() == '[' && host.back() == ']')
         host = host.substr(1, host.size() - 2);
-      if (!is_loopback(host) && !config.insecure)
+      if (!is_loopback(host) && !config.insecure && !config.curve())
         throw ConfigError("--worker-endpoint " + x.worker_endpoint +
-                          ": the worker socket is not encrypted; beyond loopback it needs "
-                          "--insecure (a cluster network protected otherwise)");
+                          ": the worker socket is not encrypted without CURVE; beyond loopback "
+                          "it needs --curve-secret-key, or --insecure (a cluster network "
+                          "protected otherwise)");
     }
   }
   if (!is_loopback(config.bind) && config.token.empty() && config.tokens_file.empty()) {

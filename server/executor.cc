@@ -55,12 +55,16 @@ class ProcessLauncher : public Launcher {
   std::string kind() const override { return "process"; }
 
   void launch(const LaunchRequest& r, proto::ExecutorStatus& executor) override {
-    const std::vector<std::string> argv = {config_.worker_binary.string(),
+    std::vector<std::string> argv = {config_.worker_binary.string(),
                                            "--connect", r.endpoint,
                                            "--run", r.run,
                                            "--run-dir", r.run_dir.string(),
                                            "--secret-file", r.secret_file.string(),
                                            "--attempt", std::to_string(r.attempt)};
+    if (!r.server_key_file.empty()) {
+      argv.push_back("--server-key");
+      argv.push_back(r.server_key_file.string());
+    }
     posix_spawn_file_actions_t actions;
     posix_spawn_file_actions_init(&actions);
     const std::string log = (r.run_dir / "worker.log").string();
@@ -142,7 +146,10 @@ class SlurmLauncher : public Launcher {
            << "exec " << quote(config_.worker_binary.string()) << " --connect "
            << quote(r.endpoint) << " --run " << r.run << " --run-dir "
            << quote(r.run_dir.string()) << " --secret-file " << quote(r.secret_file.string())
-           << " --attempt " << r.attempt << "\n";
+           << " --attempt " << r.attempt
+           << (r.server_key_file.empty() ? std::string()
+                                         : " --server-key " + quote(r.server_key_file.string()))
+           << "\n";
     const std::filesystem::path path = r.run_dir / "job.sh";
     {
       std::ofstream out(path);

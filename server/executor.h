@@ -22,6 +22,9 @@ struct ExecutorConfig {
   std::string slurm_partition, slurm_account;  ///< sbatch --partition, --account when set
   /// sbatch's command (tests put a wrapper first); squeue, scancel and scontrol beside it.
   std::string sbatch = "sbatch";
+  /// The daemon's CURVE keypair (Z85) when it has one (--curve-secret-key): the worker socket
+  /// is then encrypted, and each worker is given the public key.
+  std::string curve_public, curve_secret;
 };
 
 /// What starting a worker needs.
@@ -29,6 +32,8 @@ struct LaunchRequest {
   std::string run;
   std::filesystem::path run_dir, secret_file;
   std::string endpoint;
+  /// The daemon's CURVE public key file for the worker (empty: the socket is not encrypted).
+  std::filesystem::path server_key_file;
   std::uint64_t attempt = 1;
   int threads = 1;            ///< numerics.threads: CPUs of the job
   std::int64_t memory_mb = 0;  ///< the job's memory limit

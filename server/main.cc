@@ -134,6 +134,8 @@ int main(int argc, char** argv) {
   engine_config.max_queued = config.max_queued;
   engine_config.checkpoint_every_seconds = config.checkpoint_every_seconds;
   engine_config.executor = config.executor;
+  engine_config.executor.curve_public = config.curve_server_public;
+  engine_config.executor.curve_secret = config.curve_server_secret;
   RunEngine engine(*store, bus, engine_config);
   engine.start();
   spdlog::info("msg=\"engine started\" workers={} executor={}", engine_config.workers,

@@ -192,21 +192,27 @@ void RunEngine::start_executor(const std::vector<proto::Run>& runs) {
   }
   if (endpoint.empty()) endpoint = "tcp://127.0.0.1:0";
   try {
-    hub_ = std::make_unique<WorkerHub>(*zmq_, endpoint);
+    hub_ = std::make_unique<WorkerHub>(*zmq_, endpoint, xc.curve_secret);
   } catch (const zmq::error_t& e) {
     if (!xc.worker_endpoint.empty()) throw;
     spdlog::warn("msg=\"worker endpoint taken: workers of the last daemon cannot reattach\" "
                  "endpoint={} error=\"{}\"", endpoint, e.what());
-    hub_ = std::make_unique<WorkerHub>(*zmq_, "tcp://127.0.0.1:0");
+    hub_ = std::make_unique<WorkerHub>(*zmq_, "tcp://127.0.0.1:0", xc.curve_secret);
   }
   write_file_durably(kept, hub_->endpoint() + "\n");
+  // The workers' copy of the daemon's public key (a shared filesystem reaches Slurm nodes).
+  const std::filesystem::path key = store_.root() / "worker-curve.pub";
+  if (!xc.curve_public.empty())
+    write_file_durably(key, xc.curve_public + "\n");
+  else
+    std::filesystem::remove(key);
   hub_->set_known([this](const std::string& run) {
     std::lock_guard lock(states_mutex_);
     const auto it = states_.find(run);
     return it != states_.end() && !proto::is_terminal(it->second);
   });
-  spdlog::info("msg=\"executor ready\" executor={} worker_endpoint={} runs={}", xc.kind,
-               hub_->endpoint(), runs.size());
+  spdlog::info("msg=\"executor ready\" executor={} worker_endpoint={} curve={} runs={}",
+               xc.kind, hub_->endpoint(), !xc.curve_secret.empty(), runs.size());
 }
 
 void RunEngine::shutdown() {

@@ -152,6 +152,8 @@ class RunEngine::RemoteLink {
     r.run_dir = engine_.store_.directory(id_);
     r.secret_file = secret_file_;
     r.endpoint = engine_.hub_->endpoint();
+    if (!engine_.config_.executor.curve_public.empty())
+      r.server_key_file = engine_.store_.root() / "worker-curve.pub";
     r.attempt = executor_.attempt + 1;
     r.threads = doc_.spec.scene.simulation.numerics.threads;
     const auto& labels = doc_.metadata.labels;

@@ -51,9 +51,14 @@ double WorkerHub::Channel::silent_seconds() const {
   return std::chrono::duration<double>(Clock::now() - last_heard_).count();
 }
 
-WorkerHub::WorkerHub(zmq::context_t& context, const std::string& endpoint)
+WorkerHub::WorkerHub(zmq::context_t& context, const std::string& endpoint,
+                     const std::string& curve_secret)
     : socket_(context, zmq::socket_type::router) {
   socket_.set(zmq::sockopt::linger, 0);
+  if (!curve_secret.empty()) {
+    socket_.set(zmq::sockopt::curve_server, 1);
+    socket_.set(zmq::sockopt::curve_secretkey, curve_secret);
+  }
   socket_.set(zmq::sockopt::sndhwm, 0);  // a status or an ack is never dropped
   socket_.set(zmq::sockopt::rcvhwm, 0);
   // A reconnecting worker keeps its routing id: the new connection takes it over.

@@ -47,7 +47,10 @@ class WorkerHub {
   };
 
   /// Binds the ROUTER at `endpoint` (tcp://host:port, port 0 for any; ipc://path).
-  WorkerHub(zmq::context_t& context, const std::string& endpoint);
+  /// With `curve_secret` (Z85), the socket is a CURVE server: every message encrypted; any
+  /// client key is admitted, the run's secret being what authenticates a worker.
+  WorkerHub(zmq::context_t& context, const std::string& endpoint,
+            const std::string& curve_secret = {});
   ~WorkerHub();
   WorkerHub(const WorkerHub&) = delete;
   WorkerHub& operator=(const WorkerHub&) = delete;

@@ -27,6 +27,7 @@
 
 #include "run_driver.h"
 #include "shearcell/proto/columns.h"
+#include "shearcell/proto/curve_keys.h"
 #include "shearcell/proto/run.h"
 #include "shearcell/session/run_sink.h"
 #include "worker_wire.h"
@@ -175,6 +176,7 @@ class RemoteHost : public RunHost {
 
 struct Options {
   std::string endpoint, run, run_dir, secret_file;
+  std::string server_key;  // the daemon's CURVE public key file: the socket is encrypted
   std::uint64_t attempt = 1;
   // No word from the daemon this long: say hello again (it restarted). Well above the
   // heartbeat's 0.5 s, so that a daemon merely busy is not sent everything again.
@@ -204,6 +206,13 @@ int worker_main(const Options& o) {
   socket.set(zmq::sockopt::linger, 2000);
   socket.set(zmq::sockopt::reconnect_ivl, 200);
   socket.set(zmq::sockopt::reconnect_ivl_max, 2000);
+  if (!o.server_key.empty()) {
+    const proto::CurveKeypair mine = proto::generate_curve_keypair();  // this worker's own
+    socket.set(zmq::sockopt::curve_serverkey,
+               proto::read_public_key(o.server_key, "--server-key"));
+    socket.set(zmq::sockopt::curve_publickey, mine.public_key);
+    socket.set(zmq::sockopt::curve_secretkey, mine.secret_key);
+  }
   socket.connect(o.endpoint);
 
   Outbox out;
@@ -384,6 +393,8 @@ int main(int argc, char** argv) {
   app.add_option("--run-dir", o.run_dir, "the run's directory (its files)")->required();
   app.add_option("--secret-file", o.secret_file, "the run's worker secret")->required();
   app.add_option("--attempt", o.attempt, "which start of a worker for this run");
+  app.add_option("--server-key", o.server_key,
+                 "the daemon's CURVE public key (file): the worker socket is encrypted");
   app.add_option("--daemon-timeout", o.daemon_timeout, "seconds of silence before a new hello");
   app.add_option("--orphan-seconds", o.orphan_seconds,
                  "seconds without the daemon before checkpointing and stopping");

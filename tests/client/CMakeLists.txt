@@ -43,7 +43,7 @@ target_compile_definitions(test_client_daemon_security PRIVATE
   SHEARCELL_CLI="$<TARGET_FILE:shearcell>"
   SHEARCELLD="$<TARGET_FILE:shearcelld>"
   SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
-add_dependencies(test_client_daemon_security shearcell shearcelld)
+add_dependencies(test_client_daemon_security shearcell shearcelld shearcelld-worker)
 gtest_discover_tests(test_client_daemon_security PROPERTIES TIMEOUT 120)
 
 # The headless sweep (issue 15): --emit-slurm-array, its tasks run here one by one, --collect,

@@ -173,13 +173,11 @@ bool has_prefix(const std::vector<std::string>& topics, const std::string& prefi
 /// its own (`authorized()`, editable by the test).
 class SecureDaemon {
  public:
-  explicit SecureDaemon(const std::vector<fs::path>& clients = {Keys::get().client_curve})
+  explicit SecureDaemon(const std::vector<fs::path>& clients = {Keys::get().client_curve},
+                        const std::vector<std::string>& extra = {})
       : dir_(dt::scratch("secure")),
         authorized_(dir_ / "authorized_keys"),
-        process_(dir_, dir_ / "data",
-                 {"--tls-cert", Keys::get().cert.string(), "--tls-key", Keys::get().key.string(),
-                  "--curve-secret-key", Keys::get().server_curve.string(),
-                  "--curve-authorized-keys", authorized_.string()}) {
+        process_(dir_, dir_ / "data", flags(authorized_, extra)) {
     write_authorized(authorized_, clients);
     process_.set_tls_ca(Keys::get().ca);
     process_.start();
@@ -190,6 +188,15 @@ class SecureDaemon {
     fs::remove_all(dir_, ec);
   }
 
+  static std::vector<std::string> flags(const fs::path& authorized,
+                                        const std::vector<std::string>& extra) {
+    std::vector<std::string> f = {"--tls-cert", Keys::get().cert.string(), "--tls-key",
+                                  Keys::get().key.string(), "--curve-secret-key",
+                                  Keys::get().server_curve.string(), "--curve-authorized-keys",
+                                  authorized.string()};
+    f.insert(f.end(), extra.begin(), extra.end());
+    return f;
+  }
   dt::Daemon& process() { return process_; }
   httplib::Client https() const { return process_.client(); }
   std::string endpoint(const std::string& socket) const { return process_.zmq_endpoint(socket); }
@@ -368,6 +375,32 @@ TEST(SecureDaemon, RefusesClientsWithoutTheKeysOnEverySocket) {
   EXPECT_NE(log.find("curve client refused"), std::string::npos);
   EXPECT_NE(log.find(keypair(stranger).public_key), std::string::npos);  // named in the log
   EXPECT_NE(log.find("socket=control reason=\"a client without CURVE\""), std::string::npos) << log;
+}
+
+TEST(SecureDaemon, EncryptsTheWorkerSocketWithItsCurveKey) {
+  SecureDaemon d({Keys::get().client_curve}, {"--executor", "process"});
+  ASSERT_FALSE(::testing::Test::HasFatalFailure());
+  httplib::Client c = d.https();
+  // A worker process gets the daemon's public key and connects with CURVE: the run succeeds.
+  const std::string id = dt::submit(c, {{"scene", tiny_scene(0.5)}})["metadata"]["id"];
+  const json done = dt::wait_state(c, id, "SUCCEEDED", 60s);
+  EXPECT_EQ(done["status"]["executor"]["kind"], "process");
+  const fs::path data = d.process().data_root();
+  EXPECT_EQ(dt::read_text(data / "worker-curve.pub"),
+            keypair(Keys::get().server_curve).public_key + "\n");
+
+  // A peer in clear text gets nothing: the CURVE handshake fails before any message.
+  std::string endpoint = dt::read_text(data / "worker-endpoint");
+  while (!endpoint.empty() && endpoint.back() == '\n') endpoint.pop_back();
+  zmq::context_t context;
+  zmq::socket_t plain(context, zmq::socket_type::dealer);
+  plain.set(zmq::sockopt::linger, 0);
+  plain.set(zmq::sockopt::rcvtimeo, 2000);
+  plain.connect(endpoint);
+  plain.send(zmq::buffer(std::string("hello")), zmq::send_flags::sndmore);
+  plain.send(zmq::buffer(json{{"run", id}, {"secret", "x"}}.dump()));
+  zmq::message_t reply;
+  EXPECT_FALSE(plain.recv(reply)) << "a clear-text peer was answered: " << reply.to_string();
 }
 
 TEST(SecureDaemon, RotationAddsAndRevokesKeysWithoutARestart) {

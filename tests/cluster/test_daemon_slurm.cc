@@ -213,6 +213,28 @@ TEST(SlurmExecutor, AWorkerKilledInItsJobResumesInANewJobWithTheSameTrajectory) 
   EXPECT_EQ(trajectory_files(d.data_root(), id), reference[0]);
 }
 
+TEST(SlurmExecutor, ARequeuedJobRunsAgainUnderItsIdAndResumesWithTheSameTrajectory) {
+  REQUIRE_CLUSTER();
+  const json scene = tiny_scene(40);
+  const auto reference = threads_reference({scene});
+  const fs::path dir = scratch("slurm_requeue");
+  Daemon d(dir, dir / "data", slurm_flags());
+  d.start();
+  auto c = d.client();
+  const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
+  const std::string job = job_of(c, id);
+  shearing_past(c, id, 2);
+  // As a preemption would: Slurm stops the job (SIGTERM: the worker checkpoints) and queues
+  // it again under the same id.
+  const std::string requeued = shell("scontrol requeue " + job + " 2>&1");
+  ASSERT_EQ(requeued, "") << requeued;
+  const json done = wait_state(c, id, "SUCCEEDED", 300s);
+  EXPECT_EQ(done["status"]["executor"]["job_id"], job) << "the same job, run again";
+  EXPECT_EQ(done["status"]["executor"]["attempt"], 1) << "not a lost worker";
+  EXPECT_EQ(trajectory_files(d.data_root(), id), reference[0]);
+  EXPECT_NE(read_text(d.log()).find("requeued"), std::string::npos) << read_text(d.log());
+}
+
 TEST(SlurmExecutor, ADaemonKilledWhileJobsRunReattachesWithoutADuplicateJob) {
   REQUIRE_CLUSTER();
   const json scene = tiny_scene(25);

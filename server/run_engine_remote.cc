@@ -250,6 +250,12 @@ class RunEngine::RemoteLink {
       return lost(state.detail);
     }
     if (state.phase == WorkerState::Phase::waiting) {
+      if (connected_) {  // it ran and is queued again: Slurm requeued it (preemption, a node)
+        log("info", where() + " requeued by Slurm (" + state.detail +
+                        "): waiting for it to run again; it resumes from its checkpoint");
+        fail_pending_snapshots();
+        connected_ = assigned_ = false;
+      }
       started_ = Clock::now();  // queued: the clock of its hello starts when it runs
       return true;
     }

@@ -226,8 +226,13 @@ TEST(SlurmExecutor, ARequeuedJobRunsAgainUnderItsIdAndResumesWithTheSameTrajecto
   shearing_past(c, id, 2);
   // As a preemption would: Slurm stops the job (SIGTERM: the worker checkpoints) and queues
   // it again under the same id.
-  const std::string requeued = shell("scontrol requeue " + job + " 2>&1");
+  std::string requeued = shell("scontrol requeue " + job + " 2>&1");
+  for (int k = 0; k < 20 && requeued.find("pending") != std::string::npos; ++k) {
+    std::this_thread::sleep_for(500ms);  // Slurm may not yet list it as running
+    requeued = shell("scontrol requeue " + job + " 2>&1");
+  }
   ASSERT_EQ(requeued, "") << requeued;
+  // Slurm holds a requeued job for about two minutes (its EligibleTime) before it runs again.
   const json done = wait_state(c, id, "SUCCEEDED", 300s);
   EXPECT_EQ(done["status"]["executor"]["job_id"], job) << "the same job, run again";
   EXPECT_EQ(done["status"]["executor"]["attempt"], 1) << "not a lost worker";

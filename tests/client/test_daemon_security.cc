@@ -271,8 +271,10 @@ TEST(SecureDaemon, DrivesTheWholeApiOverHttpsAndCurve) {
   EXPECT_EQ(reply[2].size(), 100u * 8u);
   ASSERT_EQ(c.Post(("/v1/runs/" + id + ":cancel").c_str(), "", "application/json")->status, 200);
 
-  // The CLI over CURVE: submit, set, watch (the data socket), fetch.
-  const CliResult submitted = d.cli("submit " + d.scene_file(20).string());
+  // The CLI over CURVE: submit, set, watch (the data socket), fetch. Strain 60: a few
+  // seconds of shear even on an idle machine, so that watch, started after submit and set,
+  // still sees obs events (at strain 20 the run could end before it subscribed).
+  const CliResult submitted = d.cli("submit " + d.scene_file(60).string());
   ASSERT_EQ(submitted.exit_code, 0) << submitted.output;
   const std::string run = first_run_id(submitted.output);
   ASSERT_FALSE(run.empty()) << submitted.output;

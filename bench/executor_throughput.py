@@ -20,14 +20,8 @@ import time
 import urllib.request
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def cpu_model():
-    with open("/proc/cpuinfo") as f:
-        for line in f:
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return "unknown"
+sys.path.insert(0, os.path.join(ROOT, "validation"))
+from runs import cpu_model  # noqa: E402  (one home for the CPU line of every measurement)
 
 
 def request(port, method, path, body=None):

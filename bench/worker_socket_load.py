@@ -48,6 +48,8 @@ import time
 import urllib.request
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "validation"))
+from runs import cpu_model  # noqa: E402  (one home for the CPU line of every measurement)
 CTL_ENV = "SHEARCELL_WORKER_LOAD_CTL"
 TICKS = os.sysconf("SC_CLK_TCK")
 SERIES_HEADER = ("step,time,phase,shear_strain,height,wall_pressure,wall_shear_stress,"
@@ -338,14 +340,6 @@ def generator():
 # ------------------------------------------------------------------------------------------
 # The bench
 # ------------------------------------------------------------------------------------------
-
-def cpu_model():
-    with open("/proc/cpuinfo") as f:
-        for line in f:
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return "unknown"
-
 
 def cpu_ticks(stat_path):
     try:

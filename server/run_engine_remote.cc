@@ -50,11 +50,8 @@ class RemoteSeries : public LiveSeries {
       if (rows_.empty() || r.step > rows_.back().step) rows_.push_back(std::move(r));
   }
   std::string csv() const override {
-    const auto& table = proto::series_columns();
     std::lock_guard lock(mutex_);
-    std::string text = proto::csv_header(table);
-    for (const proto::SeriesRow& row : rows_) text += proto::csv_line(table, row);
-    return text;
+    return proto::csv_text(proto::series_columns(), rows_);
   }
   std::vector<proto::SeriesRow> rows(std::uint64_t since_step) const override {
     std::lock_guard lock(mutex_);
@@ -174,7 +171,7 @@ class RunEngine::RemoteLink {
       return false;
     }
     executor_ = next;
-    connected_ = assigned_ = released_ = false;
+    connected_ = released_ = false;
     started_ = Clock::now();
     store_executor();
     log("info", "worker started: " + where() + ", attempt " + std::to_string(r.attempt));
@@ -254,7 +251,7 @@ class RunEngine::RemoteLink {
         log("info", where() + " requeued by Slurm (" + state.detail +
                         "): waiting for it to run again; it resumes from its checkpoint");
         fail_pending_snapshots();
-        connected_ = assigned_ = false;
+        connected_ = false;
       }
       started_ = Clock::now();  // queued: the clock of its hello starts when it runs
       return true;
@@ -290,7 +287,7 @@ class RunEngine::RemoteLink {
         }
         if (state.phase == WorkerState::Phase::waiting) {  // requeued by Slurm: the same job
           released_ = stopped_ = false;
-          connected_ = assigned_ = false;
+          connected_ = false;
           started_ = Clock::now();
           log("info", where() + " requeued (" + state.detail + "): waiting for it to run again");
           loop();
@@ -351,7 +348,7 @@ class RunEngine::RemoteLink {
 
   /// The API's requests to the worker.
   void forward() {
-    if (!assigned_) {
+    if (!connected_) {
       forward_unstarted();
       return;
     }
@@ -479,7 +476,6 @@ class RunEngine::RemoteLink {
   }
 
   void hello(const json& b) {
-    connected_ = true;
     executor_.host = b.value("host", "");
     if (const std::int64_t pid = b.value("pid", std::int64_t{0}); pid > 0) executor_.pid = pid;
     const bool running = b.value("running", false);
@@ -489,14 +485,14 @@ class RunEngine::RemoteLink {
       channel_->send("welcome", {{"acked", seq_}});
     } else {
       const auto doc = engine_.store_.get(id_);
-      if (!doc) return;
+      if (!doc) return;  // removed meanwhile: the abandon that follows ends the link
       doc_ = *doc;
       doc_.status.executor = executor_;
       seq_ = 0;
       channel_->send("assign", {{"run", proto::run_to_json(doc_)},
                                 {"config", driver_config_to_json(engine_.driver_config())}});
     }
-    assigned_ = true;
+    connected_ = true;
     pause_sent_ = cancel_sent_ = false;  // a new worker has not been told
     store_executor();
     log("info", "worker connected: " + where() + " on " +
@@ -620,7 +616,8 @@ class RunEngine::RemoteLink {
   std::optional<proto::RunStatus> unsaved_;
   std::string last_loss_;
   Clock::time_point started_, stop_sent_at_;
-  bool connected_ = false, assigned_ = false, released_ = false, stopped_ = false;
+  // connected_: the worker said hello and was given the run (assign or welcome).
+  bool connected_ = false, released_ = false, stopped_ = false;
   bool pause_sent_ = false, cancel_sent_ = false, stop_sent_ = false;
 };
 

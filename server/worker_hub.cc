@@ -8,17 +8,6 @@ namespace shearcell::server {
 
 namespace {
 using Clock = std::chrono::steady_clock;
-
-/// A routing id for the log (ROUTER-made ones are binary).
-std::string hex(const std::string& bytes) {
-  static constexpr char kHex[] = "0123456789abcdef";
-  std::string out;
-  for (unsigned char b : bytes) {
-    out += kHex[b >> 4];
-    out += kHex[b & 0xf];
-  }
-  return out;
-}
 }  // namespace
 
 std::vector<wire::Message> WorkerHub::Channel::wait(std::chrono::milliseconds timeout) {
@@ -141,7 +130,7 @@ void WorkerHub::loop() {
       } catch (const std::exception& e) {
         // A message that reads as JSON but not as ours: dropped, never fatal.
         spdlog::warn("msg=\"worker socket: message dropped\" peer={} error=\"{}\"",
-                     hex(frames[0].to_string()), e.what());
+                     wire::hex(frames[0].to_string()), e.what());
       }
     }
   }
@@ -168,7 +157,7 @@ void WorkerHub::route(const std::string& peer, wire::Message m) {
     if (!constant_time_equal(secret, channel->secret_)) {
       spdlog::warn("msg=\"worker refused: wrong secret\" run={} peer={}",
                    nlohmann::json(run).dump(-1, ' ', false, nlohmann::json::error_handler_t::replace),
-                   hex(peer));
+                   wire::hex(peer));
       queue_out(peer, "refused", {{"reason", "wrong secret for run " + run}});
       return;
     }

@@ -344,10 +344,8 @@ int worker_main(const Options& o) {
       if (series) {
         const auto rows = series->rows(rows_reset ? 0 : last_row_step + 1);
         if (!rows.empty() || rows_reset) {
-          const auto& table = proto::series_columns();
-          std::string csv = proto::csv_header(table);
-          for (const proto::SeriesRow& r : rows) csv += proto::csv_line(table, r);
-          wire::send(socket, "rows", {{"reset", rows_reset}, {"csv", csv}});
+          wire::send(socket, "rows",
+                     {{"reset", rows_reset}, {"csv", proto::csv_text(proto::series_columns(), rows)}});
           if (!rows.empty()) last_row_step = rows.back().step;
           rows_reset = false;
         }

@@ -32,9 +32,15 @@ std::string new_secret() {
     if (n < 0) throw std::runtime_error(std::string("getrandom: ") + std::strerror(errno));
     got += static_cast<std::size_t>(n);
   }
+  return hex(std::string_view(reinterpret_cast<const char*>(bytes), sizeof bytes));
+}
+
+std::string hex(std::string_view bytes) {
   static constexpr char kHex[] = "0123456789abcdef";
   std::string out;
-  for (unsigned char b : bytes) {
+  out.reserve(2 * bytes.size());
+  for (const char c : bytes) {
+    const auto b = static_cast<unsigned char>(c);
     out += kHex[b >> 4];
     out += kHex[b & 0xf];
   }

@@ -25,6 +25,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
+#include <string_view>
 #include <zmq.hpp>
 
 namespace shearcell::server::wire {
@@ -42,6 +43,8 @@ std::optional<Message> parse(const zmq::message_t& type, const zmq::message_t& b
 
 /// 64 hex digits from the OS's random source: a run's worker secret.
 std::string new_secret();
+/// Lowercase hex of `bytes` (secrets; routing ids in the log, ROUTER-made ones are binary).
+std::string hex(std::string_view bytes);
 
 /// The name of the secret file in a run's directory (store-owned: it starts with '.').
 inline constexpr const char* kSecretFile = ".worker-secret";

@@ -75,15 +75,11 @@ nlohmann::json instant_to_json(const InstantObservables& now) {
 }
 
 std::string profiles_csv(const Observables& o) {
-  std::string out = csv_header(profile_columns());
-  for (const ProfileRow& r : o.profile) out += csv_line(profile_columns(), r);
-  return out;
+  return csv_text(profile_columns(), o.profile);
 }
 
 std::string angular_csv(const Observables& o) {
-  std::string out = csv_header(angular_columns());
-  for (const AngularRow& r : angular_rows(o.angular)) out += csv_line(angular_columns(), r);
-  return out;
+  return csv_text(angular_columns(), angular_rows(o.angular));
 }
 
 }  // namespace shearcell::proto

@@ -180,12 +180,8 @@ StopReason RunSession::advance(std::uint64_t steps,
 }
 
 std::string RunSession::series() const {
-  const auto& table = proto::series_columns();
   std::lock_guard lock(series_mutex_);
-  std::string text = proto::csv_header(table);
-  text.reserve(text.size() + 120 * series_.size());
-  for (const proto::SeriesRow& row : series_) text += proto::csv_line(table, row);
-  return text;
+  return proto::csv_text(proto::series_columns(), series_);
 }
 
 std::vector<proto::SeriesRow> RunSession::series_rows(std::uint64_t since_step) const {

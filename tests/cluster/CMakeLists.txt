@@ -11,8 +11,10 @@ set_tests_properties(SlurmCluster.Down PROPERTIES FIXTURES_CLEANUP slurm TIMEOUT
 add_test(NAME SlurmArray.SweepRunsAsAJobArrayAndCollects
   COMMAND ${cluster_dir}/test_slurm_array.sh $<TARGET_FILE:shearcell>
           ${CMAKE_CURRENT_BINARY_DIR}/slurm_array)
+# The tests share the one node's CPUs: one at a time (RESOURCE_LOCK), or their jobs queue
+# behind each other's and time out under ctest -j.
 set_tests_properties(SlurmArray.SweepRunsAsAJobArrayAndCollects PROPERTIES
-  FIXTURES_REQUIRED slurm SKIP_RETURN_CODE 77 TIMEOUT 300)
+  FIXTURES_REQUIRED slurm SKIP_RETURN_CODE 77 TIMEOUT 300 RESOURCE_LOCK slurm_node)
 
 # The daemon's slurm executor (issue 15): each run a job of shearcelld-worker.
 find_package(cppzmq CONFIG REQUIRED)
@@ -24,4 +26,5 @@ target_compile_definitions(test_cluster_daemon_slurm PRIVATE
   SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
 add_dependencies(test_cluster_daemon_slurm shearcelld shearcelld-worker)
 gtest_discover_tests(test_cluster_daemon_slurm PROPERTIES FIXTURES_REQUIRED slurm TIMEOUT 300
+  RESOURCE_LOCK slurm_node
   SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")

@@ -10,7 +10,7 @@
 #include <map>
 #include <set>
 
-#include "../server/daemon_process.h"
+#include "../server/executor_reference.h"
 
 namespace shearcell::daemon_test {
 namespace {
@@ -42,37 +42,7 @@ bool cluster_up() {
     }                                                                                      \
   } while (0)
 
-json tiny_scene(double strain, std::uint64_t seed = 1) {
-  return {{"seed", seed},
-          {"grains", {{"count", 100}}},
-          {"cell", {{"length", 10}}},
-          {"preparation", {{"window", 1}}},
-          {"run", {{"shear_strain", strain}}}};
-}
-
-std::map<std::string, std::string> trajectory_files(const fs::path& data_root,
-                                                    const std::string& id) {
-  std::map<std::string, std::string> files;
-  for (const char* name : {"timeseries.csv", "profiles.csv", "angular.csv", "snapshot.vtk"})
-    files[name] = read_text(data_root / "runs" / id / name);
-  return files;
-}
-
-/// Uninterrupted runs of `scenes` on a threads daemon: their files, in order.
-std::vector<std::map<std::string, std::string>> threads_reference(const std::vector<json>& scenes) {
-  const fs::path dir = scratch("slurm_threads_reference");
-  Daemon d(dir, dir / "data");
-  d.start();
-  auto c = d.client();
-  std::vector<std::string> ids;
-  for (const json& s : scenes) ids.push_back(submit(c, {{"scene", s}})["metadata"]["id"]);
-  std::vector<std::map<std::string, std::string>> files;
-  for (const std::string& id : ids) {
-    wait_state(c, id, "SUCCEEDED", 120s);
-    files.push_back(trajectory_files(d.data_root(), id));
-  }
-  return files;
-}
+json tiny_scene(double strain, std::uint64_t seed = 1) { return tiny_run_scene(strain, seed); }
 
 std::vector<std::string> slurm_flags() {
   return {"--executor", "slurm", "--worker-timeout-seconds", "10"};

@@ -8,37 +8,12 @@
 
 #include <map>
 
-#include "daemon_process.h"
+#include "executor_reference.h"
 
 namespace shearcell::daemon_test {
 namespace {
 
-json tiny_scene(double strain) {
-  return {{"grains", {{"count", 100}}},
-          {"cell", {{"length", 10}}},
-          {"preparation", {{"window", 1}}},
-          {"run", {{"shear_strain", strain}}}};
-}
-
-/// The files a run ends with that do not depend on wall clocks.
-std::map<std::string, std::string> trajectory_files(const fs::path& data_root,
-                                                    const std::string& id) {
-  std::map<std::string, std::string> files;
-  for (const char* name : {"timeseries.csv", "profiles.csv", "angular.csv", "snapshot.vtk"})
-    files[name] = read_text(data_root / "runs" / id / name);
-  return files;
-}
-
-/// The run's files of an uninterrupted run of `scene` on a threads daemon.
-std::map<std::string, std::string> threads_reference(const json& scene) {
-  const fs::path dir = scratch("threads_reference");
-  Daemon d(dir, dir / "data");
-  d.start();
-  auto c = d.client();
-  const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
-  wait_state(c, id, "SUCCEEDED", 60s);
-  return trajectory_files(d.data_root(), id);
-}
+json tiny_scene(double strain) { return tiny_run_scene(strain); }
 
 std::vector<std::string> process_flags(const std::vector<std::string>& more = {}) {
   std::vector<std::string> flags = {"--executor", "process", "--worker-timeout-seconds", "5"};
@@ -69,7 +44,7 @@ void wait_for_shear_checkpoint(httplib::Client& c, const Daemon& d, const std::s
 
 TEST(ProcessExecutor, GivesTheOutputsOfTheThreadsExecutor) {
   const json scene = tiny_scene(3);
-  const auto reference = threads_reference(scene);
+  const auto reference = threads_reference({scene})[0];
 
   const fs::path dir = scratch("process_same");
   Daemon d(dir, dir / "data", process_flags());
@@ -94,7 +69,7 @@ TEST(ProcessExecutor, GivesTheOutputsOfTheThreadsExecutor) {
 
 TEST(ProcessExecutor, AKilledWorkerResumesFromItsCheckpointWithTheSameTrajectory) {
   const json scene = tiny_scene(40);  // some 10 s of shear: time to kill it midway
-  const auto reference = threads_reference(scene);
+  const auto reference = threads_reference({scene})[0];
 
   const fs::path dir = scratch("process_kill");
   Daemon d(dir, dir / "data", process_flags());
@@ -196,7 +171,7 @@ TEST(ProcessExecutor, ServesControlPauseResumeCancelAndSnapshotsThroughTheWorker
 
 TEST(ProcessExecutor, ADaemonKilledMidRunReattachesToItsWorkersWithoutStartingThemTwice) {
   const json scene = tiny_scene(25);
-  const auto reference = threads_reference(scene);
+  const auto reference = threads_reference({scene})[0];
 
   const fs::path dir = scratch("process_reattach");
   Daemon d(dir, dir / "data", process_flags());

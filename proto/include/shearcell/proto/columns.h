@@ -92,6 +92,14 @@ std::string csv_line(const ColumnTable<Row>& table, const Row& row) {
   return out + '\n';
 }
 
+/// A whole file: the header, then a line per row.
+template <typename Row, typename Rows>
+std::string csv_text(const ColumnTable<Row>& table, const Rows& rows) {
+  std::string out = csv_header(table);
+  for (const Row& row : rows) out += csv_line(table, row);
+  return out;
+}
+
 /// A row read back from a CSV line written by csv_line (without its newline); nullopt when
 /// the line does not have the table's shape.
 template <typename Row>

@@ -278,7 +278,12 @@ class RunEngine::RemoteLink {
   /// The worker checkpointed and let go on a signal nobody in the daemon sent (scancel,
   /// preemption): cancelled when its executor says so, else started again.
   void after_external_stop() {
-    for (int k = 0; k < 50; ++k) {
+    // A scancelled job stays COMPLETING (running, to its executor) until its worker has
+    // written its checkpoint and exited, which takes seconds on a loaded node: only a job
+    // that ends as neither cancelled nor requeued, or one still running after this, is lost.
+    const double patience = std::max(60.0, 3 * engine_.config_.executor.worker_timeout_seconds);
+    const auto since = Clock::now();
+    while (seconds_since(since) < patience && !engine_.stopping_) {
       const WorkerState state = engine_.launcher_->poll(id_, executor_);
       if (state.phase != WorkerState::Phase::running) {
         if (state.cancelled) {
@@ -295,9 +300,12 @@ class RunEngine::RemoteLink {
         }
         break;
       }
-      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      std::this_thread::sleep_for(std::chrono::milliseconds(200));
     }
     released_ = stopped_ = false;
+    if (engine_.stopping_) return;  // the next daemon looks at the job again
+    if (engine_.launcher_->poll(id_, executor_).phase == WorkerState::Phase::running)
+      engine_.launcher_->kill(executor_);  // never two jobs of one run
     if (lost("stopped by a signal")) loop();
   }
 

@@ -67,7 +67,9 @@ SlurmdLogFile=$scratch/log/slurmd.log
 ProctrackType=proctrack/linuxproc
 TaskPlugin=task/none
 SelectType=select/cons_tres
-SelectTypeParameters=CR_Core
+# CR_CPU: each CPU takes a job; with CR_Core a job holds a whole core, so on a machine of one
+# core with two threads (a common 2-vCPU VM) a single job would hold the whole node.
+SelectTypeParameters=CR_CPU
 ReturnToService=2
 SchedulerType=sched/backfill
 # Start a batch job at once, not after the default batch_sched_delay of up to 3 s: an 8-task

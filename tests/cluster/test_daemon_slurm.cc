@@ -44,6 +44,26 @@ bool cluster_up() {
 
 json tiny_scene(double strain, std::uint64_t seed = 1) { return tiny_run_scene(strain, seed); }
 
+/// Ends every job of a test's runs when the test ends, so that a failed test leaves no job
+/// holding the node's CPUs for the tests after it (a daemon that stops leaves its jobs on, by
+/// design); on a failure it prints what Slurm saw, for the CI log. Jobs are named after runs.
+class ClusterScope {
+ public:
+  explicit ClusterScope(fs::path data_root) : runs_(std::move(data_root) / "runs") {}
+  ~ClusterScope() {
+    if (::testing::Test::HasFailure())
+      std::cerr << "--- squeue\n" << shell("squeue -l 2>&1") << "--- sinfo\n"
+                << shell("sinfo -N -l 2>&1") << "--- slurmctld.log\n"
+                << shell("tail -n 40 /tmp/shearcell-slurm/log/slurmctld.log 2>&1");
+    std::error_code ec;
+    for (const auto& run : fs::directory_iterator(runs_, ec))
+      shell("scancel -n " + run.path().filename().string() + " 2>/dev/null");
+  }
+
+ private:
+  fs::path runs_;
+};
+
 std::vector<std::string> slurm_flags() {
   return {"--executor", "slurm", "--worker-timeout-seconds", "10"};
 }
@@ -83,6 +103,7 @@ TEST(SlurmExecutor, AnEightRunSweepSucceedsWithTheOutputsOfTheThreadsExecutor) {
 
   const fs::path dir = scratch("slurm_sweep");
   Daemon d(dir, dir / "data", slurm_flags());
+  const ClusterScope scope(d.data_root());
   d.set_workers(8);
   d.start();
   auto c = d.client();
@@ -104,6 +125,7 @@ TEST(SlurmExecutor, TakesALivePressureChangeAtAStep) {
   REQUIRE_CLUSTER();
   const fs::path dir = scratch("slurm_control");
   Daemon d(dir, dir / "data", slurm_flags());
+  const ClusterScope scope(d.data_root());
   d.start();
   auto c = d.client();
   const std::string id = submit(c, {{"scene", tiny_scene(5000)}})["metadata"]["id"];
@@ -129,6 +151,7 @@ TEST(SlurmExecutor, TakesThePartitionOfARunFromItsLabelsAndSaysWhySlurmRefusesIt
   REQUIRE_CLUSTER();
   const fs::path dir = scratch("slurm_partition");
   Daemon d(dir, dir / "data", slurm_flags());
+  const ClusterScope scope(d.data_root());
   d.start();
   auto c = d.client();
   // The cluster has the partition "debug" alone.
@@ -149,6 +172,7 @@ TEST(SlurmExecutor, ScancelOfARunningJobLeavesItsRunCancelled) {
   REQUIRE_CLUSTER();
   const fs::path dir = scratch("slurm_scancel");
   Daemon d(dir, dir / "data", slurm_flags());
+  const ClusterScope scope(d.data_root());
   d.start();
   auto c = d.client();
   const std::string id = submit(c, {{"scene", tiny_scene(5000)}})["metadata"]["id"];
@@ -157,6 +181,11 @@ TEST(SlurmExecutor, ScancelOfARunningJobLeavesItsRunCancelled) {
   shell("scancel " + job);
   const json cancelled = wait_state(c, id, "CANCELLED", 60s);
   EXPECT_EQ(cancelled["status"]["executor"]["job_id"], job);
+  EXPECT_EQ(cancelled["status"]["executor"]["attempt"], 1) << "no new job for a cancelled one";
+  // Slurm lists the job COMPLETING until its worker has exited.
+  const auto deadline = std::chrono::steady_clock::now() + 60s;
+  while (jobs_named(id) != 0 && std::chrono::steady_clock::now() < deadline)
+    std::this_thread::sleep_for(200ms);
   EXPECT_EQ(jobs_named(id), 0u);
 }
 
@@ -166,6 +195,7 @@ TEST(SlurmExecutor, AWorkerKilledInItsJobResumesInANewJobWithTheSameTrajectory) 
   const auto reference = threads_reference({scene});
   const fs::path dir = scratch("slurm_kill_worker");
   Daemon d(dir, dir / "data", slurm_flags());
+  const ClusterScope scope(d.data_root());
   d.start();
   auto c = d.client();
   const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
@@ -189,6 +219,7 @@ TEST(SlurmExecutor, ARequeuedJobRunsAgainUnderItsIdAndResumesWithTheSameTrajecto
   const auto reference = threads_reference({scene});
   const fs::path dir = scratch("slurm_requeue");
   Daemon d(dir, dir / "data", slurm_flags());
+  const ClusterScope scope(d.data_root());
   d.start();
   auto c = d.client();
   const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
@@ -216,6 +247,7 @@ TEST(SlurmExecutor, ADaemonKilledWhileJobsRunReattachesWithoutADuplicateJob) {
   const auto reference = threads_reference({scene});
   const fs::path dir = scratch("slurm_reattach");
   Daemon d(dir, dir / "data", slurm_flags());
+  const ClusterScope scope(d.data_root());
   d.start();
   auto c = std::make_unique<httplib::Client>(d.client());
   const std::string id = submit(*c, {{"scene", scene}})["metadata"]["id"];

@@ -14,6 +14,8 @@ endif()
 add_executable(monitor_rates monitor_rates.cc)
 target_link_libraries(monitor_rates PRIVATE shearcell::core CLI11::CLI11)
 target_include_directories(monitor_rates PRIVATE ${PROJECT_SOURCE_DIR}/tests/core)
+add_executable(monitor_replay monitor_replay.cc)
+target_link_libraries(monitor_replay PRIVATE shearcell::core CLI11::CLI11)
 
 # The daemon measured end to end (not a test, no Google Benchmark): control latency, stream
 # throughput, cost against the offline runner. bench/daemon_measure.sh builds and runs it.

@@ -43,7 +43,7 @@ DIAGNOSTICS = [("height", "H")]
 SHEAR_STRAIN = {0.01: 30.0, 0.1: 60.0, 0.3: 120.0}
 
 
-def scene(inertial_number, replica, seeds):
+def scene(inertial_number, replica, seeds, strain=None):
     """400 grains, L = 20 d (H ~ 21 d), mu = 0.4, e = 0.1, kappa = 1e4, the fast preset's
     integrator (Verlet, dt = tau_c / 25): what is measured is the error bar, not dt's bias."""
     return {
@@ -58,21 +58,26 @@ def scene(inertial_number, replica, seeds):
         "numerics": {"integrator": "velocity_verlet",
                      "time_step": 0.04 if seeds else 0.04 * (1 + 1e-6 * replica)},
         "observables": {"network": False},
-        "run": {"shear_strain": SHEAR_STRAIN[inertial_number], "sample_every_strain": 0.05},
+        "run": {"shear_strain": strain or SHEAR_STRAIN[inertial_number], "sample_every_strain": 0.05},
     }
 
 
 def coverage(values, errors):
-    """Fractions of replicas within 1 and 2 of their errors of the mean of all replicas."""
-    mean = statistics.fmean(values)
+    """Fractions of the replicas that print an error lying within 1 and 2 of it of their mean.
+    What is judged is the claim "value +- error": a replica that prints no error (its steady
+    part too short to tell it) claims nothing, and its value, averaged over whatever part it
+    had, is left out of the mean and the scatter too (it is counted, and a cell with more than
+    a tenth of such replicas fails). The scatter of all replicas is kept beside it."""
     pairs = [(v, e) for v, e in zip(values, errors) if e is not None]
-    if not pairs:
+    if len(pairs) < 2:
         return None
+    mean = statistics.fmean(v for v, _ in pairs)
     one = sum(abs(v - mean) <= e for v, e in pairs) / len(pairs)
     two = sum(abs(v - mean) <= 2 * e for v, e in pairs) / len(pairs)
-    scatter = statistics.stdev(values) if len(values) > 1 else float("nan")
+    scatter = statistics.stdev(v for v, _ in pairs)
     median_error = statistics.median(e for _, e in pairs)
     return {"within_one": one, "within_two": two, "scatter": scatter,
+            "scatter_all": statistics.stdev(values),
             "median_error": median_error, "ratio": median_error / scatter if scatter else None,
             "mean": mean, "with_error": len(pairs), "replicas": len(values)}
 
@@ -116,19 +121,24 @@ def write_doc(path, table, document):
            "with one seed (the same grains) and time steps that differ by a relative 1e-6 r "
            "(independent trajectories of one sample), ")
         + "each sheared "
-        "to a fixed strain (30, 60 and 120 at I_g = 0.01, 0.1, 0.3) and averaged over the steady part "
-        "its monitor found.",
+        "to a fixed strain ("
+        + (f"{document['shear_strain']:g}" if document.get("shear_strain") else
+           "30, 60 and 120 at I_g = 0.01, 0.1, 0.3")
+        + ") and averaged over the steady part its monitor found.",
         "",
-        "A replica's value counts as covered when it lies within its own reported error "
-        "(twice its error) of the mean of all replicas. Honest Gaussian errors cover 68.3% "
-        "(95.4%); the issue's bounds are 0.60-0.76 within one error and at least 0.90 within "
-        "two. *ratio* is the median reported error over the replicas' standard deviation "
+        "What is judged is the claim *value ± error* of the replicas that print an error: one "
+        "counts as covered when it lies within its own reported error (twice its error) of "
+        "their mean. A replica that prints no error (`± ?`: its steady part too short to tell "
+        "it) claims nothing and is left out of the mean and the scatter; a cell where more than "
+        "a tenth of the replicas print none fails. Honest Gaussian errors cover 68.3% (95.4%); "
+        "the issue's bounds are 0.60-0.76 within one error and at least 0.90 within two. "
+        "*ratio* is the median reported error over the standard deviation of those replicas "
         "(1 for honest errors; the standard deviation of 30 replicas is itself uncertain by "
-        "about 13%).",
+        "about 13%). *all* is the standard deviation of every replica's value, errors or not.",
         "",
         "| I_g | observable | replicas with an error | within 1 error | within 2 errors | "
-        "median error | replica scatter | ratio | pass |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "median error | scatter | all | ratio | pass |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     all_pass = True
     for ig in INERTIAL_NUMBERS:
@@ -139,11 +149,12 @@ def write_doc(path, table, document):
             ok = passes(c)
             all_pass = all_pass and (ok or not judged)
             if c is None:
-                lines.append(f"| {ig:g} | {label} | - | - | - | - | - | - | no |")
+                lines.append(f"| {ig:g} | {label} | - | - | - | - | - | - | - | no |")
                 continue
             lines.append(
                 f"| {ig:g} | {label} | {c['with_error']}/{c['replicas']} | {c['within_one']:.2f} | "
                 f"{c['within_two']:.2f} | {c['median_error']:.2g} | {c['scatter']:.2g} | "
+                f"{c['scatter_all']:.2g} | "
                 f"{c['ratio']:.2f} | {('yes' if ok else 'no') if judged else '(diagnostic)'} |")
     lines += ["", "| I_g | steady replicas | CPU s (all replicas) |", "|---|---|---|"]
     for ig in INERTIAL_NUMBERS:
@@ -170,6 +181,10 @@ def main():
     parser.add_argument("--out", default="validation/out/coverage")
     parser.add_argument("--cli", default="build/client/shearcell")
     parser.add_argument("--doc", default="docs/coverage.md")
+    parser.add_argument("--inertial-numbers", type=float, nargs="+", default=INERTIAL_NUMBERS,
+                        help="run only these I_g (of %s)" % INERTIAL_NUMBERS)
+    parser.add_argument("--shear-strain", type=float,
+                        help="every replica to this strain (default: %s by I_g)" % SHEAR_STRAIN)
     parser.add_argument("--analyze-only", action="store_true",
                         help="rewrite the report from OUT/results.json")
     args = parser.parse_args()
@@ -181,7 +196,7 @@ def main():
     else:
         if not os.access(args.cli, os.X_OK):
             sys.exit(f"error: {args.cli} is not an executable; build first (make build)")
-        points = [scene(ig, r, args.seeds) for ig in INERTIAL_NUMBERS
+        points = [scene(ig, r, args.seeds, args.shear_strain) for ig in args.inertial_numbers
                   for r in range(1, args.replicas + 1)]
         points.sort(key=lambda p: p["control"]["inertial_number"])  # the costly ones first
         started = time.time()
@@ -200,7 +215,7 @@ def main():
                       f"since {summary['steady_state']['steady_since']} mu* = {mu.get('value')} "
                       f"+- {mu.get('error')}  {summary['cpu_seconds']:.0f} s CPU", flush=True)
         document = {"replicas": args.replicas, "seeds": args.seeds, "jobs": args.jobs,
-                    "cpu": runs.cpu_model(),
+                    "shear_strain": args.shear_strain, "cpu": runs.cpu_model(),
                     "wall_seconds": time.time() - started, "results": results, "failed": failed}
         with open(results_path, "w") as f:
             json.dump(document, f, indent=1)

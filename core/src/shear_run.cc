@@ -23,9 +23,14 @@ SteadyStateConfig shear_monitor_config(double block_strain, double relative_tole
                                        double burn_in_strain, double min_effective_samples,
                                        double false_alarm_rate) {
   SteadyStateConfig c;
-  // Sec. IV.A: steady means constant time-averaged H, mu*, nu and E_c.
-  for (const char* name : {"height", "friction", "solid_fraction", "kinetic_energy"})
+  // Sec. IV.A: steady means constant time-averaged H, mu*, nu and E_c. The kinetic energy
+  // takes part in the onset only: its slow variations are part of the steady flow (Sec. V.C:
+  // it "fluctuates in time, with sudden peaks [...] and slow variations"). In 30 replicas at
+  // I_g = 0.3 its 10-strain means wandered by +-8% over some 50 strain, and it raised 0.23
+  // alarms per 100 strain against the designed 0.001 (bench/monitor_replay).
+  for (const char* name : {"height", "friction", "solid_fraction"})
     c.series.push_back({name, relative_tolerance});
+  c.series.push_back({"kinetic_energy", relative_tolerance, /*detect_changes=*/false});
   c.block_strain = block_strain;
   c.burn_in_strain = burn_in_strain;
   c.min_effective_samples = min_effective_samples;

@@ -21,7 +21,8 @@ namespace shearcell {
 namespace {
 
 constexpr char kMagic[8] = {'S', 'H', 'S', 'T', 'E', 'A', 'D', 'Y'};
-constexpr std::uint32_t kFormatVersion = 3;  // 3: warm-up detection and CUSUM
+// 3: warm-up detection and CUSUM; 4: which series detect changes (3 is read: all of them).
+constexpr std::uint32_t kFormatVersion = 4;
 constexpr std::uint64_t kMaxPayload = std::uint64_t{1} << 32;
 // A standard deviation below this fraction of the series' magnitude is rounding: a constant
 // series whose samples differ in the last bits would otherwise alarm on arbitrary z.
@@ -106,8 +107,11 @@ SteadyStateMonitor::SteadyStateMonitor(SteadyStateConfig config) : config_(std::
     throw std::invalid_argument(config_error("false_alarm_rate", "must be in (0, 1)"));
 
   series_count_ = c.series.size();
-  // One-sided charts: 2 K of them, 100 / block_strain blocks per 100 strain.
-  const double charts = 2.0 * static_cast<double>(series_count_);
+  // One-sided charts: two per series that detects changes, 100 / block_strain blocks per 100
+  // strain.
+  const double detecting = static_cast<double>(std::count_if(
+      c.series.begin(), c.series.end(), [](const SteadySeriesDef& d) { return d.detect_changes; }));
+  const double charts = 2.0 * std::max(1.0, detecting);
   const double run_length = charts * (100.0 / c.block_strain) / c.false_alarm_rate;
   threshold_ = stats::cusum_threshold(std::max(1.0, run_length), kAllowance);
   open_sums_.assign(series_count_, 0.0);
@@ -333,6 +337,14 @@ void SteadyStateMonitor::follow_steady_state(const std::vector<double>& block_me
   double worst_excess = 1;
   for (std::size_t s = 0; s < series_count_; ++s) {
     SeriesStatus& st = status_[s];
+    if (!config_.series[s].detect_changes) {
+      st.cusum = 0;
+      st.stationary = true;
+      describe(st,
+               stats::statistical_inefficiency(column(s, s0, n), config_.min_effective_samples),
+               steady_since_, spacing, config_.min_effective_samples);
+      continue;
+    }
     // The steady part before this block is the reference. Its mean's error persists from
     // block to block, so it adds to the CUSUM's drift: with var_ref <= var_block / 64 it adds
     // at most 0.125 sd a block (against k = 0.5). Only then is a running excursion left out of
@@ -448,7 +460,8 @@ void SteadyStateMonitor::save(std::ostream& out) const {
   payload(config_.block_strain), payload(config_.burn_in_strain);
   payload(config_.min_effective_samples), payload(config_.false_alarm_rate);
   payload(static_cast<std::uint64_t>(config_.series.size()));
-  for (const SteadySeriesDef& s : config_.series) payload(s.name), payload(s.relative_tolerance);
+  for (const SteadySeriesDef& s : config_.series)
+    payload(s.name), payload(s.relative_tolerance), payload(s.detect_changes);
   fields(*this, payload);
 
   bytes::Writer frame;
@@ -470,7 +483,7 @@ SteadyStateMonitor SteadyStateMonitor::load(std::istream& in) {
   std::uint32_t version = 0;
   std::uint64_t size = 0;
   head(version), head(size);
-  if (version != kFormatVersion)
+  if (version != kFormatVersion && version != 3)
     throw CheckpointError("steady-state checkpoint format version " + std::to_string(version) +
                           " is not supported (this build reads version " +
                           std::to_string(kFormatVersion) + ")");
@@ -493,7 +506,10 @@ SteadyStateMonitor SteadyStateMonitor::load(std::istream& in) {
   r(series);
   if (series > payload.size()) throw CheckpointError("steady-state checkpoint is truncated");
   config.series.resize(series);
-  for (SteadySeriesDef& s : config.series) r(s.name), r(s.relative_tolerance);
+  for (SteadySeriesDef& s : config.series) {
+    r(s.name), r(s.relative_tolerance);
+    if (version >= 4) r(s.detect_changes);
+  }
   std::optional<SteadyStateMonitor> monitor;
   try {
     monitor.emplace(std::move(config));

@@ -7,12 +7,14 @@
 
 #include <array>
 #include <cmath>
+#include <cstring>
 #include <random>
 #include <sstream>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
+#include "../../core/src/byte_stream.h"  // the checkpoint's checksum, to write a format 3
 #include "shearcell/core/checkpoint.h"
 #include "shearcell/core/steady_state.h"
 #include "ar1_noise.h"
@@ -181,6 +183,40 @@ TEST(SteadyState, ARelaxationIsLeftOutOfTheSteadyPart) {
   }
 }
 
+// A series that takes part in the onset only (detect_changes false, the runs' kinetic
+// energy): its warm-up holds the verdict back as any series' does, but once steady a step of
+// 10 standard deviations in it raises no alarm, while the same step in a detecting series
+// does (within 12 blocks, as above).
+TEST(SteadyState, ASeriesThatDoesNotDetectChangesTakesPartInTheOnsetOnly) {
+  const double phi = std::exp(-1.0);
+  const double sd_block = std::sqrt((1 + phi) / (1 - phi) / kSamplesPerBlock);
+  for (const bool detects : {false, true}) {
+    SteadyStateConfig config = config_for({"H", "E"});
+    config.series[1].detect_changes = detects;
+    SteadyStateMonitor monitor(config);
+    Ar1 h(1.0, 41), e(1.0, 42);
+    const auto add = [&](long i, double shift) {
+      // E relaxes from 20 sd with a decay strain of 3: the onset waits for it.
+      const double relaxation = 20 * sd_block * std::exp(-static_cast<double>(i) * kStrainStep / 3);
+      monitor.add(static_cast<double>(i) * kStrainStep,
+                  std::array<double, 2>{h.next(), e.next() + relaxation + shift});
+    };
+    for (long i = 0; i < 2000; ++i) add(i, 0);
+    ASSERT_TRUE(monitor.steady()) << "detects " << detects;
+    EXPECT_GT(*monitor.steady_since(), 3.0) << "E's relaxation is left out";
+    for (long i = 2000; i < 2000 + 12 * kSamplesPerBlock; ++i) add(i, 10 * sd_block);
+    if (detects) {
+      EXPECT_EQ(monitor.changes_detected(), 1u);
+      ASSERT_TRUE(monitor.last_change());
+      EXPECT_EQ(monitor.last_change()->series, "E");
+    } else {
+      EXPECT_EQ(monitor.changes_detected(), 0u);
+      EXPECT_TRUE(monitor.steady());
+      EXPECT_EQ(monitor.series_status()[1].cusum, 0.0);
+    }
+  }
+}
+
 // A series still drifting (a ramp of 0.2 sd a strain, 10 sd over the run) is reported as a
 // sequence of changes naming it: at least two over 50 strain, and no steady part longer than
 // 25 strain (the CUSUM of a drift against the mean before it needs 10 to 23 strain here to
@@ -298,8 +334,42 @@ TEST(SteadyState, DamagedCheckpointsAreRefused) {
   std::string other_version = bytes;
   other_version[8] = 2;
   EXPECT_THROW(load(other_version), CheckpointError);
+  other_version[8] = 5;
+  EXPECT_THROW(load(other_version), CheckpointError);
   EXPECT_THROW(load("SHEARCKP" + bytes.substr(8)), CheckpointError);
   EXPECT_NO_THROW(load(bytes));
+}
+
+// A checkpoint of format 3 (written before series could stay out of change detection) is
+// still read, every series detecting changes as it did then: the state continues exactly as
+// that of the same monitor saved in format 4.
+TEST(SteadyState, AFormatThreeCheckpointResumesWithEverySeriesDetectingChanges) {
+  SteadyStateMonitor monitor(config_for({"H", "mu_star"}));
+  Ar1 a(2.0, 7), b(3.0, 8);
+  for (long n = 0; n < 3000; ++n)
+    monitor.add(static_cast<double>(n) * kStrainStep, std::array<double, 2>{a.next(), b.next()});
+  const std::string v4 = saved(monitor);
+  // Frame: magic, u32 version, u64 size, payload, u64 checksum. Payload: four doubles, u64
+  // series count, then per series u64 length, name, double tolerance and (format 4) a bool.
+  std::string payload = v4.substr(20, v4.size() - 28);
+  std::size_t at = 4 * 8 + 8;
+  for (int k = 0; k < 2; ++k) {
+    std::uint64_t length = 0;
+    std::memcpy(&length, payload.data() + at, 8);
+    at += 8 + length + 8;
+    ASSERT_EQ(payload[at], 1) << "detect_changes of series " << k;
+    payload.erase(at, 1);
+  }
+  std::string v3 = v4.substr(0, 8);
+  const std::uint32_t version = 3;
+  const std::uint64_t size = payload.size(), sum = bytes::checksum(payload);
+  v3.append(reinterpret_cast<const char*>(&version), 4);
+  v3.append(reinterpret_cast<const char*>(&size), 8);
+  v3 += payload;
+  v3.append(reinterpret_cast<const char*>(&sum), 8);
+  std::istringstream in(v3);
+  const SteadyStateMonitor restored = SteadyStateMonitor::load(in);
+  EXPECT_EQ(saved(restored), v4);
 }
 
 // Expects std::invalid_argument whose message contains `field`.

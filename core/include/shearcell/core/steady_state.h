@@ -62,6 +62,11 @@ struct SteadySeriesDef {
   /// A shift smaller than relative_tolerance * |mean| is never worth an alarm, so a very quiet
   /// series (H) is not called transient for a physically irrelevant 0.01% change. 0: none.
   double relative_tolerance = 0.0;
+  /// False: the series takes part in the onset (its warm-up must be over) but not in change
+  /// detection, for a series whose slow variations belong to the steady flow itself (the
+  /// kinetic energy: da Cruz et al. 2005, Sec. V.C, "slow variations associated to the
+  /// intermediate situations" between shear localised at either wall).
+  bool detect_changes = true;
 };
 
 /// Plain definition of a monitor; checked by the SteadyStateMonitor constructor.

@@ -38,6 +38,9 @@
 //     100 runs alarmed for correlation strains up to 0.25, but 2 did at 1 strain and 11 at
 //     2.5 (designed: 0.1): where the noise decorrelates slowly, the first steady stretch is
 //     too short to know it and the stated rate does not hold.
+//     A series may take part in stage 1 only (SteadySeriesDef::detect_changes): one whose
+//     slow variations belong to the steady flow would otherwise alarm on them (a run's kinetic
+//     energy did, 0.23 times per 100 strain at I_g = 0.3: bench/monitor_replay).
 // reset() (a control change) forgets everything, as a new run would.
 //
 // Memory: the samples since the last reset, up to kMaxStoredSamples per series; beyond, pairs

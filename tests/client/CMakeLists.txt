@@ -58,3 +58,11 @@ target_compile_definitions(test_client_sweep_headless PRIVATE
   SHEARCELL_PROTO_DIR="${PROJECT_SOURCE_DIR}/proto")
 add_dependencies(test_client_sweep_headless shearcell shearcelld)
 gtest_discover_tests(test_client_sweep_headless PROPERTIES TIMEOUT 120)
+
+# The Python client (client/python, issue 16) against the real shearcelld, with Debian's
+# interpreter (python3-numpy; python3-zmq and python3-matplotlib for the parts that use them).
+# Exits 77 (skipped) without numpy.
+add_test(NAME PythonClient.DrivesARealDaemon
+  COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/client/python/tests/test_client.py
+          $<TARGET_FILE:shearcelld> ${CMAKE_CURRENT_BINARY_DIR}/python_client)
+set_tests_properties(PythonClient.DrivesARealDaemon PROPERTIES TIMEOUT 180 SKIP_RETURN_CODE 77)

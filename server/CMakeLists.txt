@@ -37,12 +37,15 @@ endif()
 # libssl-dev. libzmq's CURVE (libsodium) needs nothing more here.
 find_package(OpenSSL REQUIRED)
 
+# Metrics in Prometheus' data model and text format: prometheus-cpp's core (Debian
+# prometheus-cpp-dev); its HTTP exposer is not used (/metrics is a REST route).
+find_package(prometheus-cpp CONFIG REQUIRED)
 add_library(shearcell_server_api STATIC run_documents.cc rest_api.cc zmq_api.cc
-  zmq_envelope.cc daemon_config.cc tls_context.cc zap_authenticator.cc)
+  zmq_envelope.cc daemon_config.cc daemon_metrics.cc tls_context.cc zap_authenticator.cc)
 add_library(shearcell::server_api ALIAS shearcell_server_api)
 target_include_directories(shearcell_server_api PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell_server_api
-  PUBLIC shearcell::server_engine
+  PUBLIC shearcell::server_engine prometheus-cpp::core
   PRIVATE PkgConfig::HTTPLIB cppzmq CLI11::CLI11 Threads::Threads shearcell::curve_keys
   OpenSSL::SSL OpenSSL::Crypto spdlog::spdlog)
 

@@ -152,6 +152,15 @@ void apply_config_json(DaemonConfig& config, const std::string& text) {
       config.curve_secret_key = string_value(value, path);
     } else if (key == "curve_authorized_keys") {
       config.curve_authorized_keys = string_value(value, path);
+    } else if (key == "metrics_run_labels") {
+      if (!value.is_array()) throw ConfigError(path + ": expected an array of label keys");
+      config.metrics_run_labels.clear();
+      for (const auto& v : value) config.metrics_run_labels.push_back(string_value(v, path));
+    } else if (key == "metrics_keep_seconds") {
+      if (!value.is_number() || !(value.get<double>() >= 0 && value.get<double>() <= 86400))
+        throw ConfigError(path + ": expected a number of seconds in [0, 86400], got " +
+                          describe(value));
+      config.metrics_keep_seconds = value.get<double>();
     } else if (key == "insecure") {
       if (!value.is_boolean()) throw ConfigError(path + ": expected true or false");
       config.insecure = value.get<bool>();
@@ -290,6 +299,8 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   std::optional<std::string> executor, worker_endpoint, worker_binary, slurm_partition,
       slurm_account, sbatch;
   std::optional<std::uint64_t> max_attempts;
+  std::optional<std::vector<std::string>> metrics_run_labels;
+  std::optional<double> metrics_keep_seconds;
   bool no_zmq = false, insecure = false;
 
   app.add_option("--config", config_file, "JSON config file (keys: the flags, '_' for '-')");
@@ -344,6 +355,13 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   app.add_option("--sbatch", sbatch,
                  "The sbatch command (default sbatch on PATH; squeue, scancel, scontrol are "
                  "taken from its directory)");
+  app.add_option("--metrics-run-labels", metrics_run_labels,
+                 "User label keys shown on every run's /metrics series, comma-separated (a "
+                 "whitelist: each distinct value is a new series)")
+      ->delimiter(',');
+  app.add_option("--metrics-keep-seconds", metrics_keep_seconds,
+                 "A run's /metrics series stay this long after it ended (default 600)")
+      ->check(CLI::Range(0.0, 86400.0));
   app.add_flag("--insecure", insecure,
                "Allow a non-loopback --bind without TLS or CURVE (logs a warning)");
 
@@ -400,6 +418,8 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   if (curve_secret_key) config.curve_secret_key = *curve_secret_key;
   if (curve_authorized_keys) config.curve_authorized_keys = *curve_authorized_keys;
   if (insecure) config.insecure = true;
+  if (metrics_run_labels) config.metrics_run_labels = *metrics_run_labels;
+  if (metrics_keep_seconds) config.metrics_keep_seconds = *metrics_keep_seconds;
   if (executor) config.executor.kind = *executor;
   if (worker_endpoint) config.executor.worker_endpoint = *worker_endpoint;
   if (worker_binary) config.executor.worker_binary = *worker_binary;

@@ -62,6 +62,9 @@ struct DaemonConfig {
   std::filesystem::path curve_authorized_keys;  ///< client public keys admitted by CURVE
   ExecutorConfig executor;  ///< --executor and the worker and Slurm flags (executor.h)
   bool insecure = false;  ///< beyond loopback without TLS or CURVE (a warning is logged)
+  /// User label keys copied onto every run's /metrics series (daemon_metrics.h).
+  std::vector<std::string> metrics_run_labels;
+  double metrics_keep_seconds = 600;  ///< a run's /metrics series stay this long after it ends
 
   /// Filled by load_key_files from curve_secret_key (empty without CURVE).
   std::string curve_server_secret, curve_server_public;

@@ -174,12 +174,16 @@ int main(int argc, char** argv) {
     rest_config.replay_capacity = kReplayPerRun;
     rest_config.tls_cert = config.tls_cert;
     rest_config.tls_key = config.tls_key;
+    rest_config.metrics.data_root = config.data_root;
+    rest_config.metrics.workers = engine_config.workers;
+    rest_config.metrics.keep_finished_seconds = config.metrics_keep_seconds;
+    rest_config.metrics.run_labels = config.metrics_run_labels;
     if (zmq) {
       rest_config.zmq_endpoints = {{"control", endpoints.control},
                                    {"data", endpoints.data},
                                    {"snapshot", endpoints.snapshot}};
       ZmqApi* z = zmq.get();
-      rest_config.extra_metrics = [z] { return z->metrics_text(); };
+      rest_config.extra_metrics = [z] { return z->metric_families(); };
       rest_config.zmq_dropped = [z] { return z->dropped(); };
     }
     rest = std::make_unique<RestApi>(engine, bus, rest_config);

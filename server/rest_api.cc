@@ -23,6 +23,7 @@
 #include <sstream>
 #include <thread>
 
+#include "metric_families.h"
 #include "run_store.h"
 #include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/run_outputs.h"
@@ -38,6 +39,10 @@ using nlohmann::json;
 using proto::ErrorCode;
 using proto::ProtoError;
 using Clock = std::chrono::steady_clock;
+
+// When the request this HTTP thread serves arrived (set before routing, read by the logger
+// after the response: both run on the thread that serves the request).
+thread_local Clock::time_point request_start;
 
 constexpr const char* kJson = "application/json";
 constexpr const char* kProblem = "application/problem+json";
@@ -112,27 +117,6 @@ std::optional<std::uint64_t> parse_if_match(const httplib::Request& req) {
 }
 
 
-std::string prometheus_label(const std::string& value) {
-  std::string out;
-  for (const char c : value) {
-    if (c == '\\' || c == '"') out += '\\';
-    if (c == '\n') {
-      out += "\\n";
-      continue;
-    }
-    out += c;
-  }
-  return out;
-}
-
-std::string format_double(double x) {
-  if (std::isnan(x)) return "NaN";
-  if (std::isinf(x)) return x > 0 ? "+Inf" : "-Inf";
-  char buf[64];
-  std::snprintf(buf, sizeof buf, "%.17g", x);
-  return buf;
-}
-
 /// The values of query parameter `name`, read from the raw target: httplib's own parser keeps
 /// only the text after the last '=' of a pair, and a label selector "k=v" has one inside.
 std::vector<std::string> raw_query_values(const httplib::Request& req, const std::string& name) {
@@ -199,16 +183,17 @@ struct RestApi::Impl {
   std::atomic<std::size_t> open_streams{0};
 
   mutable std::mutex metrics_mutex;
-  std::map<std::pair<std::string, int>, std::uint64_t> requests;  // (route, status)
   std::uint64_t closed_stream_drops = 0;
   std::set<std::shared_ptr<EventQueue>> stream_queues;
+  DaemonMetrics metrics;
 
   Impl(RunEngine& e, EventBus& b, RestConfig c)
       : engine(e),
         bus(b),
         config(std::move(c)),
         owned_server(make_server(config)),
-        server(*owned_server) {}
+        server(*owned_server),
+        metrics(e, config.metrics) {}
 
   static std::unique_ptr<httplib::Server> make_server(const RestConfig& config);
 
@@ -251,7 +236,7 @@ struct RestApi::Impl {
   void latest_profile(const httplib::Request& req, httplib::Response& res) const;
   void snapshot(const httplib::Request& req, httplib::Response& res);
   void events(const httplib::Request& req, httplib::Response& res);
-  std::string metrics_text() const;
+  std::string metrics_text();
 };
 
 std::optional<Principal> RestApi::Impl::authenticate(const httplib::Request& req) const {
@@ -280,6 +265,7 @@ void RestApi::Impl::install() {
 
   // Authentication and shutdown come before routing (and before a body is read).
   server.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
+    request_start = Clock::now();  // this thread's request, until the logger reads it
     const bool probe = req.path == "/livez" || req.path == "/readyz";
     if (!probe) {
       const auto principal = authenticate(req);
@@ -342,8 +328,8 @@ void RestApi::Impl::install() {
         write_problem(res, ErrorCode::internal, what, req.path);
       });
   server.set_logger([this](const httplib::Request& req, const httplib::Response& res) {
-    std::lock_guard lock(metrics_mutex);
-    ++requests[{route_label(req), res.status}];
+    metrics.observe_request(route_label(req), res.status,
+                            std::chrono::duration<double>(Clock::now() - request_start).count());
   });
 
   server.Get("/livez", [](const httplib::Request&, httplib::Response& res) {
@@ -752,77 +738,29 @@ void RestApi::Impl::events(const httplib::Request& req, httplib::Response& res) 
 // ---------------------------------------------------------------------------------------------
 // Metrics
 
-std::string RestApi::Impl::metrics_text() const {
-  const EngineMetrics m = engine.metrics();
-  std::ostringstream out;
-  out << "# HELP shearcell_runs Runs by state.\n# TYPE shearcell_runs gauge\n";
-  for (const proto::RunState s :
-       {proto::RunState::pending, proto::RunState::running, proto::RunState::paused,
-        proto::RunState::succeeded, proto::RunState::failed, proto::RunState::cancelled}) {
-    const auto it = m.runs_by_state.find(s);
-    out << "shearcell_runs{state=\"" << proto::state_name(s) << "\"} "
-        << (it == m.runs_by_state.end() ? 0 : it->second) << "\n";
-  }
-  out << "# HELP shearcell_queue_length Runs waiting for a worker.\n"
-         "# TYPE shearcell_queue_length gauge\n"
-      << "shearcell_queue_length " << m.queue_length << "\n";
-  out << "# HELP shearcell_steps_per_second_total Time steps per second, all running runs.\n"
-         "# TYPE shearcell_steps_per_second_total gauge\n"
-      << "shearcell_steps_per_second_total " << format_double(m.steps_per_second) << "\n";
-  // Per run for the running ones only: at most `workers` label values.
-  out << "# HELP shearcell_steps_per_second Time steps per second of a running run.\n"
-         "# TYPE shearcell_steps_per_second gauge\n";
-  for (const auto& p : m.running) {
-    out << "shearcell_steps_per_second{run=\"" << prometheus_label(p.run) << "\"} "
-        << format_double(p.steps_per_second) << "\n";
-  }
-  out << "# HELP shearcell_run_strain Shear strain of a running run.\n"
-         "# TYPE shearcell_run_strain gauge\n";
-  for (const auto& p : m.running) {
-    out << "shearcell_run_strain{run=\"" << prometheus_label(p.run) << "\"} "
-        << format_double(p.strain) << "\n";
-  }
-  out << "# HELP shearcell_run_target_strain Shear strain at which a running run stops.\n"
-         "# TYPE shearcell_run_target_strain gauge\n";
-  for (const auto& p : m.running) {
-    out << "shearcell_run_target_strain{run=\"" << prometheus_label(p.run) << "\"} "
-        << format_double(p.target_strain) << "\n";
-  }
-  out << "# HELP shearcell_steps_total Time steps done by a running run.\n"
-         "# TYPE shearcell_steps_total counter\n";
-  for (const auto& p : m.running) {
-    if (const auto run = engine.get(p.run)) {
-      out << "shearcell_steps_total{run=\"" << prometheus_label(p.run) << "\"} " << run->status.step
-          << "\n";
-    }
-  }
+std::string RestApi::Impl::metrics_text() {
+  using metrics::add;
   std::uint64_t dropped = 0;
-  std::map<std::pair<std::string, int>, std::uint64_t> requests_copy;
   std::size_t streams = 0;
   {
     std::lock_guard lock(metrics_mutex);
     dropped = closed_stream_drops;
     for (const auto& q : stream_queues) dropped += q->dropped();
-    requests_copy = requests;
     streams = stream_queues.size();
   }
-  out << "# HELP shearcell_events_dropped_total Events dropped for slow consumers.\n"
-         "# TYPE shearcell_events_dropped_total counter\n"
-      << "shearcell_events_dropped_total{consumer=\"sse\"} " << dropped << "\n";
-  if (config.zmq_dropped) {
-    out << "shearcell_events_dropped_total{consumer=\"zmq\"} " << config.zmq_dropped() << "\n";
-  }
-  out << "# HELP shearcell_event_streams Open /events connections.\n"
-         "# TYPE shearcell_event_streams gauge\n"
-      << "shearcell_event_streams " << streams << "\n";
-  out << "# HELP shearcell_http_requests_total HTTP requests by route and status.\n"
-         "# TYPE shearcell_http_requests_total counter\n";
-  for (const auto& [key, n] : requests_copy) {
-    out << "shearcell_http_requests_total{route=\"" << prometheus_label(key.first) << "\",code=\""
-        << key.second << "\"} " << n << "\n";
-  }
-  if (config.extra_metrics) out << config.extra_metrics();
-  return out.str();
+  std::vector<prometheus::MetricFamily> more;
+  auto drops = metrics::counter("shearcell_events_dropped_total",
+                                "Events dropped for slow consumers, by consumer.");
+  add(drops, static_cast<double>(dropped), {{"consumer", "sse"}});
+  if (config.zmq_dropped)
+    add(drops, static_cast<double>(config.zmq_dropped()), {{"consumer", "zmq"}});
+  more.push_back(std::move(drops));
+  auto open = metrics::gauge("shearcell_event_streams", "Open /events connections.");
+  add(open, static_cast<double>(streams));
+  more.push_back(std::move(open));
+  if (config.extra_metrics)
+    for (auto& f : config.extra_metrics()) more.push_back(std::move(f));
+  return metrics.text(more);
 }
 
 std::unique_ptr<httplib::Server> RestApi::Impl::make_server(const RestConfig& config) {

@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "access.h"
+#include "daemon_metrics.h"
 #include "event_bus.h"
 #include "run_documents.h"
 #include "run_engine.h"
@@ -48,8 +49,10 @@ struct RestConfig {
   std::size_t max_observable_rows = 10000;  ///< per /observables response
   /// The bus's replay_per_run: a Last-Event-ID older than a full ring gets event: resync.
   std::size_t replay_capacity = 2048;
-  /// More Prometheus lines for /metrics (the ZeroMQ side's counters); may be empty.
-  std::function<std::string()> extra_metrics;
+  /// What /metrics shows of the daemon and its runs (daemon_metrics.h).
+  MetricsConfig metrics;
+  /// More metric families for /metrics (the ZeroMQ side's counters); may be empty.
+  std::function<std::vector<prometheus::MetricFamily>()> extra_metrics;
   /// Events dropped by the ZeroMQ publisher, for shearcell_events_dropped_total; may be empty.
   std::function<std::uint64_t()> zmq_dropped;
   /// Both set: HTTPS only (tls_context.h), with this PEM certificate chain and private key.

@@ -350,6 +350,10 @@ std::optional<proto::Run> RunEngine::modify(const std::string& id,
 
 void RunEngine::note_state(const std::string& id, RunState state) {
   std::lock_guard lock(states_mutex_);
+  const auto it = states_.find(id);
+  // An end counts once, when a known run reaches it (not when start() reads a finished one).
+  if (it != states_.end() && !proto::is_terminal(it->second) && proto::is_terminal(state))
+    ++finished_[state];
   states_[id] = state;
 }
 
@@ -893,6 +897,7 @@ EngineMetrics RunEngine::metrics() const {
   {
     std::lock_guard lock(states_mutex_);
     for (const auto& [id, state] : states_) ++m.runs_by_state[state];
+    m.finished = finished_;
   }
   std::lock_guard lock(mutex_);
   m.queue_length = queue_.size();

@@ -81,6 +81,8 @@ struct EngineMetrics {
     double strain = 0, target_strain = 0, steps_per_second = 0;
   };
   std::vector<Progress> running;  ///< at most `workers` entries: bounded label cardinality
+  /// Runs that reached SUCCEEDED, FAILED or CANCELLED since this engine started.
+  std::map<proto::RunState, std::uint64_t> finished;
 };
 
 class RunEngine {
@@ -171,6 +173,8 @@ class RunEngine {
   /// run waiting for space, or an API request refused for it; the latter cleared once a
   /// probe write in the data root succeeds, tried at most every storage_retry_seconds).
   std::optional<std::string> storage_problem();
+  /// Some write fails for lack of space now (no probe: what the writers last reported).
+  bool storage_failing() const { return health_.any(); }
 
  private:
   using Active = HeldRun;  // per-run state shared with its driver (mailbox, flags, progress)
@@ -230,6 +234,7 @@ class RunEngine {
   std::deque<std::string> queue_;
   std::map<std::string, std::shared_ptr<Active>> active_;
   std::map<std::string, proto::RunState> states_;  // cache of every stored run's state
+  std::map<proto::RunState, std::uint64_t> finished_;  // ends seen since start (states_mutex_)
   std::vector<std::thread> workers_;
   std::atomic<bool> stopping_{false};
   bool started_ = false;

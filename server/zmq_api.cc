@@ -9,6 +9,8 @@
 // socket is served too, in line with the other requests).
 #include "zmq_api.h"
 
+#include "metric_families.h"
+
 #include <array>
 #include <atomic>
 #include <bit>
@@ -689,37 +691,39 @@ std::uint64_t ZmqApi::dropped() const { return impl_->dropped(); }
 
 bool ZmqApi::curve() const { return impl_->zap != nullptr; }
 
-std::string ZmqApi::metrics_text() const {
+std::vector<prometheus::MetricFamily> ZmqApi::metric_families() const {
+  using metrics::add;
   const Impl& s = *impl_;
-  std::ostringstream out;
+  std::vector<prometheus::MetricFamily> out;
   std::lock_guard lock(s.metrics_mutex);
-  out << "# HELP shearcell_zmq_messages_total Messages published on the data socket, by type.\n"
-         "# TYPE shearcell_zmq_messages_total counter\n";
-  for (const auto& [type, n] : s.published) {
-    out << "shearcell_zmq_messages_total{type=\"" << type << "\"} " << n << "\n";
-  }
-  const std::uint64_t dropped = s.queue ? s.queue->dropped() : 0;
-  out << "# HELP shearcell_zmq_dropped_total Events the publisher dropped (its queue was full).\n"
-         "# TYPE shearcell_zmq_dropped_total counter\n"
-      << "shearcell_zmq_dropped_total " << dropped << "\n";
-  out << "# HELP shearcell_zmq_requests_total Requests on the control and snapshot sockets.\n"
-         "# TYPE shearcell_zmq_requests_total counter\n";
-  for (const auto& [key, n] : s.requests) {
-    out << "shearcell_zmq_requests_total{type=\"" << key.first << "\",code=\"" << key.second
-        << "\"} " << n << "\n";
-  }
+  auto published = metrics::counter("shearcell_zmq_messages_total",
+                                    "Messages published on the data socket, by type.");
+  for (const auto& [type, n] : s.published)
+    add(published, static_cast<double>(n), {{"type", type}});
+  out.push_back(std::move(published));
+  auto dropped = metrics::counter("shearcell_zmq_dropped_total",
+                                  "Events the publisher dropped (its queue was full).");
+  add(dropped, static_cast<double>(s.queue ? s.queue->dropped() : 0));
+  out.push_back(std::move(dropped));
+  auto requests = metrics::counter("shearcell_zmq_requests_total",
+                                   "Requests on the control and snapshot sockets.");
+  for (const auto& [key, n] : s.requests)
+    add(requests, static_cast<double>(n), {{"type", key.first}, {"code", key.second}});
+  out.push_back(std::move(requests));
   if (s.zap) {
-    out << "# HELP shearcell_zmq_curve_handshakes_total CURVE handshakes admitted and refused "
-           "(by ZAP, or failed before it: no CURVE, a wrong server key).\n"
-           "# TYPE shearcell_zmq_curve_handshakes_total counter\n"
-        << "shearcell_zmq_curve_handshakes_total{result=\"admitted\"} " << s.zap->admitted()
-        << "\nshearcell_zmq_curve_handshakes_total{result=\"refused\"} " << s.zap->refused()
-        << "\n# HELP shearcell_zmq_revoked_requests_total Requests dropped: their key was "
-           "removed after the handshake.\n"
-           "# TYPE shearcell_zmq_revoked_requests_total counter\n"
-        << "shearcell_zmq_revoked_requests_total " << s.revoked_requests << "\n";
+    auto handshakes = metrics::counter(
+        "shearcell_zmq_curve_handshakes_total",
+        "CURVE handshakes admitted and refused (by ZAP, or failed before it: no CURVE, a wrong "
+        "server key).");
+    add(handshakes, static_cast<double>(s.zap->admitted()), {{"result", "admitted"}});
+    add(handshakes, static_cast<double>(s.zap->refused()), {{"result", "refused"}});
+    out.push_back(std::move(handshakes));
+    auto revoked = metrics::counter("shearcell_zmq_revoked_requests_total",
+                                    "Requests dropped: their key was removed after the handshake.");
+    add(revoked, static_cast<double>(s.revoked_requests));
+    out.push_back(std::move(revoked));
   }
-  return out.str();
+  return out;
 }
 
 }  // namespace shearcell::server

@@ -28,6 +28,8 @@
 // stream, which sends the same {header, body} as JSON.
 #pragma once
 
+#include <prometheus/metric_family.h>
+
 #include <cstdint>
 #include <filesystem>
 #include <memory>
@@ -84,9 +86,9 @@ class ZmqApi {
   /// Joins the threads and closes the sockets. Idempotent.
   void stop();
 
-  /// Prometheus lines: shearcell_zmq_messages_total{type}, shearcell_zmq_dropped_total,
-  /// shearcell_zmq_requests_total{type,code}.
-  std::string metrics_text() const;
+  /// For /metrics: shearcell_zmq_messages_total{type}, shearcell_zmq_dropped_total,
+  /// shearcell_zmq_requests_total{type,code}, and with CURVE the handshakes and revoked requests.
+  std::vector<prometheus::MetricFamily> metric_families() const;
   /// Events the publisher's queue dropped (it fell behind the bus).
   std::uint64_t dropped() const;
   /// Whether the sockets are CURVE servers.

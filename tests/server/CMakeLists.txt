@@ -57,3 +57,10 @@ shearcell_daemon_test(test_server_daemon_storage test_daemon_storage.cc 300)
 # Runs in worker processes (issue 15): the process executor, a worker's death, the daemon's.
 shearcell_daemon_test(test_server_daemon_executor test_daemon_executor.cc 180)
 add_dependencies(test_server_daemon_executor shearcelld-worker)
+# /metrics and what reads it (issue 16): promtool's linter, per-run series, and the names the
+# Prometheus rules and the Grafana dashboard query; the rules' own files with promtool.
+shearcell_daemon_test(test_server_daemon_metrics test_daemon_metrics.cc)
+add_test(NAME PrometheusFiles.ConfigRulesAndAlertTestsPassPromtool
+  COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/prometheus_files.sh ${PROJECT_SOURCE_DIR})
+set_tests_properties(PrometheusFiles.ConfigRulesAndAlertTestsPassPromtool PROPERTIES
+  SKIP_RETURN_CODE 77 TIMEOUT 60)

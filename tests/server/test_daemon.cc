@@ -688,7 +688,7 @@ TEST_F(DaemonTest, ServiceRoutes) {
   for (const char* line :
        {"shearcell_runs{state=\"RUNNING\"} ", "shearcell_queue_length ",
         "shearcell_events_dropped_total{consumer=\"sse\"} ", "# TYPE shearcell_run_strain gauge",
-        "shearcell_http_requests_total{route=\"GET /v1\",code=\"200\"} "}) {
+        "shearcell_http_requests_total{code=\"200\",route=\"GET /v1\"} "}) {
     EXPECT_NE(metrics->body.find(line), std::string::npos) << line << "\n" << metrics->body;
   }
 }

@@ -77,6 +77,9 @@ int main(int argc, char** argv) {
   render_cmd->add_option("--max-line-width", render.max_line_width,
                          "Width of the largest force segment, in mean grain diameters")
       ->capture_default_str();
+  render_cmd->add_flag("--no-annotations", render.no_annotations,
+                       "The bare cell: no strain and time label, scale bar, colour bar or "
+                       "force legend");
 
   std::string shell;
   CLI::App* completion_cmd = app.add_subcommand(

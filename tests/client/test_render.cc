@@ -4,14 +4,22 @@
 // half-segments at the edges, not a line across the box. End to end: a small run's snapshot
 // becomes a PNG of the announced size with black wall grains and an SVG; a missing or
 // truncated snapshot, an unknown extension or a bad option exit 2 naming the file, an
-// unwritable picture exits 4.
+// unwritable picture exits 4. Annotated (the default), the picture has a label strip above
+// the cell and a legend strip below, the cell's own pixels unchanged: the label says the
+// strain and time, the scale bar is as long as it says, the colour bar runs through the
+// grains' map, the force legend's segments are as wide as the network's for the force they
+// name; --no-annotations gives the bare cell.
 #include <cairo.h>
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <array>
+#include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
@@ -80,6 +88,13 @@ struct Image {
                                y * cairo_image_surface_get_stride(surface.get());
     const auto pixel = reinterpret_cast<const std::uint32_t*>(row)[x];
     return static_cast<int>(((pixel >> 16 & 0xff) + (pixel >> 8 & 0xff) + (pixel & 0xff)) / 3);
+  }
+  std::array<int, 3> rgb(double px, double py) const {
+    const auto pixel = reinterpret_cast<const std::uint32_t*>(
+        cairo_image_surface_get_data(surface.get()) +
+        static_cast<int>(py) * cairo_image_surface_get_stride(surface.get()))[static_cast<int>(px)];
+    return {static_cast<int>(pixel >> 16 & 0xff), static_cast<int>(pixel >> 8 & 0xff),
+            static_cast<int>(pixel & 0xff)};
   }
   int red_minus_blue(double px, double py) const {
     const auto pixel = reinterpret_cast<const std::uint32_t*>(
@@ -175,11 +190,12 @@ TEST(Render, ContactAcrossThePeriodicBoundaryIsTwoHalfSegments) {
   const Snapshot s = shearcell::client::read_vtk_snapshot(dir / "snapshot.vtk");
   shearcell::client::RenderOptions options;
   options.width_pixels = 800;
+  options.annotations = false;  // the same frame with and without the network's legend
   shearcell::client::render_snapshot(s, options, dir / "forces.png");
+  const auto f = shearcell::client::picture_frame(s, options);
   options.forces = false;
   shearcell::client::render_snapshot(s, options, dir / "grains.png");
 
-  const auto f = shearcell::client::picture_frame(s, 800);
   const Image forces = load_png(dir / "forces.png"), grains = load_png(dir / "grains.png");
   ASSERT_EQ(forces.width(), 800);
   ASSERT_EQ(forces.height(), f.height);
@@ -222,10 +238,264 @@ TEST(Render, VelocityColoursRunFromBlueAtTheFixedWallToRedAtTheMovingOne) {
   options.width_pixels = 200;
   shearcell::client::render_snapshot(s, options, dir / "velocity.png");
   const Image image = load_png(dir / "velocity.png");
-  const auto f = shearcell::client::picture_frame(s, 200);
+  const auto f = shearcell::client::picture_frame(s, options);
   EXPECT_LT(image.red_minus_blue(f.pixel_x(3), f.pixel_y(1)), -80);  // slow: blue
   EXPECT_GT(image.red_minus_blue(f.pixel_x(3), f.pixel_y(3)), 80);   // fast: red
   EXPECT_LT(image.grey(f.pixel_x(1), f.pixel_y(4)), 20);             // walls stay black
+  fs::remove_all(dir);
+}
+
+// The periodic system, velocity coloured, with a made-up clock: both pictures of one snapshot.
+struct AnnotatedPair {
+  Snapshot snapshot;
+  shearcell::client::RenderOptions options;
+  shearcell::client::PictureFrame annotated_frame, bare_frame;
+  Image annotated, bare;
+};
+
+AnnotatedPair annotated_pair(const fs::path& dir, double max_line_width = 0.3) {
+  AnnotatedPair p;
+  std::ofstream(dir / "snapshot.vtk")
+      << shearcell::proto::vtk_snapshot(shearcell::Simulation(periodic_setup()));
+  p.snapshot = shearcell::client::read_vtk_snapshot(dir / "snapshot.vtk");
+  p.snapshot.strain = 12.3456;
+  p.snapshot.time = 2351.64;
+  p.snapshot.vx.assign(p.snapshot.size(), 0);
+  for (std::size_t i = 0; i < p.snapshot.size(); ++i)  // the moving wall at V = 2, a linear profile
+    p.snapshot.vx[i] = p.snapshot.kind[i] == 2 ? 2 : 2 * p.snapshot.y[i] / p.snapshot.height;
+  p.options.coloring = shearcell::client::GrainColoring::velocity;
+  p.options.width_pixels = 800;
+  p.options.max_line_width = max_line_width;
+  p.annotated_frame = shearcell::client::picture_frame(p.snapshot, p.options);
+  shearcell::client::render_snapshot(p.snapshot, p.options, dir / "annotated.png");
+  p.options.annotations = false;
+  p.bare_frame = shearcell::client::picture_frame(p.snapshot, p.options);
+  shearcell::client::render_snapshot(p.snapshot, p.options, dir / "bare.png");
+  p.options.annotations = true;
+  p.annotated = load_png(dir / "annotated.png");
+  p.bare = load_png(dir / "bare.png");
+  return p;
+}
+
+TEST(RenderLegend, NiceNumbersAndTicks) {
+  using shearcell::client::nice_floor;
+  using shearcell::client::nice_ticks;
+  EXPECT_DOUBLE_EQ(nice_floor(37), 20);
+  EXPECT_DOUBLE_EQ(nice_floor(10), 10);
+  EXPECT_DOUBLE_EQ(nice_floor(9.99), 5);
+  EXPECT_DOUBLE_EQ(nice_floor(0.3), 0.2);
+  EXPECT_DOUBLE_EQ(nice_floor(0.0049), 0.002);
+  for (double power = 1e-6; power < 1e7; power *= 10) {  // exact powers, whatever log10 rounds to
+    EXPECT_DOUBLE_EQ(nice_floor(power), power);
+    EXPECT_DOUBLE_EQ(nice_floor(2 * power), 2 * power);
+    EXPECT_DOUBLE_EQ(nice_floor(5 * power), 5 * power);
+    EXPECT_DOUBLE_EQ(nice_floor(0.999 * power), 0.5 * power);
+  }
+  const std::vector<double> a = nice_ticks(0, 2.6);
+  ASSERT_EQ(a.size(), 6u);
+  for (std::size_t k = 0; k < a.size(); ++k) EXPECT_NEAR(a[k], 0.5 * k, 1e-12);
+  const std::vector<double> b = nice_ticks(0, 1);
+  ASSERT_EQ(b.size(), 6u);
+  EXPECT_NEAR(b.back(), 1, 1e-12);
+  const std::vector<double> c = nice_ticks(-0.31, 0.29);
+  ASSERT_EQ(c.size(), 6u);
+  EXPECT_NEAR(c[0], -0.3, 1e-12);
+  EXPECT_EQ(c[3], 0.0);
+  EXPECT_FALSE(std::signbit(c[3]));  // never "-0.0"
+  for (double low : {-7.3, 0.0, 1e-4, 123.0})
+    for (double span : {1e-3, 0.37, 1.0, 42.0}) {
+      const std::vector<double> t = nice_ticks(low, low + span);
+      EXPECT_GE(t.size(), 2u) << low << " " << span;
+      EXPECT_LE(t.size(), 6u) << low << " " << span;
+      for (double v : t) {
+        EXPECT_GE(v, low - 1e-9 * span);
+        EXPECT_LE(v, low + span + 1e-9 * span);
+      }
+    }
+  EXPECT_EQ(nice_ticks(1, 1).size(), 1u);  // walls at rest, all grains at one velocity
+}
+
+TEST(RenderLegend, SaysStrainTimeScaleColoursAndForces) {
+  const fs::path dir = scratch("legend");
+  const AnnotatedPair p = annotated_pair(dir);
+  const auto legend = shearcell::client::picture_legend(p.snapshot, p.options);
+  EXPECT_EQ(legend.label, "shear strain \u03b3 = 12.35    t = 2351.6 T");
+  EXPECT_DOUBLE_EQ(legend.scale_bar, 2);  // L = 10: the largest nice length <= L / 4
+  EXPECT_EQ(legend.color_quantity, "velocity v\u2093 [d/T]");
+  EXPECT_DOUBLE_EQ(legend.color_low, 0);
+  EXPECT_DOUBLE_EQ(legend.color_high, 2);
+  ASSERT_FALSE(legend.color_ticks.empty());
+  EXPECT_EQ(legend.color_ticks.front(), 0);
+  EXPECT_DOUBLE_EQ(legend.color_ticks.back(), 2);
+  EXPECT_NE(legend.force_quantity.find("[m d/T\u00b2]"), std::string::npos);
+  // Widths as the network draws them: max_line_width at the snapshot's largest N.
+  double largest = 0;
+  for (const auto& c : p.snapshot.contacts) largest = std::max(largest, c.normal);
+  ASSERT_EQ(legend.force_references.size(), 3u);
+  ASSERT_EQ(legend.force_widths.size(), 3u);
+  EXPECT_LE(legend.force_references[0], largest);
+  EXPECT_GT(legend.force_references[0], largest / 2.5);
+  for (std::size_t k = 0; k < 3; ++k) {
+    EXPECT_DOUBLE_EQ(legend.force_widths[k], 0.3 * legend.force_references[k] / largest);
+    if (k > 0) {
+      EXPECT_LT(legend.force_references[k], legend.force_references[k - 1]);
+    }
+  }
+  // A fixed --force-scale names its own widths: N = 10 at 0.3 d, 5 at 0.15 d.
+  auto fixed = p.options;
+  fixed.force_scale = 10;
+  const auto scaled = shearcell::client::picture_legend(p.snapshot, fixed);
+  EXPECT_DOUBLE_EQ(scaled.force_references[0], 10);
+  EXPECT_DOUBLE_EQ(scaled.force_widths[0], 0.3);
+  EXPECT_DOUBLE_EQ(scaled.force_references[1], 5);
+  EXPECT_DOUBLE_EQ(scaled.force_widths[1], 0.15);
+  // Nothing to explain, no legend: grey grains, no network.
+  auto plain = p.options;
+  plain.coloring = shearcell::client::GrainColoring::none;
+  plain.forces = false;
+  const auto none = shearcell::client::picture_legend(p.snapshot, plain);
+  EXPECT_TRUE(none.color_quantity.empty());
+  EXPECT_TRUE(none.force_quantity.empty());
+  EXPECT_TRUE(none.force_widths.empty());
+  fs::remove_all(dir);
+}
+
+TEST(RenderAnnotations, StripsAddToTheHeightAndLeaveTheCellAsItWas) {
+  const fs::path dir = scratch("strips");
+  const AnnotatedPair p = annotated_pair(dir);
+  const auto& a = p.annotated_frame;
+  EXPECT_EQ(p.bare_frame.top, 0);
+  EXPECT_EQ(p.bare_frame.bottom, 0);
+  EXPECT_GT(a.top, 0);
+  EXPECT_GT(a.bottom, a.top);
+  ASSERT_EQ(p.annotated.width(), 800);
+  ASSERT_EQ(p.bare.width(), 800);
+  ASSERT_EQ(p.bare.height(), p.bare_frame.height);
+  ASSERT_EQ(p.annotated.height(), p.bare.height() + a.top + a.bottom);
+  EXPECT_DOUBLE_EQ(a.scale, p.bare_frame.scale);
+  EXPECT_DOUBLE_EQ(a.pixel_y(3) - a.top, p.bare_frame.pixel_y(3));
+  // The cell, pixel for pixel: no annotation covers a grain.
+  const auto* bare = cairo_image_surface_get_data(p.bare.surface.get());
+  const auto* annotated = cairo_image_surface_get_data(p.annotated.surface.get());
+  const int stride = cairo_image_surface_get_stride(p.bare.surface.get());
+  ASSERT_EQ(stride, cairo_image_surface_get_stride(p.annotated.surface.get()));
+  int differing_rows = 0;
+  for (int row = 0; row < p.bare.height(); ++row)
+    differing_rows += std::memcmp(bare + row * stride, annotated + (row + a.top) * stride,
+                                  static_cast<std::size_t>(4 * 800)) != 0;
+  EXPECT_EQ(differing_rows, 0);
+  // The label strip has text on its left (strain, time) and on its right (the cell's size).
+  int dark_left = 0, dark_right = 0;
+  for (int y = 0; y < a.top; ++y)
+    for (int x = 0; x < 800; ++x)
+      if (p.annotated.grey(x, y) < 128) ++(x < 400 ? dark_left : dark_right);
+  EXPECT_GT(dark_left, 100);
+  EXPECT_GT(dark_right, 50);
+  fs::remove_all(dir);
+}
+
+TEST(RenderAnnotations, ColourBarRunsThroughTheGrainsMap) {
+  const fs::path dir = scratch("colourbar");
+  const AnnotatedPair p = annotated_pair(dir);
+  const auto& f = p.annotated_frame;
+  const Image& image = p.annotated;
+  // The bar lies in the strip's middle column, from 0.365 L to 0.635 L; find its rows.
+  const double x0 = f.pixel_x(0.365 * 10), x1 = f.pixel_x(0.635 * 10);
+  std::vector<int> rows;
+  for (int y = f.height - f.bottom; y < f.height; ++y)
+    if (image.red_minus_blue(x0 + 3, y) < -80 && image.red_minus_blue(x1 - 3, y) > 80 &&
+        image.grey((x0 + x1) / 2, y) > 200)  // blue to red through the light middle
+      rows.push_back(y);
+  ASSERT_GT(rows.size(), 0.6 * f.font_size);  // about 0.9 font sizes high
+  const int y = rows[rows.size() / 2];
+  // A grain coloured v_x has the colour the bar shows at v_x (0 to V = 2 along it): the
+  // bottom row's grains (v_x = 2 y / H = 0.317), the two at y = 3 (1), the one at 4.5 (1.5),
+  // each sampled away from the force segments through its centre.
+  const double grains[][3] = {{5.75, 1.1, 2 * 0.95 / 6}, {9.3, 3.25, 1.0}, {0.3, 4.5, 1.5}};
+  for (const auto& g : grains) {
+    const auto grain = image.rgb(f.pixel_x(g[0]), f.pixel_y(g[1]));
+    const auto bar = image.rgb(x0 + g[2] / 2 * (x1 - x0), y);
+    for (int c = 0; c < 3; ++c) EXPECT_NEAR(grain[c], bar[c], 6) << "v_x = " << g[2] << " channel " << c;
+  }
+  // The bare picture ends with its cell: its bottom row is the white margin below the wall.
+  for (int x = 0; x < 800; x += 7) EXPECT_EQ(p.bare.grey(x, p.bare.height() - 1), 255);
+  fs::remove_all(dir);
+}
+
+// Longest run of dark pixels along a row or a column of the legend strip.
+int longest_dark_run(const Image& image, int fixed, bool along_row, int from, int to) {
+  int best = 0, run = 0;
+  for (int k = from; k < to; ++k) {
+    const bool dark = along_row ? image.grey(k, fixed) < 100 : image.grey(fixed, k) < 100;
+    run = dark ? run + 1 : 0;
+    best = std::max(best, run);
+  }
+  return best;
+}
+
+TEST(RenderAnnotations, ScaleBarAndForceSegmentsAreAsLongAndWideAsTheySay) {
+  const fs::path dir = scratch("bars");
+  // Wide segments, so that the force legend's widths read well above the text's strokes.
+  const AnnotatedPair p = annotated_pair(dir, /*max_line_width=*/1.0);
+  const auto& f = p.annotated_frame;
+  const auto legend = shearcell::client::picture_legend(p.snapshot, p.options);
+  const int strip = f.height - f.bottom;
+  // The scale bar: 2 d long at the cell's scale, from the box's left edge.
+  int bar = 0;
+  for (int y = strip; y < f.height; ++y)
+    bar = std::max(bar, longest_dark_run(p.annotated, y, true, 0,
+                                         static_cast<int>(f.pixel_x(3.0))));
+  EXPECT_NEAR(bar, legend.scale_bar * f.scale, 2.0);
+  // Each force segment, at its column's centre, is as thick as the network draws that force.
+  const double pitch = 0.27 * 10 / 3;
+  for (std::size_t k = 0; k < 3; ++k) {
+    const int x = static_cast<int>(f.pixel_x(0.73 * 10 + (k + 0.5) * pitch));
+    const double expected = std::max(legend.force_widths[k] * f.scale, 0.7);
+    EXPECT_NEAR(longest_dark_run(p.annotated, x, false, strip, f.height), expected, 2.0)
+        << "N = " << legend.force_references[k];
+  }
+  EXPECT_GT(legend.force_widths[0] * f.scale, 30);  // the test measures something
+  fs::remove_all(dir);
+}
+
+TEST(RenderAnnotations, SvgSaysWhatItShowsAndBareSvgDoesNot) {
+  const fs::path dir = scratch("svg");
+  const AnnotatedPair p = annotated_pair(dir);
+  shearcell::client::render_snapshot(p.snapshot, p.options, dir / "annotated.svg");
+  auto bare_options = p.options;
+  bare_options.annotations = false;
+  shearcell::client::render_snapshot(p.snapshot, bare_options, dir / "bare.svg");
+  const std::string annotated = read_bytes(dir / "annotated.svg");
+  const std::string bare = read_bytes(dir / "bare.svg");
+  EXPECT_NE(annotated.find("<title>shear strain \u03b3 = 12.35    t = 2351.6 T</title>"),
+            std::string::npos);
+  EXPECT_NE(annotated.find("<desc>scale bar 2 d; colour: velocity v\u2093 [d/T] from 0 to 2; "
+                           "line width: normal force N [m d/T\u00b2]"),
+            std::string::npos)
+      << annotated.substr(0, 600);
+  EXPECT_NE(annotated.find("height=\"" + std::to_string(p.annotated_frame.height)),
+            std::string::npos);
+  EXPECT_NE(annotated.find("<linearGradient"), std::string::npos);  // the colour bar
+  EXPECT_LT(annotated.find("<title>"), annotated.find("<g"));
+  EXPECT_EQ(bare.find("<title>"), std::string::npos);
+  EXPECT_EQ(bare.find("<linearGradient"), std::string::npos);
+  EXPECT_NE(bare.find("height=\"" + std::to_string(p.bare_frame.height)), std::string::npos);
+  EXPECT_EQ(annotated.find("</svg>"), annotated.size() - 7);  // still one well-formed document
+  fs::remove_all(dir);
+}
+
+// Cairo numbers its surfaces process-wide; the SVG's top group is renamed, so that the second
+// picture of a process is the first's bytes, as in two `shearcell render` runs.
+TEST(RenderAnnotations, SamePictureTwiceIsTheSameBytes) {
+  const fs::path dir = scratch("deterministic");
+  const AnnotatedPair p = annotated_pair(dir);
+  for (const char* extension : {".png", ".svg"}) {
+    shearcell::client::render_snapshot(p.snapshot, p.options, dir / (std::string("a") + extension));
+    shearcell::client::render_snapshot(p.snapshot, p.options, dir / (std::string("b") + extension));
+    EXPECT_EQ(read_bytes(dir / (std::string("a") + extension)),
+              read_bytes(dir / (std::string("b") + extension)))
+        << extension;
+  }
   fs::remove_all(dir);
 }
 
@@ -263,7 +533,7 @@ TEST_F(RenderCli, PngHasTheAnnouncedSizeAndBlackBottomWall) {
     return v;
   };
   const Snapshot s = shearcell::client::read_vtk_snapshot(snapshot());
-  const auto f = shearcell::client::picture_frame(s, 1600);
+  const auto f = shearcell::client::picture_frame(s, shearcell::client::RenderOptions{});
   EXPECT_EQ(big_endian(16), 1600u);  // the default width
   EXPECT_EQ(big_endian(20), static_cast<std::uint32_t>(f.height));
   EXPECT_GT(f.height, 1600 * (s.height + 1) / (s.length + 1) - 2);  // follows L x H
@@ -289,6 +559,30 @@ TEST_F(RenderCli, SvgWithVelocityColours) {
   EXPECT_NE(text.find("<svg"), std::string::npos);
   EXPECT_NE(text.find("width=\"640"), std::string::npos);
   EXPECT_NE(text.find("</svg>"), std::string::npos);
+}
+
+TEST_F(RenderCli, NoAnnotationsGivesTheBareCellAndJsonSaysTheSize) {
+  const fs::path annotated = *dir_ / "annotated.png", bare = *dir_ / "bare.png";
+  const Result a = run("render " + snapshot().string() + " --out " + annotated.string() +
+                       " --color velocity --width 640 --output json");
+  ASSERT_EQ(a.exit_code, 0) << a.output;
+  const Result b = run("render " + snapshot().string() + " --out " + bare.string() +
+                       " --color velocity --width 640 --no-annotations --output json");
+  ASSERT_EQ(b.exit_code, 0) << b.output;
+  const Snapshot s = shearcell::client::read_vtk_snapshot(snapshot());
+  shearcell::client::RenderOptions options;
+  options.coloring = shearcell::client::GrainColoring::velocity;
+  options.width_pixels = 640;
+  const auto with = shearcell::client::picture_frame(s, options);
+  options.annotations = false;
+  const auto without = shearcell::client::picture_frame(s, options);
+  EXPECT_EQ(load_png(annotated).height(), with.height);
+  EXPECT_EQ(load_png(bare).height(), without.height);
+  EXPECT_EQ(with.height, without.height + with.top + with.bottom);
+  EXPECT_NE(a.output.find("\"annotations\": true"), std::string::npos) << a.output;
+  EXPECT_NE(a.output.find("\"height_pixels\": " + std::to_string(with.height)), std::string::npos)
+      << a.output;
+  EXPECT_NE(b.output.find("\"annotations\": false"), std::string::npos) << b.output;
 }
 
 TEST_F(RenderCli, MissingSnapshotExitsTwoNamingIt) {

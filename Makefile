@@ -6,12 +6,12 @@ SCENE ?= examples/standard.json
 OUT ?= out/standard
 
 # Build and test dependencies, all from Debian.
-PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libssl-dev libspdlog-dev libeigen3-dev libboost-dev libvalijson-dev prometheus-cpp-dev
+PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libssl-dev libspdlog-dev libeigen3-dev libboost-dev libvalijson-dev prometheus-cpp-dev libjs-dygraphs
 # What only the tests need beyond that: meshio reads snapshot.vtu back; openssl makes the
 # TLS tests' throwaway CA; clang and its libFuzzer runtime (a recommendation of clang's, so
 # named) build the fuzz targets (fuzz/).
 FUZZ_PACKAGES := clang libclang-rt-14-dev
-TEST_PACKAGES := python3-meshio python3-zmq python3-matplotlib openssl prometheus $(FUZZ_PACKAGES)
+TEST_PACKAGES := python3-meshio python3-zmq python3-matplotlib python3-websocket chromium openssl prometheus $(FUZZ_PACKAGES)
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
 .PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench worker-load vs-lammps accuracy stability coverage finite-size all deps configure build tools run run-offline test clean validation validation-quick

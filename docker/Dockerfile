@@ -59,13 +59,14 @@ RUN printf '%s\n' 'path-exclude=/usr/share/doc/*' 'path-include=/usr/share/doc/*
       'path-exclude=/usr/share/locale/*' > /etc/dpkg/dpkg.cfg.d/shearcell-slim \
  && apt-get update -q \
  && apt-get install -y -q --no-install-recommends curl \
-      $(cat /usr/local/share/shearcell/runtime-packages) \
+      $(cat /usr/local/share/shearcell/runtime-packages) libjs-dygraphs \
  && rm -rf /var/lib/apt/lists/* /var/cache/apt/*.bin /var/cache/apt/archives/*.deb \
  && useradd --system --uid 10001 --user-group --home-dir /data --shell /usr/sbin/nologin shearcell \
  && mkdir -p /data && chown shearcell:shearcell /data
 COPY --from=build /out/bin/ /usr/local/bin/
 COPY proto/ /usr/local/share/shearcell/proto/
 COPY examples/ /usr/local/share/shearcell/examples/
+COPY web/ /usr/local/share/shearcell/web/
 COPY docker/entrypoint.sh /usr/local/bin/shearcelld-entrypoint
 COPY docker/healthcheck.sh /usr/local/bin/shearcell-healthcheck
 RUN chmod 0755 /usr/local/bin/shearcelld-entrypoint /usr/local/bin/shearcell-healthcheck

@@ -144,6 +144,8 @@ void apply_config_json(DaemonConfig& config, const std::string& text) {
       config.log_level = string_value(value, path);
     } else if (key == "proto_dir") {
       config.proto_dir = string_value(value, path);
+    } else if (key == "web_dir") {
+      config.web_dir = string_value(value, path);
     } else if (key == "tls_cert") {
       config.tls_cert = string_value(value, path);
     } else if (key == "tls_key") {
@@ -292,7 +294,7 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   app.set_version_flag("--version", std::string(kVersion));
 
   std::optional<std::string> config_file, data_root, bind, token, tokens_file, ports_file,
-      log_level, proto_dir, tls_cert, tls_key, curve_secret_key, curve_authorized_keys;
+      log_level, proto_dir, web_dir, tls_cert, tls_key, curve_secret_key, curve_authorized_keys;
   std::optional<int> http_port, zmq_control_port, zmq_data_port, zmq_snapshot_port, max_grains;
   std::optional<std::size_t> workers, max_body_bytes, max_queued;
   std::optional<double> checkpoint_seconds, worker_timeout;
@@ -328,6 +330,8 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   app.add_option("--ports-file", ports_file, "Write the bound ports here as JSON");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error (default info)");
   app.add_option("--proto-dir", proto_dir, "Directory of openapi.json (or SHEARCELL_PROTO_DIR)");
+  app.add_option("--web-dir", web_dir,
+                 "The dashboard served at / (default: web/ beside the proto directory)");
   app.add_option("--tls-cert", tls_cert,
                  "PEM certificate (chain) for HTTPS; with --tls-key, REST is HTTPS only");
   app.add_option("--tls-key", tls_key, "PEM private key of --tls-cert (not encrypted)");
@@ -413,6 +417,7 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   if (ports_file) config.ports_file = *ports_file;
   if (log_level) config.log_level = *log_level;
   if (proto_dir) config.proto_dir = *proto_dir;
+  if (web_dir) config.web_dir = *web_dir;
   if (tls_cert) config.tls_cert = *tls_cert;
   if (tls_key) config.tls_key = *tls_key;
   if (curve_secret_key) config.curve_secret_key = *curve_secret_key;
@@ -436,6 +441,8 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
 #ifdef SHEARCELL_PROTO_DIR
   if (config.proto_dir.empty()) config.proto_dir = SHEARCELL_PROTO_DIR;
 #endif
+  if (config.web_dir.empty() && !config.proto_dir.empty())
+    config.web_dir = std::filesystem::path(config.proto_dir).parent_path() / "web";
 
   validate(config);
   load_key_files(config);

@@ -56,6 +56,7 @@ struct DaemonConfig {
   std::filesystem::path ports_file;      ///< written once every socket is bound: {"http": ...}
   std::string log_level = "info";        ///< trace, debug, info, warn, error, critical, off
   std::filesystem::path proto_dir;       ///< proto/ with openapi.json; default: the source tree's
+  std::filesystem::path web_dir;         ///< the dashboard (web/); default: beside proto_dir
   std::filesystem::path tls_cert;        ///< PEM certificate chain; with tls_key: HTTPS only
   std::filesystem::path tls_key;         ///< PEM private key of tls_cert (unencrypted)
   std::filesystem::path curve_secret_key;       ///< keypair file (shearcell keygen): CURVE

@@ -170,6 +170,7 @@ int main(int argc, char** argv) {
     rest_config.max_body_bytes = config.max_body_bytes;
     rest_config.access = access;
     rest_config.proto_dir = config.proto_dir;
+    rest_config.web_dir = config.web_dir;
     rest_config.version = kVersion;
     rest_config.replay_capacity = kReplayPerRun;
     rest_config.tls_cert = config.tls_cert;

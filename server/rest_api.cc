@@ -154,8 +154,9 @@ std::string route_label(const httplib::Request& req) {
       {std::regex("/v1/runs/[^/:]+/logs"), "/v1/runs/{id}/logs"},
       {std::regex("/v1/runs/[^/:]+/events"), "/v1/runs/{id}/events"},
       {std::regex("/v1/runs/[^/:]+"), "/v1/runs/{id}"},
+      {std::regex("/ui/.+"), "/ui/{file}"},
   };
-  static const std::set<std::string> fixed = {"/v1",    "/v1/runs", "/v1/openapi.json",
+  static const std::set<std::string> fixed = {"/", "/v1", "/v1/runs", "/v1/openapi.json",
                                               "/livez", "/readyz",  "/metrics"};
   if (fixed.count(req.path)) return req.method + " " + req.path;
   for (const auto& [pattern, name] : routes) {
@@ -226,7 +227,8 @@ struct RestApi::Impl {
   }
 
   // Handlers
-  void service_info(const httplib::Request&, httplib::Response& res) const;
+  void service_info(const httplib::Request& req, httplib::Response& res) const;
+  void dashboard_file(const httplib::Request& req, httplib::Response& res) const;
   void create_run(const httplib::Request& req, httplib::Response& res);
   void list_runs(const httplib::Request& req, httplib::Response& res) const;
   void patch_run(const httplib::Request& req, httplib::Response& res);
@@ -266,8 +268,11 @@ void RestApi::Impl::install() {
   // Authentication and shutdown come before routing (and before a body is read).
   server.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
     request_start = Clock::now();  // this thread's request, until the logger reads it
-    const bool probe = req.path == "/livez" || req.path == "/readyz";
-    if (!probe) {
+    // The probes, and the dashboard's own files (no run data in them: the page asks for a
+    // token and sends it with every API call), need none.
+    const bool open_path = req.path == "/livez" || req.path == "/readyz" ||
+                           (req.method == "GET" && (req.path == "/" || req.path.rfind("/ui/", 0) == 0));
+    if (!open_path) {
       const auto principal = authenticate(req);
       if (!principal) {
         res.set_header("WWW-Authenticate", "Bearer");
@@ -348,6 +353,12 @@ void RestApi::Impl::install() {
   server.Get("/metrics", guard([this](const httplib::Request&, httplib::Response& res) {
                res.set_content(metrics_text(), "text/plain; version=0.0.4");
              }));
+  server.Get("/", guard([this](const httplib::Request& req, httplib::Response& res) {
+               dashboard_file(req, res);
+             }));
+  server.Get(R"(/ui/.+)", guard([this](const httplib::Request& req, httplib::Response& res) {
+               dashboard_file(req, res);
+             }));
   server.Get("/v1", guard([this](const httplib::Request& req, httplib::Response& res) {
                service_info(req, res);
              }));
@@ -407,14 +418,53 @@ void RestApi::Impl::install() {
                                                 httplib::Response& res) { events(req, res); }));
 }
 
-void RestApi::Impl::service_info(const httplib::Request&, httplib::Response& res) const {
+void RestApi::Impl::service_info(const httplib::Request& req, httplib::Response& res) const {
+  const auto principal = authenticate(req);
   write_json(res, 200,
              {{"service", "shearcelld"},
               {"version", config.version},
               {"api", "v1"},
               {"protocols", {proto::kProtocol}},
               {"formats", formats_json()},
-              {"zmq", config.zmq_endpoints}});
+              {"zmq", config.zmq_endpoints},
+              // What the caller's token may do: the dashboard shows no controls to a read one.
+              {"access",
+               {{"scope", principal ? scope_name(principal->scope) : "none"},
+                {"name", principal ? principal->name : ""},
+                {"tokens", config.access && !config.access->open()}}}});
+}
+
+void RestApi::Impl::dashboard_file(const httplib::Request& req, httplib::Response& res) const {
+  // "/" is index.html; /ui/<name> a file of web/ (one level, no dot files); /ui/vendor/<name>
+  // the chart library, from Debian's libjs-dygraphs.
+  std::filesystem::path file;
+  std::string name = req.path == "/" ? "index.html" : req.path.substr(4);
+  const bool vendor = name.rfind("vendor/", 0) == 0;
+  if (vendor) name = name.substr(7);
+  const bool plain = !name.empty() && name[0] != '.' &&
+                     name.find_first_not_of("abcdefghijklmnopqrstuvwxyz0123456789._-") ==
+                         std::string::npos;
+  if (plain) file = vendor ? config.js_dir / "dygraphs" / name : config.web_dir / name;
+  std::ifstream in(file, std::ios::binary);
+  if (!plain || file.empty() || !in) {
+    write_problem(res, ErrorCode::not_found, "no dashboard file " + req.path, req.path);
+    return;
+  }
+  std::stringstream text;
+  text << in.rdbuf();
+  const auto ends = [&](const char* suffix) {
+    const std::string s = suffix;
+    return name.size() >= s.size() && name.compare(name.size() - s.size(), s.size(), s) == 0;
+  };
+  const char* type = ends(".html") ? "text/html; charset=utf-8"
+                     : ends(".js") ? "text/javascript; charset=utf-8"
+                     : ends(".css") ? "text/css; charset=utf-8"
+                     : ends(".svg") ? "image/svg+xml"
+                                    : "application/octet-stream";
+  res.set_header("Cache-Control", "no-cache");
+  res.set_header("Content-Security-Policy",
+                 "default-src 'self'; img-src 'self' data: blob:; style-src 'self' 'unsafe-inline'");
+  res.set_content(text.str(), type);
 }
 
 void RestApi::Impl::create_run(const httplib::Request& req, httplib::Response& res) {

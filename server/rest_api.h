@@ -39,6 +39,9 @@ struct RestConfig {
   /// PATCH control, DELETE admin.
   std::shared_ptr<const AccessList> access;
   std::filesystem::path proto_dir;       ///< where openapi.json is read from
+  std::filesystem::path web_dir;         ///< the dashboard's files (web/), served at / and /ui/
+  /// Debian's /usr/share/javascript: the dashboard's chart library (libjs-dygraphs).
+  std::filesystem::path js_dir = "/usr/share/javascript";
   std::string version = "0.1.0";         ///< of the daemon, for GET /v1
   /// ZeroMQ endpoints for GET /v1 ({"control", "data", "snapshot"}), null when ZeroMQ is off.
   nlohmann::json zmq_endpoints = nullptr;

@@ -1451,6 +1451,8 @@ TEST(OpenApi, EveryRouteIsThere) {
       {"/livez", "get"},
       {"/readyz", "get"},
       {"/metrics", "get"},
+      {"/", "get"},
+      {"/ui/{file}", "get"},
   };
   const json& paths = openapi().at("paths");
   std::set<std::string> operation_ids;

@@ -1,0 +1,287 @@
+#!/usr/bin/env python3
+"""The dashboard in a real browser (issue 16): headless Chromium (Debian `chromium`) driven
+over the DevTools protocol (python3-websocket), against a real shearcelld with scoped tokens.
+
+What must hold, in order:
+ 1. Without a token the page says that one is needed; with the admin token it shows the runs.
+ 2. A scene submitted from the page's form starts a run and the page moves to it; its strain
+    card shows live values that increase, and the mu* chart is drawn.
+ 3. The pressure set from the control form is announced (generation 2 in effect, or the
+    control change with its step) and the run's control is 1.5 in the API.
+ 4. The runs list shows the run; a bad scene shows its error next to the key it names.
+ 5. With the read-scope token the control form and Submit are hidden.
+ 6. The sweep view draws the run's point.
+ 7. The browser's console has no error of the page's own (exceptions, console.error, or log
+    entries other than the HTTP error statuses the steps above provoke on purpose).
+Screenshots of each view go to SCREENSHOT_DIR (kept as test artifacts).
+
+  dashboard_test.py SHEARCELLD SCREENSHOT_DIR
+Exit 77 (skipped) when chromium or python3-websocket is missing, except under CI=true."""
+import base64
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+
+CI = os.environ.get("CI") == "true"
+
+
+def skip(why):
+    if CI:
+        print(f"FAIL: CI, but {why}")
+        sys.exit(1)
+    print(f"SKIPPED: {why}")
+    sys.exit(77)
+
+
+try:
+    import websocket  # python3-websocket
+except ImportError:
+    skip("python3-websocket is missing")
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+if not CHROMIUM:
+    skip("chromium is missing")
+
+ADMIN, READ = "admin-token-for-the-dashboard-test", "read-token-for-the-dashboard-test"
+
+
+class Browser:
+    """One page of a headless Chromium, over the DevTools protocol."""
+
+    def __init__(self, workdir):
+        self.profile = os.path.join(workdir, "chromium")
+        args = [CHROMIUM, "--headless=new", "--disable-gpu", "--no-first-run",
+                "--no-default-browser-check", "--remote-debugging-port=0",
+                "--remote-allow-origins=*", f"--user-data-dir={self.profile}",
+                "--window-size=1400,1000", "about:blank"]
+        if os.geteuid() == 0:
+            args.insert(1, "--no-sandbox")  # Chromium refuses to run as root with its sandbox
+        self.process = subprocess.Popen(args, stdout=subprocess.DEVNULL,
+                                        stderr=open(os.path.join(workdir, "chromium.log"), "w"))
+        port_file = os.path.join(self.profile, "DevToolsActivePort")
+        deadline = time.time() + 30
+        while not os.path.exists(port_file) or not open(port_file).read().strip():
+            if time.time() > deadline or self.process.poll() is not None:
+                raise RuntimeError("chromium did not start: " +
+                                   open(os.path.join(workdir, "chromium.log")).read()[-2000:])
+            time.sleep(0.1)
+        port = int(open(port_file).read().split()[0])
+        targets = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list"))
+        page = next(t for t in targets if t["type"] == "page")
+        self.ws = websocket.create_connection(page["webSocketDebuggerUrl"], timeout=30)
+        self.next_id = 0
+        self.console = []  # (kind, text) of every console message, log entry and exception
+        for domain in ("Page", "Runtime", "Log"):
+            self.send(f"{domain}.enable")
+
+    def send(self, method, **params):
+        self.next_id += 1
+        self.ws.send(json.dumps({"id": self.next_id, "method": method, "params": params}))
+        while True:
+            message = json.loads(self.ws.recv())
+            if message.get("id") == self.next_id:
+                if "error" in message:
+                    raise RuntimeError(f"{method}: {message['error']}")
+                return message.get("result", {})
+            self.event(message)
+
+    def event(self, message):
+        method, p = message.get("method"), message.get("params", {})
+        if method == "Runtime.consoleAPICalled":
+            text = " ".join(str(a.get("value", a.get("description", ""))) for a in p.get("args", []))
+            self.console.append((f"console.{p.get('type')}", text))
+        elif method == "Runtime.exceptionThrown":
+            d = p.get("exceptionDetails", {})
+            self.console.append(("exception", d.get("text", "") + " " +
+                                 str(d.get("exception", {}).get("description", ""))))
+        elif method == "Log.entryAdded":
+            e = p.get("entry", {})
+            self.console.append((f"log.{e.get('level')}.{e.get('source')}", e.get("text", "")))
+
+    def evaluate(self, expression):
+        r = self.send("Runtime.evaluate", expression=expression, awaitPromise=True, returnByValue=True)
+        if "exceptionDetails" in r:
+            raise RuntimeError(f"{expression}: {r['exceptionDetails']}")
+        return r.get("result", {}).get("value")
+
+    def navigate(self, url):
+        self.send("Page.navigate", url=url)
+        self.wait(lambda: self.evaluate("document.readyState") == "complete", f"load {url}")
+
+    def wait(self, condition, what, timeout=60):
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            try:
+                if condition():
+                    return
+            except RuntimeError:
+                pass
+            time.sleep(0.25)
+        raise AssertionError(f"timed out waiting for: {what}; console: {self.console[-10:]}")
+
+    def screenshot(self, path):
+        data = self.send("Page.captureScreenshot", format="png", captureBeyondViewport=True)["data"]
+        with open(path, "wb") as f:
+            f.write(base64.b64decode(data))
+        return path
+
+    def close(self):
+        try:
+            self.ws.close()
+        finally:
+            self.process.terminate()
+            try:
+                self.process.wait(10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+
+
+def start_daemon(binary, workdir):
+    tokens = os.path.join(workdir, "tokens")
+    with open(tokens, "w") as f:
+        f.write(f"admin {ADMIN} test-admin\nread {READ} test-reader\n")
+    os.chmod(tokens, 0o600)  # the daemon refuses a tokens file others may read
+    ports = os.path.join(workdir, "ports.json")
+    log = open(os.path.join(workdir, "daemon.log"), "w")
+    daemon = subprocess.Popen([binary, "--data-root", os.path.join(workdir, "data"),
+                               "--http-port", "0", "--no-zmq", "--ports-file", ports,
+                               "--tokens-file", tokens, "--workers", "1"],
+                              stdout=log, stderr=subprocess.STDOUT)
+    deadline = time.time() + 30
+    while not os.path.exists(ports):
+        if time.time() > deadline or daemon.poll() is not None:
+            raise RuntimeError("shearcelld did not start: " +
+                               open(os.path.join(workdir, "daemon.log")).read())
+        time.sleep(0.1)
+    time.sleep(0.1)
+    return daemon, json.load(open(ports))["http"]
+
+
+def api(port, path, token=ADMIN):
+    request = urllib.request.Request(f"http://127.0.0.1:{port}{path}",
+                                     headers={"Authorization": f"Bearer {token}"})
+    return json.load(urllib.request.urlopen(request))
+
+
+def main():
+    binary, shots = sys.argv[1], sys.argv[2]
+    os.makedirs(shots, exist_ok=True)
+    workdir = tempfile.mkdtemp(prefix="shearcell_dashboard_")
+    daemon, port = start_daemon(binary, workdir)
+    browser = None
+    base = f"http://127.0.0.1:{port}/"
+    try:
+        browser = Browser(workdir)
+        js = browser.evaluate
+
+        # 1. No token: the page says so. The admin token: the runs list.
+        browser.navigate(base)
+        browser.wait(lambda: "needs a token" in js("document.getElementById('notice').textContent"),
+                     "the notice that a token is needed")
+        js(f"document.getElementById('token').value = {json.dumps(ADMIN)};"
+           "document.querySelector('#login button').click()")
+        browser.wait(lambda: js("document.getElementById('who').textContent") == "scope: admin",
+                     "the admin scope shown")
+        browser.wait(lambda: js("!!document.getElementById('runs')"), "the runs table")
+        browser.console.clear()  # the 401 of the first load was the point of step 1
+
+        # 2. Submit from the form; live values.
+        scene = {"name": "browser-test", "seed": 3, "grains": {"count": 100}, "cell": {"length": 10},
+                 "preparation": {"window": 1}, "run": {"shear_strain": 300}}
+        js("location.hash = '#/submit'")
+        browser.wait(lambda: js("!!document.getElementById('scene-text')"), "the submit form")
+        js(f"document.getElementById('scene-text').value = {json.dumps(json.dumps(scene))};"
+           "document.getElementById('scene-labels').value = 'lab=browser';"
+           "document.getElementById('scene-submit').click()")
+        browser.wait(lambda: js("location.hash").startswith("#/run/r-"), "the run page after submit")
+        run_id = js("location.hash").split("/")[-1]
+        strain = "parseFloat(document.querySelector('[data-card=strain] .v').textContent)"
+        browser.wait(lambda: js(f"{strain} > 0.5"), "shearing shown on the strain card", 90)
+        first = js(strain)
+        browser.wait(lambda: js(f"{strain} > {first}"), "the strain card changing")
+        browser.wait(lambda: js("!!document.querySelector('#chart-friction canvas')"), "the mu* chart")
+        browser.wait(lambda: js("!!document.querySelector('#chart-height canvas')"), "the H chart")
+        browser.wait(lambda: js("document.querySelector('[data-card=mu] .v').textContent") != "–",
+                     "a live mu*")
+        browser.screenshot(os.path.join(shots, "run.png"))
+
+        # 3. Set the pressure from the form: announced, and in the API.
+        js("document.getElementById('set-pressure').value = '1.5';"
+           "document.getElementById('set-submit').click()")
+        browser.wait(lambda: any(s in js("document.getElementById('notice').textContent")
+                                 for s in ("generation 2 in effect", "control change, generation 2")),
+                     "the pressure change announced")
+        run = api(port, f"/v1/runs/{run_id}")
+        assert run["spec"]["control"]["pressure"] == 1.5, run["spec"]["control"]
+        assert run["metadata"]["generation"] == 2, run["metadata"]
+        browser.wait(lambda: api(port, f"/v1/runs/{run_id}")["status"]["observed_generation"] == 2,
+                     "the run taking generation 2")
+        browser.wait(lambda: "generation 2" in js("document.getElementById('notice').textContent"),
+                     "the announcement kept")
+        time.sleep(2.5)  # a few more samples after the change, for the picture
+        browser.screenshot(os.path.join(shots, "run-after-set.png"))
+
+        # 4. The runs list, then a bad scene.
+        js("location.hash = '#/'")
+        browser.wait(lambda: js(f"!!document.querySelector('tr[data-run={json.dumps(run_id)}]')"),
+                     "the run in the list")
+        assert "lab=browser" in js(f"document.querySelector('tr[data-run={json.dumps(run_id)}]').textContent")
+        browser.screenshot(os.path.join(shots, "runs.png"))
+        js("location.hash = '#/submit'")
+        browser.wait(lambda: js("!!document.getElementById('scene-text')"), "the submit form")
+        js("document.getElementById('scene-text').value = JSON.stringify({grains: {count: -5}});"
+           "document.getElementById('scene-submit').click()")
+        browser.wait(lambda: "scene.grains.count" in js(
+            "(document.querySelector('#scene-errors code') || {}).textContent || ''"),
+            "the error named by its key")
+        browser.screenshot(os.path.join(shots, "submit-error.png"))
+
+        # 5. Read-only: no controls.
+        js(f"document.getElementById('token').value = {json.dumps(READ)};"
+           "document.querySelector('#login button').click()")
+        browser.wait(lambda: js("document.getElementById('who').textContent") == "scope: read",
+                     "the read scope shown")
+        js(f"location.hash = '#/run/{run_id}'")
+        browser.wait(lambda: js("!!document.getElementById('control')"), "the run page, read-only")
+        assert js("document.getElementById('control').offsetParent === null"), "control form shown"
+        assert js("document.querySelector('a[href=\"#/submit\"]').offsetParent === null"), "Submit shown"
+        browser.wait(lambda: js(f"{strain} > 0"), "live values for a reader")
+        browser.screenshot(os.path.join(shots, "run-read-only.png"))
+
+        # 6. Sweep view with the run's point (cancel it first so it stops computing).
+        urllib.request.urlopen(urllib.request.Request(
+            f"http://127.0.0.1:{port}/v1/runs/{run_id}:cancel", data=b"{}", method="POST",
+            headers={"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"}))
+        js("location.hash = '#/sweep'")
+        browser.wait(lambda: js("(document.getElementById('sweep-fits') || {}).textContent || ''")
+                     .startswith("1 runs"), "the sweep view counting the run")
+        browser.wait(lambda: js("!!document.querySelector('#sweep-mu canvas')"), "the mu*(I) chart")
+        browser.screenshot(os.path.join(shots, "sweep.png"))
+
+        # 7. The console: nothing of the page's own. The 400 of the bad scene and the 403-free
+        #    read-only view provoke only network log entries.
+        own = [(k, t) for k, t in browser.console
+               if k in ("exception", "console.error", "console.assert")
+               or (k.startswith("log.error") and not k.endswith(".network"))]
+        assert not own, f"console errors: {own}"
+        network = [t for k, t in browser.console if k.startswith("log.error.network")]
+        print(f"PASS: run {run_id}; screenshots in {shots}; expected network errors: {network}")
+        return 0
+    finally:
+        if browser:
+            browser.close()
+        daemon.send_signal(signal.SIGTERM)
+        try:
+            daemon.wait(30)
+        except subprocess.TimeoutExpired:
+            daemon.kill()
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,527 @@
+// The shearcelld dashboard: runs list, a run's live page (series, profiles, snapshot, control,
+// logs), submit, and a sweep view. Everything comes from the REST API (proto/openapi.json)
+// with the tab's bearer token, kept in sessionStorage (gone when the tab closes). A read-scope
+// token sees no controls (GET /v1 says the scope).
+'use strict';
+
+const state = { token: sessionStorage.getItem('shearcell-token') || '', scope: 'none',
+                timers: [], streams: [] };
+
+// --- API --------------------------------------------------------------------------------------
+
+class ApiError extends Error {
+  constructor(status, problem) {
+    super(problem && problem.detail ? problem.detail : `HTTP ${status}`);
+    this.status = status;
+    this.problem = problem || {};
+  }
+}
+
+async function call(method, path, body, headers = {}) {
+  const h = Object.assign({}, headers);
+  if (state.token) h.Authorization = 'Bearer ' + state.token;
+  let payload;
+  if (body !== undefined) {
+    payload = JSON.stringify(body);
+    if (!h['Content-Type']) h['Content-Type'] = 'application/json';
+  }
+  const res = await fetch(path, { method, headers: h, body: payload });
+  const text = await res.text();
+  let json = null;
+  try { json = text ? JSON.parse(text) : null; } catch (e) { json = null; }
+  if (!res.ok) throw new ApiError(res.status, json);
+  return { json, etag: res.headers.get('ETag') };
+}
+const get = (path) => call('GET', path).then((r) => r.json);
+
+// Server-sent events read with fetch (EventSource cannot send a bearer token). Calls
+// on(kind, data) per event; reconnects with Last-Event-ID until stopped.
+function events(id, on) {
+  const stream = { stopped: false, last: '0', controller: null };
+  const run = async () => {
+    while (!stream.stopped) {
+      stream.controller = new AbortController();
+      try {
+        const h = { 'Last-Event-ID': stream.last };
+        if (state.token) h.Authorization = 'Bearer ' + state.token;
+        const res = await fetch(`/v1/runs/${id}/events`, { headers: h, signal: stream.controller.signal });
+        if (!res.ok) throw new ApiError(res.status, null);
+        const reader = res.body.getReader();
+        const decoder = new TextDecoder();
+        let buffer = '';
+        for (;;) {
+          const { value, done } = await reader.read();
+          if (done) break;
+          buffer += decoder.decode(value, { stream: true });
+          let end;
+          while ((end = buffer.indexOf('\n\n')) >= 0) {
+            const frame = buffer.slice(0, end);
+            buffer = buffer.slice(end + 2);
+            let kind = 'message', data = '';
+            for (const line of frame.split('\n')) {
+              if (line.startsWith('event:')) kind = line.slice(6).trim();
+              else if (line.startsWith('data:')) data += line.slice(5).trim();
+              else if (line.startsWith('id:')) stream.last = line.slice(3).trim();
+            }
+            if (data) { try { on(kind, JSON.parse(data)); } catch (e) { console.warn('event', e); } }
+          }
+        }
+        return;  // the server ends the stream once the run is over
+      } catch (e) {
+        if (stream.stopped) return;
+        await new Promise((r) => setTimeout(r, 2000));
+      }
+    }
+  };
+  run();
+  stream.stop = () => { stream.stopped = true; if (stream.controller) stream.controller.abort(); };
+  state.streams.push(stream);
+  return stream;
+}
+
+// --- helpers ----------------------------------------------------------------------------------
+
+const el = (tag, attrs = {}, ...children) => {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === 'class') e.className = v;
+    else if (k.startsWith('on')) e.addEventListener(k.slice(2), v);
+    else e.setAttribute(k, v);
+  }
+  for (const c of children) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  return e;
+};
+const view = () => document.getElementById('view');
+function notice(text, error = false) {
+  const n = document.getElementById('notice');
+  n.textContent = text;
+  n.className = error ? 'error' : '';
+}
+function every(ms, f) { f(); state.timers.push(setInterval(f, ms)); }
+function leave() {
+  state.timers.forEach(clearInterval);
+  state.timers = [];
+  state.streams.forEach((s) => s.stop());
+  state.streams = [];
+}
+function digits(x, d = 4) {
+  if (x === null || x === undefined || !isFinite(x)) return '–';
+  return Math.abs(x) >= 1e4 ? x.toExponential(3) : Number(x).toPrecision(d);
+}
+// "value ± error", "± ?" while the error cannot be estimated (as the CLI prints it).
+function withError(b) {
+  if (!b || b.value === null || b.value === undefined) return '–';
+  return `${digits(b.value)} ± ${b.error === null || b.error === undefined ? '?' : digits(b.error, 2)}`;
+}
+const bulk = (run, key) => ((run.status.observables || {}).bulk || {})[key];
+function verdict(run) {
+  const s = (run.status.statistics || {}).steady_state;
+  return s ? s.verdict : '–';
+}
+const target = (run) => ((run.spec.scene || {}).run || {}).shear_strain;
+
+// --- login ------------------------------------------------------------------------------------
+
+async function whoami() {
+  try {
+    const info = await get('/v1');
+    state.scope = info.access ? info.access.scope : 'admin';
+    document.getElementById('who').textContent =
+      info.access && info.access.tokens ? `scope: ${state.scope}` : 'no token needed';
+    notice('');
+  } catch (e) {
+    state.scope = 'none';
+    document.getElementById('who').textContent = '';
+    notice(e.status === 401 ? 'This daemon needs a token: enter it above.' : e.message, true);
+  }
+  document.body.classList.toggle('read-only', state.scope === 'read' || state.scope === 'none');
+}
+
+// --- runs list --------------------------------------------------------------------------------
+
+function runsView() {
+  const filter = el('input', { placeholder: 'label filter, e.g. lab=grenoble', id: 'filter' });
+  filter.value = sessionStorage.getItem('shearcell-filter') || '';
+  const body = el('tbody');
+  const table = el('table', { id: 'runs' },
+    el('thead', {}, el('tr', {}, ...['run', 'name', 'state', 'labels', 'progress', 'steady', 'mu*',
+                                      'nu', 'I'].map((h) => el('th', {}, h)))), body);
+  view().append(el('p', {}, filter), table);
+  const refresh = async () => {
+    sessionStorage.setItem('shearcell-filter', filter.value);
+    const q = filter.value ? `?label_selector=${encodeURIComponent(filter.value)}` : '';
+    try {
+      const list = await get(`/v1/runs${q}`);
+      body.replaceChildren(...list.runs.map((r) => {
+        const cap = target(r) || 0;
+        const done = cap > 0 ? Math.min(1, r.status.strain / cap) : 0;
+        return el('tr', { 'data-run': r.metadata.id },
+          el('td', {}, el('a', { href: `#/run/${r.metadata.id}` }, r.metadata.id)),
+          el('td', {}, r.spec.scene.name || ''),
+          el('td', { class: `state-${r.status.state}` }, r.status.state),
+          el('td', {}, ...Object.entries(r.metadata.labels || {}).map(([k, v]) => el('span', { class: 'label' }, `${k}=${v}`))),
+          el('td', {}, el('span', { class: 'bar' }, el('i', { style: `width:${(100 * done).toFixed(0)}%` })),
+             `${digits(r.status.strain, 3)} / ${cap}`),
+          el('td', {}, verdict(r)),
+          el('td', { class: 'num mu' }, withError(bulk(r, 'friction'))),
+          el('td', { class: 'num nu' }, withError(bulk(r, 'solid_fraction'))),
+          el('td', { class: 'num inertial' }, withError(bulk(r, 'inertial_number'))));
+      }));
+      if (!list.runs.length) body.append(el('tr', {}, el('td', { colspan: 9, class: 'muted' }, 'no runs')));
+    } catch (e) { notice(e.message, true); }
+  };
+  filter.addEventListener('change', refresh);
+  every(2000, refresh);
+}
+
+// --- a run ------------------------------------------------------------------------------------
+
+// Series of the observables page (name in /observables, label, unit).
+const SERIES = [['friction', 'μ* (central layer)', ''], ['solid_fraction', 'ν', ''],
+                ['height', 'H', 'd'], ['wall_pressure', 'P_w', 'm/T²'],
+                ['kinetic_energy', 'E_c', 'm d²/T²']];
+// The monitor's series of each (status.statistics.steady_state.series), for the mean ± error band.
+const MONITORED = { friction: 'friction', solid_fraction: 'solid_fraction', height: 'height',
+                    kinetic_energy: 'kinetic_energy' };
+const PROFILES = [['solid_fraction', 'ν(y)'], ['velocity_x', 'v_x(y)  [d/T]'],
+                  ['shear_rate', 'γ̇(y)  [1/T]'], ['friction', 'μ*(y)'], ['inertial_number', 'I(y)']];
+
+function runView(id) {
+  const head = el('h2', {}, id);
+  const cards = el('div', { class: 'cards' });
+  const controls = controlForm(id);
+  const charts = el('div', { class: 'grid' });
+  const profiles = el('div', { class: 'grid' });
+  const canvas = el('canvas', { class: 'snapshot', width: 900, height: 420 });
+  const logs = el('div', { class: 'logs' });
+  view().append(head, cards, controls.form, el('h3', {}, 'Time series against shear strain'), charts,
+                el('h3', {}, 'Profiles (latest window)'), profiles,
+                el('h3', {}, 'Snapshot'), el('div', { class: 'panel' }, canvas),
+                el('h3', {}, 'Logs'), logs);
+  const data = { since: 0, rows: [], steady_since: null, monitor: {}, changes: [] };
+  const graphs = {};
+  for (const [key, label, unit] of SERIES) {
+    const div = el('div', { class: 'chart', id: `chart-${key}` });
+    charts.append(el('div', { class: 'panel' }, el('h3', {}, unit ? `${label} [${unit}]` : label), div));
+    graphs[key] = { div, graph: null };
+  }
+  const shade = (key) => (canvasCtx, area, g) => {
+    // The steady part, shaded; its mean ± error as a band; control changes as red lines.
+    if (data.steady_since !== null) {
+      const x0 = g.toDomXCoord(data.steady_since);
+      canvasCtx.fillStyle = 'rgba(46,125,50,0.08)';
+      canvasCtx.fillRect(x0, area.y, area.x + area.w - x0, area.h);
+      const m = data.monitor[MONITORED[key]];
+      if (m && m.error !== null && m.error !== undefined && isFinite(m.mean)) {
+        const y0 = g.toDomYCoord(m.mean + m.error), y1 = g.toDomYCoord(m.mean - m.error);
+        canvasCtx.fillStyle = 'rgba(46,125,50,0.25)';
+        canvasCtx.fillRect(x0, y0, area.x + area.w - x0, Math.max(1, y1 - y0));
+      }
+    }
+    canvasCtx.strokeStyle = 'rgba(198,40,40,0.8)';
+    for (const c of data.changes) {
+      const x = g.toDomXCoord(c.strain);
+      canvasCtx.beginPath(); canvasCtx.moveTo(x, area.y); canvasCtx.lineTo(x, area.y + area.h); canvasCtx.stroke();
+    }
+  };
+  const draw = () => {
+    for (const [key, label] of SERIES) {
+      const rows = data.rows.filter((r) => isFinite(r[key]) && r.strain > 0).map((r) => [r.strain, r[key]]);
+      if (!rows.length) continue;
+      const g = graphs[key];
+      if (!g.div.isConnected) return;  // the page was left while a refresh was on its way
+      // The y range of the 1st to 99th percentile, widened by a fifth: a few collisional spikes
+      // (mu* of the central layer reaches 30 for one sample) would flatten the rest.
+      const sorted = rows.map((r) => r[1]).sort((a, b) => a - b);
+      const lo = sorted[Math.floor(0.01 * (sorted.length - 1))], hi = sorted[Math.ceil(0.99 * (sorted.length - 1))];
+      const pad = 0.2 * (hi - lo || Math.abs(hi) || 1);
+      const range = [lo - pad, hi + pad];
+      if (!g.graph) {
+        g.graph = new Dygraph(g.div, rows, { labels: ['strain', label], xlabel: 'shear strain',
+          underlayCallback: shade(key), legend: 'follow', strokeWidth: 1, valueRange: range });
+      } else {
+        g.graph.updateOptions({ file: rows, valueRange: range });
+      }
+    }
+  };
+  const strainAtStep = (step) => {
+    let best = null;
+    for (const r of data.rows) if (r.step <= step) best = r.strain;
+    return best;
+  };
+  const refresh = async () => {
+    try {
+      const run = await get(`/v1/runs/${id}`);
+      controls.update(run);
+      head.replaceChildren(`${run.spec.scene.name || 'run'} `, el('span', { class: 'muted' }, id), ' ',
+                           el('span', { class: `state-${run.status.state}`, id: 'run-state' }, run.status.state));
+      const s = (run.status.statistics || {}).steady_state || {};
+      data.steady_since = s.verdict === 'steady' && s.steady_since !== undefined ? s.steady_since : null;
+      data.monitor = s.series || {};
+      const precision = (run.status.statistics || {}).precision;
+      cards.replaceChildren(
+        card('strain', `${digits(run.status.strain, 4)} / ${target(run)}`, 'strain'),
+        card('steady', `${s.verdict || '–'}${data.steady_since !== null ? ' since ' + digits(data.steady_since, 3) : ''}`, 'verdict'),
+        card('μ*', withError(bulk(run, 'friction')), 'mu'),
+        card('ν', withError(bulk(run, 'solid_fraction')), 'nu'),
+        card('I', withError(bulk(run, 'inertial_number')), 'inertial'),
+        card('H [d]', withError((run.status.observables || {}).height), 'height'),
+        card('steps/s', digits(run.status.steps_per_second, 3), 'speed'),
+        card('generation', `${run.metadata.generation} (in effect: ${run.status.observed_generation})`, 'generation'),
+        ...(precision && precision.strain_needed !== undefined && precision.strain_needed !== null
+          ? [card('strain still needed', digits(precision.strain_needed, 3), 'needed')] : []));
+      const page = await get(`/v1/runs/${id}/observables?since_step=${data.since}`);
+      const cols = page.columns || {};
+      const n = (cols.step || []).length;
+      for (let i = 0; i < n; i++) {
+        const row = {};
+        for (const k of Object.keys(cols)) row[k] = cols[k][i];
+        data.rows.push(row);
+      }
+      if (page.next_since_step !== undefined) data.since = page.next_since_step;
+      draw();
+      const logPage = await get(`/v1/runs/${id}/logs`);
+      logs.replaceChildren(...(logPage.items || []).slice(-200).map((l) =>
+        el('div', {}, `${l.wall_time || ''} ${l.level} step ${l.step}: ${l.message}`)));
+      // Control changes (also those before this page was opened): the worker logs each
+      // "setpoints of generation N in force from step S".
+      for (const l of logPage.items || []) {
+        const m = /generation (\d+) in force from step (\d+)/.exec(l.message || '');
+        if (!m || data.changes.some((c) => c.generation === Number(m[1]))) continue;
+        const at = strainAtStep(Number(m[2]));
+        if (at !== null) { data.changes.push({ strain: at, generation: Number(m[1]) }); draw(); }
+      }
+    } catch (e) { notice(e.message, true); }
+  };
+  const refreshSlow = async () => {
+    try {
+      const p = await get(`/v1/runs/${id}/profiles/latest`);
+      profiles.replaceChildren(...PROFILES.filter(([k]) => p[k]).map(([k, label]) => {
+        const div = el('div', { class: 'chart' });
+        const panel = el('div', { class: 'panel' }, el('h3', {}, `${label} (${p.averaged_over}, strain ${digits(p.from_strain, 3)}–${digits(p.to_strain, 3)})`), div);
+        const rows = p.y.map((y, i) => [y, p[k][i]]).filter((r) => isFinite(r[1]));
+        setTimeout(() => {
+          if (div.isConnected) new Dygraph(div, rows, { labels: ['y', label], xlabel: 'y [d]', strokeWidth: 1.5 });
+        }, 0);
+        return panel;
+      }));
+    } catch (e) { /* no profile before shearing */ }
+    try {
+      const snap = await get(`/v1/runs/${id}/snapshot`);
+      if (canvas.isConnected) drawSnapshot(canvas, snap);
+    } catch (e) { /* none yet */ }
+  };
+  events(id, (kind, body) => {
+    if (kind !== 'control') return;
+    const step = body.step !== undefined ? body.step : (body.header || {}).step;
+    const strain = body.strain !== undefined ? body.strain : strainAtStep(step);
+    if (strain !== null && strain !== undefined && (body.generation || 0) > 1) {
+      if (!data.changes.some((c) => c.generation === body.generation))
+        data.changes.push({ strain, generation: body.generation });
+      notice(`control change, generation ${body.generation}, in effect at step ${step} (strain ${digits(strain, 4)})`);
+      draw();
+    }
+  });
+  every(1000, refresh);
+  every(5000, refreshSlow);
+}
+
+function card(k, v, name) {
+  return el('div', { class: 'card', 'data-card': name }, el('div', { class: 'k' }, k), el('div', { class: 'v' }, v));
+}
+
+// Grains as discs coloured by v_x (blue: -V/2 .. red: +V/2), walls at the top and bottom.
+function drawSnapshot(canvas, snap) {
+  const cols = snap.columns || {};
+  const L = (snap.body || {}).cell_length || 1, H = (snap.body || {}).height || 1;
+  const ctx = canvas.getContext('2d');
+  const scale = Math.min(canvas.width / L, (canvas.height - 20) / H);
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  const vx = cols.vx || [];
+  const vmax = Math.max(1e-9, ...vx.map(Math.abs));
+  for (let i = 0; i < (cols.x || []).length; i++) {
+    const t = 0.5 + 0.5 * vx[i] / vmax;
+    ctx.fillStyle = `rgb(${Math.round(40 + 200 * t)},80,${Math.round(240 - 200 * t)})`;
+    ctx.beginPath();
+    ctx.arc(cols.x[i] * scale, canvas.height - 10 - cols.y[i] * scale, Math.max(0.5, cols.r[i] * scale), 0, 2 * Math.PI);
+    ctx.fill();
+  }
+  ctx.fillStyle = '#1d2430';
+  ctx.fillText(`${(cols.x || []).length} grains, L = ${digits(L, 3)} d, H = ${digits(H, 3)} d; colour: v_x`, 6, 12);
+}
+
+// The control form: pressure, wall velocity or I, gravity; PATCH with If-Match; pause, resume,
+// cancel. Hidden for a read-only token.
+function controlForm(id) {
+  const pressure = el('input', { type: 'number', step: 'any', id: 'set-pressure' });
+  const inertial = el('input', { type: 'number', step: 'any', id: 'set-inertial' });
+  const velocity = el('input', { type: 'number', step: 'any', id: 'set-velocity' });
+  const gravity = el('input', { type: 'number', step: 'any', id: 'set-gravity' });
+  let generation = 1, filled = false;
+  const send = async (ev) => {
+    ev.preventDefault();
+    const patch = {};
+    if (pressure.value !== '') patch.pressure = Number(pressure.value);
+    if (inertial.value !== '' && document.activeElement !== velocity) patch.inertial_number = Number(inertial.value);
+    if (velocity.dataset.changed === '1' && velocity.value !== '') { patch.wall_velocity = Number(velocity.value); delete patch.inertial_number; }
+    if (gravity.value !== '') patch.gravity = Number(gravity.value);
+    try {
+      const r = await call('PATCH', `/v1/runs/${id}`, patch,
+                           { 'Content-Type': 'application/merge-patch+json', 'If-Match': `"${generation}"` });
+      generation = r.json.metadata.generation;
+      notice(`set ${JSON.stringify(patch)}: generation ${generation}, waiting for the run to take it`);
+    } catch (e) {
+      notice(e.status === 412 ? 'someone changed the run first: the form shows the new values; send again'
+                              : e.message, true);
+      filled = false;
+    }
+  };
+  velocity.addEventListener('input', () => { velocity.dataset.changed = '1'; });
+  const action = (verb) => el('button', { type: 'button', id: `run-${verb}`, onclick: async () => {
+    try { await call('POST', `/v1/runs/${id}:${verb}`, {}); notice(`${verb} asked`); } catch (e) { notice(e.message, true); }
+  } }, verb);
+  const form = el('form', { class: 'control needs-control panel', id: 'control', onsubmit: send },
+    el('label', {}, 'pressure P', pressure), el('label', {}, 'inertial number I_g', inertial),
+    el('label', {}, 'or wall velocity V [d/T]', velocity), el('label', {}, 'gravity', gravity),
+    el('button', { type: 'submit', id: 'set-submit' }, 'Set'), action('pause'), action('resume'), action('cancel'));
+  return {
+    form,
+    update(run) {
+      const c = run.spec.control || {};
+      if (!filled || run.metadata.generation !== generation) {
+        generation = run.metadata.generation;
+        if (document.activeElement === null || !form.contains(document.activeElement)) {
+          pressure.value = c.pressure;
+          inertial.value = c.inertial_number !== undefined ? c.inertial_number : '';
+          velocity.value = c.wall_velocity !== undefined ? c.wall_velocity : '';
+          velocity.dataset.changed = '';
+          gravity.value = c.gravity;
+          filled = true;
+        }
+      }
+      if (run.status.observed_generation === generation && generation > 1 &&
+          document.getElementById('notice').textContent.includes('waiting for the run'))
+        notice(`generation ${generation} in effect (pressure ${c.pressure})`);
+    },
+  };
+}
+
+// --- submit -----------------------------------------------------------------------------------
+
+const EXAMPLE_SCENE = {
+  name: 'dashboard-example', seed: 1, grains: { count: 400 }, cell: { length: 20 },
+  control: { pressure: 1, inertial_number: 0.1 }, run: { shear_strain: 10 },
+};
+
+function submitView() {
+  const text = el('textarea', { id: 'scene-text', spellcheck: 'false' });
+  text.value = JSON.stringify(EXAMPLE_SCENE, null, 2);
+  const file = el('input', { type: 'file', accept: '.json,application/json', id: 'scene-file' });
+  file.addEventListener('change', async () => { if (file.files[0]) text.value = await file.files[0].text(); });
+  const labels = el('input', { id: 'scene-labels', placeholder: 'labels: lab=grenoble,project=p1' });
+  const errors = el('ul', { class: 'errors', id: 'scene-errors' });
+  const submit = async (ev) => {
+    ev.preventDefault();
+    errors.replaceChildren();
+    let scene;
+    try { scene = JSON.parse(text.value); } catch (e) {
+      errors.append(el('li', {}, `not JSON: ${e.message}`));
+      return;
+    }
+    const body = { scene };
+    if (labels.value.trim()) {
+      body.labels = Object.fromEntries(labels.value.split(',').map((kv) => kv.trim().split('=')));
+    }
+    try {
+      const r = await call('POST', '/v1/runs', body);
+      location.hash = `#/run/${r.json.metadata.id}`;
+    } catch (e) {
+      // "scene.grains.count: must be ..." -> the key, then why.
+      const detail = e.message;
+      const colon = detail.indexOf(': ');
+      errors.append(colon > 0 && !detail.slice(0, colon).includes(' ')
+        ? el('li', {}, el('code', {}, detail.slice(0, colon)), ` ${detail.slice(colon + 2)}`)
+        : el('li', {}, detail));
+    }
+  };
+  view().append(el('h2', {}, 'Submit a scene'),
+    el('form', { onsubmit: submit, id: 'submit-form' }, el('p', {}, file, ' or edit:'), text,
+       el('p', {}, labels, ' ', el('button', { type: 'submit', id: 'scene-submit' }, 'Submit'))), errors);
+}
+
+// --- sweep ------------------------------------------------------------------------------------
+
+// mu*(I) and nu(I) of the runs that match the filter, with the paper's laws (da Cruz et al.
+// 2005, eqs. for mu = 0.4: mu* = 0.22 + 1.0 I, nu = 0.81 - 0.3 I) and a weighted straight-line
+// fit of the points that have errors.
+function fit(points) {
+  let sw = 0, sx = 0, sy = 0, sxx = 0, sxy = 0;
+  for (const [x, y, e] of points) { const w = 1 / (e * e); sw += w; sx += w * x; sy += w * y; sxx += w * x * x; sxy += w * x * y; }
+  const d = sw * sxx - sx * sx;
+  if (points.length < 2 || d <= 0) return null;
+  return { a: (sxx * sy - sx * sxy) / d, b: (sw * sxy - sx * sy) / d,
+           ea: Math.sqrt(sxx / d), eb: Math.sqrt(sw / d) };
+}
+
+function sweepView() {
+  const filter = el('input', { placeholder: 'label filter, e.g. sweep=paper', id: 'sweep-filter' });
+  filter.value = sessionStorage.getItem('shearcell-filter') || '';
+  const mu = el('div', { class: 'chart', id: 'sweep-mu' }), nu = el('div', { class: 'chart', id: 'sweep-nu' });
+  const fits = el('p', { id: 'sweep-fits' });
+  view().append(el('h2', {}, 'Sweep: μ*(I) and ν(I)'), el('p', {}, filter, ' (runs with a value of I)'), fits,
+                el('div', { class: 'grid' }, el('div', { class: 'panel' }, el('h3', {}, 'μ*(I)'), mu),
+                   el('div', { class: 'panel' }, el('h3', {}, 'ν(I)'), nu)));
+  const refresh = async () => {
+    const q = filter.value ? `?label_selector=${encodeURIComponent(filter.value)}` : '';
+    const runs = (await get(`/v1/runs${q}`)).runs.filter((r) => bulk(r, 'inertial_number') && isFinite(bulk(r, 'inertial_number').value));
+    const plot = (div, key, law, name) => {
+      const pts = runs.map((r) => [bulk(r, 'inertial_number').value, bulk(r, key).value, bulk(r, key).error]).filter((p) => isFinite(p[1])).sort((a, b) => a[0] - b[0]);
+      const f = fit(pts.filter((p) => p[2] > 0));
+      // The points with their error bars; the paper's law and the fit as lines from I = 0 to
+      // beyond the largest I (rows at the points' I and at both ends).
+      const xmax = Math.max(0.1, ...pts.map((p) => 1.2 * p[0]));
+      const xs = [0, ...pts.map((p) => p[0]), xmax];
+      const rows = xs.map((x, i) => {
+        const p = i > 0 && i <= pts.length ? pts[i - 1] : null;
+        return [x, p ? [p[1], p[2] > 0 ? p[2] : 0] : [null, null], [law(x), 0],
+                f ? [f.a + f.b * x, 0] : [null, null]];
+      });
+      if (pts.length && div.isConnected) new Dygraph(div, rows, { labels: ['I', name, 'paper', 'fit'], errorBars: true,
+        xlabel: 'I', connectSeparatedPoints: true, dateWindow: [0, xmax], legend: 'always',
+        series: { [name]: { strokeWidth: 0, drawPoints: true, pointSize: 4 } } });
+      return f;
+    };
+    const fm = plot(mu, 'friction', (I) => 0.22 + 1.0 * I, 'mu*');
+    const fn = plot(nu, 'solid_fraction', (I) => 0.81 - 0.3 * I, 'nu');
+    fits.textContent = `${runs.length} runs. ` +
+      (fm ? `fit μ* = ${digits(fm.a)} ± ${digits(fm.ea, 2)} + (${digits(fm.b)} ± ${digits(fm.eb, 2)}) I (paper: 0.22 + 1.0 I); ` : '') +
+      (fn ? `fit ν = ${digits(fn.a)} ± ${digits(fn.ea, 2)} − (${digits(-fn.b)} ± ${digits(fn.eb, 2)}) I (paper: 0.81 − 0.3 I)` : '');
+  };
+  filter.addEventListener('change', refresh);
+  refresh().catch((e) => notice(e.message, true));
+}
+
+// --- routing ----------------------------------------------------------------------------------
+
+async function route() {
+  leave();
+  view().replaceChildren();
+  await whoami();
+  if (state.scope === 'none') return;  // the notice asks for a token; nothing to show yet
+  const hash = location.hash || '#/';
+  const m = hash.match(/^#\/run\/(r-[0-9a-f]+)$/);
+  if (m) runView(m[1]);
+  else if (hash === '#/submit') submitView();
+  else if (hash === '#/sweep') sweepView();
+  else runsView();
+}
+
+document.getElementById('login').addEventListener('submit', (ev) => {
+  ev.preventDefault();
+  state.token = document.getElementById('token').value.trim();
+  sessionStorage.setItem('shearcell-token', state.token);
+  route();
+});
+document.getElementById('token').value = state.token;
+window.addEventListener('hashchange', route);
+route();

@@ -196,7 +196,7 @@ function runView(id) {
   const logs = el('div', { class: 'logs' });
   view().append(head, cards, controls.form, el('h3', {}, 'Time series against shear strain'), charts,
                 el('h3', {}, 'Profiles (latest window)'), profiles,
-                el('h3', {}, 'Snapshot'), el('div', { class: 'panel' }, canvas),
+                el('h3', {}, 'Snapshot'), el('div', { class: 'panel' }, canvas, el('p', { id: 'snapshot-caption', class: 'muted' })),
                 el('h3', {}, 'Logs'), logs);
   const data = { since: 0, rows: [], steady_since: null, monitor: {}, changes: [] };
   const graphs = {};
@@ -307,8 +307,11 @@ function runView(id) {
       }));
     } catch (e) { /* no profile before shearing */ }
     try {
-      const snap = await get(`/v1/runs/${id}/snapshot`);
-      if (canvas.isConnected) drawSnapshot(canvas, snap);
+      // snapshot.vtu has the walls' grains and the contacts with their forces (the snapshot
+      // route has the flowing grains only).
+      const h = state.token ? { Authorization: 'Bearer ' + state.token } : {};
+      const res = await fetch(`/v1/runs/${id}/files/snapshot.vtu`, { headers: h });
+      if (res.ok && canvas.isConnected) drawSnapshot(canvas, parseVtu(await res.text()));
     } catch (e) { /* none yet */ }
   };
   events(id, (kind, body) => {
@@ -330,24 +333,61 @@ function card(k, v, name) {
   return el('div', { class: 'card', 'data-card': name }, el('div', { class: 'k' }, k), el('div', { class: 'v' }, v));
 }
 
-// Grains as discs coloured by v_x (blue: -V/2 .. red: +V/2), walls at the top and bottom.
-function drawSnapshot(canvas, snap) {
-  const cols = snap.columns || {};
-  const L = (snap.body || {}).cell_length || 1, H = (snap.body || {}).height || 1;
+// The grains, contacts and forces of a snapshot.vtu (VTK XML, ASCII; proto/OUTPUTS.md).
+function parseVtu(text) {
+  const doc = new DOMParser().parseFromString(text, 'application/xml');
+  const array = (name, scope = doc) => {
+    const a = [...scope.getElementsByTagName('DataArray')].find((d) => d.getAttribute('Name') === name);
+    return a ? a.textContent.trim().split(/\s+/).map(Number) : [];
+  };
+  const points = doc.getElementsByTagName('Points')[0];
+  return {
+    length: array('length')[0], height: array('height')[0], strain: array('strain')[0],
+    xyz: points ? points.getElementsByTagName('DataArray')[0].textContent.trim().split(/\s+/).map(Number) : [],
+    radius: array('radius'), velocity: array('velocity'), kind: array('kind'),
+    connectivity: array('connectivity'), normal: array('normal_force'),
+  };
+}
+
+// Grains as discs coloured by v_x (blue: slow, red: fast; wall grains grey), and the force
+// network: a line between the centres of each pair in contact, as wide as its normal force
+// over the largest (pairs across the periodic boundary are left out).
+function drawSnapshot(canvas, s) {
   const ctx = canvas.getContext('2d');
-  const scale = Math.min(canvas.width / L, (canvas.height - 20) / H);
+  const L = s.length || 1, n = s.radius.length;
+  let ymin = Infinity, ymax = -Infinity;
+  for (let i = 0; i < n; i++) { ymin = Math.min(ymin, s.xyz[3 * i + 1] - s.radius[i]); ymax = Math.max(ymax, s.xyz[3 * i + 1] + s.radius[i]); }
+  const top = 18, scale = Math.min(canvas.width / L, (canvas.height - top - 4) / (ymax - ymin || 1));
+  const X = (x) => x * scale, Y = (y) => canvas.height - 4 - (y - ymin) * scale;
   ctx.clearRect(0, 0, canvas.width, canvas.height);
-  const vx = cols.vx || [];
-  const vmax = Math.max(1e-9, ...vx.map(Math.abs));
-  for (let i = 0; i < (cols.x || []).length; i++) {
-    const t = 0.5 + 0.5 * vx[i] / vmax;
-    ctx.fillStyle = `rgb(${Math.round(40 + 200 * t)},80,${Math.round(240 - 200 * t)})`;
+  let vmin = Infinity, vmax = -Infinity;
+  for (let i = 0; i < n; i++) if (s.kind[i] === 0) { vmin = Math.min(vmin, s.velocity[3 * i]); vmax = Math.max(vmax, s.velocity[3 * i]); }
+  for (let i = 0; i < n; i++) {
+    const t = vmax > vmin ? (s.velocity[3 * i] - vmin) / (vmax - vmin) : 0.5;
+    ctx.fillStyle = s.kind[i] === 0 ? `rgb(${Math.round(60 + 190 * t)},${Math.round(120 - 40 * t)},${Math.round(230 - 190 * t)})` : '#9aa3ad';
     ctx.beginPath();
-    ctx.arc(cols.x[i] * scale, canvas.height - 10 - cols.y[i] * scale, Math.max(0.5, cols.r[i] * scale), 0, 2 * Math.PI);
+    ctx.arc(X(s.xyz[3 * i]), Y(s.xyz[3 * i + 1]), Math.max(0.5, s.radius[i] * scale), 0, 2 * Math.PI);
     ctx.fill();
   }
+  const fmax = Math.max(1e-12, ...s.normal);
+  ctx.strokeStyle = 'rgba(20,20,20,0.85)';
+  ctx.lineCap = 'round';
+  for (let c = 0; c < s.normal.length; c++) {
+    const i = s.connectivity[2 * c], j = s.connectivity[2 * c + 1];
+    if (Math.abs(s.xyz[3 * i] - s.xyz[3 * j]) > L / 2 || !(s.normal[c] > 0)) continue;
+    ctx.lineWidth = Math.max(0.3, 0.3 * scale * s.normal[c] / fmax);  // 0.3 d at the largest, as render
+    ctx.beginPath();
+    ctx.moveTo(X(s.xyz[3 * i]), Y(s.xyz[3 * i + 1]));
+    ctx.lineTo(X(s.xyz[3 * j]), Y(s.xyz[3 * j + 1]));
+    ctx.stroke();
+  }
+  const caption = `strain ${digits(s.strain, 4)}: ${n} grains (walls grey), ${s.normal.length} contacts; ` +
+    `colour v_x ${digits(vmin, 2)} (blue) to ${digits(vmax, 2)} d/T (red); line width ∝ normal force, ` +
+    `widest ${digits(fmax, 3)} m d/T²`;
   ctx.fillStyle = '#1d2430';
-  ctx.fillText(`${(cols.x || []).length} grains, L = ${digits(L, 3)} d, H = ${digits(H, 3)} d; colour: v_x`, 6, 12);
+  ctx.fillText(caption, 6, 12);
+  const p = document.getElementById('snapshot-caption');
+  if (p) p.textContent = caption;
 }
 
 // The control form: pressure, wall velocity or I, gravity; PATCH with If-Match; pause, resume,

@@ -20,6 +20,7 @@ Exit 77 (skipped) when chromium or python3-websocket is missing, except under CI
 import base64
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -208,6 +209,13 @@ def main():
         browser.wait(lambda: js("!!document.querySelector('#chart-height canvas')"), "the H chart")
         browser.wait(lambda: js("document.querySelector('[data-card=mu] .v').textContent") != "–",
                      "a live mu*")
+        # The grains and the force network drawn from snapshot.vtu (its caption counts them).
+        caption_strain = ("parseFloat((/^strain ([0-9.]+)/.exec("
+                          "document.getElementById('snapshot-caption').textContent) || [0, 0])[1])")
+        browser.wait(lambda: js(caption_strain) > 1, "a snapshot of the shear with its contacts", 60)
+        caption = js("document.getElementById('snapshot-caption').textContent")
+        counts = re.search(r"(\d+) grains \(walls grey\), (\d+) contacts", caption)
+        assert counts and int(counts[1]) > 100 and int(counts[2]) > 50, caption  # 100 + walls
         browser.screenshot(os.path.join(shots, "run.png"))
 
         # 3. Set the pressure from the form: announced, and in the API.

@@ -66,3 +66,9 @@ add_test(NAME PythonClient.DrivesARealDaemon
   COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/client/python/tests/test_client.py
           $<TARGET_FILE:shearcelld> ${CMAKE_CURRENT_BINARY_DIR}/python_client)
 set_tests_properties(PythonClient.DrivesARealDaemon PROPERTIES TIMEOUT 180 SKIP_RETURN_CODE 77)
+
+# validation/plot_run.py on a real run with a control change (issue 16).
+add_test(NAME PlotRun.DrawsARunAndMarksItsControlChange
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/plot_run_test.py $<TARGET_FILE:shearcell>
+          ${CMAKE_CURRENT_BINARY_DIR}/plot_run)
+set_tests_properties(PlotRun.DrawsARunAndMarksItsControlChange PROPERTIES TIMEOUT 120)

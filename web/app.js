@@ -184,7 +184,8 @@ const SERIES = [['friction', 'μ* (central layer)', ''], ['solid_fraction', 'ν'
 const MONITORED = { friction: 'friction', solid_fraction: 'solid_fraction', height: 'height',
                     kinetic_energy: 'kinetic_energy' };
 const PROFILES = [['solid_fraction', 'ν(y)'], ['velocity_x', 'v_x(y)  [d/T]'],
-                  ['shear_rate', 'γ̇(y)  [1/T]'], ['friction', 'μ*(y)'], ['inertial_number', 'I(y)']];
+                  ['shear_rate', 'γ̇(y)  [1/T]'], ['rotation', 'ω(y)  [1/T]'], ['friction', 'μ*(y)'],
+                  ['inertial_number', 'I(y)']];
 
 function runView(id) {
   const head = el('h2', {}, id);

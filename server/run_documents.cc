@@ -99,6 +99,7 @@ constexpr std::pair<const char*, const char*> kObservableColumns[] = {
     {"kinetic_energy", "kinetic_energy"},
     {"solid_fraction", "bulk_solid_fraction"},
     {"friction", "bulk_friction"},
+    {"inertial_number", "bulk_inertial_number"},
     {"coordination", "coordination"},
     {"wall_pressure", "wall_pressure"},
     {"wall_shear_stress", "wall_shear_stress"},

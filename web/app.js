@@ -178,6 +178,7 @@ function runsView() {
 
 // Series of the observables page (name in /observables, label, unit).
 const SERIES = [['friction', 'μ* (central layer)', ''], ['solid_fraction', 'ν', ''],
+                ['inertial_number', 'I (central layer)', ''],
                 ['height', 'H', 'd'], ['wall_pressure', 'P_w', 'm/T²'],
                 ['kinetic_energy', 'E_c', 'm d²/T²']];
 // The monitor's series of each (status.statistics.steady_state.series), for the mean ± error band.

@@ -7,6 +7,7 @@
 #include <limits>
 #include <numbers>
 
+#include "bin_fits.h"
 #include "shearcell/core/observables.h"
 #include "shearcell/core/principal_axes.h"
 #include "shearcell/core/statistics.h"
@@ -46,19 +47,6 @@ BinRange bins_inside(double y0, double y1, double dy, std::size_t bin_count) {
   return r;
 }
 
-// Mass-weighted least-squares slope of v_x against y over bins [begin, end).
-double velocity_slope(const std::vector<double>& bins, std::size_t begin, std::size_t end) {
-  double w = 0, wy = 0, wv = 0, wyy = 0, wyv = 0;
-  for (std::size_t k = begin; k < end; ++k) {
-    const double* bin = bins.data() + k * kBinColumns;
-    const double m = bin[kMass];
-    if (m <= 0) continue;
-    const double y = bin[kMassY] / m, v = bin[kMomentumX] / m;
-    w += m, wy += m * y, wv += m * v, wyy += m * y * y, wyv += m * y * v;
-  }
-  const double denominator = w * wyy - wy * wy;
-  return denominator > 0 ? (w * wyv - wy * wv) / denominator : kNaN;
-}
 
 // Bulk values of the layer y in [y0, y1] from the sums of `b` (profiles over bins of dy).
 Scalars compute(const Block& b, double y0, double y1, double dy, const ObservablesDef& def) {
@@ -111,7 +99,7 @@ Scalars compute(const Block& b, double y0, double y1, double dy, const Observabl
       const PrincipalAxes stress = principal_axes(sxx, 0.5 * (sxy + syx), syy);
       s[kStressAngle] = stress.major_angle_degrees;
       s[kStressAnisotropy] = ratio(stress.major - stress.minor, stress.major + stress.minor);
-      const double rate = velocity_slope(b.bins, range.begin, range.end);
+      const double rate = velocity_slope(b.bins.data(), range.begin, range.end);
       s[kShearRate] = rate;
       // I = gammadot d sqrt(m / P), eq. (defI), with d = m = 1.
       s[kInertial] = s[kPressure] > 0 ? rate / std::sqrt(s[kPressure]) : kNaN;
@@ -318,7 +306,7 @@ Observables ObservablesRecorder::derive(double from_strain) const {
             std::sqrt(std::max(0.0, bin[kSpinSpin] / m - row.rotation * row.rotation));
         const std::size_t lo = k >= static_cast<std::size_t>(half_window) ? k - half_window : 0;
         const std::size_t hi = std::min(bin_count, k + half_window + 1);
-        row.shear_rate = velocity_slope(total.bins, lo, hi);
+        row.shear_rate = velocity_slope(total.bins.data(), lo, hi);
       }
       row.sigma_xx = row.contact_xx + row.kinetic_xx;
       row.sigma_yy = row.contact_yy + row.kinetic_yy;

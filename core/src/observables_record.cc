@@ -8,6 +8,7 @@
 
 #include "byte_stream.h"
 #include "shearcell/core/checkpoint.h"
+#include "bin_fits.h"
 #include "shearcell/core/observables.h"
 
 namespace shearcell {
@@ -210,16 +211,26 @@ InstantObservables ObservablesRecorder::record(const Simulation& sim) {
       }
     }
     // This sample's central layer, for the live stream and the monitor.
-    double area = 0, extent = 0, sxx = 0, syy = 0, sxy = 0;
+    double area = 0, extent = 0, sxx = 0, syy = 0, sxy = 0, kinetic = 0;
+    std::size_t first = bin_count, last = 0;
     for (std::size_t k = 0; k < bin_count; ++k) {
       const double lo = static_cast<double>(k) * dy;
       if (lo < central_from || lo + dy > central_to) continue;
+      first = std::min(first, k), last = k + 1;
       const double* bin = bins + k * kBinColumns;
       area += bin[kArea], extent += bin[kExtent];
       sxx += bin[kContactXX], syy += bin[kContactYY], sxy += bin[kContactXY];
+      if (bin[kMass] > 0)  // fluctuations about the bin's mean velocity in this sample
+        kinetic += bin[kVxVx] + bin[kVyVy] -
+                   (bin[kMomentumX] * bin[kMomentumX] + bin[kMomentumY] * bin[kMomentumY]) /
+                       bin[kMass];
     }
     if (extent > 0) now.solid_fraction = area / extent;
     if (sxx + syy > 0) now.friction = -2 * sxy / (sxx + syy);
+    // I = gammadot / sqrt(P) with d = m = 1, P = (Sigma_xx + Sigma_yy) / 2, eq. (defI).
+    if (extent > 0) now.pressure = 0.5 * (sxx + syy + kinetic) / extent;
+    if (first < last) now.shear_rate = velocity_slope(bins, first, last);
+    if (now.pressure > 0) now.inertial_number = now.shear_rate / std::sqrt(now.pressure);
     if (b.bins.size() < sample_bins_.size()) b.bins.resize(sample_bins_.size(), 0.0);
     for (std::size_t k = 0; k < sample_bins_.size(); ++k) b.bins[k] += sample_bins_[k];
   } else {

@@ -42,6 +42,7 @@ SeriesRow series_row(const RunSample& s) {
   const bool bulk = r.shearing && s.instant;
   r.bulk_solid_fraction = bulk ? s.instant->solid_fraction : nan;
   r.bulk_friction = bulk ? s.instant->friction : nan;
+  r.bulk_inertial_number = bulk ? s.instant->inertial_number : nan;
   r.coordination = bulk ? s.instant->coordination : nan;
   r.verdict = r.shearing ? s.verdict : SteadyVerdict::unknown;
   return r;
@@ -71,6 +72,7 @@ const ColumnTable<SeriesRow>& series_columns() {
       {"contacts", "", F::count, SHEARCELL_NUMBER(SeriesRow, contacts)},
       {"bulk_solid_fraction", "", F::digits8, SHEARCELL_NUMBER(SeriesRow, bulk_solid_fraction)},
       {"bulk_friction", "", F::digits8, SHEARCELL_NUMBER(SeriesRow, bulk_friction)},
+      {"bulk_inertial_number", "", F::digits8, SHEARCELL_NUMBER(SeriesRow, bulk_inertial_number)},
       {"coordination", "", F::digits8, SHEARCELL_NUMBER(SeriesRow, coordination)},
       {"steady", "", F::word, [](const SeriesRow& r) { return word(verdict_name(r.verdict)); },
        [](SeriesRow& r, const Cell& c) { r.verdict = verdict_of(c.word); }},

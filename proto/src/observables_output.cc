@@ -71,6 +71,7 @@ nlohmann::json instant_to_json(const InstantObservables& now) {
           {"kinetic_energy", now.kinetic_energy},
           {"solid_fraction", number(now.solid_fraction)},
           {"friction", number(now.friction)},
+          {"inertial_number", number(now.inertial_number)},
           {"coordination", number(now.coordination)}};
 }
 

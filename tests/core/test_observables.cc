@@ -38,13 +38,21 @@ struct SteadyRun {
     double next = sim.shear_strain();
     while (sim.shear_strain() < to) {
       sim.step();
-      if (sim.shear_strain() >= next) recorder.record(sim), next += 0.05;
+      if (sim.shear_strain() >= next) {
+        const InstantObservables now = recorder.record(sim);
+        sample_inertial.push_back(now.inertial_number);
+        sample_rate.push_back(now.shear_rate);
+        sample_pressure.push_back(now.pressure);
+        next += 0.05;
+      }
     }
     observed = recorder.derive(0.0);
   }
   Simulation sim;
   ObservablesRecorder recorder{ObservablesDef{}};
   Observables observed;
+  /// Each sample's central I, gammadot and P (InstantObservables).
+  std::vector<double> sample_inertial, sample_rate, sample_pressure;
 };
 
 const SteadyRun& frictional() {
@@ -105,6 +113,40 @@ TEST(SteadyShear, GrainsRotateAtMinusHalfTheShearRate) {
   ASSERT_TRUE(o.has_bulk);
   EXPECT_NEAR(o.rotation_ratio.value, -0.5, 0.05);
   EXPECT_GT(o.shear_rate.value, 0.0);
+}
+
+TEST(SteadyShear, EachSamplesCentralIIsTheTimeAveragedIsOwnDefinition) {
+  // Eq. (defI) per sample: I_i = gammadot_i / sqrt(P_i) of the central layer. Its parts,
+  // averaged over the samples, give the time-averaged I (a ratio of means): within 2%, the
+  // kinetic stress being taken about each sample's bin velocities instead of their time
+  // average (below 1% of P at I ~ 0.1, Sec. VII.B). The mean of the I_i themselves is a mean
+  // of ratios, larger by Jensen's inequality for 1/sqrt(P) (P of one sample's central layer
+  // scatters by tens of percent): it must lie above, by less than the samples' own
+  // 3/8 var(P)/P^2 plus the gammadot-P covariance term, and be positive.
+  const SteadyRun& run = frictional();
+  const std::size_t n = run.sample_inertial.size();
+  ASSERT_GT(n, 100u);
+  double rate = 0, pressure = 0, inertial = 0;
+  for (std::size_t k = 0; k < n; ++k) {
+    ASSERT_TRUE(std::isfinite(run.sample_inertial[k]));
+    rate += run.sample_rate[k], pressure += run.sample_pressure[k];
+    inertial += run.sample_inertial[k];
+  }
+  rate /= static_cast<double>(n), pressure /= static_cast<double>(n);
+  inertial /= static_cast<double>(n);
+  const double averaged = run.observed.inertial_number.value;
+  EXPECT_NEAR(rate / std::sqrt(pressure), averaged, 0.02 * averaged);
+  // Second-order expansion of E[g P^-1/2] about the means: 1 + 3/8 var(P)/P^2 - 1/2 cov/(g P).
+  double var_p = 0, cov = 0;
+  for (std::size_t k = 0; k < n; ++k) {
+    var_p += (run.sample_pressure[k] - pressure) * (run.sample_pressure[k] - pressure);
+    cov += (run.sample_rate[k] - rate) * (run.sample_pressure[k] - pressure);
+  }
+  var_p /= static_cast<double>(n), cov /= static_cast<double>(n);
+  const double expected = rate / std::sqrt(pressure) *
+                          (1 + 0.375 * var_p / (pressure * pressure) - 0.5 * cov / (rate * pressure));
+  EXPECT_GT(inertial, rate / std::sqrt(pressure));
+  EXPECT_NEAR(inertial, expected, 0.03 * expected) << "var(P)/P^2 = " << var_p / (pressure * pressure);
 }
 
 TEST(SteadyShear, NormalStressesAreEqualAndTheTensorIsSymmetric) {

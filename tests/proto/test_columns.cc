@@ -55,6 +55,7 @@ TEST(Columns, SeriesRowsReadBackToTheSameText) {
     r.contacts = rng() % 100000;
     r.bulk_solid_fraction = r.shearing ? value(rng) : std::nan("");
     r.bulk_friction = r.shearing ? value(rng) : std::nan("");
+    r.bulk_inertial_number = r.shearing ? value(rng) : std::nan("");
     r.coordination = r.shearing ? value(rng) : std::nan("");
     r.verdict = static_cast<SteadyVerdict>(trial % 3);
     const std::string line = csv_line(series_columns(), r);

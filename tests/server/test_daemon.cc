@@ -145,7 +145,7 @@ TEST_F(DaemonTest, SubmittedRunSucceedsAndServesItsData) {
   std::string header, line;
   std::getline(lines, header);
   EXPECT_EQ(header,
-            "step,time,strain,height,kinetic_energy,solid_fraction,friction,coordination,"
+            "step,time,strain,height,kinetic_energy,solid_fraction,friction,inertial_number,coordination,"
             "wall_pressure,wall_shear_stress,steady");
   std::vector<std::uint64_t> steps;
   while (std::getline(lines, line)) steps.push_back(std::stoull(line.substr(0, line.find(','))));

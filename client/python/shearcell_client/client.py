@@ -514,7 +514,7 @@ class Client:
         ``run.sample_every_strain``): ``step``, ``time`` (T), ``phase`` (``compression`` or
         ``shear``), ``shear_strain``, ``height`` (d), ``wall_pressure``, ``wall_shear_stress``
         (m/T^2), ``kinetic_energy`` (m d^2/T^2), ``solid_fraction``, ``contacts``,
-        ``bulk_solid_fraction``, ``bulk_friction``, ``coordination`` (nan while compressing)
+        ``bulk_solid_fraction``, ``bulk_friction``, ``bulk_inertial_number``, ``coordination`` (nan while compressing)
         and ``steady``. Live while the run goes on."""
         from .tables import parse_csv
         return parse_csv(self.file(run_id, "timeseries.csv").decode("utf-8"))

@@ -24,6 +24,7 @@
 
 #include <cstdint>
 #include <iosfwd>
+#include <limits>
 #include <optional>
 #include <span>
 #include <string_view>
@@ -146,6 +147,14 @@ struct InstantObservables {
   double solid_fraction = 0;  ///< central layer (or whole layer without profiles)
   double friction = 0;        ///< central contact S / P (or wall S / P without profiles)
   double coordination = 0;    ///< Z of the central layer, 0 without network
+  /// I = gammadot d / sqrt(P / rho) of the central layer in this sample, eq. (defI): the
+  /// velocity slope over its bins, P with the kinetic stress about each bin's mean velocity
+  /// (NaN without profiles). Its average over samples is not exactly the time-averaged I
+  /// (a mean of ratios against a ratio of means); the summary's I is the latter.
+  double inertial_number = std::numeric_limits<double>::quiet_NaN();
+  /// Its parts: the central layer's velocity slope gammadot and pressure P in this sample.
+  double shear_rate = std::numeric_limits<double>::quiet_NaN();
+  double pressure = std::numeric_limits<double>::quiet_NaN();
 };
 
 class ObservablesRecorder {

@@ -46,7 +46,8 @@ struct SeriesRow {
   double strain = 0, height = 0, wall_pressure = 0, wall_shear_stress = 0, kinetic_energy = 0;
   double solid_fraction = 0;
   std::uint64_t contacts = 0;
-  double bulk_solid_fraction = 0, bulk_friction = 0, coordination = 0;  ///< NaN before shear
+  double bulk_solid_fraction = 0, bulk_friction = 0, bulk_inertial_number = 0,
+         coordination = 0;  ///< NaN before shear
   SteadyVerdict verdict = SteadyVerdict::unknown;
 };
 SeriesRow series_row(const RunSample& s);

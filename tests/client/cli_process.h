@@ -8,22 +8,9 @@
 #include <filesystem>
 #include <string>
 
+#include "run_shell.h"
+
 namespace shearcell::testing {
-
-struct CliResult {
-  int exit_code;
-  std::string output;  ///< stdout and stderr together
-};
-
-/// Runs a shell command line and collects its stdout (redirect stderr yourself).
-inline CliResult run_shell(const std::string& command) {
-  FILE* pipe = popen(command.c_str(), "r");
-  std::string output;
-  char buffer[4096];
-  while (std::size_t n = fread(buffer, 1, sizeof buffer, pipe)) output.append(buffer, n);
-  const int status = pclose(pipe);
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, output};
-}
 
 /// Runs SHEARCELL_CLI with `arguments` (a shell command line) and collects its output.
 inline CliResult run_cli(const std::string& arguments) {

@@ -10,19 +10,15 @@
 #include <map>
 #include <set>
 
+#include "../client/run_shell.h"
 #include "../server/executor_reference.h"
 
 namespace shearcell::daemon_test {
 namespace {
 
+/// stdout of a shell command line.
 std::string shell(const std::string& command) {
-  std::string out;
-  FILE* pipe = ::popen(command.c_str(), "r");
-  if (!pipe) return out;
-  char buffer[512];
-  while (std::fgets(buffer, sizeof buffer, pipe)) out += buffer;
-  ::pclose(pipe);
-  return out;
+  return shearcell::testing::run_shell(command).output;
 }
 
 /// The cluster answers (sinfo shows a node that can take work).

@@ -9,21 +9,12 @@
 #include <regex>
 #include <set>
 
+#include "../client/run_shell.h"
 #include "executor_reference.h"
 
 namespace shearcell::daemon_test {
 namespace {
 
-std::string shell(const std::string& command, int* status = nullptr) {
-  std::string out;
-  FILE* pipe = ::popen(command.c_str(), "r");
-  if (!pipe) return out;
-  char buffer[512];
-  while (std::fgets(buffer, sizeof buffer, pipe)) out += buffer;
-  const int rc = ::pclose(pipe);
-  if (status) *status = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-  return out;
-}
 
 bool have_promtool() { return std::system("command -v promtool >/dev/null 2>&1") == 0; }
 
@@ -125,10 +116,10 @@ TEST(DaemonMetrics, PromtoolIsCleanAndARunsSeriesLiveWhileItRunsAndAWhileAfter) 
   REQUIRE_PROMTOOL();
   const fs::path file = dir / "metrics.txt";
   std::ofstream(file) << ended;
-  int status = -1;
-  const std::string lint = shell("promtool check metrics < " + file.string() + " 2>&1", &status);
-  EXPECT_EQ(status, 0) << lint;
-  EXPECT_EQ(lint, "") << "promtool has advice:\n" << lint;
+  const auto lint =
+      shearcell::testing::run_shell("promtool check metrics < " + file.string() + " 2>&1");
+  EXPECT_EQ(lint.exit_code, 0) << lint.output;
+  EXPECT_EQ(lint.output, "") << "promtool has advice:\n" << lint.output;
 }
 
 TEST(DaemonMetrics, EveryMetricTheRulesAndTheDashboardNameIsExposedOrRecorded) {

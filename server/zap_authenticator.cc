@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <array>
+#include <cerrno>
 #include <chrono>
 #include <cstdio>
 #include <cstring>
@@ -20,6 +21,25 @@ namespace shearcell::server {
 namespace {
 
 std::string json_quoted(const std::string& s) { return nlohmann::json(s).dump(); }
+
+// What a monitor event says about a refused handshake. Both ends send their greeting at once,
+// so a client without CURVE either gets its mechanism mismatch seen here or hangs up first
+// (a broken pipe or reset here): the two are the same client.
+std::string handshake_failure_reason(std::uint16_t event, std::uint32_t value) {
+  char code[16];
+  std::snprintf(code, sizeof code, "0x%08x", value);
+  if (event == ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL) {
+    if (value == ZMQ_PROTOCOL_ERROR_ZMTP_MECHANISM_MISMATCH) return "a client without CURVE";
+    if (value == ZMQ_PROTOCOL_ERROR_ZMTP_CRYPTOGRAPHIC) {
+      return "a failed CURVE handshake (a wrong server key?)";
+    }
+    return std::string("a ZMTP protocol error ") + code;
+  }
+  if (value == EPIPE || value == ECONNRESET) {
+    return "a client that hung up in the greeting (most often one without CURVE)";
+  }
+  return std::string("a handshake that failed: ") + std::strerror(static_cast<int>(value));
+}
 
 bool same_file_state(const struct ::stat& a, const struct ::stat& b) {
   return a.st_ino == b.st_ino && a.st_dev == b.st_dev && a.st_size == b.st_size &&
@@ -166,20 +186,16 @@ void ZapAuthenticator::drain(std::size_t index) {
         event != ZMQ_EVENT_HANDSHAKE_FAILED_NO_DETAIL) {
       continue;
     }
-    ++m.unlogged;
     ++refused_;
-    char code[16];
-    std::snprintf(code, sizeof code, "0x%08x", value);
-    m.reason = event == ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL &&
-                       value == ZMQ_PROTOCOL_ERROR_ZMTP_MECHANISM_MISMATCH
-                   ? "a client without CURVE"
-                   : std::string("a failed CURVE handshake (a wrong server key?), error ") + code;
+    ++m.unlogged[handshake_failure_reason(event, value)];
   }
   const auto now = std::chrono::steady_clock::now();
-  if (m.unlogged > 0 && now - m.last_log >= std::chrono::seconds(1)) {
-    spdlog::warn("msg=\"zeromq handshake refused\" socket={} reason={} count={}", m.name,
-                 json_quoted(m.reason), m.unlogged);
-    m.unlogged = 0;
+  if (!m.unlogged.empty() && now - m.last_log >= std::chrono::seconds(1)) {
+    for (const auto& [reason, count] : m.unlogged) {
+      spdlog::warn("msg=\"zeromq handshake refused\" socket={} reason={} count={}", m.name,
+                   json_quoted(reason), count);
+    }
+    m.unlogged.clear();
     m.last_log = now;
   }
 }
@@ -202,7 +218,7 @@ void ZapAuthenticator::serve() {
       continue;
     }
     for (std::size_t k = 0; k < monitors_.size(); ++k) {
-      if ((items[k + 1].revents & ZMQ_POLLIN) || monitors_[k].unlogged > 0) drain(k);
+      if ((items[k + 1].revents & ZMQ_POLLIN) || !monitors_[k].unlogged.empty()) drain(k);
     }
     if (!(items[0].revents & ZMQ_POLLIN)) continue;
     std::vector<zmq::message_t> request;

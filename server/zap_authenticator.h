@@ -19,6 +19,7 @@
 #include <chrono>
 #include <cstdint>
 #include <filesystem>
+#include <map>
 #include <memory>
 #include <mutex>
 #include <set>
@@ -69,8 +70,7 @@ class ZapAuthenticator {
   struct Monitor {
     std::string name;
     std::unique_ptr<zmq::socket_t> pair;
-    std::string reason;  ///< of the latest failure
-    std::uint64_t unlogged = 0;
+    std::map<std::string, std::uint64_t> unlogged;  ///< failures since the last line, by reason
     std::chrono::steady_clock::time_point last_log{};
   };
 

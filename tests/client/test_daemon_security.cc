@@ -376,7 +376,13 @@ TEST(SecureDaemon, RefusesClientsWithoutTheKeysOnEverySocket) {
   const std::string log = dt::read_text(d.process().log());
   EXPECT_NE(log.find("curve client refused"), std::string::npos);
   EXPECT_NE(log.find(keypair(stranger).public_key), std::string::npos);  // named in the log
-  EXPECT_NE(log.find("socket=control reason=\"a client without CURVE\""), std::string::npos) << log;
+  // The keyless client's refusal on the control socket, by either of the two ways the race
+  // between the greetings ends (the mismatch seen here, or the client hanging up first).
+  EXPECT_TRUE(log.find("socket=control reason=\"a client without CURVE\"") != std::string::npos ||
+              log.find("socket=control reason=\"a client that hung up in the greeting") !=
+                  std::string::npos)
+      << log;
+  EXPECT_EQ(log.find("error 0x"), std::string::npos) << log;  // every refusal is named
 }
 
 TEST(SecureDaemon, EncryptsTheWorkerSocketWithItsCurveKey) {

@@ -51,6 +51,12 @@ struct CheckpointAccess {
     io(l.first), io(l.second), io(l.tangential_displacement), io(l.reference_x), io(l.reference_y),
         io(l.skin), io(l.builds);
     if (version >= 2) io(l.reference_offset), io(l.reference_height), io(l.max_contact_distance);
+    // Version 3: stress control (the drive, its setpoints, the wall's inertia and the
+    // integrators' state of its x motion).
+    if (version >= 3) {
+      io(n.wall_mass), io(s.wall_mass_), io(sp.drive), io(sp.shear_stress), io(sp.stress_ratio),
+          io(w.acceleration), io(w.jerk);
+    }
   }
 };
 
@@ -95,6 +101,11 @@ std::unique_ptr<Simulation> Simulation::load(std::istream& in) {
   CheckpointAccess::fields(*sim, version, [&](auto& v) { r(v); });
   if (!r.at_end()) throw CheckpointError("checkpoint has trailing bytes");
   if (version < 2) sim->pairs_.reference_x.clear();  // no build offset: rebuild at once
+  if (version < 3) {  // velocity control, the only one then; the default wall mass
+    sim->setpoints_.drive = sim->setpoints_.inertial_number_target ? WallDrive::inertial_number
+                                                                   : WallDrive::wall_velocity;
+    sim->wall_mass_ = sim->numerics_.wall_mass * top_wall_grain_mass(sim->grains_);
+  }
   return sim;
 }
 

@@ -64,6 +64,16 @@ double wrap(double x, double length) {
 
 }  // namespace
 
+double top_wall_grain_mass(const GrainState& g) {
+  double mass = 0;
+  for (std::size_t i = g.top_begin; i < g.size(); ++i) mass += g.mass[i];
+  return mass;
+}
+
+namespace {
+
+}  // namespace
+
 Simulation::Simulation(const SimulationDef& def) {
   std::mt19937_64 rng(def.seed);
   init_from_setup(make_plane_shear_setup(def, rng));
@@ -71,11 +81,21 @@ Simulation::Simulation(const SimulationDef& def) {
   prep_.def = def.preparation;
   prep_.phase = Phase::compression;
   prep_.converged = false;
-  if (def.control.wall_velocity) {
-    setpoints_.wall_velocity = *def.control.wall_velocity;
-  } else {
-    setpoints_.inertial_number_target = true;
-    setpoints_.inertial_number = def.control.inertial_number.value_or(kDefaultInertialNumber);
+  setpoints_.drive = drive_of(def.control);
+  switch (setpoints_.drive) {
+    case WallDrive::stress_ratio:
+      setpoints_.stress_ratio = *def.control.stress_ratio;
+      break;
+    case WallDrive::shear_stress:
+      setpoints_.shear_stress = *def.control.shear_stress;
+      break;
+    case WallDrive::wall_velocity:
+      setpoints_.wall_velocity = *def.control.wall_velocity;
+      break;
+    case WallDrive::inertial_number:
+      setpoints_.inertial_number_target = true;
+      setpoints_.inertial_number = def.control.inertial_number.value_or(kDefaultInertialNumber);
+      break;
   }
   // Dense preparation compacts frictionless grains (Sec. IV.A); loose shears them slowly.
   friction_enabled_ = def.preparation.kind == PreparationKind::loose && material_.friction > 0;
@@ -147,6 +167,7 @@ void Simulation::init_from_setup(const SystemSetup& setup) {
   }
   walls_.has_bottom = nb > 0;
   walls_.has_top = nt > 0;
+  wall_mass_ = numerics_.wall_mass * top_wall_grain_mass(grains_);
   walls_.height = setup.top_wall_height;
   pairs_.build(grains_, length_, numerics_.skin, walls_.offset,
                walls_.has_top && walls_.has_bottom ? walls_.height : 0.0);
@@ -200,11 +221,84 @@ void Simulation::predict() {
     });
   }
   for (std::size_t i = 0; i < n; ++i) g.x[i] = wrap(g.x[i], length_);
+  if (wall_integrated()) predict_wall_velocity();
+}
+
+// Stress control (the paper's outlook, Sec. XI: "a specific study of the jamming mechanisms
+// should be performed by controlling the shear stress"). The wall's x motion follows
+// Newton's law with a stated inertia,
+//   M dV/dt = L (S - S_w),   S_w = -F_x / L,
+// F_x the x force of the grains on the wall's grains, so that the steady state is <S_w> = S.
+// It is the analogue along x of the pressure law g_p dH/dt = (P - P_w) L along y (Sec.
+// II.A, which keeps acting), with an inertia in place of the damping: a law
+// V = (S - S_w) L / g would make the grains carry S - g V / L on average, biasing the
+// steady stress by the drag, while Newton's law with any M leaves <S_w> = S exactly.
+// The wall's (offset, V, dV/dt, d^2V/dt^2) are integrated as one more degree of freedom by
+// the scheme of the grains: Gear's predictor here, its corrector on the wall's acceleration
+// at the predicted state in correct_wall_velocity(); velocity Verlet likewise.
+void Simulation::predict_wall_velocity() {
+  WallState& w = walls_;
+  const double dt = dt_, half_dt2 = 0.5 * dt * dt;
+  if (integrator_ == IntegratorKind::gear3) {
+    w.offset += dt * w.velocity + half_dt2 * w.acceleration + dt * dt * dt / 6.0 * w.jerk;
+    w.velocity += dt * w.acceleration + half_dt2 * w.jerk;
+    w.acceleration += dt * w.jerk;
+  } else {
+    w.offset += dt * w.velocity + half_dt2 * w.acceleration;
+    w.velocity += dt * w.acceleration;
+  }
+  w.offset = wrap(w.offset, length_);
+}
+
+void Simulation::correct_wall_velocity() {
+  // M is numerics.wall_mass times the mass of the wall's own grains, about L m; the
+  // dimensionless number is M / (m L / d), as g_p / sqrt(m k_n) is for the pressure law.
+  // The default 1 makes the wall as heavy as the grain layer it is made of. That is light
+  // against the flowing layer (n m: 25 times heavier in the standard cell): with the layer
+  // as a drag dS/dV = b sqrt(m P) / H (b = dmu*/dI, about 0.8), the wall settles within a
+  // strain of about I H M / (b L m), 3 at I = 0.1 and H = 25 d, sooner than momentum crosses
+  // the layer (a strain of about nu I^2 H^2 / (mu* d^2), about 17), so the grains' rheology
+  // and not the wall sets the flow. And it is not so light that it rattles: each wall grain
+  // carries about its own mass, so the wall's contacts ring at the grains' collision
+  // frequency, which the time step resolves (a wall k times lighter rings sqrt(k) faster).
+  WallState& w = walls_;
+  const double dt = dt_;
+  const bool gear = integrator_ == IntegratorKind::gear3;
+  const double force = length_ * setpoints_.applied_shear_stress() + w.top_force_x;
+  const double delta = force / wall_mass_ - w.acceleration;
+  // The grains' corrector coefficients (correct()).
+  if (gear) {
+    w.offset = wrap(w.offset + kGearC0 * 0.5 * dt * dt * delta, length_);
+    w.velocity += kGearC1 * 0.5 * dt * delta;
+    w.jerk += kGearC3 * 3.0 / dt * delta;
+  } else {
+    w.velocity += 0.5 * dt * delta;
+  }
+  w.acceleration += delta;
+  place_top_wall();  // the wall's grains where the corrected wall is
+}
+
+void Simulation::place_top_wall() {
+  for (std::size_t k = 0; k < top_reference_x_.size(); ++k) {
+    const std::size_t i = grains_.top_begin + k;
+    grains_.x[i] = wrap(top_reference_x_[k] + walls_.offset, length_);
+    grains_.y[i] = walls_.height;
+    grains_.vx[i] = walls_.velocity;
+    grains_.vy[i] = pressure_control_ ? walls_.height_rate : 0.0;
+  }
+}
+
+void Simulation::start_stress_control() {
+  // From the velocity the wall has now, with the acceleration of the last forces.
+  if (wall_mass_ > 0)
+    walls_.acceleration =
+        (length_ * setpoints_.applied_shear_stress() + walls_.top_force_x) / wall_mass_;
 }
 
 void Simulation::move_walls() {
   if (!walls_.has_top) return;
-  walls_.offset = wrap(walls_.offset + walls_.velocity * dt_, length_);
+  // Under stress control the predictor has moved the wall along x already.
+  if (!wall_integrated()) walls_.offset = wrap(walls_.offset + walls_.velocity * dt_, length_);
   if (pressure_control_) walls_.height += walls_.height_rate * dt_;
   for (std::size_t k = 0; k < top_reference_x_.size(); ++k) {
     const std::size_t i = grains_.top_begin + k;
@@ -259,6 +353,7 @@ void Simulation::correct() {
   });
   if (gear)
     for (std::size_t i = 0; i < n; ++i) g.x[i] = wrap(g.x[i], length_);
+  if (wall_integrated()) correct_wall_velocity();
 }
 
 void Simulation::control_pressure() {
@@ -316,6 +411,12 @@ void Simulation::start_shear() {
   prep_.shear_start_time = time_;
   prep_.shear_strain = 0;
   friction_enabled_ = material_.friction > 0;
+  if (setpoints_.stress_controlled()) {
+    // The wall goes on from the preparation's velocity (at rest after a dense one).
+    walls_.jerk = 0;
+    start_stress_control();
+    return;
+  }
   if (setpoints_.inertial_number_target)
     setpoints_.wall_velocity = velocity_for_inertial_number(setpoints_.inertial_number);
   const double previous = walls_.velocity;
@@ -340,23 +441,54 @@ void Simulation::set_pressure(double pressure) {
   if (!(pressure > 0) || !std::isfinite(pressure))
     throw std::invalid_argument("pressure must be a positive finite number");
   setpoints_.pressure = pressure;
+  if (wall_integrated() && setpoints_.drive == WallDrive::stress_ratio) start_stress_control();
 }
 
 void Simulation::set_wall_velocity(double velocity) {
   if (!std::isfinite(velocity)) throw std::invalid_argument("wall velocity must be finite");
+  setpoints_.drive = WallDrive::wall_velocity;
   setpoints_.inertial_number_target = false;
   setpoints_.wall_velocity = velocity;
+  walls_.acceleration = walls_.jerk = 0;  // (always 0 under velocity control)
   if (prep_.phase == Phase::shear) walls_.velocity = velocity;
 }
 
 void Simulation::set_inertial_number(double inertial_number) {
   if (!(inertial_number >= 0) || !std::isfinite(inertial_number))
     throw std::invalid_argument("inertial number must be a non-negative finite number");
+  setpoints_.drive = WallDrive::inertial_number;
   setpoints_.inertial_number_target = true;
   setpoints_.inertial_number = inertial_number;
+  walls_.acceleration = walls_.jerk = 0;
   if (prep_.phase != Phase::shear) return;  // applied when shearing starts
   setpoints_.wall_velocity = velocity_for_inertial_number(inertial_number);
   walls_.velocity = setpoints_.wall_velocity;
+}
+
+void Simulation::set_shear_stress(double shear_stress) {
+  if (!(shear_stress >= 0) || !std::isfinite(shear_stress))
+    throw std::invalid_argument("shear stress must be a non-negative finite number");
+  const bool integrated = wall_integrated();
+  setpoints_.drive = WallDrive::shear_stress;
+  setpoints_.inertial_number_target = false;
+  setpoints_.shear_stress = shear_stress;
+  setpoints_.stress_ratio = 0;
+  if (prep_.phase != Phase::shear) return;  // takes over when shearing starts
+  if (!integrated) walls_.jerk = 0;  // from velocity control: V goes on as it is
+  start_stress_control();
+}
+
+void Simulation::set_stress_ratio(double stress_ratio) {
+  if (!(stress_ratio >= 0) || !std::isfinite(stress_ratio))
+    throw std::invalid_argument("stress ratio must be a non-negative finite number");
+  const bool integrated = wall_integrated();
+  setpoints_.drive = WallDrive::stress_ratio;
+  setpoints_.inertial_number_target = false;
+  setpoints_.stress_ratio = stress_ratio;
+  setpoints_.shear_stress = 0;
+  if (prep_.phase != Phase::shear) return;
+  if (!integrated) walls_.jerk = 0;
+  start_stress_control();
 }
 
 void Simulation::set_gravity(double gravity) {
@@ -408,7 +540,8 @@ double Simulation::solid_fraction() const {
 
 bool Simulation::state_is_finite() const {
   const GrainState& g = grains_;
-  double sum = walls_.height + walls_.height_rate + walls_.offset;
+  double sum = walls_.height + walls_.height_rate + walls_.offset +
+               walls_.velocity * walls_.velocity + walls_.acceleration * walls_.acceleration;
   // Squares: a finite sum of huge terms of both signs could otherwise hide an overflow.
   for (std::size_t i = 0; i < g.flowing; ++i)
     sum += g.x[i] * g.x[i] + g.y[i] * g.y[i] + g.vx[i] * g.vx[i] + g.vy[i] * g.vy[i] +
@@ -466,7 +599,8 @@ std::uint64_t Simulation::state_hash() const {
   mix(pairs_.second.data(), pairs_.second.size() * sizeof(std::uint32_t));
   mix(pairs_.tangential_displacement.data(),
       pairs_.tangential_displacement.size() * sizeof(double));
-  const double walls[] = {walls_.height, walls_.height_rate, walls_.offset, walls_.velocity};
+  const double walls[] = {walls_.height,   walls_.height_rate,  walls_.offset,
+                          walls_.velocity, walls_.acceleration, walls_.jerk};
   mix(walls, sizeof walls);
   mix(&time_, sizeof time_);
   mix(&step_, sizeof step_);

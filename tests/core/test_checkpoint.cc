@@ -105,27 +105,38 @@ TEST(Checkpoint, RefusesCorruptTruncatedAndForeignFiles) {
   EXPECT_THROW(Simulation::load(not_a_checkpoint), CheckpointError);
 }
 
+// A checkpoint of an older format version: this build's payload without its last
+// `dropped` bytes, framed as `version`.
+std::string older_checkpoint(const std::string& current, std::uint32_t version,
+                             std::size_t dropped) {
+  // Layout: magic (8), version (4), payload size (8), payload, FNV-1a 64 of the payload (8).
+  std::uint64_t size = 0;
+  std::memcpy(&size, current.data() + 12, 8);
+  const std::string payload = current.substr(20, size - dropped);
+  std::uint64_t hash = 1469598103934665603ull;
+  for (const unsigned char c : payload) hash = (hash ^ c) * 1099511628211ull;
+  const std::uint64_t old_size = payload.size();
+  std::string old = current.substr(0, 8);
+  old.append(reinterpret_cast<const char*>(&version), 4);
+  old.append(reinterpret_cast<const char*>(&old_size), 8);
+  old += payload;
+  old.append(reinterpret_cast<const char*>(&hash), 8);
+  return old;
+}
+
+// Version 3 appended the stress control's part: the wall mass (numerics and absolute, two
+// doubles), the drive (one byte), S and S/P, the wall's acceleration and jerk (four doubles).
+constexpr std::size_t kVersion3Bytes = 8 + 8 + 1 + 4 * 8;
+// Version 2 appended the list's build offset, height and largest contact distance.
+constexpr std::size_t kVersion2Bytes = 3 * 8;
+
 TEST(Checkpoint, VersionOneStillLoadsAndRebuildsItsNeighbourList) {
   // A version 1 checkpoint (written before the list kept its build's wall offset, height
   // and largest contact distance: three doubles at the end of the payload) loads; its list
   // is rebuilt at the first step, and the run goes on from the same grains.
   Simulation sim(small_run(IntegratorKind::gear3, PreparationKind::loose));
   sim.advance(300);
-  const std::string v2 = save(sim);
-  // Layout: magic (8), version (4), payload size (8), payload, FNV-1a 64 of the payload (8).
-  std::uint64_t size = 0;
-  std::memcpy(&size, v2.data() + 12, 8);
-  const std::string payload = v2.substr(20, size - 24);
-  std::uint64_t hash = 1469598103934665603ull;
-  for (const unsigned char c : payload) hash = (hash ^ c) * 1099511628211ull;
-  const std::uint32_t one = 1;
-  const std::uint64_t v1_size = payload.size();
-  std::string v1 = v2.substr(0, 8);
-  v1.append(reinterpret_cast<const char*>(&one), 4);
-  v1.append(reinterpret_cast<const char*>(&v1_size), 8);
-  v1 += payload;
-  v1.append(reinterpret_cast<const char*>(&hash), 8);
-  std::istringstream in(v1);
+  std::istringstream in(older_checkpoint(save(sim), 1, kVersion3Bytes + kVersion2Bytes));
   const auto loaded = Simulation::load(in);
   EXPECT_EQ(loaded->grains().x, sim.grains().x);
   EXPECT_EQ(loaded->pairs().tangential_displacement, sim.pairs().tangential_displacement);
@@ -134,6 +145,22 @@ TEST(Checkpoint, VersionOneStillLoadsAndRebuildsItsNeighbourList) {
   EXPECT_EQ(loaded->pairs().builds, builds + 1) << "rebuilt at once";
   loaded->advance(200);
   EXPECT_TRUE(std::isfinite(loaded->kinetic_energy()));
+}
+
+TEST(Checkpoint, VersionTwoLoadsAsVelocityControlAndContinuesBitForBit) {
+  // A version 2 checkpoint (before stress control) is a velocity-controlled run: it loads
+  // with its drive, the default wall mass, and continues exactly as this build's own.
+  Simulation sim(small_run(IntegratorKind::gear3, PreparationKind::loose));
+  sim.advance(300);
+  const std::string v3 = save(sim);
+  std::istringstream in(older_checkpoint(v3, 2, kVersion3Bytes));
+  const auto loaded = Simulation::load(in);
+  EXPECT_EQ(loaded->setpoints().drive, WallDrive::inertial_number);
+  EXPECT_EQ(loaded->wall_mass(), sim.wall_mass());
+  EXPECT_EQ(save(*loaded), v3);
+  loaded->advance(500);
+  sim.advance(500);
+  EXPECT_EQ(loaded->state_hash(), sim.state_hash());
 }
 
 TEST(Determinism, SameSeedSameTrajectoryOtherSeedOther) {

@@ -36,16 +36,45 @@ inline constexpr double kDefaultInertialNumber = 0.1;
 
 /// The control setpoints: the one type for a scene's control block, a run's spec.control, a
 /// PATCH and the control history (proto/run.h calls it proto::Control). Documents hold
-/// exactly one of wall_velocity and inertial_number; where code sets both, the wall velocity
-/// is the one in force. Units: pressure m/T^2, wall velocity d/T, gravity d/T^2.
+/// exactly one of the four drives of the moving wall along x: wall_velocity or
+/// inertial_number (velocity control), shear_stress or stress_ratio (stress control: the
+/// wall's x motion follows Newton's law under the prescribed shear force, simulation.h).
+/// Where code sets several, the first of stress_ratio, shear_stress, wall_velocity is the one
+/// in force (drive_of). Units: pressure and shear stress m/T^2, wall velocity d/T, gravity
+/// d/T^2.
 struct ControlDef {
   double pressure = 1.0;                      ///< prescribed normal stress P on the moving wall
   std::optional<double> wall_velocity;        ///< V of the top wall along x, in d per time unit
   /// Target I_g = (V/H) sqrt(m/P), converted to V when shearing starts.
   std::optional<double> inertial_number = kDefaultInertialNumber;
+  /// Prescribed shear stress S on the moving wall (force along x per unit length), m/T^2.
+  std::optional<double> shear_stress;
+  /// Prescribed S/P, the applied friction coefficient: S follows P when P changes.
+  std::optional<double> stress_ratio;
   double gravity = 0.0;                       ///< g along -y (towards the fixed wall)
   bool operator==(const ControlDef&) const = default;
 };
+
+/// What drives the moving wall along x.
+enum class WallDrive : std::uint8_t {
+  wall_velocity = 0,    ///< prescribed V
+  inertial_number = 1,  ///< prescribed I_g, converted to V with the current H
+  shear_stress = 2,     ///< prescribed S: the wall moves under M dV/dt = L (S - S_w)
+  stress_ratio = 3,     ///< prescribed S/P: the same law with S = (S/P) P
+};
+
+/// The drive in force in `c` (the order of precedence above; inertial_number when none).
+inline WallDrive drive_of(const ControlDef& c) {
+  if (c.stress_ratio) return WallDrive::stress_ratio;
+  if (c.shear_stress) return WallDrive::shear_stress;
+  if (c.wall_velocity) return WallDrive::wall_velocity;
+  return WallDrive::inertial_number;
+}
+
+/// Whether `d` prescribes the shear stress (stress control) rather than the wall's velocity.
+inline bool is_stress_drive(WallDrive d) {
+  return d == WallDrive::shear_stress || d == WallDrive::stress_ratio;
+}
 
 struct PreparationDef {
   PreparationKind kind = PreparationKind::loose;
@@ -67,6 +96,11 @@ struct NumericsDef {
   double time_step = 0.01;        ///< dt / tau_c
   double skin = 0.3;              ///< Verlet skin, in d
   double pressure_damping = 1.0;  ///< g_p / sqrt(m k_n)
+  /// Inertia M of the moving wall along x under stress control, in units of the mass of the
+  /// wall's own (glued) grains, about L m: 1 gives the wall the mass of the grain layer it
+  /// is made of. Unused under velocity control. Meaning and choice: simulation.cc,
+  /// Simulation::correct_wall_velocity.
+  double wall_mass = 1.0;
   double max_overlap = 0.2;       ///< blow-up guard: largest h / ((d_i + d_j)/2) tolerated
   /// Threads of one simulation's step (OpenMP). Changes the speed, never the trajectory.
   int threads = 1;

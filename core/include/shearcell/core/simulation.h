@@ -1,5 +1,8 @@
 // A plane-shear simulation: grains between two rough walls, periodic along x, one top wall
 // moving at V along x and along y under pressure control (da Cruz et al. 2005, Sec. II).
+// Along x the top wall either moves at a prescribed V (velocity control, the paper's) or
+// under a prescribed shear stress S, following M dV/dt = L (S - S_w) (stress control, the
+// paper's outlook, Sec. XI: the flow threshold).
 //
 // One step is a short list of named stages (see Simulation::step):
 //   predict -> move walls -> neighbours -> contact forces -> correct -> pressure control
@@ -73,7 +76,10 @@ struct WallState {
   double height = 0;       ///< H: y of the top wall's grain centres
   double height_rate = 0;  ///< dH/dt from pressure control
   double offset = 0;       ///< displacement of the top wall along x since the start
-  double velocity = 0;     ///< V
+  double velocity = 0;     ///< V (under stress control, the integrated one)
+  /// dV/dt and d^2V/dt^2 under stress control (the integrators' state of the wall's x
+  /// motion; the jerk is Gear's only); both 0 under velocity control.
+  double acceleration = 0, jerk = 0;
   double top_force_x = 0, top_force_y = 0;
   double bottom_force_x = 0, bottom_force_y = 0;
 };
@@ -81,10 +87,21 @@ struct WallState {
 /// Setpoints, changed between steps by set_pressure & co.
 struct Setpoints {
   double pressure = 1;
-  double wall_velocity = 0;
+  double wall_velocity = 0;  ///< the last prescribed V (in force under velocity control only)
   double gravity = 0;
   bool inertial_number_target = false;  ///< V derived from I_g when shearing starts
   double inertial_number = 0;
+  /// Stress control: drive shear_stress or stress_ratio, with its setpoint (the other is 0).
+  /// Under velocity control the drive is wall_velocity or inertial_number, as
+  /// inertial_number_target says.
+  WallDrive drive = WallDrive::wall_velocity;
+  double shear_stress = 0;  ///< S, m/T^2 (drive shear_stress)
+  double stress_ratio = 0;  ///< S/P (drive stress_ratio)
+  bool stress_controlled() const { return is_stress_drive(drive); }
+  /// The shear stress S prescribed on the moving wall now (stress control only).
+  double applied_shear_stress() const {
+    return drive == WallDrive::stress_ratio ? stress_ratio * pressure : shear_stress;
+  }
 };
 
 /// What the preparation protocol remembers between steps (checkpointed).
@@ -97,6 +114,9 @@ struct PreparationState {
   double shear_strain = 0;
   bool converged = true;  ///< false when compression stopped at max_time
 };
+
+/// The mass of the top wall's grains (the unit of numerics.wall_mass), in m.
+double top_wall_grain_mass(const GrainState& grains);
 
 class Simulation {
  public:
@@ -119,8 +139,18 @@ class Simulation {
   void set_wall_velocity(double velocity);
   /// V = I_g H sqrt(P/m) with the current H (or, during preparation, when shear starts).
   void set_inertial_number(double inertial_number);
+  /// Stress control with a prescribed S (m/T^2, >= 0): from the next step the wall's x
+  /// motion follows M dV/dt = L (S - S_w), starting from the velocity it has now (no jump).
+  /// During the preparation it takes over when shearing starts.
+  void set_shear_stress(double shear_stress);
+  /// Stress control with a prescribed S/P (>= 0), S = (S/P) P following later changes of P.
+  void set_stress_ratio(double stress_ratio);
   void set_gravity(double gravity);
   const Setpoints& setpoints() const { return setpoints_; }
+  /// Whether the wall's x motion is integrated now: stress control, while shearing.
+  bool wall_integrated() const { return setpoints_.stress_controlled() && prep_.phase == Phase::shear; }
+  /// M, the inertia of the moving wall along x under stress control (units of m).
+  double wall_mass() const { return wall_mass_; }
 
   // State.
   const GrainState& grains() const { return grains_; }
@@ -179,6 +209,10 @@ class Simulation {
   void index_pairs_by_grain();
   void refresh_pair_damping();
   void correct();
+  void predict_wall_velocity();
+  void correct_wall_velocity();
+  void place_top_wall();
+  void start_stress_control();
   void control_pressure();
   void run_protocol();
   void guard();
@@ -200,6 +234,7 @@ class Simulation {
   double length_ = 40;
   double normal_stiffness_ = 0;
   double pressure_damping_ = 0;  // g_p
+  double wall_mass_ = 0;         // M = numerics.wall_mass * (mass of the top wall's grains)
   double dt_ = 0, tau_c_ = 0;
   double time_ = 0;
   std::uint64_t step_ = 0;

@@ -2,6 +2,8 @@
 
 #include <Eigen/LU>
 #include <Eigen/QR>
+#include <boost/math/distributions/chi_squared.hpp>
+#include <boost/math/distributions/students_t.hpp>
 
 #include <algorithm>
 #include <cmath>
@@ -132,6 +134,48 @@ double cusum_threshold(double run_length, double k) {
     (cusum_average_run_length(mid, k) < run_length ? lo : hi) = mid;
   }
   return std::max(0.0, 0.5 * (lo + hi));
+}
+
+double ReplicaCombination::interval(double probability) const {
+  if (count < 2 || !(probability > 0 && probability < 1)) return 0;
+  const boost::math::students_t t(dof);
+  return boost::math::quantile(t, 0.5 + 0.5 * probability) * error;
+}
+
+ReplicaCombination combine_replicas(std::span<const double> values,
+                                    std::span<const double> errors) {
+  if (!errors.empty() && errors.size() != values.size())
+    throw std::invalid_argument("combine_replicas: as many errors as values, or none");
+  ReplicaCombination c;
+  std::vector<double> v, e;
+  for (std::size_t i = 0; i < values.size(); ++i) {
+    if (!std::isfinite(values[i])) continue;
+    v.push_back(values[i]);
+    e.push_back(errors.empty() ? std::nan("") : errors[i]);
+  }
+  c.count = v.size();
+  if (c.count == 0) return c;
+  for (double x : v) c.mean += x;
+  c.mean /= static_cast<double>(c.count);
+  if (c.count < 2) return c;
+  c.dof = static_cast<int>(c.count) - 1;
+  double sq = 0;
+  for (double x : v) sq += (x - c.mean) * (x - c.mean);
+  c.error = std::sqrt(sq / c.dof / static_cast<double>(c.count));
+  c.tested = std::all_of(e.begin(), e.end(), [](double x) { return std::isfinite(x) && x > 0; });
+  if (c.tested) {
+    // Against the mean weighted by the stated errors, so that chi2 has k - 1 degrees of
+    // freedom even where the replicas' errors differ (the reported mean stays unweighted:
+    // the errors are what is on trial).
+    double weights = 0, weighted = 0;
+    for (std::size_t i = 0; i < v.size(); ++i) weights += 1 / (e[i] * e[i]), weighted += v[i] / (e[i] * e[i]);
+    const double centre = weighted / weights;
+    for (std::size_t i = 0; i < v.size(); ++i)
+      c.chi2 += (v[i] - centre) * (v[i] - centre) / (e[i] * e[i]);
+    c.scatter_over_errors = std::sqrt(c.chi2 / c.dof);
+    c.p_value = boost::math::cdf(boost::math::complement(boost::math::chi_squared(c.dof), c.chi2));
+  }
+  return c;
 }
 
 LinearFit weighted_least_squares(const std::vector<std::vector<double>>& design,

@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <random>
 #include <vector>
 
@@ -187,6 +188,97 @@ TEST(WeightedLeastSquares, RecoversALineAndItsErrorsAreHonest) {
       {{1.0, 0.1}, {1.0, 0.1}, {1.0, 0.1}}, {1, 2, 3}, {1, 1, 1});
   EXPECT_FALSE(flat.ok);
   EXPECT_NE(flat.reason.find("rank"), std::string::npos);
+}
+
+
+// A series with a slow mode it is too short to show: 90% of its variance decorrelates over
+// 2 samples, 10% over 200, and it is 2000 samples long (10 slow times). Its own error misses
+// the slow part; the scatter of independent replicas does not.
+std::vector<double> with_slow_mode(std::uint32_t seed) {
+  testing::Ar1Noise fast(2, seed), slow(200, seed + 7777777);
+  std::vector<double> x(2000);
+  for (double& v : x) v = std::sqrt(0.9) * fast.next() + std::sqrt(0.1) * slow.next();
+  return x;
+}
+
+// Error rate bounded: the one-sigma interval of the combined mean (Student's t, k - 1 degrees
+// of freedom) covers the true mean (0) in 68.3% of the sets of 4 replicas; over 600 sets the
+// binomial scatter is 1.9%, so [0.62, 0.75] fails for a wrong formula (the plain s / sqrt(k)
+// without t covers 58% at k = 4), not for noise. The replicas' own errors (Geyer) cover
+// markedly less: that is what the replicas are for.
+TEST(Replicas, TheirScatterCoversASlowModeThatEachRunsOwnErrorMisses) {
+  int combined_covers = 0, single_covers = 0, singles = 0;
+  const int sets = 600, k = 4;
+  for (int set = 0; set < sets; ++set) {
+    std::vector<double> means, errors;
+    for (int r = 0; r < k; ++r) {
+      const std::vector<double> x = with_slow_mode(static_cast<std::uint32_t>(1 + k * set + r));
+      const Inefficiency e = statistical_inefficiency(x);
+      means.push_back(e.mean);
+      errors.push_back(e.reliable ? e.error() : std::nan(""));
+      if (e.reliable) ++singles, single_covers += std::abs(e.mean) <= e.error();
+    }
+    const ReplicaCombination c = combine_replicas(means, errors);
+    ASSERT_EQ(c.count, 4u);
+    ASSERT_EQ(c.dof, 3);
+    combined_covers += std::abs(c.mean) <= c.interval(0.6827);
+  }
+  const double combined = static_cast<double>(combined_covers) / sets;
+  const double single = static_cast<double>(single_covers) / singles;
+  std::printf("one-sigma coverage: combined %.3f, single runs' own errors %.3f\n", combined, single);
+  EXPECT_GT(combined, 0.62);
+  EXPECT_LT(combined, 0.75);
+  EXPECT_LT(single, 0.62) << "the slow mode should escape the single-run error";
+}
+
+// Error rate bounded: with honest Gaussian errors the consistency test's p-value falls below
+// 0.01 in 1% of the cases (20000 sets of 6: binomial scatter 0.07%, bounds 0.7-1.3%); with
+// errors stated at half their size it does so in most (58% expected at k = 6).
+TEST(Replicas, TheConsistencyTestFlagsErrorsTooSmallAtItsStatedRate) {
+  std::mt19937_64 rng(11);
+  std::normal_distribution<double> unit;
+  int honest_flags = 0, halved_flags = 0;
+  const int sets = 20000;
+  for (int set = 0; set < sets; ++set) {
+    std::vector<double> v, e, half;
+    for (int r = 0; r < 6; ++r) {
+      const double sigma = 0.5 + 0.25 * r;  // replicas of different lengths
+      v.push_back(3.0 + sigma * unit(rng));
+      e.push_back(sigma);
+      half.push_back(0.5 * sigma);
+    }
+    const ReplicaCombination honest = combine_replicas(v, e), halved = combine_replicas(v, half);
+    ASSERT_TRUE(honest.tested);
+    honest_flags += honest.p_value < 0.01;
+    halved_flags += halved.p_value < 0.01;
+    EXPECT_NEAR(halved.scatter_over_errors, 2 * honest.scatter_over_errors, 1e-12);
+  }
+  EXPECT_NEAR(static_cast<double>(honest_flags) / sets, 0.01, 0.003);
+  EXPECT_GT(static_cast<double>(halved_flags) / sets, 0.5);
+}
+
+// The bookkeeping: NaN values are left out with their errors, a missing error leaves the
+// errors untested, fewer than two values give no error, and the t quantile is Student's
+// (k = 2: t_1(0.84135) = 1.8373).
+TEST(Replicas, MissingValuesAndErrorsAreLeftOutAndSaidSo) {
+  const double nan = std::nan("");
+  const std::vector<double> v{1.0, nan, 3.0}, e{0.5, 0.1, 0.5};
+  const ReplicaCombination c = combine_replicas(v, e);
+  EXPECT_EQ(c.count, 2u);
+  EXPECT_DOUBLE_EQ(c.mean, 2.0);
+  EXPECT_DOUBLE_EQ(c.error, 1.0);  // s = sqrt(2), / sqrt(2)
+  EXPECT_NEAR(c.interval(0.6827), 1.8373, 2e-3);
+  EXPECT_TRUE(c.tested);
+  EXPECT_DOUBLE_EQ(c.chi2, 8.0);  // equal errors: the weighted mean is the mean
+  const ReplicaCombination untested = combine_replicas(v, std::vector<double>{0.5, 0.1, nan});
+  EXPECT_FALSE(untested.tested);
+  EXPECT_EQ(untested.p_value, 1.0);
+  const ReplicaCombination one = combine_replicas(std::vector<double>{nan, 4.0});
+  EXPECT_EQ(one.count, 1u);
+  EXPECT_EQ(one.mean, 4.0);
+  EXPECT_EQ(one.error, 0.0);
+  EXPECT_EQ(one.interval(0.6827), 0.0);
+  EXPECT_THROW(combine_replicas(v, std::vector<double>{1.0}), std::invalid_argument);
 }
 
 }  // namespace

@@ -28,6 +28,16 @@
 // independent Gaussian z, Siegmund's approximation gives the mean run length between false
 // alarms of one side, ARL0 = (exp(2 k b) - 2 k b - 1) / (2 k^2) with b = h + 1.166;
 // cusum_threshold inverts it.
+//
+// Replicas. A time average's error from its own series cannot include a mode slower than the
+// series can show: at I_g = 0.3 in a 400-grain cell, the solid fraction and I of runs of 60 to
+// 120 strain carry fluctuations correlated over tens of strain, and every single-run estimator
+// tried (Geyer, Sokal's window, batch means) gives 0.55-0.75 of their true error
+// (docs/coverage.md). Independent replicas see it: the mean of k replica means has the error
+// s / sqrt(k), s their sample standard deviation, with k - 1 degrees of freedom (Student's t).
+// Their scatter against the errors they printed, chi2 = sum (v_i - m_w)^2 / e_i^2 (m_w their
+// mean weighted by 1 / e_i^2) with k - 1 degrees of freedom, tests those errors: a small
+// p-value says that the single runs' errors are too small.
 #pragma once
 
 #include <cstddef>
@@ -78,6 +88,29 @@ WarmUp detect_warm_up(std::span<const double> x, std::span<const std::size_t> ca
 double cusum_average_run_length(double h, double k);
 /// The h whose one-sided ARL0 is `run_length` (>= 1) for allowance k > 0.
 double cusum_threshold(double run_length, double k);
+
+/// k replica means combined as described in the header.
+struct ReplicaCombination {
+  std::size_t count = 0;  ///< replicas with a finite value
+  double mean = 0;
+  double error = 0;       ///< s / sqrt(k); 0 when count < 2 (no error known)
+  int dof = 0;            ///< count - 1
+  /// Half-width of the central interval of this probability (0.683: one "sigma"), from
+  /// Student's t with dof degrees of freedom; 0 when count < 2.
+  double interval(double probability) const;
+  /// Consistency of the replicas' own errors, when every replica with a value has a positive
+  /// finite error and count >= 2.
+  bool tested = false;
+  double chi2 = 0;
+  /// sqrt(chi2 / dof): their scatter over their errors (1 for honest errors).
+  double scatter_over_errors = 0;
+  /// P(chi2 >= observed) for honest Gaussian errors: below 0.01 in 1% of honest cases.
+  double p_value = 1;
+};
+/// `errors` may be empty, or as long as `values` with NaN where a replica printed none. NaN
+/// values are left out (and their errors with them).
+ReplicaCombination combine_replicas(std::span<const double> values,
+                                    std::span<const double> errors = {});
 
 /// Weighted linear least squares y_i ~ sum_j p_j design[i][j], weights 1 / sigma_i^2, solved by
 /// a rank-revealing QR of the weighted design (Eigen). `covariance` is (A^T W A)^-1, scaled by

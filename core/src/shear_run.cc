@@ -119,13 +119,15 @@ RunSample ShearRun::take_sample() {
   s.height = sim.walls().height;
   s.wall_pressure = sim.wall_pressure();
   s.wall_shear_stress = sim.wall_shear_stress();
+  s.wall_velocity = sim.walls().velocity;
   s.kinetic_energy = sim.kinetic_energy();
   s.solid_fraction = sim.solid_fraction();
   s.contacts = sim.contact_count();
   // A sample never carries a non-finite value into the outputs or the monitor: the guard
   // checks the state every 16 steps, a sample may come in between.
   for (const double v :
-       {s.height, s.wall_pressure, s.wall_shear_stress, s.kinetic_energy, s.solid_fraction})
+       {s.height, s.wall_pressure, s.wall_shear_stress, s.wall_velocity, s.kinetic_energy,
+        s.solid_fraction})
     if (!std::isfinite(v)) throw sim.blow_up_error("a measured value is no longer finite");
   if (s.phase == Phase::shear) {
     const InstantObservables now = recorder_.record(sim);

@@ -224,15 +224,16 @@ void Simulation::predict() {
   if (wall_integrated()) predict_wall_velocity();
 }
 
-// Stress control (the paper's outlook, Sec. XI: "a specific study of the jamming mechanisms
+// Stress control (the paper's conclusion, Sec. X: "a specific study of the jamming mechanisms
 // should be performed by controlling the shear stress"). The wall's x motion follows
 // Newton's law with a stated inertia,
 //   M dV/dt = L (S - S_w),   S_w = -F_x / L,
 // F_x the x force of the grains on the wall's grains, so that the steady state is <S_w> = S.
-// It is the analogue along x of the pressure law g_p dH/dt = (P - P_w) L along y (Sec.
-// II.A, which keeps acting), with an inertia in place of the damping: a law
-// V = (S - S_w) L / g would make the grains carry S - g V / L on average, biasing the
-// steady stress by the drag, while Newton's law with any M leaves <S_w> = S exactly.
+// It is the analogue along x of the paper's pressure law along y, dH/dt = (P - P_w) L / g_p
+// (Sec. II.A; the sign that restores P is in control_pressure()), which keeps acting, with
+// an inertia in place of the damping: an overdamped V = (S - S_w) L / g would make the
+// grains carry S - g V / L on average, biasing the steady stress by the drag, while
+// Newton's law with any M leaves <S_w> = S exactly.
 // The wall's (offset, V, dV/dt, d^2V/dt^2) are integrated as one more degree of freedom by
 // the scheme of the grains: Gear's predictor here, its corrector on the wall's acceleration
 // at the predicted state in correct_wall_velocity(); velocity Verlet likewise.
@@ -274,7 +275,7 @@ void Simulation::correct_wall_velocity() {
   } else {
     w.velocity += 0.5 * dt * delta;
   }
-  w.acceleration += delta;
+  w.acceleration = force / wall_mass_;  // a_pred + delta, without its rounding
   place_top_wall();  // the wall's grains where the corrected wall is
 }
 

@@ -16,6 +16,7 @@ set(SHEARCELL_CORE_TESTS
   test_shear_run
   test_threads
   test_stability_extremes
+  test_stress_control
 )
 foreach(name IN LISTS SHEARCELL_CORE_TESTS)
   add_executable(${name} ${name}.cc)

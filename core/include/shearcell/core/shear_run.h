@@ -71,6 +71,7 @@ struct RunSample {
   std::uint64_t step = 0;
   double time = 0, strain = 0, height = 0;
   double wall_pressure = 0, wall_shear_stress = 0, kinetic_energy = 0, solid_fraction = 0;
+  double wall_velocity = 0;  ///< V of the moving wall (under stress control, the integrated one)
   std::size_t contacts = 0;
   std::optional<InstantObservables> instant;
   SteadyVerdict verdict = SteadyVerdict::unknown;

@@ -2,7 +2,7 @@
 // moving at V along x and along y under pressure control (da Cruz et al. 2005, Sec. II).
 // Along x the top wall either moves at a prescribed V (velocity control, the paper's) or
 // under a prescribed shear stress S, following M dV/dt = L (S - S_w) (stress control, the
-// paper's outlook, Sec. XI: the flow threshold).
+// paper's conclusion, Sec. X: the flow threshold).
 //
 // One step is a short list of named stages (see Simulation::step):
 //   predict -> move walls -> neighbours -> contact forces -> correct -> pressure control

@@ -6,7 +6,9 @@
 //    "set": {"run.shear_strain": 10},            optional: overrides for every point
 //    "grid": {"control.inertial_number": [0.01, 0.02, 0.05, 0.1]},   key path -> values; the
 //                                                points are the Cartesian product, in order
-//    "labels": {"project": "rheology"}}          optional: more labels on every run
+//    "labels": {"project": "rheology"},          optional: more labels on every run
+//    "replicas": 4}                              optional: each point run with 4 seeds (the
+//                                                base's seed and the next ones), combined
 //
 // Each point is submitted with the labels sweep=<name>, sweep-index=<i> and, where the value
 // makes a valid label, one per grid key, and with a request id derived from the sweep's
@@ -17,6 +19,14 @@
 // number was swept, the fits of the paper's friction law mu* = mu_min + b I and dilatancy
 // law nu = nu_max - a I (Sec. V; weighted least squares on the measured I, the errors
 // floored at 0.002 as validation/analyze.py does, covariance scaled by chi2/dof).
+//
+// Replicas: a run's own error cannot include a fluctuation slower than the run can show
+// (core/statistics.h, docs/coverage.md), and it says nothing of the sample-to-sample scatter
+// of a finite cell. With "replicas": k every point is run with k seeds (a last grid axis,
+// `seed`), and results.md and replicas.csv combine them: the mean of the replicas, its
+// error s / sqrt(k) (k - 1 degrees of freedom), and how their scatter compares with the
+// errors they printed (chi2 p-value; below 0.01, their single-run errors are too small).
+// The fits then use the combined values.
 //
 // Headless, without a daemon (a Slurm job array): `--emit-slurm-array DIR` writes
 // DIR/sweep.sbatch, whose task K runs `shearcell simulate SWEEP --index K --out
@@ -31,6 +41,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <sstream>
 #include <thread>
 
@@ -71,6 +82,7 @@ struct Sweep {
   std::vector<std::string> keys;
   std::map<std::string, std::string> labels;  ///< on every run (sweep=<name> among them)
   std::vector<Point> points;
+  std::size_t replicas = 0;  ///< seeds per point; 0: none (the grid's last key is "seed" else)
 };
 
 std::string read_text_file(const fs::path& path) {
@@ -120,8 +132,9 @@ Sweep load_sweep(const std::string& path) {
   };
   if (!doc.is_object()) fail("expected a JSON object");
   for (const auto& [key, value] : doc.items()) {
-    if (key != "name" && key != "base" && key != "set" && key != "grid" && key != "labels") {
-      fail(key + ": unknown key; known keys: name, base, set, grid, labels");
+    if (key != "name" && key != "base" && key != "set" && key != "grid" && key != "labels" &&
+        key != "replicas") {
+      fail(key + ": unknown key; known keys: name, base, set, grid, labels, replicas");
     }
   }
   Sweep sweep;
@@ -177,6 +190,28 @@ Sweep load_sweep(const std::string& path) {
     std::vector<json> axis;
     for (const auto& v : values) axis.push_back(json::parse(v.dump()));
     axes.push_back(std::move(axis));
+  }
+  if (doc.contains("replicas")) {
+    const json& r = doc["replicas"];
+    if (!r.is_number_integer() || r.get<std::int64_t>() < 2 || r.get<std::int64_t>() > 100) {
+      fail("replicas: an integer from 2 to 100 (seeds per point), got " + r.dump());
+    }
+    if (doc["grid"].contains("seed")) {
+      fail("replicas and grid.seed exclude each other: replicas sweeps the seed itself");
+    }
+    if (base.contains("seed") && !base["seed"].is_number_unsigned()) {
+      fail("base: seed must be an unsigned integer (the replicas take it and the next ones)");
+    }
+    sweep.replicas = r.get<std::size_t>();
+    const std::uint64_t first = base.value("seed", std::uint64_t{1});
+    if (first > std::numeric_limits<std::uint64_t>::max() - sweep.replicas) {
+      fail("replicas: the base's seed " + std::to_string(first) + " leaves no room for " +
+           std::to_string(sweep.replicas) + " seeds");
+    }
+    sweep.keys.push_back("seed");
+    std::vector<json> seeds;
+    for (std::size_t k = 0; k < sweep.replicas; ++k) seeds.push_back(first + k);
+    axes.push_back(std::move(seeds));
   }
   std::size_t total = 1;
   for (const auto& axis : axes) total *= axis.size();
@@ -337,6 +372,127 @@ std::pair<std::optional<double>, std::optional<double>> bulk(const json& run,
   return {number_at(obs, "bulk." + key + ".value"), number_at(obs, "bulk." + key + ".error")};
 }
 
+/// A value the fits stand on: a point's bulk observables, or its replicas combined.
+struct Measured {
+  std::vector<std::pair<std::string, json>> values;  ///< the swept values, without the seed
+  double inertial_number = NAN, friction = NAN, friction_error = NAN;
+  double solid_fraction = NAN, solid_fraction_error = NAN;
+};
+
+std::vector<Measured> single_points(const Sweep& sweep) {
+  std::vector<Measured> out;
+  for (const Point& p : sweep.points) {
+    if (p.run.value("status", json::object()).value("state", "") != "SUCCEEDED") continue;
+    const auto [iv, ie] = bulk(p.run, "inertial_number");
+    const auto [mv, me] = bulk(p.run, "friction");
+    const auto [nv, ne] = bulk(p.run, "solid_fraction");
+    if (!iv || !mv || !nv) continue;
+    out.push_back({p.values, *iv, *mv, me.value_or(NAN), *nv, ne.value_or(NAN)});
+  }
+  return out;
+}
+
+/// The replicas of each combination of the other swept values, combined (core/statistics.h):
+/// a section of results.md, OUT/replicas.csv, and the combined values for the fits.
+std::vector<Measured> combine_replica_points(const Sweep& sweep, std::string& md,
+                                             const fs::path& out) {
+  static const std::pair<const char*, const char*> kObservables[] = {
+      {"inertial_number", "I"}, {"friction", "mu*"}, {"solid_fraction", "nu"},
+      {"coordination", "Z"}};
+  std::vector<std::string> keys(sweep.keys.begin(), sweep.keys.end() - 1);  // "seed" last
+  std::map<std::string, std::vector<const Point*>> groups;
+  std::vector<std::string> order;
+  for (const Point& p : sweep.points) {
+    std::string group;
+    for (std::size_t k = 0; k + 1 < p.values.size(); ++k)
+      group += (group.empty() ? "" : ", ") + p.values[k].first + "=" + value_text(p.values[k].second);
+    if (!groups.count(group)) order.push_back(group);
+    groups[group].push_back(&p);
+  }
+  std::string csv;
+  for (const std::string& key : keys) csv += key + ",";
+  csv += "replicas,succeeded";
+  for (const auto& [name, _] : kObservables)
+    csv += std::string(",") + name + "," + name + "_error," + name + "_dof," + name +
+           "_scatter_over_errors," + name + "_p_value";
+  csv += "\n";
+  md += "\n## Replicas combined\n\n"
+        "Each row: the SUCCEEDED replicas (seeds) of one point, their mean and its error s / "
+        "sqrt(k) (k - 1 degrees of freedom: multiply by Student's t for an interval). *own "
+        "errors* compares their scatter with the errors they printed: sqrt(chi2/dof) and its "
+        "p-value (below 0.01: the single runs' errors are too small, a slow fluctuation or "
+        "the sample-to-sample scatter they cannot see).\n\n|";
+  for (const std::string& key : keys) md += " " + key + " |";
+  md += " replicas | I | mu* | nu | Z | own errors mu* | own errors nu |\n|";
+  for (std::size_t k = 0; k < keys.size() + 7; ++k) md += "---|";
+  md += "\n";
+  std::vector<Measured> measured;
+  for (const std::string& group : order) {
+    const std::vector<const Point*>& points = groups[group];
+    std::map<std::string, stats::ReplicaCombination> combined;
+    std::size_t succeeded = 0;
+    for (const auto& [name, _] : kObservables) {
+      std::vector<double> values, errors;
+      for (const Point* p : points) {
+        if (p->run.value("status", json::object()).value("state", "") != "SUCCEEDED") continue;
+        const json& obs = p->run["status"].value("observables", json());
+        const std::string at = std::string(name) == "coordination" ? "network.coordination"
+                                                                   : "bulk." + std::string(name);
+        values.push_back(number_at(obs, at + ".value").value_or(NAN));
+        errors.push_back(number_at(obs, at + ".error").value_or(NAN));
+      }
+      succeeded = values.size();
+      combined[name] = stats::combine_replicas(values, errors);
+    }
+    const Point& first = *points.front();
+    for (std::size_t k = 0; k + 1 < first.values.size(); ++k) {
+      csv += value_text(first.values[k].second) + ",";
+      md += (k == 0 ? "| " : " ") + value_text(first.values[k].second) + " |";
+    }
+    if (keys.empty()) md += "|";
+    csv += std::to_string(points.size()) + "," + std::to_string(succeeded);
+    md += " " + std::to_string(succeeded) + "/" + std::to_string(points.size()) + " |";
+    const auto value_of = [](const stats::ReplicaCombination& c) {
+      return c.count > 0 ? std::optional<double>(c.mean) : std::nullopt;
+    };
+    const auto error_of = [](const stats::ReplicaCombination& c) {
+      return c.count > 1 ? std::optional<double>(c.error) : std::nullopt;
+    };
+    for (const auto& [name, _] : kObservables) {
+      const stats::ReplicaCombination& c = combined[name];
+      csv += "," + csv_number(value_of(c)) + "," + csv_number(error_of(c)) + "," +
+             (c.count > 1 ? std::to_string(c.dof) : "") + "," +
+             csv_number(c.tested ? std::optional<double>(c.scatter_over_errors) : std::nullopt) +
+             "," + csv_number(c.tested ? std::optional<double>(c.p_value) : std::nullopt);
+      md += " " + with_error(value_of(c), error_of(c)) + " |";
+    }
+    for (const char* name : {"friction", "solid_fraction"}) {
+      const stats::ReplicaCombination& c = combined[name];
+      md += c.tested ? " " + number_text(c.scatter_over_errors, "%.2g") + " (p " +
+                           number_text(c.p_value, "%.2g") + (c.p_value < 0.01 ? ", too small" : "") +
+                           ") |"
+                     : std::string(" - |");
+    }
+    csv += "\n";
+    md += "\n";
+    const stats::ReplicaCombination &i = combined["inertial_number"], &mu = combined["friction"],
+                                    &nu = combined["solid_fraction"];
+    if (i.count > 0 && mu.count > 0 && nu.count > 0) {
+      measured.push_back({std::vector<std::pair<std::string, json>>(first.values.begin(),
+                                                                    first.values.end() - 1),
+                          i.mean, mu.mean, mu.count > 1 ? mu.error : NAN, nu.mean,
+                          nu.count > 1 ? nu.error : NAN});
+    }
+  }
+  try {
+    fs::create_directories(out);
+    write_file_atomically(out / "replicas.csv", csv);
+  } catch (const std::exception& e) {
+    throw CommandError(kExitIo, "cannot write " + out.string() + ": " + e.what());
+  }
+  return measured;
+}
+
 void write_results(const Sweep& sweep, const fs::path& out) {
   // results.csv
   std::string csv = "index,run";
@@ -382,38 +538,37 @@ void write_results(const Sweep& sweep, const fs::path& out) {
           with_error(nu_value, nu_error) + " | " + with_error(z_value, z_error) + " |\n";
   }
 
+  // What the fits stand on: each SUCCEEDED point, or with replicas each combination of the
+  // other swept values, its replicas combined.
+  std::vector<Measured> measured =
+      sweep.replicas > 0 ? combine_replica_points(sweep, md, out) : single_points(sweep);
+
   // Fits against the measured I, per combination of the other swept values.
   const auto swept_i = std::find(sweep.keys.begin(), sweep.keys.end(), "control.inertial_number");
   if (swept_i != sweep.keys.end()) {
-    const std::size_t ik = static_cast<std::size_t>(swept_i - sweep.keys.begin());
-    std::map<std::string, std::vector<const Point*>> groups;
-    for (const Point& p : sweep.points) {
+    std::map<std::string, std::vector<const Measured*>> groups;
+    for (const Measured& m : measured) {
       std::string group;
-      for (std::size_t k = 0; k < p.values.size(); ++k) {
-        if (k != ik)
-          group += (group.empty() ? "" : ", ") + p.values[k].first + "=" +
-                   value_text(p.values[k].second);
+      for (const auto& [key, v] : m.values) {
+        if (key != "control.inertial_number")
+          group += (group.empty() ? "" : ", ") + key + "=" + value_text(v);
       }
-      groups[group].push_back(&p);
+      groups[group].push_back(&m);
     }
-    md +=
-        "\n## Fits against the measured I (Sec. V)\n\n"
-        "Weighted least squares, errors floored at 0.002, covariance scaled by chi2/dof; "
-        "SUCCEEDED runs with bulk observables only.\n\n"
-        "| points | friction mu* = mu_min + b I | dilatancy nu = nu_max - a I |\n|---|---|---|\n";
+    md += "\n## Fits against the measured I (Sec. V)\n\n"
+          "Weighted least squares, errors floored at 0.002, covariance scaled by chi2/dof; " +
+          std::string(sweep.replicas > 0 ? "the replicas' combined values."
+                                         : "SUCCEEDED runs with bulk observables only.") +
+          "\n\n| points | friction mu* = mu_min + b I | dilatancy nu = nu_max - a I |\n"
+          "|---|---|---|\n";
     for (const auto& [group, points] : groups) {
       std::vector<double> x, mu, mu_e, nu, nu_e;
-      for (const Point* p : points) {
-        if (p->run.value("status", json::object()).value("state", "") != "SUCCEEDED") continue;
-        const auto [iv, ie] = bulk(p->run, "inertial_number");
-        const auto [mv, me] = bulk(p->run, "friction");
-        const auto [nv, ne] = bulk(p->run, "solid_fraction");
-        if (!iv || !mv || !nv) continue;
-        x.push_back(*iv);
-        mu.push_back(*mv);
-        mu_e.push_back(me.value_or(NAN));
-        nu.push_back(*nv);
-        nu_e.push_back(ne.value_or(NAN));
+      for (const Measured* m : points) {
+        x.push_back(m->inertial_number);
+        mu.push_back(m->friction);
+        mu_e.push_back(m->friction_error);
+        nu.push_back(m->solid_fraction);
+        nu_e.push_back(m->solid_fraction_error);
       }
       const LineFit friction = fit_line(x, mu, mu_e, +1), dilatancy = fit_line(x, nu, nu_e, -1);
       const auto describe = [](const LineFit& f, const char* a, const char* b) {

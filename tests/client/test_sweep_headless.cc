@@ -6,6 +6,8 @@
 // cluster is tests/cluster/test_slurm_array.sh.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -157,6 +159,104 @@ TEST(SweepHeadless, TasksRunLocallyThenCollectTabulateAsTheDaemonSweep) {
   EXPECT_EQ(stale.exit_code, 3) << stale.output;
   EXPECT_NE(stale.output.find("point 0 (control.inertial_number=0.05): STALE: "), std::string::npos)
       << stale.output;
+  fs::remove_all(dir);
+}
+
+std::vector<std::string> split(const std::string& line, char separator) {
+  std::vector<std::string> cells(1);  // "a,," is three cells, the last ones empty
+  for (const char c : line) {
+    if (c == separator)
+      cells.emplace_back();
+    else
+      cells.back().push_back(c);
+  }
+  if (separator == '\n' && cells.back().empty()) cells.pop_back();  // the file's last newline
+  return cells;
+}
+
+// "replicas": 3 runs each point with seeds 1, 2 and 3 (a last grid axis), and collect
+// combines them: replicas.csv's mean and error are the mean of the three summaries' values
+// and their standard deviation over sqrt(3), which the fits then use (one point per I).
+TEST(SweepHeadless, ReplicasRunAsSeedsAndAreCombinedFromTheirScatter) {
+  const fs::path dir = shearcell::testing::scratch_directory("sweep_replicas");
+  json doc = json::parse(read_text(write_sweep(dir)));
+  doc["name"] = "replicas-test";
+  doc["grid"] = {{"control.inertial_number", {0.05, 0.2}}};
+  doc["replicas"] = 3;
+  const fs::path sweep = dir / "replicas.json";
+  std::ofstream(sweep) << doc.dump(2);
+  const fs::path root = dir / "array";
+  const CliResult emitted = run_cli("sweep " + sweep.string() + " --emit-slurm-array " + root.string());
+  ASSERT_EQ(emitted.exit_code, 0) << emitted.output;
+  EXPECT_NE(read_text(root / "sweep.sbatch").find("#SBATCH --array=0-5\n"), std::string::npos);
+  for (int k = 0; k < 6; ++k) {
+    const CliResult task = run_shell("SLURM_ARRAY_TASK_ID=" + std::to_string(k) + " bash " +
+                                     (root / "sweep.sbatch").string() + " 2>&1");
+    ASSERT_EQ(task.exit_code, 0) << "task " << k << ": " << task.output;
+  }
+  // The seed varies fastest: points 3, 4, 5 are I = 0.2 with seeds 1, 2, 3.
+  const json point4 = json::parse(read_text(root / "points" / "004" / "point.json"));
+  EXPECT_EQ(point4["values"]["control.inertial_number"], 0.2);
+  EXPECT_EQ(point4["values"]["seed"], 2);
+  EXPECT_EQ(json::parse(read_text(root / "points" / "004" / "scene.json"))["seed"], 2);
+
+  const CliResult collected = run_cli("sweep " + sweep.string() + " --collect " + root.string());
+  ASSERT_EQ(collected.exit_code, 0) << collected.output;
+  const std::string md = read_text(root / "results.md");
+  EXPECT_NE(md.find("## Replicas combined"), std::string::npos) << md;
+  EXPECT_NE(md.find("| all (2) | mu_min = "), std::string::npos) << md;  // combined points
+  const std::vector<std::string> lines = split(read_text(root / "replicas.csv"), '\n');
+  ASSERT_EQ(lines.size(), 3u);
+  const std::vector<std::string> header = split(lines[0], ',');
+  const auto column = [&](const std::string& name) {
+    return static_cast<std::size_t>(std::find(header.begin(), header.end(), name) - header.begin());
+  };
+  ASSERT_LT(column("friction_error"), header.size()) << lines[0];
+  for (int group = 0; group < 2; ++group) {
+    const std::vector<std::string> row = split(lines[1 + group], ',');
+    ASSERT_EQ(row.size(), header.size()) << lines[1 + group];
+    EXPECT_EQ(row[column("replicas")], "3");
+    EXPECT_EQ(row[column("succeeded")], "3");
+    for (const char* name : {"friction", "solid_fraction"}) {
+      std::vector<double> v;
+      for (int seed = 0; seed < 3; ++seed) {
+        char sub[8];
+        std::snprintf(sub, sizeof sub, "%03d", 3 * group + seed);
+        const json summary = json::parse(read_text(root / "points" / sub / "summary.json"));
+        v.push_back(summary["observables"]["bulk"][name]["value"].get<double>());
+      }
+      const double mean = (v[0] + v[1] + v[2]) / 3;
+      double sq = 0;
+      for (double x : v) sq += (x - mean) * (x - mean);
+      const double error = std::sqrt(sq / 2 / 3);
+      EXPECT_NEAR(std::stod(row[column(name)]), mean, 1e-5 * std::abs(mean)) << name;
+      EXPECT_NEAR(std::stod(row[column(std::string(name) + "_error")]), error, 1e-5 * error + 1e-12)
+          << name;
+      EXPECT_EQ(row[column(std::string(name) + "_dof")], "2");
+      EXPECT_GT(error, 0) << name << ": the seeds are different samples";
+    }
+  }
+  fs::remove_all(dir);
+}
+
+// Replicas that cannot be: fewer than two, not an integer, or beside a swept seed.
+TEST(SweepHeadless, BadReplicasAreRefusedSayingWhy) {
+  const fs::path dir = shearcell::testing::scratch_directory("sweep_replicas_bad");
+  const json base = json::parse(read_text(write_sweep(dir)));
+  const auto refused = [&](const json& replicas, const json& grid, const std::string& why) {
+    json doc = base;
+    doc["replicas"] = replicas;
+    if (!grid.is_null()) doc["grid"] = grid;
+    std::ofstream(dir / "bad.json") << doc.dump(2);
+    const CliResult r = run_cli("sweep " + (dir / "bad.json").string() + " --emit-slurm-array " +
+                                (dir / "a").string());
+    EXPECT_EQ(r.exit_code, 2) << r.output;
+    EXPECT_NE(r.output.find(why), std::string::npos) << r.output;
+  };
+  refused(1, nullptr, "replicas: an integer from 2 to 100 (seeds per point), got 1");
+  refused("3", nullptr, "replicas: an integer from 2 to 100 (seeds per point), got \"3\"");
+  refused(101, nullptr, "got 101");
+  refused(3, json{{"seed", {1, 2}}}, "replicas and grid.seed exclude each other");
   fs::remove_all(dir);
 }
 

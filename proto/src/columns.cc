@@ -35,6 +35,7 @@ SeriesRow series_row(const RunSample& s) {
   r.height = s.height;
   r.wall_pressure = s.wall_pressure;
   r.wall_shear_stress = s.wall_shear_stress;
+  r.wall_velocity = s.wall_velocity;
   r.kinetic_energy = s.kinetic_energy;
   r.solid_fraction = s.solid_fraction;
   r.contacts = s.contacts;
@@ -67,6 +68,7 @@ const ColumnTable<SeriesRow>& series_columns() {
       {"height", "d", F::digits10, SHEARCELL_NUMBER(SeriesRow, height)},
       {"wall_pressure", "m/T^2", F::digits10, SHEARCELL_NUMBER(SeriesRow, wall_pressure)},
       {"wall_shear_stress", "m/T^2", F::digits10, SHEARCELL_NUMBER(SeriesRow, wall_shear_stress)},
+      {"wall_velocity", "d/T", F::digits10, SHEARCELL_NUMBER(SeriesRow, wall_velocity)},
       {"kinetic_energy", "m*d^2/T^2", F::digits10, SHEARCELL_NUMBER(SeriesRow, kinetic_energy)},
       {"solid_fraction", "", F::digits10, SHEARCELL_NUMBER(SeriesRow, solid_fraction)},
       {"contacts", "", F::count, SHEARCELL_NUMBER(SeriesRow, contacts)},

@@ -7,6 +7,7 @@
 #include <numbers>
 #include <utility>
 
+#include "control_keys.h"
 #include "json_text.h"
 #include "physical_limits.h"
 
@@ -92,6 +93,17 @@ std::optional<LimitViolation> control_limit_violation(const Scene& scene,
               "sqrt(m/P) from " + g3(least) + " to " + g3(most) + "; I " +
               range.violation(most < range.lo ? most : least, g3(most < range.lo ? most : least)) +
               (most < range.lo ? " (to stop the shear for a while, pause the run)" : ""));
+    }
+  }
+  if (control.shear_stress) {
+    // As the stress ratio's own range: S/P is the friction coefficient the wall applies.
+    const double ratio = *control.shear_stress / control.pressure;
+    const auto& range = detail::kStressRatioRange;
+    if (!range.contains(ratio)) {
+      return violation("control.shear_stress",
+                       format_number(*control.shear_stress) + " m/T^2 at P = " +
+                           format_number(control.pressure) + " is S/P = " + g3(ratio) +
+                           "; S/P " + range.violation(ratio, g3(ratio)));
     }
   }
   // The bottom layer carries the wall's pressure and the weight of the layer above it: its

@@ -33,6 +33,10 @@ inline const Range kPressureDampingRange = Range::closed(1e-3, 1e3).because(
     "g_p / sqrt(m k_n): far below 1 the wall jumps by many diameters in one step at the first "
     "pressure mismatch",
     "g_p / sqrt(m k_n): far above 1 the wall hardly moves and the pressure is not controlled");
+inline const Range kWallMassRange = Range::open_closed(0, 1e4).because(
+    "",
+    "M in units of the wall's own grains (about L m): the wall follows a change of stress "
+    "within a strain of about I H M / (b L m) (core/src/simulation.cc), some 1e4 at 1e4");
 inline const Range kBinWidthRange = Range::closed(0.05, 5).because(
     "narrower bins hold almost no grain centre, and their number, H / bin_width, sizes every "
     "profile",

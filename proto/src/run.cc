@@ -48,6 +48,9 @@ using detail::kControlKeys;
 using detail::kGravityRange;
 using detail::kInertialNumberRange;
 using detail::kPressureRange;
+using detail::kDriveKeys;
+using detail::kShearStressRange;
+using detail::kStressRatioRange;
 using detail::kWallVelocityRange;
 
 // ---------------------------------------------------------------------------------------------
@@ -261,20 +264,46 @@ Scene read_scene(const json& j, const std::string& path) {
 // ---------------------------------------------------------------------------------------------
 // Control
 
+// The range of each drive key (control_keys.h).
+Range drive_range(std::string_view key) {
+  if (key == "wall_velocity") return kWallVelocityRange;
+  if (key == "inertial_number") return kInertialNumberRange;
+  if (key == "shear_stress") return kShearStressRange;
+  return kStressRatioRange;
+}
+
+/// The member of `c` (const or not) that holds drive `key`.
+template <typename C>
+auto& drive_value(C& c, std::string_view key) {
+  if (key == "wall_velocity") return c.wall_velocity;
+  if (key == "inertial_number") return c.inertial_number;
+  if (key == "shear_stress") return c.shear_stress;
+  return c.stress_ratio;
+}
+
+// Two drives given at once: "control.a and control.b: mutually exclusive: ...".
+[[noreturn]] void fail_two_drives(const Object& o, std::string_view a, std::string_view b) {
+  fail(o.path_of(a) + " and " + o.path_of(b),
+       "mutually exclusive: give one of wall_velocity, inertial_number (velocity control), "
+       "shear_stress and stress_ratio (stress control)");
+}
+
 Control read_control(const json& j, const std::string& path) {
   const Object o(j, path, kControlKeys);
   Control c;
   c.pressure = o.number("pressure", kPressureRange);
   c.gravity = o.number("gravity", kGravityRange);
-  c.wall_velocity = o.optional_number("wall_velocity", kWallVelocityRange);
-  c.inertial_number = o.optional_number("inertial_number", kInertialNumberRange);
-  if (c.wall_velocity && c.inertial_number) {
-    fail(o.path_of("wall_velocity") + " and " + o.path_of("inertial_number"),
-         "mutually exclusive: give one or the other");
+  std::vector<std::string_view> given;
+  for (const std::string_view key : kDriveKeys) {
+    drive_value(c, key) = o.optional_number(key, drive_range(key));
+    if (drive_value(c, key)) given.push_back(key);
   }
-  if (!c.wall_velocity && !c.inertial_number) {
-    fail(path,
-         "needs one of " + o.path_of("wall_velocity") + " and " + o.path_of("inertial_number"));
+  if (given.size() > 1) fail_two_drives(o, given[0], given[1]);
+  if (given.empty()) {
+    fail(path, "needs one of " + o.path_of("wall_velocity") + " and " +
+                   o.path_of("inertial_number") + " (velocity control), or of " +
+                   o.path_of("shear_stress") + " and " + o.path_of("stress_ratio") +
+                   " (stress control)");
   }
   return c;
 }
@@ -442,6 +471,8 @@ json control_to_json(const Control& c) {
   json j = {{"pressure", c.pressure}, {"gravity", c.gravity}};
   if (c.wall_velocity) j["wall_velocity"] = *c.wall_velocity;
   if (c.inertial_number) j["inertial_number"] = *c.inertial_number;
+  if (c.shear_stress) j["shear_stress"] = *c.shear_stress;
+  if (c.stress_ratio) j["stress_ratio"] = *c.stress_ratio;
   return j;
 }
 
@@ -465,31 +496,36 @@ Control merge_control(const Control& current, const json& patch) {
   if (const json* v = o.find("pressure")) c.pressure = o.number("pressure", *v, kPressureRange);
   if (const json* v = o.find("gravity")) c.gravity = o.number("gravity", *v, kGravityRange);
 
-  const json* velocity = o.find("wall_velocity");
-  const json* inertial = o.find("inertial_number");
-  if (velocity && inertial) {
-    fail(o.path_of("wall_velocity") + " and " + o.path_of("inertial_number"),
-         "mutually exclusive: give one or the other");
+  // The drives: at most one given as a number, which replaces the one in force; null
+  // removes one, which needs another in the same patch.
+  std::vector<std::string_view> given;
+  for (const std::string_view key : kDriveKeys)
+    if (o.find(key)) given.push_back(key);
+  if (given.size() > 1) fail_two_drives(o, given[0], given[1]);
+  for (const std::string_view key : kDriveKeys) {
+    if (patch.contains(std::string(key)) && patch.at(std::string(key)).is_null())
+      drive_value(c, key).reset();
   }
-  if (patch.contains("wall_velocity") && patch.at("wall_velocity").is_null()) {
-    c.wall_velocity.reset();
+  if (!given.empty()) {
+    const std::string_view key = given[0];
+    const double value = o.number(key, *o.find(key), drive_range(key));
+    for (const std::string_view other : kDriveKeys) drive_value(c, other).reset();
+    drive_value(c, key) = value;
   }
-  if (patch.contains("inertial_number") && patch.at("inertial_number").is_null()) {
-    c.inertial_number.reset();
-  }
-  if (velocity) {
-    c.wall_velocity = o.number("wall_velocity", *velocity, kWallVelocityRange);
-    c.inertial_number.reset();
-  }
-  if (inertial) {
-    c.inertial_number = o.number("inertial_number", *inertial, kInertialNumberRange);
-    c.wall_velocity.reset();
-  }
-  if (!c.wall_velocity && !c.inertial_number) {
-    const char* removed = current.wall_velocity ? "wall_velocity" : "inertial_number";
-    const char* other = current.wall_velocity ? "inertial_number" : "wall_velocity";
-    fail(o.path_of(removed), std::string("cannot be removed without setting ") + o.path_of(other) +
-                                 " (a run needs one of them)");
+  bool any = false;
+  for (const std::string_view key : kDriveKeys) any = any || drive_value(c, key).has_value();
+  if (!any) {
+    // The one removed, and its partner of the same kind of control.
+    std::string_view removed = "inertial_number";
+    for (const std::string_view key : kDriveKeys)
+      if (drive_value(current, key)) removed = key;
+    const std::string_view other = removed == "wall_velocity"     ? "inertial_number"
+                                   : removed == "inertial_number" ? "wall_velocity"
+                                   : removed == "shear_stress"    ? "stress_ratio"
+                                                                  : "shear_stress";
+    fail(o.path_of(removed), "cannot be removed without setting " + o.path_of(other) +
+                                 " or another drive of the moving wall (a run needs one of "
+                                 "wall_velocity, inertial_number, shear_stress, stress_ratio)");
   }
   return c;
 }

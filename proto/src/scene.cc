@@ -303,19 +303,25 @@ void read_material(const Reader& r, MaterialDef& m) {
 
 void read_control(const Reader& r, ControlDef& c) {
   r.number("pressure", c.pressure, detail::kPressureRange);
-  if (r.has("wall_velocity") && r.has("inertial_number")) {
-    throw SceneError(r.path_of("wall_velocity") + " and " + r.path_of("inertial_number") +
-                         " are mutually exclusive: give one or the other",
+  // Exactly one drive of the moving wall; inertial_number when none is given.
+  std::vector<std::string_view> given;
+  for (const std::string_view key : detail::kDriveKeys)
+    if (r.has(key)) given.push_back(key);
+  if (given.size() > 1) {
+    throw SceneError(r.path_of(given[0]) + " and " + r.path_of(given[1]) +
+                         " are mutually exclusive: give one of wall_velocity, inertial_number "
+                         "(velocity control), shear_stress and stress_ratio (stress control)",
                      r.path());
   }
-  std::optional<double> wall_velocity;
-  std::optional<double> inertial_number;
+  std::optional<double> wall_velocity, inertial_number, shear_stress, stress_ratio;
   r.optional_number("wall_velocity", wall_velocity, detail::kWallVelocityRange);
   r.optional_number("inertial_number", inertial_number, detail::kInertialNumberRange);
+  r.optional_number("shear_stress", shear_stress, detail::kShearStressRange);
+  r.optional_number("stress_ratio", stress_ratio, detail::kStressRatioRange);
   c.wall_velocity = wall_velocity;
-  c.inertial_number = wall_velocity
-                          ? std::nullopt
-                          : std::optional(inertial_number.value_or(kDefaultInertialNumber));
+  c.shear_stress = shear_stress;
+  c.stress_ratio = stress_ratio;
+  c.inertial_number = given.empty() ? std::optional(kDefaultInertialNumber) : inertial_number;
   r.number("gravity", c.gravity, detail::kGravityRange);
 }
 
@@ -334,6 +340,7 @@ void read_numerics(const Reader& r, NumericsDef& n) {
   r.number("time_step", n.time_step, Range::open_closed(0, 1));
   r.number("skin", n.skin, Range::open_closed(0, 2));
   r.number("pressure_damping", n.pressure_damping, detail::kPressureDampingRange);
+  r.number("wall_mass", n.wall_mass, detail::kWallMassRange);
   r.number("max_overlap", n.max_overlap, Range::open(0, 1));
   r.integer("threads", n.threads, Range::closed(1, 256));
 }
@@ -402,8 +409,7 @@ bool same(const MaterialDef& a, const MaterialDef& b) {
          a.clip_attractive_normal_force == b.clip_attractive_normal_force;
 }
 bool same(const ControlDef& a, const ControlDef& b) {
-  return a.pressure == b.pressure && a.wall_velocity == b.wall_velocity &&
-         a.inertial_number == b.inertial_number && a.gravity == b.gravity;
+  return a == b;
 }
 bool same(const PreparationDef& a, const PreparationDef& b) {
   return a.kind == b.kind && a.deposit_solid_fraction == b.deposit_solid_fraction &&
@@ -413,8 +419,8 @@ bool same(const PreparationDef& a, const PreparationDef& b) {
 }
 bool same(const NumericsDef& a, const NumericsDef& b) {
   return a.integrator == b.integrator && a.time_step == b.time_step && a.skin == b.skin &&
-         a.pressure_damping == b.pressure_damping && a.max_overlap == b.max_overlap &&
-         a.threads == b.threads;
+         a.pressure_damping == b.pressure_damping && a.wall_mass == b.wall_mass &&
+         a.max_overlap == b.max_overlap && a.threads == b.threads;
 }
 bool same(const ObservablesDef& a, const ObservablesDef& b) {
   return a.profiles == b.profiles && a.network == b.network && a.bin_width == b.bin_width &&
@@ -488,7 +494,7 @@ Scene parse_scene(const json& j) {
                                    "pressure_tolerance", "window", "max_time", "affine_start"}),
       sim.preparation);
   read_numerics(root.section("numerics", {"integrator", "time_step", "skin", "pressure_damping",
-                                          "max_overlap", "threads"}),
+                                          "wall_mass", "max_overlap", "threads"}),
                 sim.numerics);
   const Reader run = root.section("run", {"shear_strain", "steady_strain", "target_error",
                                           "sample_every_strain", "sample_every_time",
@@ -553,6 +559,8 @@ json scene_to_json(const Scene& s) {
   };
   if (sim.control.wall_velocity) control["wall_velocity"] = *sim.control.wall_velocity;
   if (sim.control.inertial_number) control["inertial_number"] = *sim.control.inertial_number;
+  if (sim.control.shear_stress) control["shear_stress"] = *sim.control.shear_stress;
+  if (sim.control.stress_ratio) control["stress_ratio"] = *sim.control.stress_ratio;
 
   return {
       {"schema", s.schema},
@@ -590,6 +598,7 @@ json scene_to_json(const Scene& s) {
            {"time_step", sim.numerics.time_step},
            {"skin", sim.numerics.skin},
            {"pressure_damping", sim.numerics.pressure_damping},
+           {"wall_mass", sim.numerics.wall_mass},
            {"max_overlap", sim.numerics.max_overlap},
            {"threads", sim.numerics.threads},
        }},

@@ -42,14 +42,19 @@ ResourceEstimate estimate_resources(const proto::Scene& scene) {
                     collision_time(0.5, sim.material.kappa * pressure, sim.material.restitution);
   // The shear rate: I / sqrt(m/P) for a target I, V / H for a wall velocity with H bounded
   // below by a packing of solid fraction 0.9 (the slower the shear, the longer the run).
+  // Without either (a default scene has the inertial number) the wall is stress-controlled.
   double shear_rate = 0;
   if (sim.control.wall_velocity) {
     const double p = sim.grains.polydispersity;
     const double area = sim.grains.count * std::numbers::pi / 4 * (1 + p * p / 3);
     const double height = area / (0.9 * sim.cell.length);
     shear_rate = *sim.control.wall_velocity / height;
+  } else if (sim.control.inertial_number) {
+    shear_rate = *sim.control.inertial_number / inertial_time;
   } else {
-    shear_rate = sim.control.inertial_number.value_or(kDefaultInertialNumber) / inertial_time;
+    // Stress control: the rate is what the layer makes of the stress, unknown before the run
+    // (zero where it jams: then run.max_wall_seconds ends it); estimated as at the default I.
+    shear_rate = kDefaultInertialNumber / inertial_time;
   }
   const double preparation_time = sim.preparation.max_time * inertial_time;
   const double shear_time = shear_rate > 0 ? scene.run.shear_strain / shear_rate : 0;

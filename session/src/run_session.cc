@@ -21,11 +21,20 @@ proto::Control control_in_force(const Setpoints& s) {
   proto::Control c;
   c.pressure = s.pressure;
   c.gravity = s.gravity;
-  if (s.inertial_number_target) {
-    c.inertial_number = s.inertial_number;
-  } else {
-    c.inertial_number.reset();
-    c.wall_velocity = s.wall_velocity;
+  c.inertial_number.reset();
+  switch (s.drive) {
+    case WallDrive::stress_ratio:
+      c.stress_ratio = s.stress_ratio;
+      break;
+    case WallDrive::shear_stress:
+      c.shear_stress = s.shear_stress;
+      break;
+    case WallDrive::inertial_number:
+      c.inertial_number = s.inertial_number;
+      break;
+    case WallDrive::wall_velocity:
+      c.wall_velocity = s.wall_velocity;
+      break;
   }
   return c;
 }
@@ -38,17 +47,63 @@ double thread_cpu_seconds() {
 
 }  // namespace
 
+namespace {
+
+std::vector<std::string_view> split_fields(std::string_view line) {
+  std::vector<std::string_view> fields;
+  std::size_t start = 0;
+  while (true) {
+    const std::size_t comma = line.find(',', start);
+    fields.push_back(line.substr(start, comma == std::string_view::npos ? comma : comma - start));
+    if (comma == std::string_view::npos) return fields;
+    start = comma + 1;
+  }
+}
+
+/// For each column of the table, its field in lines under `header` (npos where the file has
+/// none: a file written before the column existed, such as wall_velocity).
+std::vector<std::size_t> fields_of_columns(std::string_view header) {
+  std::vector<std::string_view> names = split_fields(header);
+  for (auto& name : names) name = name.substr(0, name.find('['));
+  std::vector<std::size_t> fields;
+  for (const auto& c : proto::series_columns()) {
+    const auto it = std::find(names.begin(), names.end(), std::string_view(c.name));
+    fields.push_back(it == names.end() ? std::string_view::npos
+                                       : static_cast<std::size_t>(it - names.begin()));
+  }
+  return fields;
+}
+
+}  // namespace
+
 std::vector<proto::SeriesRow> read_series(const std::string& text, std::uint64_t step) {
   std::vector<proto::SeriesRow> rows;
   std::size_t pos = text.find('\n');  // after the header
   if (pos == std::string::npos) return rows;
+  std::string_view header(text.data(), pos);
+  if (!header.empty() && header.back() == '\r') header.remove_suffix(1);
+  std::string current = proto::csv_header(proto::series_columns());
+  current.pop_back();
+  // An older file's lines are rewritten in this table's shape, its missing columns nan.
+  const bool older = header != current;
+  const std::vector<std::size_t> fields = older ? fields_of_columns(header) : std::vector<std::size_t>{};
   ++pos;
+  std::string rewritten;
   while (pos < text.size()) {
     const std::size_t end = text.find('\n', pos);
     if (end == std::string::npos) break;  // a torn last line
     std::string_view line(text.data() + pos, end - pos);
     if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
     pos = end + 1;
+    if (older) {
+      const std::vector<std::string_view> given = split_fields(line);
+      rewritten.clear();
+      for (const std::size_t f : fields) {
+        if (!rewritten.empty()) rewritten += ',';
+        rewritten += f < given.size() ? std::string(given[f]) : std::string("nan");
+      }
+      line = rewritten;
+    }
     const auto row = proto::parse_csv_line(proto::series_columns(), line);
     if (!row) continue;
     if (row->step > step) break;
@@ -119,8 +174,17 @@ RunSession::RunSession(proto::Scene scene, RunSink& sink, SessionOptions options
 bool RunSession::runs_with(const proto::Control& c) const {
   const Setpoints& s = run_->simulation().setpoints();
   if (s.pressure != c.pressure || s.gravity != c.gravity) return false;
-  if (c.wall_velocity) return !s.inertial_number_target && s.wall_velocity == *c.wall_velocity;
-  if (c.inertial_number) return s.inertial_number_target && s.inertial_number == *c.inertial_number;
+  if (s.drive != drive_of(c)) return false;
+  switch (s.drive) {
+    case WallDrive::stress_ratio:
+      return s.stress_ratio == *c.stress_ratio;
+    case WallDrive::shear_stress:
+      return s.shear_stress == *c.shear_stress;
+    case WallDrive::wall_velocity:
+      return s.wall_velocity == *c.wall_velocity;
+    case WallDrive::inertial_number:
+      return c.inertial_number && s.inertial_number == *c.inertial_number;
+  }
   return false;
 }
 
@@ -128,11 +192,21 @@ const proto::ControlChange& RunSession::apply_control(const proto::Control& c,
                                                       std::uint64_t generation,
                                                       nlohmann::json source, bool restart) {
   Simulation& sim = run_->simulation();
-  sim.set_pressure(c.pressure);  // first: an inertial number's V depends on P
-  if (c.wall_velocity)
-    sim.set_wall_velocity(*c.wall_velocity);
-  else if (c.inertial_number)
-    sim.set_inertial_number(*c.inertial_number);
+  sim.set_pressure(c.pressure);  // first: an inertial number's V and S = (S/P) P depend on P
+  switch (drive_of(c)) {
+    case WallDrive::stress_ratio:
+      sim.set_stress_ratio(*c.stress_ratio);
+      break;
+    case WallDrive::shear_stress:
+      sim.set_shear_stress(*c.shear_stress);
+      break;
+    case WallDrive::wall_velocity:
+      sim.set_wall_velocity(*c.wall_velocity);
+      break;
+    case WallDrive::inertial_number:
+      if (c.inertial_number) sim.set_inertial_number(*c.inertial_number);
+      break;
+  }
   sim.set_gravity(c.gravity);
   if (restart) run_->restart_statistics("control change, generation " + std::to_string(generation));
   proto::ControlChange change;

@@ -494,6 +494,62 @@ Control velocity_control(double v) {
   return c;
 }
 
+/// Stress control: S/P = `value` (ratio) or S = `value` m/T^2, at P = 2.
+Control stress_control(double value, bool ratio) {
+  Control c;
+  c.pressure = 2.0;
+  c.inertial_number.reset();
+  (ratio ? c.stress_ratio : c.shear_stress) = value;
+  return c;
+}
+
+// Velocity and stress control replace each other as wall_velocity and inertial_number do:
+// the drive given wins, every other is cleared.
+TEST(MergeControl, StressAndVelocityControlReplaceEachOther) {
+  const Control by_ratio = merge_control(velocity_control(1.5), {{"stress_ratio", 0.4}});
+  EXPECT_EQ(by_ratio.stress_ratio, 0.4);
+  EXPECT_FALSE(by_ratio.wall_velocity || by_ratio.inertial_number || by_ratio.shear_stress);
+  EXPECT_EQ(by_ratio.pressure, 2.0);
+  EXPECT_EQ(drive_of(by_ratio), WallDrive::stress_ratio);
+  const Control by_stress = merge_control(by_ratio, {{"shear_stress", 0.9}});
+  EXPECT_EQ(by_stress.shear_stress, 0.9);
+  EXPECT_FALSE(by_stress.stress_ratio);
+  const Control back = merge_control(by_stress, {{"wall_velocity", 2.0}});
+  EXPECT_EQ(back, velocity_control(2.0));
+  const Control by_inertial =
+      merge_control(by_stress, {{"shear_stress", nullptr}, {"inertial_number", 0.1}});
+  EXPECT_EQ(by_inertial.inertial_number, 0.1);
+  EXPECT_FALSE(by_inertial.shear_stress);
+  for (const Control& c : {by_ratio, by_stress}) EXPECT_EQ(control_from_json(control_to_json(c)), c);
+  EXPECT_EQ(control_to_json(by_ratio), (json{{"pressure", 2.0}, {"gravity", 0.5}, {"stress_ratio", 0.4}}));
+}
+
+// Bad stress setpoints are refused with the key path and the rule.
+TEST(MergeControl, StressControlErrorsNameTheKey) {
+  expect_invalid([] { merge_control(Control{}, {{"stress_ratio", 0.4}, {"wall_velocity", 1.0}}); },
+                 "control.wall_velocity and control.stress_ratio: mutually exclusive: give one of "
+                 "wall_velocity, inertial_number (velocity control), shear_stress and stress_ratio "
+                 "(stress control)");
+  expect_invalid([] { merge_control(Control{}, {{"shear_stress", 1.0}, {"stress_ratio", 0.4}}); },
+                 "control.shear_stress and control.stress_ratio: mutually exclusive");
+  expect_invalid([] { merge_control(Control{}, {{"stress_ratio", -0.1}}); },
+                 "control.stress_ratio: must be in [0, 10], got -0.1");
+  expect_invalid([] { merge_control(Control{}, {{"stress_ratio", 11}}); },
+                 "control.stress_ratio: must be in [0, 10], got 11: S/P is an applied friction");
+  expect_invalid([] { merge_control(Control{}, {{"shear_stress", -2}}); },
+                 "control.shear_stress: must be >= 0, got -2");
+  expect_invalid([] { merge_control(Control{}, {{"shear_stress", "high"}}); },
+                 "control.shear_stress: expected a number, got string");
+  expect_invalid([] { merge_control(stress_control(0.4, true), {{"stress_ratio", nullptr}}); },
+                 "control.stress_ratio: cannot be removed without setting control.shear_stress or "
+                 "another drive of the moving wall");
+  expect_invalid([] { control_from_json({{"pressure", 1}, {"gravity", 0}, {"stress_ratio", 0.3},
+                                         {"inertial_number", 0.1}}); },
+                 "control.inertial_number and control.stress_ratio: mutually exclusive");
+  EXPECT_EQ(merge_control(Control{}, {{"stress_ratio", 0}}).stress_ratio, 0.0);
+  EXPECT_EQ(merge_control(Control{}, {{"shear_stress", 0}}).shear_stress, 0.0);
+}
+
 TEST(MergeControl, PressureChangeKeepsWallVelocity) {
   const Control c = merge_control(velocity_control(1.5), {{"pressure", 3.0}});
   EXPECT_EQ(c.pressure, 3.0);
@@ -657,6 +713,8 @@ TEST(ControlSchema, IdentityAndKeys) {
   EXPECT_EQ(control.root->at("$schema"), "https://json-schema.org/draft/2020-12/schema");
   json emitted = control_to_json(Control{});
   emitted.update(control_to_json(velocity_control(1)));
+  emitted.update(control_to_json(stress_control(0.4, /*ratio=*/true)));
+  emitted.update(control_to_json(stress_control(0.8, /*ratio=*/false)));
   EXPECT_EQ(property_names(control), keys_of(emitted));
   EXPECT_EQ(required_names(control), (std::set<std::string>{"pressure", "gravity"}));
   EXPECT_EQ(property_names(schemas().resolve(control, "#/$defs/patch")), keys_of(emitted));
@@ -700,7 +758,8 @@ TEST(ControlSchema, BoundsMatchMergeControl) {
       }
     }
   }
-  EXPECT_EQ(probes, 2 * (4 + 1 + 4 + 2));  // pressure, wall_velocity, inertial_number, gravity
+  // pressure, wall_velocity, inertial_number, gravity, shear_stress, stress_ratio
+  EXPECT_EQ(probes, 2 * (4 + 1 + 4 + 2 + 2 + 4));
 }
 
 TEST(ControlSchema, AgreesWithSceneSchemaControl) {

@@ -466,6 +466,50 @@ TEST(SceneErrors, WallVelocityAndInertialNumberTogether) {
   EXPECT_NE(what.find("mutually exclusive"), std::string::npos) << what;
 }
 
+// A scene prescribes one drive of the moving wall: two at once are refused naming both, and
+// stress setpoints out of range name their key and the rule.
+TEST(SceneErrors, StressControlKeys) {
+  const auto e = error_of({{"control", {{"stress_ratio", 0.4}, {"wall_velocity", 1.0}}}});
+  ASSERT_TRUE(e);
+  const std::string what = e->what();
+  EXPECT_EQ(e->key_path(), "control");
+  EXPECT_NE(what.find("control.wall_velocity and control.stress_ratio are mutually exclusive"),
+            std::string::npos)
+      << what;
+  expect_error({{"control", {{"shear_stress", 0.5}, {"stress_ratio", 0.4}}}}, "control",
+               "control.shear_stress and control.stress_ratio are mutually exclusive");
+  expect_error({{"control", {{"stress_ratio", -0.1}}}}, "control.stress_ratio",
+               "control.stress_ratio: must be in [0, 10], got -0.1");
+  expect_error({{"control", {{"stress_ratio", 12}}}}, "control.stress_ratio",
+               "control.stress_ratio: must be in [0, 10], got 12: S/P is an applied friction");
+  expect_error({{"control", {{"shear_stress", -1}}}}, "control.shear_stress",
+               "control.shear_stress: must be >= 0, got -1");
+  // S is bounded by S/P's range through the pressure.
+  expect_error_containing({{"control", {{"shear_stress", 25}, {"pressure", 2}}}},
+                          "control.shear_stress", "is S/P = 12.5; S/P must be in [0, 10]");
+  expect_error({{"numerics", {{"wall_mass", 0}}}}, "numerics.wall_mass",
+               "numerics.wall_mass: must be in (0, 10000], got 0");
+  expect_error({{"numerics", {{"wall_mass", 2e4}}}}, "numerics.wall_mass",
+               "numerics.wall_mass: must be in (0, 10000], got 20000: M in units of the wall's");
+}
+
+// A stress-controlled scene reads, echoes its drive (and no inertial number) and reads back.
+TEST(Scene, StressControlRoundTrip) {
+  const Scene s = parse_scene({{"control", {{"stress_ratio", 0.4}}}, {"numerics", {{"wall_mass", 2}}}});
+  EXPECT_EQ(s.simulation.control.stress_ratio, 0.4);
+  EXPECT_FALSE(s.simulation.control.inertial_number);
+  EXPECT_EQ(drive_of(s.simulation.control), shearcell::WallDrive::stress_ratio);
+  EXPECT_EQ(s.simulation.numerics.wall_mass, 2.0);
+  const json echoed = scene_to_json(s);
+  EXPECT_EQ(echoed["control"], (json{{"pressure", 1.0}, {"gravity", 0.0}, {"stress_ratio", 0.4}}));
+  EXPECT_EQ(parse_scene(echoed), s);
+  const Scene by_stress = parse_scene({{"control", {{"shear_stress", 0.3}, {"pressure", 2}}}});
+  EXPECT_EQ(by_stress.simulation.control.shear_stress, 0.3);
+  EXPECT_FALSE(by_stress.simulation.control.inertial_number);
+  EXPECT_EQ(parse_scene(scene_to_json(by_stress)), by_stress);
+  EXPECT_EQ(parse_scene(json::object()).simulation.numerics.wall_mass, 1.0);
+}
+
 TEST(SceneErrors, BadEnumStrings) {
   expect_error({{"preparation", {{"kind", "medium"}}}}, "preparation.kind",
                R"(preparation.kind: expected one of "loose", "dense", got "medium")");
@@ -582,14 +626,18 @@ void for_each_leaf(const json& node, const Path& path,
   }
 }
 
-/// Every key scene_to_json can emit: a default scene, merged with one that sets wall_velocity
-/// (which excludes inertial_number).
+/// Every key scene_to_json can emit: a default scene, merged with ones that set wall_velocity,
+/// shear_stress and stress_ratio (each of which excludes inertial_number).
 json all_emitted_keys() {
   json j = scene_to_json(Scene{});
-  Scene with_velocity;
-  with_velocity.simulation.control.inertial_number.reset();
-  with_velocity.simulation.control.wall_velocity = 1.0;
-  j.update(scene_to_json(with_velocity), /*merge_objects=*/true);
+  for (int drive = 0; drive < 3; ++drive) {
+    Scene with;
+    with.simulation.control.inertial_number.reset();
+    (drive == 0   ? with.simulation.control.wall_velocity
+     : drive == 1 ? with.simulation.control.shear_stress
+                  : with.simulation.control.stress_ratio) = 0.5;
+    j.update(scene_to_json(with), /*merge_objects=*/true);
+  }
   return j;
 }
 
@@ -627,8 +675,11 @@ TEST(SceneSchema, DefaultsMatchDefaultScene) {
   for_each_leaf(load_schema(), {}, [&](const Path& p, const json& prop) {
     SCOPED_TRACE(dotted(p));
     if (!prop.contains("default")) {
-      // Only wall_velocity has no default: a default scene sets inertial_number instead.
-      EXPECT_EQ(dotted(p), "control.wall_velocity");
+      // Only the drives other than inertial_number have no default: a default scene sets
+      // inertial_number instead.
+      EXPECT_TRUE(dotted(p) == "control.wall_velocity" || dotted(p) == "control.shear_stress" ||
+                  dotted(p) == "control.stress_ratio")
+          << dotted(p);
       EXPECT_FALSE(emitted.contains(pointer(p)));
       return;
     }
@@ -636,7 +687,7 @@ TEST(SceneSchema, DefaultsMatchDefaultScene) {
     EXPECT_EQ(prop.at("default"), emitted.at(pointer(p)));
     ++compared;
   });
-  EXPECT_EQ(compared, 44);
+  EXPECT_EQ(compared, 45);  // numerics.wall_mass the 45th
 }
 
 TEST(SceneSchema, ClosedAndDocumentedEverywhere) {

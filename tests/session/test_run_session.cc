@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -133,6 +134,28 @@ TEST_F(RunSessionTest, ResumeWithoutACheckpointIsRefused) {
   session::SessionOptions resume;
   resume.resume = true;
   EXPECT_THROW(RunSession(tiny_scene(), sink, resume), session::SessionError);
+}
+
+// A time series written before the wall_velocity column existed (issue 18) is read through
+// its own header on a resume: every row kept, the missing column nan, the others as written.
+TEST(ReadSeries, AnOlderFileIsReadThroughItsOwnHeader) {
+  const std::string older =
+      "step,time[T],phase,shear_strain,height[d],wall_pressure[m/T^2],"
+      "wall_shear_stress[m/T^2],kinetic_energy[m*d^2/T^2],solid_fraction,contacts,"
+      "bulk_solid_fraction,bulk_friction,bulk_inertial_number,coordination,steady\n"
+      "10,0.5,compression,0,20,0.9,0.01,3,0.8,400,nan,nan,nan,nan,unknown\n"
+      "20,1,shear,0.05,20.5,1.01,0.3,2.5,0.79,410,0.8,0.31,0.09,3.1,transient\n";
+  const std::vector<proto::SeriesRow> rows = session::read_series(older, 100);
+  ASSERT_EQ(rows.size(), 2u);
+  EXPECT_EQ(rows[1].step, 20u);
+  EXPECT_EQ(rows[1].wall_shear_stress, 0.3);
+  EXPECT_EQ(rows[1].kinetic_energy, 2.5);
+  EXPECT_EQ(rows[1].bulk_friction, 0.31);
+  EXPECT_TRUE(std::isnan(rows[1].wall_velocity));
+  EXPECT_EQ(rows[1].verdict, SteadyVerdict::transient);
+  // This build's own file reads back as written.
+  const std::string current = proto::csv_text(proto::series_columns(), rows);
+  EXPECT_EQ(proto::csv_text(proto::series_columns(), session::read_series(current, 100)), current);
 }
 
 }  // namespace

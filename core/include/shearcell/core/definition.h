@@ -47,11 +47,12 @@ struct ControlDef {
   std::optional<double> wall_velocity;        ///< V of the top wall along x, in d per time unit
   /// Target I_g = (V/H) sqrt(m/P), converted to V when shearing starts.
   std::optional<double> inertial_number = kDefaultInertialNumber;
+  double gravity = 0.0;                       ///< g along -y (towards the fixed wall)
+  // (The stress control's members last, so that aggregate initialisers keep their meaning.)
   /// Prescribed shear stress S on the moving wall (force along x per unit length), m/T^2.
   std::optional<double> shear_stress;
   /// Prescribed S/P, the applied friction coefficient: S follows P when P changes.
   std::optional<double> stress_ratio;
-  double gravity = 0.0;                       ///< g along -y (towards the fixed wall)
   bool operator==(const ControlDef&) const = default;
 };
 
@@ -96,14 +97,14 @@ struct NumericsDef {
   double time_step = 0.01;        ///< dt / tau_c
   double skin = 0.3;              ///< Verlet skin, in d
   double pressure_damping = 1.0;  ///< g_p / sqrt(m k_n)
-  /// Inertia M of the moving wall along x under stress control, in units of the mass of the
-  /// wall's own (glued) grains, about L m: 1 gives the wall the mass of the grain layer it
-  /// is made of. Unused under velocity control. Meaning and choice: simulation.cc,
-  /// Simulation::correct_wall_velocity.
-  double wall_mass = 1.0;
   double max_overlap = 0.2;       ///< blow-up guard: largest h / ((d_i + d_j)/2) tolerated
   /// Threads of one simulation's step (OpenMP). Changes the speed, never the trajectory.
   int threads = 1;
+  /// Inertia M of the moving wall along x under stress control, in units of the mass of the
+  /// wall's own (glued) grains, about L m: 1 gives the wall the mass of the grain layer it
+  /// is made of. Unused under velocity control. Meaning and choice: simulation.cc,
+  /// Simulation::correct_wall_velocity. (Last, so that aggregate initialisers keep theirs.)
+  double wall_mass = 1.0;
 };
 
 /// Everything a plane-shear run needs; a seed fixes the whole trajectory.

@@ -43,7 +43,8 @@ struct SeriesRow {
   std::uint64_t step = 0;
   double time = 0;
   bool shearing = false;  ///< phase: shear (else compression)
-  double strain = 0, height = 0, wall_pressure = 0, wall_shear_stress = 0, kinetic_energy = 0;
+  double strain = 0, height = 0, wall_pressure = 0, wall_shear_stress = 0, wall_velocity = 0;
+  double kinetic_energy = 0;
   double solid_fraction = 0;
   std::uint64_t contacts = 0;
   double bulk_solid_fraction = 0, bulk_friction = 0, bulk_inertial_number = 0,

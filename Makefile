@@ -14,7 +14,7 @@ FUZZ_PACKAGES := clang libclang-rt-14-dev
 TEST_PACKAGES := python3-meshio python3-zmq python3-matplotlib python3-websocket chromium openssl prometheus $(FUZZ_PACKAGES)
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench worker-load vs-lammps accuracy stability coverage slow-modes finite-size all deps configure build tools run run-offline test clean validation validation-quick
+.PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench worker-load vs-lammps accuracy stability coverage slow-modes bench-instructions finite-size all deps configure build tools run run-offline test clean validation validation-quick
 
 # $(call install-missing,PACKAGES): installs the Debian packages of the list that are missing.
 install-missing = missing=""; for p in $(1); do \
@@ -174,6 +174,12 @@ stability: tools
 # 8 CPU minutes). Standard library only.
 coverage: tools
 	$(VALIDATION_PYTHON) validation/coverage.py --cli $(BUILD_DIR)/client/shearcell
+
+# Instructions and cache misses per particle-step under valgrind's callgrind (bench/instructions.sh,
+# docs/performance.md): the step's cost without the machine's noise, tracked per change.
+bench-instructions: deps
+	@$(call install-missing,valgrind)
+	bench/instructions.sh --json $(BUILD_DIR)/instructions.json
 
 # What one run cannot see: 6 runs of 2000 strain at I_g = 0.3, the true error of shorter
 # averages against single-run estimators (docs/coverage.md "Slow modes"; about 5 CPU

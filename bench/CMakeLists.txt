@@ -44,6 +44,12 @@ target_link_libraries(bench_scene PRIVATE shearcell::core shearcell::proto CLI11
 target_compile_definitions(bench_scene PRIVATE
   SHEARCELL_EXAMPLES_DIR="${PROJECT_SOURCE_DIR}/examples")
 
+# The step counted by valgrind's callgrind (step_instructions.cc, bench/instructions.sh).
+add_executable(step_instructions step_instructions.cc)
+target_link_libraries(step_instructions PRIVATE shearcell::core shearcell::proto CLI11::CLI11)
+target_compile_definitions(step_instructions PRIVATE
+  SHEARCELL_EXAMPLES_DIR="${PROJECT_SOURCE_DIR}/examples")
+
 # What a second thread pays to talk to the first (core_latency.cc): docs/performance.md, Threads.
 add_executable(core_latency core_latency.cc)
 target_link_libraries(core_latency PRIVATE shearcell::core CLI11::CLI11 Threads::Threads)

@@ -35,10 +35,16 @@ target_compile_options(shearcell_core PRIVATE ${core_flags})
 # contraction is off), so results are bit for bit those of a portable build; only a binary
 # carried to an older CPU would not run, hence OFF for images (docker/Dockerfile).
 option(SHEARCELL_NATIVE "Compile the core for this machine's CPU (-march=native)" ON)
+# A named target instead (e.g. x86-64-v3, AVX2): the same instructions on every machine, for
+# bench/instructions.sh, whose valgrind does not decode AVX-512.
+set(SHEARCELL_MARCH "" CACHE STRING "Compile the core for this -march (overrides SHEARCELL_NATIVE)")
 include(CheckCXXCompilerFlag)
 check_cxx_compiler_flag(-march=native SHEARCELL_HAVE_MARCH_NATIVE)
 set(core_native 0)
-if(SHEARCELL_NATIVE AND SHEARCELL_HAVE_MARCH_NATIVE)
+if(SHEARCELL_MARCH)
+  target_compile_options(shearcell_core PRIVATE -march=${SHEARCELL_MARCH})
+  list(APPEND core_flags -march=${SHEARCELL_MARCH})
+elseif(SHEARCELL_NATIVE AND SHEARCELL_HAVE_MARCH_NATIVE)
   target_compile_options(shearcell_core PRIVATE -march=native)
   list(APPEND core_flags -march=native)
   set(core_native 1)

@@ -121,7 +121,16 @@ json load_scene_with_overrides(const std::string& path, const std::vector<std::s
         throw CommandError(kExitBadArguments, "--set " + item.substr(0, eq) + ": " + e.what());
       value = value_text;
     }
-    set_at_path(scene, item.substr(0, eq), value);
+    const std::string key = item.substr(0, eq);
+    set_at_path(scene, key, value);
+    // The drives of the moving wall exclude each other: the one set wins (as in a sweep).
+    static const char* const kDrives[] = {"wall_velocity", "inertial_number", "shear_stress",
+                                          "stress_ratio"};
+    for (const char* drive : kDrives) {
+      if (key != std::string("control.") + drive) continue;
+      for (const char* other : kDrives)
+        if (other != drive && scene["control"].contains(other)) scene["control"].erase(other);
+    }
   }
   try {
     (void)proto::parse_scene(scene);  // the daemon checks again; this names the key sooner
@@ -277,7 +286,7 @@ struct DaemonCommands::Impl {
   } get;
   struct Set {
     std::string id, output = "table";
-    std::optional<double> pressure, velocity, inertial_number, gravity;
+    std::optional<double> pressure, velocity, inertial_number, shear_stress, stress_ratio, gravity;
     std::optional<std::uint64_t> if_generation;
     bool no_wait = false;
   } set;
@@ -396,11 +405,24 @@ DaemonCommands::DaemonCommands(CLI::App& app) : impl_(std::make_unique<Impl>()) 
       make("set", "Change a run's setpoints on the fly; prints the step where it took effect");
   add_run_argument(s.set_cmd, s.set.id);
   s.set_cmd->add_option("--pressure,-P", s.set.pressure, "Confining pressure (m/T^2), > 0");
-  CLI::Option* velocity =
-      s.set_cmd->add_option("--velocity,-V", s.set.velocity, "Wall velocity (d/T)");
+  // The four drives of the moving wall, one at a time: velocity control (V or I) or stress
+  // control (S or S/P); the change of drive is a control change like any other.
+  CLI::Option* velocity = s.set_cmd->add_option("--wall-velocity,--velocity,-V", s.set.velocity,
+                                                "Wall velocity (d/T): velocity control");
   CLI::Option* inertial = s.set_cmd->add_option("--inertial-number,-I", s.set.inertial_number,
-                                                "Target inertial number, in (0, 10]");
-  velocity->excludes(inertial);
+                                                "Target inertial number, in [1e-6, 1]: velocity "
+                                                "control");
+  CLI::Option* stress = s.set_cmd->add_option(
+      "--shear-stress", s.set.shear_stress,
+      "Shear stress S on the moving wall (m/T^2), >= 0: stress control, the wall keeps its "
+      "velocity and moves under M dV/dt = L (S - S_w)");
+  CLI::Option* ratio = s.set_cmd->add_option(
+      "--stress-ratio", s.set.stress_ratio,
+      "Stress ratio S/P on the moving wall, in [0, 10]: stress control with S = (S/P) P");
+  const std::vector<CLI::Option*> drives = {velocity, inertial, stress, ratio};
+  for (CLI::Option* a : drives)
+    for (CLI::Option* b : drives)
+      if (a != b) a->excludes(b);
   s.set_cmd->add_option("--gravity,-g", s.set.gravity, "Gravity (d/T^2), >= 0");
   s.set_cmd->add_option("--if-generation", s.set.if_generation,
                         "Refuse unless the run's generation is this one (optimistic locking)");
@@ -644,11 +666,13 @@ int DaemonCommands::Impl::do_set(DaemonClient& c) {
   if (set.pressure) patch["pressure"] = *set.pressure;
   if (set.velocity) patch["wall_velocity"] = *set.velocity;
   if (set.inertial_number) patch["inertial_number"] = *set.inertial_number;
+  if (set.shear_stress) patch["shear_stress"] = *set.shear_stress;
+  if (set.stress_ratio) patch["stress_ratio"] = *set.stress_ratio;
   if (set.gravity) patch["gravity"] = *set.gravity;
   if (patch.empty()) {
     throw CommandError(kExitBadArguments,
-                       "set: give at least one of --pressure, --velocity, --inertial-number, "
-                       "--gravity");
+                       "set: give at least one of --pressure, --wall-velocity, --inertial-number, "
+                       "--shear-stress, --stress-ratio, --gravity");
   }
   install_interrupt_handler();
   // Follow first, so that the control/v1 message announcing the step cannot be missed.

@@ -56,12 +56,14 @@ std::string profiles_csv(const json& profile) {
 }
 
 /// The last row of timeseries.csv's text, as {height, solid_fraction, wall_pressure,
-/// wall_shear_stress, contacts} (null where absent), as summary.json's "final" says them.
+/// wall_shear_stress, wall_velocity, contacts} (null where absent), as summary.json's "final"
+/// says them.
 json last_sample(const std::string& series) {
   json out = {{"height", json()},
               {"solid_fraction", json()},
               {"wall_pressure", json()},
               {"wall_shear_stress", json()},
+              {"wall_velocity", json()},
               {"contacts", json()}};
   std::string text = series;
   while (!text.empty() && text.back() == '\n') text.pop_back();
@@ -75,6 +77,7 @@ json last_sample(const std::string& series) {
   out["solid_fraction"] = finite(row->solid_fraction);
   out["wall_pressure"] = finite(row->wall_pressure);
   out["wall_shear_stress"] = finite(row->wall_shear_stress);
+  out["wall_velocity"] = finite(row->wall_velocity);
   out["contacts"] = row->contacts;
   return out;
 }

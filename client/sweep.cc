@@ -229,12 +229,14 @@ Sweep load_sweep(const std::string& path) {
     }
     for (const auto& [key, v] : p.values) {
       set_at_path(p.scene, key, v);
-      // inertial_number and wall_velocity exclude each other: the swept one wins.
-      if (key == "control.inertial_number" && p.scene["control"].contains("wall_velocity")) {
-        p.scene["control"].erase("wall_velocity");
-      }
-      if (key == "control.wall_velocity" && p.scene["control"].contains("inertial_number")) {
-        p.scene["control"].erase("inertial_number");
+      // The drives of the wall (wall_velocity, inertial_number, shear_stress, stress_ratio)
+      // exclude each other: the swept one wins.
+      static const char* const kDrives[] = {"wall_velocity", "inertial_number", "shear_stress",
+                                            "stress_ratio"};
+      for (const char* drive : kDrives) {
+        if (key != std::string("control.") + drive) continue;
+        for (const char* other : kDrives)
+          if (other != drive && p.scene["control"].contains(other)) p.scene["control"].erase(other);
       }
     }
     const std::string base_name = base.value("name", sweep.name);

@@ -240,6 +240,12 @@ std::vector<std::string> frame_lines(const View& v, bool unicode) {
   if (number_at(control, "inertial_number")) {
     setpoints += ", I_g = " + number_text(number_at(control, "inertial_number"), "%g");
   }
+  if (number_at(control, "shear_stress")) {
+    setpoints += ", S = " + number_text(number_at(control, "shear_stress"), "%g");
+  }
+  if (number_at(control, "stress_ratio")) {
+    setpoints += ", S/P = " + number_text(number_at(control, "stress_ratio"), "%g");
+  }
   setpoints += ", g = " + number_text(number_at(control, "gravity"), "%g");
   lines.push_back(setpoints);
   lines.push_back("log: " + (v.last_log.empty() ? std::string("-") : v.last_log));

@@ -333,6 +333,48 @@ TEST_F(DaemonCli, ErrorsAreJsonWithOutputJson) {
   EXPECT_EQ(json::parse(bad.output)["error"]["exit_code"], 2);
 }
 
+// `shearcell set` switches a live run between velocity and stress control (issue 18): the
+// drive given replaces the one in force, at a step; two drives at once, or bad values, exit 2
+// naming the key.
+TEST_F(DaemonCli, SetSwitchesBetweenVelocityAndStressControl) {
+  const CliResult submitted = daemon().cli("submit " + scene_file(tiny_scene(5000)).string());
+  ASSERT_EQ(submitted.exit_code, 0) << submitted.output;
+  const std::string id = first_run_id(submitted.output);
+  wait_for(daemon(), id, shearing);
+
+  const CliResult to_stress = daemon().cli("set " + id + " --stress-ratio 0.4 -o json");
+  ASSERT_EQ(to_stress.exit_code, 0) << to_stress.output;
+  const json stressed = json::parse(to_stress.output);
+  EXPECT_EQ(stressed["control"]["stress_ratio"], 0.4);
+  EXPECT_FALSE(stressed["control"].contains("inertial_number"));
+  EXPECT_GT(stressed["step"].get<std::uint64_t>(), 0u);
+  const CliResult by_stress = daemon().cli("set " + id + " --shear-stress 0.3 -o json");
+  ASSERT_EQ(by_stress.exit_code, 0) << by_stress.output;
+  EXPECT_EQ(json::parse(by_stress.output)["control"]["shear_stress"], 0.3);
+  EXPECT_FALSE(json::parse(by_stress.output)["control"].contains("stress_ratio"));
+
+  for (const auto& [arguments, key] : std::vector<std::pair<std::string, std::string>>{
+           {"--stress-ratio -0.5", "control.stress_ratio"},
+           {"--stress-ratio 12", "control.stress_ratio"},
+           {"--shear-stress -1", "control.shear_stress"},
+           {"--shear-stress 25", "control.shear_stress"}}) {
+    const CliResult bad = daemon().cli("set " + id + " " + arguments);
+    EXPECT_EQ(bad.exit_code, 2) << arguments << ": " << bad.output;
+    EXPECT_NE(bad.output.find(key), std::string::npos) << bad.output;
+  }
+  EXPECT_EQ(daemon().cli("set " + id + " --stress-ratio 0.4 --wall-velocity 1").exit_code, 2);
+  EXPECT_EQ(daemon().cli("set " + id + " --shear-stress 0.4 --inertial-number 0.1").exit_code, 2);
+
+  const CliResult back = daemon().cli("set " + id + " --wall-velocity 1.5 -o json");
+  ASSERT_EQ(back.exit_code, 0) << back.output;
+  EXPECT_EQ(json::parse(back.output)["control"]["wall_velocity"], 1.5);
+  EXPECT_FALSE(json::parse(back.output)["control"].contains("shear_stress"));
+  const CliResult got = daemon().cli("get " + id + " -o json");
+  ASSERT_EQ(got.exit_code, 0) << got.output;
+  EXPECT_EQ(json::parse(got.output)["spec"]["control"]["wall_velocity"], 1.5);
+  EXPECT_EQ(daemon().cli("cancel " + id).exit_code, 0);
+}
+
 TEST_F(DaemonCli, SetPauseResumeCancelFetchDelete) {
   const CliResult submitted = daemon().cli("submit " + scene_file(tiny_scene(5000)).string());
   ASSERT_EQ(submitted.exit_code, 0) << submitted.output;

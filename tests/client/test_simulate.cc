@@ -6,6 +6,8 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <set>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -237,6 +239,65 @@ TEST(Simulate, SetOverridesTheSceneAndAResumedChangeIsInTheHistory) {
                          " --set grains.colour=3");
   EXPECT_EQ(bad.exit_code, 2);
   EXPECT_NE(bad.output.find("grains.colour"), std::string::npos) << bad.output;
+  EXPECT_FALSE(fs::exists(dir / "bad" / "summary.json"));
+  fs::remove_all(dir);
+}
+
+// Stress control end to end (issue 18): --set control.stress_ratio replaces the scene's
+// inertial number; the wall's integrated velocity is a column of the time series; a resumed
+// stress-controlled run continues exactly as one never stopped (the checkpoint keeps the
+// drive, V and the wall's acceleration), and summary.json says the drive in force. Bad
+// stress setpoints exit 2 naming the key.
+TEST(Simulate, StressControlledRunResumesExactlyAndSaysItsDrive) {
+  const fs::path dir = scratch("stress");
+  const fs::path out = dir / "out", reference = dir / "reference";
+  const fs::path scene = write_scene(dir, small_scene(1.0));
+  const std::string stress = " --set control.stress_ratio=0.4";
+  const Result first = run("simulate " + scene.string() + " -q --out " + out.string() + stress);
+  ASSERT_EQ(first.exit_code, 0) << first.output;
+  const Result resumed = run("simulate " + scene.string() + " -q --resume --out " + out.string() +
+                             stress + " --set run.shear_strain=1.5");
+  ASSERT_EQ(resumed.exit_code, 0) << resumed.output;
+  const Result whole = run("simulate " + scene.string() + " -q --out " + reference.string() +
+                           stress + " --set run.shear_strain=1.5");
+  ASSERT_EQ(whole.exit_code, 0) << whole.output;
+  EXPECT_TRUE(read_text(out / "timeseries.csv") == read_text(reference / "timeseries.csv"));
+  const nlohmann::json summary = read_json(out / "summary.json");
+  EXPECT_EQ(summary["steps"], read_json(reference / "summary.json")["steps"]);
+  EXPECT_EQ(summary["observables"], read_json(reference / "summary.json")["observables"]);
+  const nlohmann::json drive = {{"pressure", 1.0}, {"gravity", 0.0}, {"stress_ratio", 0.4}};
+  EXPECT_EQ(summary["control"]["in_effect"], drive);
+  ASSERT_EQ(summary["control"]["history"].size(), 1u) << "the same setpoints: no change";
+  EXPECT_EQ(summary["control"]["history"][0]["control"], drive);
+  EXPECT_EQ(summary["scene"]["control"], drive);
+  // The wall's velocity as integrated: it varies from sample to sample.
+  std::istringstream lines(read_text(out / "timeseries.csv"));
+  std::string header, line;
+  std::getline(lines, header);
+  const std::size_t at = header.find("wall_velocity[d/T]");
+  ASSERT_NE(at, std::string::npos) << header;
+  const auto column = static_cast<std::size_t>(std::count(header.begin(), header.begin() + at, ','));
+  std::set<std::string> velocities;
+  while (std::getline(lines, line)) {
+    if (line.find(",shear,") == std::string::npos) continue;
+    std::istringstream fields(line);
+    std::string field;
+    for (std::size_t k = 0; k <= column; ++k) std::getline(fields, field, ',');
+    velocities.insert(field);
+  }
+  EXPECT_GT(velocities.size(), 10u);
+  EXPECT_GT(summary["final"]["wall_velocity"].get<double>(), 0.0);
+
+  for (const auto& [set, key] : std::vector<std::pair<std::string, std::string>>{
+           {"--set control.stress_ratio=-1", "control.stress_ratio"},
+           {"--set control.stress_ratio=11", "control.stress_ratio"},
+           {"--set control.shear_stress=25", "control.shear_stress"},
+           {"--set numerics.wall_mass=0", "numerics.wall_mass"}}) {
+    const Result bad =
+        run("simulate " + scene.string() + " -q --out " + (dir / "bad").string() + " " + set);
+    EXPECT_EQ(bad.exit_code, 2) << set;
+    EXPECT_NE(bad.output.find(key + ": "), std::string::npos) << bad.output;
+  }
   EXPECT_FALSE(fs::exists(dir / "bad" / "summary.json"));
   fs::remove_all(dir);
 }

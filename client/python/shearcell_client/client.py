@@ -313,6 +313,7 @@ class Client:
     def set(self, run_id: str, pressure: Optional[float] = None,
             wall_velocity: Optional[float] = None, inertial_number: Optional[float] = None,
             gravity: Optional[float] = None, *, velocity: Optional[float] = None,
+            shear_stress: Optional[float] = None, stress_ratio: Optional[float] = None,
             if_generation: Optional[int] = None, wait: bool = False,
             timeout: float = 60.0) -> Run:
         """Changes a run's setpoints (``PATCH /v1/runs/{id}``, a merge patch of
@@ -325,6 +326,11 @@ class Client:
             inertial_number: the target inertial number I, in (0, 10] (clears
                 ``wall_velocity``; turned into a wall velocity with the height then).
             gravity: g >= 0, d/T^2.
+            shear_stress: the shear stress S on the moving wall, m/T^2 (>= 0, S/P <= 10):
+                stress control, the wall keeps its velocity and then moves under
+                M dV/dt = L (S - S_w); clears the other drives.
+            stress_ratio: S/P on the moving wall, in [0, 10]: stress control with
+                S = (S/P) P; clears the other drives.
             if_generation: apply only while the run is at this generation (412
                 ``PreconditionFailed`` otherwise, not retried). Without it the patch carries
                 ``If-Match`` with the generation this client last saw of the run (fetched
@@ -342,14 +348,21 @@ class Client:
             if wall_velocity is not None and wall_velocity != velocity:
                 raise ValueError("give wall_velocity or velocity, not both")
             wall_velocity = velocity
-        if wall_velocity is not None and inertial_number is not None:
-            raise ValueError("give wall_velocity or inertial_number, not both")
+        drives = [k for k, v in (("wall_velocity", wall_velocity),
+                                 ("inertial_number", inertial_number),
+                                 ("shear_stress", shear_stress), ("stress_ratio", stress_ratio))
+                  if v is not None]
+        if len(drives) > 1:
+            raise ValueError(f"give one of wall_velocity, inertial_number, shear_stress, "
+                             f"stress_ratio, not {' and '.join(drives)}")
         patch = {k: v for k, v in (("pressure", pressure), ("wall_velocity", wall_velocity),
-                                   ("inertial_number", inertial_number), ("gravity", gravity))
+                                   ("inertial_number", inertial_number),
+                                   ("shear_stress", shear_stress),
+                                   ("stress_ratio", stress_ratio), ("gravity", gravity))
                  if v is not None}
         if not patch:
             raise ValueError("set: give at least one of pressure, wall_velocity, "
-                             "inertial_number, gravity")
+                             "inertial_number, shear_stress, stress_ratio, gravity")
 
         def patch_at(generation: int) -> Run:
             return self._json("PATCH", f"/v1/runs/{run_id}", body=patch,

@@ -1,6 +1,7 @@
-// Layering: CLI11 reads the flags into optionals first, so that a flag that was not given
-// cannot override the config file with its default; the file is applied, then the
-// environment, then the flags that were given.
+// Layering: CLI11 reads the flags and the --config file both (the file through JsonConfig, as
+// the flags' own options: one conversion and one range check per setting), into optionals,
+// so that a setting given nowhere keeps DaemonConfig's default. A flag overrides the file; the
+// environment (SHEARCELL_TOKEN, SHEARCELL_PROTO_DIR) overrides the file but not the flag.
 #include "daemon_config.h"
 
 #include <unistd.h>
@@ -8,6 +9,7 @@
 #include <arpa/inet.h>
 
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <cstdlib>
 #include <fstream>
 #include <limits>
@@ -27,30 +29,68 @@ using nlohmann::json;
 
 constexpr const char* kVersion = "shearcelld 0.1.0";
 
-std::string describe(const json& v) {
-  std::string s = v.dump();
-  if (s.size() > 60) s = s.substr(0, 57) + "...";
-  return s;
-}
+// The --config file: a JSON object whose keys are the flags' long names ('_' for '-'), each
+// handed to CLI11 as that flag's value (App::config_formatter), so that it is converted and
+// range-checked as the flag is. "zmq": false is the --no-zmq flag.
+class JsonConfig : public CLI::Config {
+ public:
+  explicit JsonConfig(std::set<std::string> names) : names_(std::move(names)) {}
 
-int port_value(const json& v, const std::string& key) {
-  if (!v.is_number_integer() || v.get<long long>() < 0 || v.get<long long>() > 65535) {
-    throw ConfigError(key + ": expected an integer in [0, 65535], got " + describe(v));
+  std::string to_config(const CLI::App*, bool, bool, std::string) const override {
+    return "";  // the daemon never writes its config
   }
-  return v.get<int>();
-}
 
-long long integer_value(const json& v, const std::string& key, long long min, long long max) {
-  if (!v.is_number_integer() || v.get<long long>() < min || v.get<long long>() > max) {
-    throw ConfigError(key + ": expected an integer in [" + std::to_string(min) + ", " +
-                      std::to_string(max) + "], got " + describe(v));
+  std::vector<CLI::ConfigItem> from_config(std::istream& in) const override {
+    std::stringstream text;
+    text << in.rdbuf();
+    json doc;
+    try {
+      doc = proto::parse_json_text(text.str());
+    } catch (const proto::JsonTextError& e) {
+      throw ConfigError((e.key_path().empty() ? "config: " : "config.") + std::string(e.what()));
+    }
+    if (!doc.is_object()) throw ConfigError("config: expected a JSON object");
+    std::vector<CLI::ConfigItem> items;
+    for (const auto& [key, value] : doc.items()) {
+      const std::string path = "config." + key;
+      CLI::ConfigItem item;
+      item.name = key;
+      std::replace(item.name.begin(), item.name.end(), '_', '-');
+      if (item.name == "zmq") {
+        if (!value.is_boolean()) throw ConfigError(path + ": expected true or false");
+        item.name = "no-zmq";
+        item.inputs = {value.get<bool>() ? "false" : "true"};
+      } else if (!names_.count(item.name)) {
+        std::string known;
+        for (const std::string& n : names_) known += (known.empty() ? "" : ", ") + n;
+        throw ConfigError(path + ": unknown key (the keys are the flags: " + known + ")");
+      } else if (value.is_array()) {
+        for (const auto& v : value) item.inputs.push_back(scalar(v, path));
+      } else {
+        item.inputs = {scalar(value, path)};
+      }
+      items.push_back(std::move(item));
+    }
+    return items;
   }
-  return v.get<long long>();
-}
 
-std::string string_value(const json& v, const std::string& key) {
-  if (!v.is_string()) throw ConfigError(key + ": expected a string, got " + describe(v));
-  return v.get<std::string>();
+ private:
+  static std::string scalar(const json& v, const std::string& path) {
+    if (v.is_string()) return v.get<std::string>();
+    if (v.is_boolean()) return v.get<bool>() ? "true" : "false";
+    if (v.is_number()) return v.dump();
+    throw ConfigError(path + ": expected a string, a number, true or false, got " + v.dump());
+  }
+  std::set<std::string> names_;
+};
+
+/// Whether argv names `flag` (as "--flag VALUE" or "--flag=VALUE").
+bool given(int argc, const char* const* argv, const std::string& flag) {
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a == flag || a.rfind(flag + "=", 0) == 0) return true;
+  }
+  return false;
 }
 
 void check_port(int port, const std::string& flag) {
@@ -75,101 +115,6 @@ bool is_loopback(const std::string& address) {
 
 std::string numeric_bind_address(const std::string& address) {
   return address == "localhost" ? "127.0.0.1" : address;
-}
-
-void apply_config_json(DaemonConfig& config, const std::string& text) {
-  json doc;
-  try {
-    doc = proto::parse_json_text(text);
-  } catch (const proto::JsonTextError& e) {
-    throw ConfigError((e.key_path().empty() ? "config: " : "config.") + std::string(e.what()));
-  }
-  if (!doc.is_object()) throw ConfigError("config: expected a JSON object");
-  for (const auto& [key, value] : doc.items()) {
-    const std::string path = "config." + key;
-    if (key == "data_root") {
-      config.data_root = string_value(value, path);
-    } else if (key == "bind") {
-      config.bind = string_value(value, path);
-    } else if (key == "http_port") {
-      config.http_port = port_value(value, path);
-    } else if (key == "zmq_control_port") {
-      config.zmq_control_port = port_value(value, path);
-    } else if (key == "zmq_data_port") {
-      config.zmq_data_port = port_value(value, path);
-    } else if (key == "zmq_snapshot_port") {
-      config.zmq_snapshot_port = port_value(value, path);
-    } else if (key == "zmq") {
-      if (!value.is_boolean()) throw ConfigError(path + ": expected true or false");
-      config.zmq = value.get<bool>();
-    } else if (key == "workers") {
-      config.workers = static_cast<std::size_t>(integer_value(value, path, 0, 1024));
-    } else if (key == "max_grains") {
-      config.max_grains = static_cast<int>(integer_value(value, path, 1, 100000000));
-    } else if (key == "max_body_bytes") {
-      config.max_body_bytes = static_cast<std::size_t>(integer_value(value, path, 1024, 1LL << 30));
-    } else if (key == "checkpoint_every_seconds") {
-      if (!value.is_number() || value.get<double>() <= 0) {
-        throw ConfigError(path + ": expected a number > 0, got " + describe(value));
-      }
-      config.checkpoint_every_seconds = value.get<double>();
-    } else if (key == "executor") {
-      config.executor.kind = string_value(value, path);
-    } else if (key == "worker_endpoint") {
-      config.executor.worker_endpoint = string_value(value, path);
-    } else if (key == "worker_binary") {
-      config.executor.worker_binary = string_value(value, path);
-    } else if (key == "worker_timeout_seconds") {
-      if (!value.is_number() || !(value.get<double>() >= 1 && value.get<double>() <= 86400))
-        throw ConfigError(path + ": expected a number of seconds in [1, 86400], got " +
-                          describe(value));
-      config.executor.worker_timeout_seconds = value.get<double>();
-    } else if (key == "max_attempts") {
-      config.executor.max_attempts = static_cast<std::uint64_t>(integer_value(value, path, 1, 100));
-    } else if (key == "slurm_partition") {
-      config.executor.slurm_partition = string_value(value, path);
-    } else if (key == "slurm_account") {
-      config.executor.slurm_account = string_value(value, path);
-    } else if (key == "sbatch") {
-      config.executor.sbatch = string_value(value, path);
-    } else if (key == "token") {
-      config.token = string_value(value, path);
-    } else if (key == "tokens_file") {
-      config.tokens_file = string_value(value, path);
-    } else if (key == "max_queued") {
-      config.max_queued = static_cast<std::size_t>(integer_value(value, path, 1, 1000000));
-    } else if (key == "ports_file") {
-      config.ports_file = string_value(value, path);
-    } else if (key == "log_level") {
-      config.log_level = string_value(value, path);
-    } else if (key == "proto_dir") {
-      config.proto_dir = string_value(value, path);
-    } else if (key == "web_dir") {
-      config.web_dir = string_value(value, path);
-    } else if (key == "tls_cert") {
-      config.tls_cert = string_value(value, path);
-    } else if (key == "tls_key") {
-      config.tls_key = string_value(value, path);
-    } else if (key == "curve_secret_key") {
-      config.curve_secret_key = string_value(value, path);
-    } else if (key == "curve_authorized_keys") {
-      config.curve_authorized_keys = string_value(value, path);
-    } else if (key == "metrics_run_labels") {
-      if (!value.is_array()) throw ConfigError(path + ": expected an array of label keys");
-      config.metrics_run_labels.clear();
-      for (const auto& v : value) config.metrics_run_labels.push_back(string_value(v, path));
-    } else if (key == "metrics_keep_seconds") {
-      if (!value.is_number() || !(value.get<double>() >= 0 && value.get<double>() <= 86400))
-        throw ConfigError(path + ": expected a number of seconds in [0, 86400], got " +
-                          describe(value));
-      config.metrics_keep_seconds = value.get<double>();
-    } else if (key == "insecure") {
-      if (!value.is_boolean()) throw ConfigError(path + ": expected true or false");
-      config.insecure = value.get<bool>();
-    } else {
-      throw ConfigError(path + ": unknown key");
-    }
-  }
 }
 
 void validate(const DaemonConfig& config) {
@@ -293,7 +238,7 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
                "shearcelld"};
   app.set_version_flag("--version", std::string(kVersion));
 
-  std::optional<std::string> config_file, data_root, bind, token, tokens_file, ports_file,
+  std::optional<std::string> data_root, bind, token, tokens_file, ports_file,
       log_level, proto_dir, web_dir, tls_cert, tls_key, curve_secret_key, curve_authorized_keys;
   std::optional<int> http_port, zmq_control_port, zmq_data_port, zmq_snapshot_port, max_grains;
   std::optional<std::size_t> workers, max_body_bytes, max_queued;
@@ -305,19 +250,26 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   std::optional<double> metrics_keep_seconds;
   bool no_zmq = false, insecure = false;
 
-  app.add_option("--config", config_file, "JSON config file (keys: the flags, '_' for '-')");
   app.add_option("--data-root", data_root, "Store directory (default ./shearcell-data)");
   app.add_option("--bind", bind, "Address of every socket (default 127.0.0.1)");
-  app.add_option("--http-port", http_port, "REST port (default 7600; 0: any free port)");
-  app.add_option("--zmq-control-port", zmq_control_port, "ZeroMQ ROUTER port (default 7601)");
-  app.add_option("--zmq-data-port", zmq_data_port, "ZeroMQ PUB port (default 7602)");
-  app.add_option("--zmq-snapshot-port", zmq_snapshot_port, "ZeroMQ snapshot port (default 7603)");
+  const CLI::Range port(0, 65535);
+  app.add_option("--http-port", http_port, "REST port (default 7600; 0: any free port)")
+      ->check(port);
+  app.add_option("--zmq-control-port", zmq_control_port, "ZeroMQ ROUTER port (default 7601)")
+      ->check(port);
+  app.add_option("--zmq-data-port", zmq_data_port, "ZeroMQ PUB port (default 7602)")->check(port);
+  app.add_option("--zmq-snapshot-port", zmq_snapshot_port, "ZeroMQ snapshot port (default 7603)")
+      ->check(port);
   app.add_flag("--no-zmq", no_zmq, "Serve REST only");
-  app.add_option("--workers", workers, "Simulation threads (default: the cores)");
-  app.add_option("--max-grains", max_grains, "Largest scene accepted (default 200000)");
-  app.add_option("--max-body-bytes", max_body_bytes, "Largest request body (default 1048576)");
-  app.add_option("--checkpoint-seconds", checkpoint_seconds,
-                 "Wall clock between checkpoints of a running run (default 30)");
+  app.add_option("--workers", workers, "Simulation threads (default: the cores)")
+      ->check(CLI::Range(std::size_t{0}, std::size_t{1024}));
+  app.add_option("--max-grains", max_grains, "Largest scene accepted (default 200000)")
+      ->check(CLI::Range(1, 100000000));
+  app.add_option("--max-body-bytes", max_body_bytes, "Largest request body (default 1048576)")
+      ->check(CLI::Range(std::size_t{1024}, std::size_t{1} << 30));
+  app.add_option("--checkpoint-seconds,--checkpoint-every-seconds", checkpoint_seconds,
+                 "Wall clock between checkpoints of a running run (default 30)")
+      ->check(CLI::PositiveNumber);
   app.add_option("--token", token,
                  "Bearer token, then required on /v1, /metrics and ZeroMQ, loopback too (or "
                  "SHEARCELL_TOKEN); needed to bind beyond loopback");
@@ -368,6 +320,13 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
       ->check(CLI::Range(0.0, 86400.0));
   app.add_flag("--insecure", insecure,
                "Allow a non-loopback --bind without TLS or CURVE (logs a warning)");
+  std::set<std::string> names;
+  for (const CLI::Option* option : app.get_options())
+    for (const std::string& name : option->get_lnames())
+      if (name != "help" && name != "version") names.insert(name);
+  app.config_formatter(std::make_shared<JsonConfig>(names));
+  app.set_config("--config", "", "JSON config file: an object of the flags (keys as the long "
+                 "names, '_' or '-'); a flag given too overrides it");
 
   ParsedCommandLine parsed;
   try {
@@ -379,23 +338,19 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
           dynamic_cast<const CLI::CallForVersion*>(&e) ? std::string(kVersion) + "\n" : app.help();
       return parsed;
     }
-    throw ConfigError(e.what());
+    // A value from the config file fails as its flag: say where it came from.
+    std::string message = e.what();
+    const std::size_t colon = message.find(':');
+    std::string file;
+    for (int i = 1; i + 1 < argc; ++i)
+      if (std::string(argv[i]) == "--config") file = argv[i + 1];
+    if (!file.empty() && message.rfind("--", 0) == 0 && colon != std::string::npos &&
+        !given(argc, argv, message.substr(0, colon)))
+      message.insert(colon, " (from --config " + file + ")");
+    throw ConfigError(message);
   }
 
   DaemonConfig& config = parsed.config;
-  if (config_file) {
-    std::ifstream in(*config_file);
-    if (!in) throw ConfigError("--config " + *config_file + ": cannot read the file");
-    std::stringstream text;
-    text << in.rdbuf();
-    try {
-      apply_config_json(config, text.str());
-    } catch (const ConfigError& e) {
-      throw ConfigError(*config_file + ": " + e.what());
-    }
-  }
-  if (const char* env = std::getenv("SHEARCELL_TOKEN"); env && *env) config.token = env;
-  if (const char* env = std::getenv("SHEARCELL_PROTO_DIR"); env && *env) config.proto_dir = env;
 
   if (data_root) config.data_root = *data_root;
   if (bind) config.bind = *bind;
@@ -407,10 +362,7 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   if (workers) config.workers = *workers;
   if (max_grains) config.max_grains = *max_grains;
   if (max_body_bytes) config.max_body_bytes = *max_body_bytes;
-  if (checkpoint_seconds) {
-    if (!(*checkpoint_seconds > 0)) throw ConfigError("--checkpoint-seconds: must be > 0");
-    config.checkpoint_every_seconds = *checkpoint_seconds;
-  }
+  if (checkpoint_seconds) config.checkpoint_every_seconds = *checkpoint_seconds;
   if (token) config.token = *token;
   if (tokens_file) config.tokens_file = *tokens_file;
   if (max_queued) config.max_queued = *max_queued;
@@ -433,6 +385,13 @@ ParsedCommandLine parse_command_line(int argc, const char* const* argv) {
   if (slurm_partition) config.executor.slurm_partition = *slurm_partition;
   if (slurm_account) config.executor.slurm_account = *slurm_account;
   if (sbatch) config.executor.sbatch = *sbatch;
+  // The environment: above the config file, below a flag.
+  if (const char* env = std::getenv("SHEARCELL_TOKEN");
+      env && *env && !given(argc, argv, "--token"))
+    config.token = env;
+  if (const char* env = std::getenv("SHEARCELL_PROTO_DIR");
+      env && *env && !given(argc, argv, "--proto-dir"))
+    config.proto_dir = env;
   if (config.executor.kind != "threads" && config.executor.worker_binary.empty()) {
     std::error_code ec;
     const auto self = std::filesystem::read_symlink("/proc/self/exe", ec);

@@ -83,10 +83,6 @@ struct ParsedCommandLine {
 };
 ParsedCommandLine parse_command_line(int argc, const char* const* argv);
 
-/// Applies a JSON config document (the contents of --config) on top of `config`. Throws
-/// ConfigError naming the key ("config.http_port: expected an integer in [0, 65535], got -1").
-void apply_config_json(DaemonConfig& config, const std::string& text);
-
 /// Rules that involve several settings (token, TLS and CURVE needed beyond loopback, key
 /// options given in pairs, distinct fixed ports, a known log level). Throws ConfigError.
 void validate(const DaemonConfig& config);

@@ -1010,6 +1010,56 @@ TEST(DaemonConfig, ExposedAddressWithoutTokenExits2) {
   fs::remove_all(dir, ec);
 }
 
+// The config file's keys are the flags, read by the flags' own options: a value out of a
+// flag's range fails as the flag does, saying that it came from the file; the environment
+// beats the file, and a flag beats both.
+TEST(DaemonConfig, TheConfigFileIsReadAsTheFlagsUnderThem) {
+  const fs::path dir = scratch("config_flags");
+  const fs::path log = dir / "log";
+  std::ofstream(dir / "range.json") << R"({"workers": 5000, "http_port": 0})";
+  const pid_t range = spawn({SHEARCELLD, "--config", (dir / "range.json").string()}, log);
+  EXPECT_EQ(wait_exit(range, 10s), 2);
+  EXPECT_NE(read_text(log).find("--workers (from --config " + (dir / "range.json").string() +
+                                "): Value 5000 not in range 0 to 1024"),
+            std::string::npos)
+      << read_text(log);
+  const pid_t flag_range = spawn({SHEARCELLD, "--workers", "5000"}, log);
+  EXPECT_EQ(wait_exit(flag_range, 10s), 2);  // the same check on the flag
+  EXPECT_NE(read_text(log).find("--workers: Value 5000 not in range"), std::string::npos);
+  std::ofstream(dir / "object.json") << R"({"token": {"secret": 1}})";
+  const pid_t object = spawn({SHEARCELLD, "--config", (dir / "object.json").string()}, log);
+  EXPECT_EQ(wait_exit(object, 10s), 2);
+  EXPECT_NE(read_text(log).find("config.token: expected a string"), std::string::npos);
+
+  std::ofstream(dir / "config.json") << R"({"token": "from-file", "checkpoint_every_seconds": 5})";
+  const auto status_with = [](httplib::Client& c, const std::string& token) {
+    const auto r = c.Get("/v1/runs", {{"Authorization", "Bearer " + token}});
+    return r ? r->status : -1;
+  };
+  ::setenv("SHEARCELL_TOKEN", "from-env", 1);
+  {
+    Daemon d(dir, dir / "data", {"--config", (dir / "config.json").string()});
+    d.start();
+    httplib::Client c = d.client();
+    EXPECT_EQ(status_with(c, "from-env"), 200);
+    EXPECT_EQ(status_with(c, "from-file"), 401);
+    d.terminate();
+  }
+  {
+    fs::create_directories(dir / "second");  // its own ports file
+    Daemon d(dir / "second", dir / "data",
+             {"--config", (dir / "config.json").string(), "--token", "from-flag"});
+    d.start();
+    httplib::Client c = d.client();
+    EXPECT_EQ(status_with(c, "from-flag"), 200);
+    EXPECT_EQ(status_with(c, "from-env"), 401);
+    d.terminate();
+  }
+  ::unsetenv("SHEARCELL_TOKEN");
+  std::error_code ec;
+  fs::remove_all(dir, ec);
+}
+
 TEST(DaemonConfig, TokenIsRequiredOnEveryApiRoute) {
   const fs::path dir = scratch("token");
   // The token from a config file; a flag would override it.

@@ -369,9 +369,13 @@ void SteadyStateMonitor::follow_steady_state(const std::vector<double>& block_me
       // armed: a change entering the reference makes its g look uncertain again.
       if (ref.reliable) armed_[s] = 1;
       if (!armed_[s]) return r;
-      // A short reference underestimates g (statistics.h): its upper two-sigma bound is used,
-      // which tends to g itself as the steady part grows.
-      const double g_bound = ref.g * (1 + 2 * ref.relative_uncertainty(b0 - s0));
+      // A short reference underestimates g (statistics.h), and by more than its Madras-Sokal
+      // uncertainty r says (Geyer's cut comes early on a slow tail): g (1 + 4 r) is used,
+      // which tends to g itself as the steady part grows. With g (1 + 2 r), 11 of 100
+      // stationary runs with a correlation of 2.5 strain alarmed within 100 strain, 5 with
+      // 4 r (EarlyAlarmsOnSlowlyCorrelatedNoiseAreBounded), for about two blocks more delay
+      // to a step of 3 sd (bench/monitor_rates).
+      const double g_bound = ref.g * (1 + 4 * ref.relative_uncertainty(b0 - s0));
       const double long_run = ref.variance * g_bound * static_cast<double>(stride_);  // a sample
       r.mean = mean_of(x);  // of the samples themselves, not of the residuals
       r.var_block = long_run / static_cast<double>(block_count);

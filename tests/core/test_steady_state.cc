@@ -7,6 +7,7 @@
 
 #include <array>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <random>
 #include <sstream>
@@ -61,10 +62,10 @@ TEST(SteadyState, StationaryNoiseStaysSteadyOverTenThousandBlocks) {
 
 // The false-alarm rate, measured where it is large enough to count: designed for 0.5 alarms
 // per 100 strain (h = 4.8), 100,000 blocks give about 240 expected alarms. Measured
-// (bench/monitor_rates): 0.30, 0.25, 0.07 and 0.03 of the designed count at tau = 1, 5, 20 and
-// 50 samples: the rate is at most the designed one (the bound on g and the reference's error
-// make the detector conservative); it fails if the measured count exceeds the design's
-// Poisson 99.9% upper quantile (about 290).
+// (bench/monitor_rates): 0.08, 0.05, 0.01 and 0.00 of the designed count at tau = 1, 5, 20 and
+// 50 samples (0.30, 0.25, 0.07, 0.03 with the bound g (1 + 2 r)): the rate is at most the
+// designed one (the bound on g and the reference's error make the detector conservative); it
+// fails if the measured count exceeds the design's Poisson 99.9% upper quantile (about 290).
 TEST(SteadyState, MeasuredFalseAlarmRateIsAtMostTheDesignedOne) {
   SteadyStateConfig config = config_for({"x"});
   config.false_alarm_rate = 0.5;
@@ -81,6 +82,26 @@ TEST(SteadyState, MeasuredFalseAlarmRateIsAtMostTheDesignedOne) {
     EXPECT_LT(static_cast<double>(monitor.changes_detected()), expected + 3.1 * std::sqrt(expected))
         << "tau " << tau << ": " << monitor.changes_detected() << " alarms, " << expected
         << " designed";
+  }
+}
+
+// Error rate bounded, early in a run: in its first 100 strain a series is judged against a
+// short reference whose g is underestimated (statistics.h), which the detector's upper bound
+// on g, g (1 + 4 r) with r g's relative uncertainty, must cover. Over 100 stationary runs
+// (default rate, 1e-3 per 100 strain) at a correlation of 1 strain, at most 1 run alarms;
+// at 2.5 strain, at most 8 (measured 0 and 5; with the bound g (1 + 2 r), 2 and 11 in
+// bench/monitor_rates): slower series need a longer reference than 100 strain holds.
+TEST(SteadyState, EarlyAlarmsOnSlowlyCorrelatedNoiseAreBounded) {
+  for (const auto& [tau, at_most] : {std::pair{20.0, 1}, std::pair{50.0, 8}}) {
+    int alarmed = 0;
+    for (int run = 0; run < 100; ++run) {
+      SteadyStateMonitor monitor(config_for({"x"}));
+      Ar1 noise(tau, 100 + run);
+      feed(monitor, 0, 2000, [&](long) { return noise.next(); });
+      alarmed += monitor.changes_detected() > 0;
+    }
+    std::printf("tau %g samples: %d of 100 runs alarmed within 100 strain\n", tau, alarmed);
+    EXPECT_LE(alarmed, at_most) << "tau " << tau;
   }
 }
 

@@ -269,6 +269,7 @@ function runView(id) {
         card('I', withError(bulk(run, 'inertial_number')), 'inertial'),
         card('H [d]', withError((run.status.observables || {}).height), 'height'),
         card('steps/s', digits(run.status.steps_per_second, 3), 'speed'),
+        card('drive', driveText(run.spec.control || {}), 'drive'),
         card('generation', `${run.metadata.generation} (in effect: ${run.status.observed_generation})`, 'generation'),
         ...(precision && precision.strain_needed !== undefined && precision.strain_needed !== null
           ? [card('strain still needed', digits(precision.strain_needed, 3), 'needed')] : []));
@@ -392,20 +393,28 @@ function drawSnapshot(canvas, s) {
   if (p) p.textContent = caption;
 }
 
-// The control form: pressure, wall velocity or I, gravity; PATCH with If-Match; pause, resume,
-// cancel. Hidden for a read-only token.
+const driveText = (c) => { const [k, , short] = driveOf(c); return `${short} = ${c[k]}`; };
+
+// The drives of the moving wall (proto/control.schema.json): a control holds exactly one, and a
+// patch that sets one replaces the others.
+const DRIVES = [['inertial_number', 'inertial number I_g', 'I_g'], ['wall_velocity', 'wall velocity V [d/T]', 'V'],
+                ['stress_ratio', 'stress ratio S/P', 'S/P'], ['shear_stress', 'shear stress S [m/T²]', 'S']];
+const driveOf = (c) => DRIVES.find(([k]) => c[k] !== undefined && c[k] !== null) || DRIVES[0];
+
+// The control form: pressure, the wall's drive (velocity, I_g, S/P or S), gravity; PATCH with
+// If-Match; pause, resume, cancel. Hidden for a read-only token.
 function controlForm(id) {
   const pressure = el('input', { type: 'number', step: 'any', id: 'set-pressure' });
-  const inertial = el('input', { type: 'number', step: 'any', id: 'set-inertial' });
-  const velocity = el('input', { type: 'number', step: 'any', id: 'set-velocity' });
+  const drive = el('select', { id: 'set-drive' }, ...DRIVES.map(([k, label]) => el('option', { value: k }, label)));
+  const value = el('input', { type: 'number', step: 'any', id: 'set-drive-value' });
   const gravity = el('input', { type: 'number', step: 'any', id: 'set-gravity' });
-  let generation = 1, filled = false;
+  let generation = 1, filled = false, current = DRIVES[0][0];
   const send = async (ev) => {
     ev.preventDefault();
     const patch = {};
     if (pressure.value !== '') patch.pressure = Number(pressure.value);
-    if (inertial.value !== '' && document.activeElement !== velocity) patch.inertial_number = Number(inertial.value);
-    if (velocity.dataset.changed === '1' && velocity.value !== '') { patch.wall_velocity = Number(velocity.value); delete patch.inertial_number; }
+    if (value.value !== '' && (value.dataset.changed === '1' || drive.value !== current))
+      patch[drive.value] = Number(value.value);
     if (gravity.value !== '') patch.gravity = Number(gravity.value);
     try {
       const r = await call('PATCH', `/v1/runs/${id}`, patch,
@@ -418,13 +427,13 @@ function controlForm(id) {
       filled = false;
     }
   };
-  velocity.addEventListener('input', () => { velocity.dataset.changed = '1'; });
+  value.addEventListener('input', () => { value.dataset.changed = '1'; });
   const action = (verb) => el('button', { type: 'button', id: `run-${verb}`, onclick: async () => {
     try { await call('POST', `/v1/runs/${id}:${verb}`, {}); notice(`${verb} asked`); } catch (e) { notice(e.message, true); }
   } }, verb);
   const form = el('form', { class: 'control needs-control panel', id: 'control', onsubmit: send },
-    el('label', {}, 'pressure P', pressure), el('label', {}, 'inertial number I_g', inertial),
-    el('label', {}, 'or wall velocity V [d/T]', velocity), el('label', {}, 'gravity', gravity),
+    el('label', {}, 'pressure P', pressure), el('label', {}, 'drive', drive), el('label', {}, 'value', value),
+    el('label', {}, 'gravity', gravity),
     el('button', { type: 'submit', id: 'set-submit' }, 'Set'), action('pause'), action('resume'), action('cancel'));
   return {
     form,
@@ -434,9 +443,10 @@ function controlForm(id) {
         generation = run.metadata.generation;
         if (document.activeElement === null || !form.contains(document.activeElement)) {
           pressure.value = c.pressure;
-          inertial.value = c.inertial_number !== undefined ? c.inertial_number : '';
-          velocity.value = c.wall_velocity !== undefined ? c.wall_velocity : '';
-          velocity.dataset.changed = '';
+          current = driveOf(c)[0];
+          drive.value = current;
+          value.value = c[current] !== undefined ? c[current] : '';
+          value.dataset.changed = '';
           gravity.value = c.gravity;
           filled = true;
         }

@@ -7,7 +7,8 @@ What must hold, in order:
  2. A scene submitted from the page's form starts a run and the page moves to it; its strain
     card shows live values that increase, and the mu* chart is drawn.
  3. The pressure set from the control form is announced (generation 2 in effect, or the
-    control change with its step) and the run's control is 1.5 in the API.
+    control change with its step) and the run's control is 1.5 in the API; switching the
+    wall's drive to a stress ratio replaces I_g in the API and shows on the drive card.
  4. The runs list shows the run; a bad scene shows its error next to the key it names.
  5. With the read-scope token the control form and Submit are hidden.
  6. The sweep view draws the run's point.
@@ -233,6 +234,18 @@ def main():
                      "the announcement kept")
         time.sleep(2.5)  # a few more samples after the change, for the picture
         browser.screenshot(os.path.join(shots, "run-after-set.png"))
+        # The wall's drive switched from I_g to a prescribed stress ratio: the patch's one key
+        # replaces the other in the API, and the drive card says so once it is in effect.
+        assert js("document.getElementById('set-drive').value") == "inertial_number"
+        js("document.getElementById('set-drive').value = 'stress_ratio';"
+           "document.getElementById('set-drive-value').value = '0.45';"
+           "document.getElementById('set-submit').click()")
+        browser.wait(lambda: api(port, f"/v1/runs/{run_id}")["status"]["observed_generation"] == 3,
+                     "the run taking generation 3 (stress control)")
+        control = api(port, f"/v1/runs/{run_id}")["spec"]["control"]
+        assert control.get("stress_ratio") == 0.45 and "inertial_number" not in control, control
+        browser.wait(lambda: js("document.querySelector('[data-card=drive] .v').textContent") == "S/P = 0.45",
+                     "the drive card showing S/P")
 
         # 4. The runs list, then a bad scene.
         js("location.hash = '#/'")

@@ -11,6 +11,7 @@ add_library(shearcell_core
   src/observables_record.cc
   src/observables_derive.cc
   src/shear_run.cc
+  src/flow_condition.cc
   src/principal_axes.cc
 )
 add_library(shearcell::core ALIAS shearcell_core)

@@ -94,6 +94,45 @@ proto::Condition steady_condition(const ShearRun& run, const proto::Condition* p
   return c;
 }
 
+/// The Flowing condition (core/flow_condition.h): True while the wall's inertial number over
+/// the criterion's window is at or above its threshold, False (Jammed) below it.
+proto::Condition flowing_condition(const ShearRun& run, const proto::Condition* previous) {
+  proto::Condition c;
+  c.type = "Flowing";
+  const FlowCondition& flow = run.flow();
+  const FlowConditionDef& def = flow.def();
+  const std::string criterion = "I_w = (V/H) sqrt(m/P) over " + format_number(def.window) +
+                                " sqrt(m/P) against " + format_number(def.jammed_inertial_number);
+  if (run.simulation().phase() != Phase::shear) {
+    c.status = "Unknown";
+    c.reason = "NotShearing";
+    c.message = "preparing: the wall's motion is judged while shearing";
+  } else if (flow.state() == FlowState::unknown) {
+    c.status = "Unknown";
+    c.reason = "WindowFilling";
+    c.message = "less than one window of shear yet (" + criterion + ")";
+  } else {
+    if (!flow.transitions().empty()) c.since_strain = flow.transitions().back().strain;
+    if (flow.state() == FlowState::flowing) {
+      c.status = "True";
+      c.reason = "WallMoving";
+      c.message = criterion + ": I_w = " + format_number(flow.wall_inertial_number());
+    } else {
+      c.status = "False";
+      c.reason = "Jammed";
+      const double creep = flow.creep_inertial_number();
+      c.message = criterion + ": I_w = " + format_number(flow.wall_inertial_number()) +
+                  ", creep (mean I_w while jammed) " +
+                  (std::isfinite(creep) ? format_number(creep) : std::string("not yet known"));
+    }
+  }
+  c.last_transition_time =
+      previous && previous->status == c.status && !previous->last_transition_time.empty()
+          ? previous->last_transition_time
+          : utc_now_rfc3339();
+  return c;
+}
+
 proto::Condition* find_condition(proto::RunStatus& s, const std::string& type) {
   for (proto::Condition& c : s.conditions)
     if (c.type == type) return &c;
@@ -608,7 +647,9 @@ class RunDriver::Impl {
     const Simulation& sim = run().simulation();
     if ((sim.phase() == Phase::shear ? "shear" : "compression") != status_.phase) return true;
     const proto::Condition* c = find_condition(status_, "SteadyState");
-    return !c || steady_condition(run(), c).status != c->status;
+    if (!c || steady_condition(run(), c).status != c->status) return true;
+    const proto::Condition* f = find_condition(status_, "Flowing");
+    return !f || flowing_condition(run(), f).status != f->status;
   }
 
   void fill_status() {
@@ -623,6 +664,7 @@ class RunDriver::Impl {
     if (proto::is_terminal(status_.state) || status_.state == RunState::paused)
       status_.steps_per_second = 0;
     set_condition(status_, steady_condition(run(), find_condition(status_, "SteadyState")));
+    set_condition(status_, flowing_condition(run(), find_condition(status_, "Flowing")));
     status_.observables = sim.phase() == Phase::shear && run().recorder().samples() > 0
                               ? proto::observables_to_json(run().observables())
                               : json();
@@ -630,7 +672,8 @@ class RunDriver::Impl {
         sim.phase() == Phase::shear
             ? json{{"steady_state", proto::steady_state_json(run().monitor(), sim.shear_strain(),
                                                              run().last_restart())},
-                   {"precision", proto::precision_json(run().precision())}}
+                   {"precision", proto::precision_json(run().precision())},
+                   {"flow", proto::flow_json(run().flow())}}
             : json();
   }
 

@@ -14,8 +14,10 @@ namespace shearcell {
 namespace {
 
 // After the simulation's own checkpoint, so one file (one rename) keeps them consistent.
-// "SCRUNNR3": monitor v3 and the statistics' restart; an older runner part is not read.
-constexpr char kRunnerMagic[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '3'};
+// "SCRUNNR4": monitor v3, the statistics' restart and the flow condition; "SCRUNNR3" (no
+// flow condition: it starts afresh) is still read, an older runner part is not.
+constexpr char kRunnerMagic[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '4'};
+constexpr char kRunnerMagic3[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '3'};
 
 }  // namespace
 
@@ -42,7 +44,11 @@ ShearRun::ShearRun(const ShearRunDef& def)
     : ShearRun(def, std::make_unique<Simulation>(def.simulation)) {}
 
 ShearRun::ShearRun(const ShearRunDef& def, std::unique_ptr<Simulation> sim)
-    : def_(def), sim_(std::move(sim)), recorder_(def.observables), monitor_(def.monitor) {
+    : def_(def),
+      sim_(std::move(sim)),
+      recorder_(def.observables),
+      monitor_(def.monitor),
+      flow_(def.flow) {
   next_time_sample_ = sim_->time();
   next_strain_sample_ = sim_->shear_strain();
   monitor_.reset(sim_->shear_strain());  // the recorder's block grid, from this strain
@@ -54,6 +60,7 @@ ShearRun::ShearRun(const ShearRunDef& def, std::unique_ptr<Simulation> sim)
 StopReason ShearRun::stop_reason() const {
   if (sim_->phase() != Phase::shear) return StopReason::none;
   if (sim_->shear_strain() >= def_.shear_strain) return StopReason::shear_strain;
+  if (def_.max_time > 0 && shear_time() >= def_.max_time) return StopReason::max_time;
   const auto since = monitor_.steady_since();
   if (def_.steady_strain > 0 && since && sim_->shear_strain() - *since >= def_.steady_strain)
     return StopReason::steady_strain;
@@ -61,9 +68,15 @@ StopReason ShearRun::stop_reason() const {
   return StopReason::none;
 }
 
+double ShearRun::shear_time() const {
+  const double inertial_time = 1.0 / std::sqrt(def_.simulation.control.pressure);  // m = 1
+  return (sim_->time() - sim_->preparation().shear_start_time) / inertial_time;
+}
+
 void ShearRun::set_targets(double shear_strain, double steady_strain,
-                           const std::vector<TargetError>& target_error) {
+                           const std::vector<TargetError>& target_error, double max_time) {
   def_.shear_strain = shear_strain;
+  def_.max_time = max_time;
   def_.steady_strain = steady_strain;
   def_.target_error = target_error;
   precision_blocks_ = ~std::uint64_t{0};
@@ -109,7 +122,7 @@ void ShearRun::update_precision() {
   precision_ = std::move(p);
 }
 
-RunSample ShearRun::take_sample() {
+RunSample ShearRun::take_sample(bool strain_due) {
   const Simulation& sim = *sim_;
   RunSample s;
   s.phase = sim.phase();
@@ -120,6 +133,9 @@ RunSample ShearRun::take_sample() {
   s.wall_pressure = sim.wall_pressure();
   s.wall_shear_stress = sim.wall_shear_stress();
   s.wall_velocity = sim.walls().velocity;
+  s.stress_ratio = sim.wall_integrated() ? sim.setpoints().applied_shear_stress() /
+                                               sim.setpoints().pressure
+                                         : std::nan("");
   s.kinetic_energy = sim.kinetic_energy();
   s.solid_fraction = sim.solid_fraction();
   s.contacts = sim.contact_count();
@@ -129,7 +145,21 @@ RunSample ShearRun::take_sample() {
        {s.height, s.wall_pressure, s.wall_shear_stress, s.wall_velocity, s.kinetic_energy,
         s.solid_fraction})
     if (!std::isfinite(v)) throw sim.blow_up_error("a measured value is no longer finite");
+  const double inertial_time = 1.0 / std::sqrt(sim.setpoints().pressure);  // m = 1
   if (s.phase == Phase::shear) {
+    // The S/P the transitions record: the applied one, or under velocity control the wall's.
+    const double ratio = std::isfinite(s.stress_ratio) ? s.stress_ratio
+                         : s.wall_pressure != 0      ? s.wall_shear_stress / s.wall_pressure
+                                                     : std::nan("");
+    flow_.add(s.step, s.time, s.strain, sim.setpoints().pressure, ratio);
+    s.flow = flow_.state();
+    s.wall_inertial_number =
+        s.flow == FlowState::unknown ? std::nan("") : flow_.wall_inertial_number();
+  }
+  if (s.phase == Phase::shear && !strain_due) {
+    // A time sample under stress control: the series and the live view, not the averages.
+    s.verdict = monitor_.verdict();
+  } else if (s.phase == Phase::shear) {
     const InstantObservables now = recorder_.record(sim);
     const double values[] = {now.height, now.friction, now.solid_fraction, now.kinetic_energy};
     monitor_.add(now.strain, values);
@@ -140,10 +170,11 @@ RunSample ShearRun::take_sample() {
     const double interval = def_.sample_every_strain;
     next_strain_sample_ +=
         interval * std::max(1.0, std::ceil((sim.shear_strain() - next_strain_sample_) / interval));
-  } else {
-    const double inertial_time = 1.0 / std::sqrt(sim.setpoints().pressure);  // m = 1
-    next_time_sample_ = sim.time() + def_.sample_every_time * inertial_time;
   }
+  // Preparation, and shear under stress control: the next time sample one interval on
+  // (velocity control leaves it alone while shearing, so its checkpoints stay as they were).
+  if (s.phase != Phase::shear || sim.wall_integrated())
+    next_time_sample_ = sim.time() + def_.sample_every_time * inertial_time;
   return s;
 }
 
@@ -170,13 +201,16 @@ void ShearRun::save(std::ostream& out) const {
   bytes::Writer tail;
   tail(restart_.step), tail(restart_.strain), tail(restart_.reason);
   out.write(tail.bytes().data(), static_cast<std::streamsize>(tail.bytes().size()));
+  flow_.save(out);
 }
 
 std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& in) {
   std::unique_ptr<ShearRun> run(new ShearRun(def, Simulation::load(in)));
   run->sim_->set_threads(def.simulation.numerics.threads);  // not part of the state
   char magic[8];
-  if (in.read(magic, sizeof magic) && std::equal(magic, magic + 8, kRunnerMagic)) {
+  const bool read = static_cast<bool>(in.read(magic, sizeof magic));
+  const bool current = read && std::equal(magic, magic + 8, kRunnerMagic);
+  if (current || (read && std::equal(magic, magic + 8, kRunnerMagic3))) {
     bytes::Reader head(bytes::StreamSource(in), "runner checkpoint");
     head(run->next_time_sample_), head(run->next_strain_sample_);
     run->recorder_ = ObservablesRecorder::load(in);
@@ -185,6 +219,7 @@ std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& i
     bytes::Reader tail(bytes::StreamSource(in), "runner checkpoint");
     tail(r.step), tail(r.strain), tail(r.reason);
     if (r.reason.size() > 4096) throw CheckpointError("runner checkpoint is truncated or corrupt");
+    if (current) run->flow_ = FlowCondition::load(def.flow, in);
   }
   // The precision of the loaded state, so that a resumed run stops where it would have.
   run->precision_blocks_ = ~std::uint64_t{0};

@@ -13,6 +13,12 @@ namespace {
 Cell number(double v) { return {v, {}}; }
 Cell word(std::string w) { return {0, std::move(w)}; }
 
+FlowState flow_of(const std::string& name) {
+  return name == "flowing" ? FlowState::flowing
+         : name == "jammed" ? FlowState::jammed
+                            : FlowState::unknown;
+}
+
 SteadyVerdict verdict_of(const std::string& name) {
   return name == "steady" ? SteadyVerdict::steady
          : name == "transient" ? SteadyVerdict::transient
@@ -46,6 +52,9 @@ SeriesRow series_row(const RunSample& s) {
   r.bulk_inertial_number = bulk ? s.instant->inertial_number : nan;
   r.coordination = bulk ? s.instant->coordination : nan;
   r.verdict = r.shearing ? s.verdict : SteadyVerdict::unknown;
+  r.stress_ratio = r.shearing ? s.stress_ratio : nan;
+  r.wall_inertial_number = r.shearing ? s.wall_inertial_number : nan;
+  r.flow = r.shearing ? s.flow : FlowState::unknown;
   return r;
 }
 
@@ -78,6 +87,10 @@ const ColumnTable<SeriesRow>& series_columns() {
       {"coordination", "", F::digits8, SHEARCELL_NUMBER(SeriesRow, coordination)},
       {"steady", "", F::word, [](const SeriesRow& r) { return word(verdict_name(r.verdict)); },
        [](SeriesRow& r, const Cell& c) { r.verdict = verdict_of(c.word); }},
+      {"stress_ratio", "", F::digits10, SHEARCELL_NUMBER(SeriesRow, stress_ratio)},
+      {"wall_inertial_number", "", F::digits8, SHEARCELL_NUMBER(SeriesRow, wall_inertial_number)},
+      {"flow", "", F::word, [](const SeriesRow& r) { return word(flow_state_name(r.flow)); },
+       [](SeriesRow& r, const Cell& c) { r.flow = flow_of(c.word); }},
   };
   return table;
 }

@@ -21,6 +21,8 @@ ShearRunDef shear_run_def(const Scene& scene) {
   def.target_error = scene.run.target_error;
   def.sample_every_strain = scene.run.sample_every_strain;
   def.sample_every_time = scene.run.sample_every_time;
+  def.max_time = scene.run.max_time;
+  def.flow = scene.run.flow;
   return def;
 }
 
@@ -37,6 +39,7 @@ const char* stop_reason_name(StopReason r) {
     case StopReason::shear_strain: return "shear_strain";
     case StopReason::steady_strain: return "steady_strain";
     case StopReason::target_error: return "target_error";
+    case StopReason::max_time: return "max_time";
     default: return "none";
   }
 }
@@ -84,6 +87,27 @@ nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strai
           {"series", series}};
 }
 
+nlohmann::json flow_json(const FlowCondition& flow) {
+  nlohmann::json transitions = nlohmann::json::array();
+  for (const FlowTransition& t : flow.transitions())
+    transitions.push_back({{"from", flow_state_name(t.from)},
+                           {"to", flow_state_name(t.to)},
+                           {"step", t.step},
+                           {"time", t.time},
+                           {"strain", t.strain},
+                           {"stress_ratio", finite(t.stress_ratio)},
+                           {"wall_inertial_number", finite(t.wall_inertial_number)}});
+  const bool known = flow.state() != FlowState::unknown;
+  return {{"condition", flow_state_name(flow.state())},
+          {"wall_inertial_number", known ? finite(flow.wall_inertial_number()) : nlohmann::json()},
+          {"creep_inertial_number", finite(flow.creep_inertial_number())},
+          {"jammed_time", flow.jammed_time()},
+          {"criterion",
+           {{"window", flow.def().window},
+            {"jammed_inertial_number", flow.def().jammed_inertial_number}}},
+          {"transitions", transitions}};
+}
+
 nlohmann::json precision_json(const Precision& p) {
   nlohmann::json targets = nlohmann::json::object();
   for (const Precision::Target& t : p.targets)
@@ -126,6 +150,7 @@ nlohmann::json summary_json(const Scene& scene, const ShearRun& run, const RunOu
         {"contacts", sim.contact_count()}}},
       {"steady_state", steady_state_json(run.monitor(), sim.shear_strain(), run.last_restart())},
       {"precision", precision_json(run.precision())},
+      {"flow", flow_json(run.flow())},
       {"observables", observables},
   };
   nlohmann::json provenance = provenance_json();

@@ -352,6 +352,10 @@ void read_run(const Reader& r, RunDef& run) {
   r.number("sample_every_strain", run.sample_every_strain, Range::above(0));
   r.number("sample_every_time", run.sample_every_time, Range::above(0));
   r.number("max_wall_seconds", run.max_wall_seconds, Range::at_least(0));
+  r.number("max_time", run.max_time, Range::at_least(0));
+  const Reader flow = r.section("flow", {"window", "jammed_inertial_number"});
+  flow.number("window", run.flow.window, Range::open_closed(0, 1e6));
+  flow.number("jammed_inertial_number", run.flow.jammed_inertial_number, Range::open(0, 1));
 }
 
 void read_observables(const Reader& r, ObservablesDef& o) {
@@ -498,7 +502,7 @@ Scene parse_scene(const json& j) {
                 sim.numerics);
   const Reader run = root.section("run", {"shear_strain", "steady_strain", "target_error",
                                           "sample_every_strain", "sample_every_time",
-                                          "max_wall_seconds"});
+                                          "max_wall_seconds", "max_time", "flow"});
   read_run(run, s.run);
   // The scene's own stop criterion replaces the preset's, not adds to it.
   if (run.has("target_error") && !run.has("steady_strain")) s.run.steady_strain = 0;
@@ -610,6 +614,10 @@ json scene_to_json(const Scene& s) {
            {"sample_every_strain", s.run.sample_every_strain},
            {"sample_every_time", s.run.sample_every_time},
            {"max_wall_seconds", s.run.max_wall_seconds},
+           {"max_time", s.run.max_time},
+           {"flow",
+            {{"window", s.run.flow.window},
+             {"jammed_inertial_number", s.run.flow.jammed_inertial_number}}},
        }},
       {"observables",
        {

@@ -121,7 +121,8 @@ RunSession::RunSession(proto::Scene scene, RunSink& sink, SessionOptions options
     if (!bytes) throw SessionError("no checkpoint.bin to resume from");
     std::istringstream in(*bytes);
     run_ = ShearRun::load(def, in);
-    run_->set_targets(scene_.run.shear_strain, scene_.run.steady_strain, scene_.run.target_error);
+    run_->set_targets(scene_.run.shear_strain, scene_.run.steady_strain, scene_.run.target_error,
+                      scene_.run.max_time);
     resumed_ = true;
     const Simulation& sim = run_->simulation();
     if (const auto stored = sink_.read("timeseries.csv"))

@@ -17,6 +17,7 @@ set(SHEARCELL_CORE_TESTS
   test_threads
   test_stability_extremes
   test_stress_control
+  test_flow_threshold
 )
 foreach(name IN LISTS SHEARCELL_CORE_TESTS)
   add_executable(${name} ${name}.cc)

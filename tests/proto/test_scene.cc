@@ -160,6 +160,7 @@ TEST(SceneErrors, TargetErrorsNameBulkValuesAndArePositive) {
                "run.target_error.friction");
   expect_error_containing({{"run", {{"target_error", {{"friction", "small"}}}}}},
                "run.target_error.friction", "run.target_error.friction");
+  expect_error_containing({{"run", {{"max_time", -1}}}}, "run.max_time", ">= 0");
   expect_error_containing({{"run", {{"target_error", 0.01}}}}, "run.target_error",
                "run.target_error: expected an object");
 }
@@ -259,6 +260,7 @@ Scene every_field_changed() {
   s.run.sample_every_strain = 0.01;
   s.run.sample_every_time = 0.25;
   s.run.max_wall_seconds = 3600;
+  s.run.max_time = 250;
   s.steady_state = {0.25, 0.01, 2.0, 20, 0.002};
   return s;
 }
@@ -687,7 +689,7 @@ TEST(SceneSchema, DefaultsMatchDefaultScene) {
     EXPECT_EQ(prop.at("default"), emitted.at(pointer(p)));
     ++compared;
   });
-  EXPECT_EQ(compared, 45);  // numerics.wall_mass the 45th
+  EXPECT_EQ(compared, 48);  // run.max_time and run.flow's two the 46th to 48th
 }
 
 TEST(SceneSchema, ClosedAndDocumentedEverywhere) {

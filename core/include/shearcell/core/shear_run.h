@@ -1,7 +1,8 @@
 // A plane-shear run as a scene's "run" block asks for it: the simulation, sampled at a fixed
-// cadence (time during preparation, shear strain while shearing), its observables recorder
-// and steady-state monitor fed at each shear sample, and the stop criteria (strain reached,
-// or steady over enough strain). The offline runner and the daemon's workers both drive one
+// cadence (time during preparation, shear strain while shearing, and under stress control
+// time as well: a wall that stops shears no more strain), its observables recorder and
+// steady-state monitor fed at each strain sample, and the stop criteria (strain reached,
+// steady over enough strain, or shear time reached). The offline runner and the daemon's workers both drive one
 // in chunks of steps and do their own I/O with what each sample reports.
 #pragma once
 
@@ -12,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "shearcell/core/flow_condition.h"
 #include "shearcell/core/observables.h"
 #include "shearcell/core/simulation.h"
 #include "shearcell/core/steady_state.h"
@@ -34,7 +36,12 @@ struct ShearRunDef {
   /// Non-empty: stop once steady and every listed error is reached on the steady part.
   std::vector<TargetError> target_error;
   double sample_every_strain = 0.05;  ///< while shearing
-  double sample_every_time = 0.5;     ///< during preparation, in sqrt(m/P)
+  /// During preparation, and under stress control while shearing as well, in sqrt(m/P).
+  double sample_every_time = 0.5;
+  /// > 0: stop once the shear phase has lasted this long, in sqrt(m/P) of the scene's P
+  /// (control.pressure). What ends a stress-controlled run whose wall jammed.
+  double max_time = 0;
+  FlowConditionDef flow;              ///< the Flowing / Jammed criterion (flow_condition.h)
 };
 
 /// The monitor's four series, in the order ShearRun feeds them.
@@ -65,19 +72,24 @@ struct StatisticsRestart {
   std::string reason;  ///< "start", or what the caller said ("control change, generation 3")
 };
 
-/// What one sample saw. `instant` and `verdict` are set while shearing.
+/// What one sample saw. `verdict` is set while shearing, `instant` at the strain samples
+/// (a time sample of a stress-controlled run, taken because the strain did not advance,
+/// carries none: the recorder and monitor average over strain).
 struct RunSample {
   Phase phase = Phase::compression;
   std::uint64_t step = 0;
   double time = 0, strain = 0, height = 0;
   double wall_pressure = 0, wall_shear_stress = 0, kinetic_energy = 0, solid_fraction = 0;
   double wall_velocity = 0;  ///< V of the moving wall (under stress control, the integrated one)
+  double stress_ratio = 0;   ///< the applied S/P under stress control; NaN under velocity control
+  FlowState flow = FlowState::unknown;  ///< while shearing (flow_condition.h)
+  double wall_inertial_number = 0;      ///< I_w of the criterion (NaN while unknown)
   std::size_t contacts = 0;
   std::optional<InstantObservables> instant;
   SteadyVerdict verdict = SteadyVerdict::unknown;
 };
 
-enum class StopReason : std::uint8_t { none, shear_strain, steady_strain, target_error };
+enum class StopReason : std::uint8_t { none, shear_strain, steady_strain, target_error, max_time };
 
 class ShearRun {
  public:
@@ -106,10 +118,11 @@ class ShearRun {
   const Simulation& simulation() const { return *sim_; }
   const ObservablesRecorder& recorder() const { return recorder_; }
   const SteadyStateMonitor& monitor() const { return monitor_; }
+  const FlowCondition& flow() const { return flow_; }
   const ShearRunDef& def() const { return def_; }
   /// The stop criteria may change between advances (a resumed run takes the new scene's).
   void set_targets(double shear_strain, double steady_strain,
-                   const std::vector<TargetError>& target_error);
+                   const std::vector<TargetError>& target_error, double max_time);
 
   /// Simulation checkpoint, then the runner's part: next sample times, recorder, monitor.
   void save(std::ostream& out) const;
@@ -118,13 +131,16 @@ class ShearRun {
 
  private:
   ShearRun(const ShearRunDef& def, std::unique_ptr<Simulation> sim);
-  RunSample take_sample();
+  RunSample take_sample(bool strain_due);
+  /// Time since shearing began, in sqrt(m/P) of the scene's P.
+  double shear_time() const;
   void update_precision();
 
   ShearRunDef def_;
   std::unique_ptr<Simulation> sim_;
   ObservablesRecorder recorder_;
   SteadyStateMonitor monitor_;
+  FlowCondition flow_;
   double next_time_sample_ = 0, next_strain_sample_ = 0;
   StatisticsRestart restart_;
   Precision precision_;
@@ -136,9 +152,14 @@ StopReason ShearRun::advance(std::uint64_t max_steps, OnSample&& on_sample) {
   for (std::uint64_t s = 0; s < max_steps; ++s) {
     if (const StopReason reason = stop_reason(); reason != StopReason::none) return reason;
     sim_->step();
-    const bool shearing = sim_->phase() == Phase::shear;
-    if (shearing ? sim_->shear_strain() >= next_strain_sample_ : sim_->time() >= next_time_sample_)
-      on_sample(take_sample());
+    if (sim_->phase() == Phase::shear) {
+      // Under stress control on time as well: a jammed wall shears no strain.
+      const bool strain_due = sim_->shear_strain() >= next_strain_sample_;
+      if (strain_due || (sim_->wall_integrated() && sim_->time() >= next_time_sample_))
+        on_sample(take_sample(strain_due));
+    } else if (sim_->time() >= next_time_sample_) {
+      on_sample(take_sample(false));
+    }
   }
   return stop_reason();
 }

@@ -50,6 +50,10 @@ struct SeriesRow {
   double bulk_solid_fraction = 0, bulk_friction = 0, bulk_inertial_number = 0,
          coordination = 0;  ///< NaN before shear
   SteadyVerdict verdict = SteadyVerdict::unknown;
+  // (Issue 18's flow threshold; last, so that older files read through their header.)
+  double stress_ratio = 0;          ///< applied S/P under stress control, NaN otherwise
+  double wall_inertial_number = 0;  ///< the Flowing/Jammed criterion's I_w, NaN while unknown
+  FlowState flow = FlowState::unknown;
 };
 SeriesRow series_row(const RunSample& s);
 

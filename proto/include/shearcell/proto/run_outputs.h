@@ -29,6 +29,8 @@ nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strai
 /// {"targets": {name: {"target", "error", "effective_samples", "reached"}}, "reached",
 ///  "strain_needed"}.
 nlohmann::json precision_json(const Precision& precision);
+/// summary.json's flow: the Flowing/Jammed condition, its criterion, creep and transitions.
+nlohmann::json flow_json(const FlowCondition& flow);
 
 /// How a run ended, for its summary.
 struct RunOutcome {

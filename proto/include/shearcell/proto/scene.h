@@ -38,8 +38,16 @@ struct RunDef {
   /// Sampling interval while shearing, in shear strain (time series, observables, monitor):
   /// 200 samples over the paper's steady period of strain 10 (Sec. IV.A).
   double sample_every_strain = 0.05;
-  double sample_every_time = 0.5;  ///< sampling interval during preparation, in sqrt(m/P)
+  /// Sampling interval during preparation, and under stress control while shearing (as well
+  /// as every sample_every_strain: a jammed wall shears no strain), in sqrt(m/P).
+  double sample_every_time = 0.5;
   double max_wall_seconds = 0;     ///< wall-clock budget in seconds; 0 = no limit
+  /// > 0: stop once the shear phase has lasted this long, in sqrt(m/P) of control.pressure
+  /// (stop_reason max_time): what ends a stress-controlled run whose wall jammed.
+  double max_time = 0;
+  /// The Flowing / Jammed criterion (core/flow_condition.h): window W in sqrt(m/P) and the
+  /// wall inertial number below which the wall is jammed.
+  FlowConditionDef flow;
 
   bool operator==(const RunDef&) const = default;
 };

@@ -14,7 +14,8 @@ namespace shearcell {
 namespace {
 
 // After the simulation's own checkpoint, so one file (one rename) keeps them consistent.
-// "SCRUNNR4": monitor v3, the statistics' restart and the flow condition; "SCRUNNR3" (no
+// "SCRUNNR4": monitor v3, the statistics' restart, the flow condition and whether a live
+// change ended the S/P protocol; "SCRUNNR3" (no
 // flow condition: it starts afresh) is still read, an older runner part is not.
 constexpr char kRunnerMagic[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '4'};
 constexpr char kRunnerMagic3[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '3'};
@@ -71,6 +72,34 @@ StopReason ShearRun::stop_reason() const {
 double ShearRun::shear_time() const {
   const double inertial_time = 1.0 / std::sqrt(def_.simulation.control.pressure);  // m = 1
   return (sim_->time() - sim_->preparation().shear_start_time) / inertial_time;
+}
+
+FlowThresholds ShearRun::thresholds() const {
+  FlowThresholds out;
+  const StressProtocolDef& p = def_.protocol;
+  if (p.kind == ProtocolKind::none) return out;
+  const double inertial_time = 1.0 / std::sqrt(def_.simulation.control.pressure);  // m = 1
+  const double shear_start = sim_->preparation().shear_start_time;
+  const bool up = p.to > p.from, down = p.to < p.from;
+  for (const FlowTransition& t : flow_.transitions()) {
+    const double at = (t.time - shear_start) / inertial_time;
+    if (at < p.hold) continue;  // before S/P began to change
+    if (up && std::isnan(out.mu_start) && t.from == FlowState::jammed && t.to == FlowState::flowing)
+      out.mu_start = t.stress_ratio, out.mu_start_time = at;
+    if (down && std::isnan(out.mu_stop) && t.from == FlowState::flowing && t.to == FlowState::jammed)
+      out.mu_stop = t.stress_ratio, out.mu_stop_time = at;
+  }
+  if (p.kind == ProtocolKind::ramp)
+    out.resolution = p.rate * (flow_.def().window + def_.sample_every_time);
+  return out;
+}
+
+void ShearRun::apply_protocol() {
+  // While shearing only; the preparation ends with the scene's control.stress_ratio (from).
+  if (sim_->phase() != Phase::shear) return;
+  const double ratio = def_.protocol.stress_ratio(shear_time());
+  const Setpoints& s = sim_->setpoints();
+  if (s.drive != WallDrive::stress_ratio || s.stress_ratio != ratio) sim_->set_stress_ratio(ratio);
 }
 
 void ShearRun::set_targets(double shear_strain, double steady_strain,
@@ -202,6 +231,9 @@ void ShearRun::save(std::ostream& out) const {
   tail(restart_.step), tail(restart_.strain), tail(restart_.reason);
   out.write(tail.bytes().data(), static_cast<std::streamsize>(tail.bytes().size()));
   flow_.save(out);
+  bytes::Writer protocol;
+  protocol(protocol_ended_);
+  out.write(protocol.bytes().data(), static_cast<std::streamsize>(protocol.bytes().size()));
 }
 
 std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& in) {
@@ -219,7 +251,11 @@ std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& i
     bytes::Reader tail(bytes::StreamSource(in), "runner checkpoint");
     tail(r.step), tail(r.strain), tail(r.reason);
     if (r.reason.size() > 4096) throw CheckpointError("runner checkpoint is truncated or corrupt");
-    if (current) run->flow_ = FlowCondition::load(def.flow, in);
+    if (current) {
+      run->flow_ = FlowCondition::load(def.flow, in);
+      bytes::Reader protocol(bytes::StreamSource(in), "runner checkpoint");
+      protocol(run->protocol_ended_);
+    }
   }
   // The precision of the loaded state, so that a resumed run stops where it would have.
   run->precision_blocks_ = ~std::uint64_t{0};

@@ -23,6 +23,7 @@ ShearRunDef shear_run_def(const Scene& scene) {
   def.sample_every_time = scene.run.sample_every_time;
   def.max_time = scene.run.max_time;
   def.flow = scene.run.flow;
+  def.protocol = scene.run.protocol;
   return def;
 }
 
@@ -108,6 +109,28 @@ nlohmann::json flow_json(const FlowCondition& flow) {
           {"transitions", transitions}};
 }
 
+nlohmann::json protocol_json(const ShearRun& run) {
+  const StressProtocolDef& p = run.def().protocol;
+  if (p.kind == ProtocolKind::none) return nullptr;
+  const FlowThresholds found = run.thresholds();  // core/shear_run.h: the criterion's lag
+  const bool active = run.protocol_active();
+  return {{"kind", p.kind == ProtocolKind::ramp ? "ramp" : "step"},
+          {"from", p.from},
+          {"to", p.to},
+          {"rate", p.rate},
+          {"hold", p.hold},
+          {"active", active},
+          {"shear_time", run.shear_time()},
+          {"end_time", p.end_time()},
+          {"stress_ratio", active ? nlohmann::json(p.stress_ratio(run.shear_time()))
+                                  : nlohmann::json()},
+          {"mu_start", finite(found.mu_start)},
+          {"mu_start_time", finite(found.mu_start_time)},
+          {"mu_stop", finite(found.mu_stop)},
+          {"mu_stop_time", finite(found.mu_stop_time)},
+          {"resolution", finite(found.resolution)}};
+}
+
 nlohmann::json precision_json(const Precision& p) {
   nlohmann::json targets = nlohmann::json::object();
   for (const Precision::Target& t : p.targets)
@@ -151,6 +174,7 @@ nlohmann::json summary_json(const Scene& scene, const ShearRun& run, const RunOu
       {"steady_state", steady_state_json(run.monitor(), sim.shear_strain(), run.last_restart())},
       {"precision", precision_json(run.precision())},
       {"flow", flow_json(run.flow())},
+      {"protocol", protocol_json(run)},
       {"observables", observables},
   };
   nlohmann::json provenance = provenance_json();

@@ -69,6 +69,12 @@ const EnumTable<AccuracyPreset> kAccuracyPresets = {
     {"paper", AccuracyPreset::paper},
 };
 
+const EnumTable<ProtocolKind> kProtocolKinds = {
+    {"none", ProtocolKind::none},
+    {"ramp", ProtocolKind::ramp},
+    {"step", ProtocolKind::step},
+};
+
 const EnumTable<IntegratorKind> kIntegratorKinds = {
     {"gear3", IntegratorKind::gear3},
     {"velocity_verlet", IntegratorKind::velocity_verlet},
@@ -356,6 +362,13 @@ void read_run(const Reader& r, RunDef& run) {
   const Reader flow = r.section("flow", {"window", "jammed_inertial_number"});
   flow.number("window", run.flow.window, Range::open_closed(0, 1e6));
   flow.number("jammed_inertial_number", run.flow.jammed_inertial_number, Range::open(0, 1));
+  const Reader protocol = r.section("protocol", {"kind", "from", "to", "rate", "hold"});
+  StressProtocolDef& p = run.protocol;
+  protocol.enumeration("kind", p.kind, kProtocolKinds);
+  protocol.number("from", p.from, detail::kStressRatioRange);
+  protocol.number("to", p.to, detail::kStressRatioRange);
+  protocol.number("rate", p.rate, Range::open_closed(0, 1));
+  protocol.number("hold", p.hold, Range::closed(0, 1e7));
 }
 
 void read_observables(const Reader& r, ObservablesDef& o) {
@@ -502,8 +515,25 @@ Scene parse_scene(const json& j) {
                 sim.numerics);
   const Reader run = root.section("run", {"shear_strain", "steady_strain", "target_error",
                                           "sample_every_strain", "sample_every_time",
-                                          "max_wall_seconds", "max_time", "flow"});
+                                          "max_wall_seconds", "max_time", "flow", "protocol"});
   read_run(run, s.run);
+  // A protocol drives S/P: the control block's drive is stress_ratio = protocol.from.
+  if (s.run.protocol.kind != ProtocolKind::none) {
+    const Reader control = root.section("control", detail::kControlKeys);
+    const std::string from = "run.protocol.from";
+    for (const std::string_view key : detail::kDriveKeys) {
+      if (!control.has(key) || key == "stress_ratio") continue;
+      throw SceneError(control.path_of(key) + ": conflicts with run.protocol, which prescribes S/P " +
+                           "(the control block's drive is then stress_ratio = " + from + ")",
+                       control.path_of(key));
+    }
+    if (control.has("stress_ratio") && *sim.control.stress_ratio != s.run.protocol.from)
+      throw SceneError(control.path_of("stress_ratio") + ": differs from " + from +
+                           ": the protocol starts from the control block's S/P",
+                       control.path_of("stress_ratio"));
+    sim.control.inertial_number.reset();
+    sim.control.stress_ratio = s.run.protocol.from;
+  }
   // The scene's own stop criterion replaces the preset's, not adds to it.
   if (run.has("target_error") && !run.has("steady_strain")) s.run.steady_strain = 0;
   if (run.has("steady_strain") && !run.has("target_error")) s.run.target_error.clear();
@@ -618,6 +648,12 @@ json scene_to_json(const Scene& s) {
            {"flow",
             {{"window", s.run.flow.window},
              {"jammed_inertial_number", s.run.flow.jammed_inertial_number}}},
+           {"protocol",
+            {{"kind", enum_name(s.run.protocol.kind, kProtocolKinds)},
+             {"from", s.run.protocol.from},
+             {"to", s.run.protocol.to},
+             {"rate", s.run.protocol.rate},
+             {"hold", s.run.protocol.hold}}},
        }},
       {"observables",
        {

@@ -178,7 +178,9 @@ bool RunSession::runs_with(const proto::Control& c) const {
   if (s.drive != drive_of(c)) return false;
   switch (s.drive) {
     case WallDrive::stress_ratio:
-      return s.stress_ratio == *c.stress_ratio;
+      // Under the run's S/P protocol the setpoint moves on with time: the control document
+      // (the protocol's starting S/P) is still the one in force.
+      return s.stress_ratio == *c.stress_ratio || run_->protocol_active();
     case WallDrive::shear_stress:
       return s.shear_stress == *c.shear_stress;
     case WallDrive::wall_velocity:
@@ -193,6 +195,8 @@ const proto::ControlChange& RunSession::apply_control(const proto::Control& c,
                                                       std::uint64_t generation,
                                                       nlohmann::json source, bool restart) {
   Simulation& sim = run_->simulation();
+  // A live change ends the run's S/P protocol: its document is in force from now on.
+  if (!history_.empty()) run_->end_protocol();
   sim.set_pressure(c.pressure);  // first: an inertial number's V and S = (S/P) P depend on P
   switch (drive_of(c)) {
     case WallDrive::stress_ratio:

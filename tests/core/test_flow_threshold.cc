@@ -122,3 +122,91 @@ TEST(FlowThreshold, WellAboveTheThresholdTheWallFlows) {
 
 }  // namespace
 }  // namespace shearcell
+
+namespace shearcell {
+namespace {
+
+ShearRunDef ramp_run(double from, double to, double rate, double hold, double max_time) {
+  ShearRunDef def = dense_stress_run(from, max_time);
+  def.protocol = {ProtocolKind::ramp, from, to, rate, hold};
+  return def;
+}
+
+// An up-ramp of S/P from 0.1 to 0.6 at 1e-3 per sqrt(m/P), after 30 sqrt(m/P) at 0.1 (the
+// packing jams first), on the dense mu = 0.4 packing: the wall starts to flow at mu_start
+// between mu*_min (about 0.25: below it no steady flow exists) and 0.55, and the S/P
+// applied follows the ramp exactly. The resolution is rate (W + sample interval) = 0.0205.
+TEST(FlowProtocol, AnUpRampStartsTheFlowBetweenStatedBounds) {
+  ShearRun run(ramp_run(0.1, 0.6, 1e-3, 30, 600));
+  double checked = 0;
+  std::vector<RunSample> shear;
+  while (run.advance(100000, [&](const RunSample& s) {
+    if (s.phase != Phase::shear) return;
+    shear.push_back(s);
+  }) == StopReason::none) {
+  }
+  for (const RunSample& s : shear) {
+    const double t = (s.time - run.simulation().preparation().shear_start_time);
+    // The S/P in force at a sample was set before its step, at t - dt.
+    const double expected = run.def().protocol.stress_ratio(t - run.simulation().time_step());
+    ASSERT_NEAR(s.stress_ratio, expected, 1e-12) << "at t = " << t;
+    ++checked;
+  }
+  EXPECT_GT(checked, 1000);
+  const FlowThresholds found = run.thresholds();
+  EXPECT_GT(found.mu_start, 0.25);
+  EXPECT_LT(found.mu_start, 0.55);
+  EXPECT_NEAR(found.resolution, 0.0205, 1e-12);
+  ASSERT_GE(run.flow().transitions().size(), 2U);
+  EXPECT_EQ(run.flow().transitions().front().to, FlowState::jammed) << "jammed at S/P = 0.1 first";
+  EXPECT_EQ(run.flow().state(), FlowState::flowing);
+  EXPECT_TRUE(std::isnan(found.mu_stop)) << "an up-ramp measures no mu_stop";
+  std::ostringstream measured;
+  measured << "mu_start " << found.mu_start << " at t " << found.mu_start_time << ", "
+           << run.flow().transitions().size() << " transitions";
+  RecordProperty("measured", measured.str());
+}
+
+// A down-ramp from a flowing state (60 sqrt(m/P) at S/P = 0.5, where the layer flows at
+// I_w of about 0.05) to 0.1 at 1e-3 per sqrt(m/P): the flow stops at mu_stop between 0.1 and
+// 0.45, and the wall is Jammed at the end.
+TEST(FlowProtocol, ADownRampFromAFlowingStateStops) {
+  ShearRun run(ramp_run(0.5, 0.1, 1e-3, 60, 520));
+  while (run.advance(100000, [](const RunSample&) {}) == StopReason::none) {
+  }
+  const FlowThresholds found = run.thresholds();
+  EXPECT_GT(found.mu_stop, 0.1);
+  EXPECT_LT(found.mu_stop, 0.45);
+  EXPECT_EQ(run.flow().state(), FlowState::jammed);
+  EXPECT_EQ(run.flow().transitions().front().to, FlowState::flowing) << "flowing before the ramp";
+  std::ostringstream measured;
+  measured << "mu_stop " << found.mu_stop << " at t " << found.mu_stop_time;
+  RecordProperty("measured", measured.str());
+}
+
+// A run saved in the middle of a ramp and restored continues bit for bit: the S/P is a
+// function of the simulated time alone, and the flow condition's window and transitions are
+// in the checkpoint.
+TEST(FlowProtocol, ResumedMidRampIsBitIdentical) {
+  const ShearRunDef def = ramp_run(0.1, 0.6, 5e-3, 10, 80);
+  ShearRun straight(def);
+  while (straight.advance(100000, [](const RunSample&) {}) == StopReason::none) {
+  }
+  ShearRun first(def);
+  while (first.simulation().phase() != Phase::shear || first.shear_time() < 40)
+    first.advance(1000, [](const RunSample&) {});
+  ASSERT_TRUE(first.protocol_active());
+  std::stringstream bytes;
+  first.save(bytes);
+  const auto resumed = ShearRun::load(def, bytes);
+  EXPECT_EQ(resumed->simulation().setpoints().stress_ratio, first.simulation().setpoints().stress_ratio);
+  while (resumed->advance(100000, [](const RunSample&) {}) == StopReason::none) {
+  }
+  EXPECT_EQ(resumed->simulation().state_hash(), straight.simulation().state_hash());
+  EXPECT_EQ(resumed->flow().transitions(), straight.flow().transitions());
+  EXPECT_EQ(resumed->simulation().setpoints().stress_ratio, straight.simulation().setpoints().stress_ratio);
+  EXPECT_GT(straight.simulation().setpoints().stress_ratio, 0.3) << "the ramp moved on";
+}
+
+}  // namespace
+}  // namespace shearcell

@@ -165,6 +165,38 @@ TEST(SceneErrors, TargetErrorsNameBulkValuesAndArePositive) {
                "run.target_error: expected an object");
 }
 
+// run.protocol prescribes S/P over the shear phase: the control block's drive becomes
+// stress_ratio = protocol.from; another drive, another S/P and bad values are refused naming
+// the key; the protocol round-trips.
+TEST(SceneProtocol, AProtocolDrivesSOverPFromItsFromAndRefusesConflicts) {
+  const json ramp = {{"kind", "ramp"}, {"from", 0.1}, {"to", 0.6}, {"rate", 0.001}, {"hold", 30}};
+  const Scene s = parse_scene({{"run", {{"protocol", ramp}, {"max_time", 600}}}});
+  EXPECT_EQ(s.run.protocol.kind, shearcell::ProtocolKind::ramp);
+  EXPECT_EQ(s.run.protocol.rate, 0.001);
+  EXPECT_EQ(s.simulation.control.stress_ratio, 0.1);
+  EXPECT_FALSE(s.simulation.control.inertial_number.has_value());
+  EXPECT_EQ(parse_scene(scene_to_json(s)), s);
+  EXPECT_EQ(parse_scene({{"control", {{"stress_ratio", 0.1}}}, {"run", {{"protocol", ramp}, {"max_time", 600}}}}).run,
+            s.run) << "the same S/P given in the control block is accepted";
+  expect_error_containing({{"control", {{"inertial_number", 0.1}}}, {"run", {{"protocol", ramp}}}},
+                          "control.inertial_number", "conflicts with run.protocol");
+  expect_error_containing({{"control", {{"stress_ratio", 0.2}}}, {"run", {{"protocol", ramp}}}},
+                          "control.stress_ratio", "differs from run.protocol.from");
+  json bad = ramp;
+  bad["rate"] = 0;
+  expect_error_containing({{"run", {{"protocol", bad}}}}, "run.protocol.rate", "(0, 1]");
+  json step = ramp;
+  step["kind"] = "step";
+  step.erase("rate");
+  EXPECT_EQ(parse_scene({{"run", {{"protocol", step}}}}).run.protocol.kind, shearcell::ProtocolKind::step);
+  bad = ramp;
+  bad["to"] = 11;
+  expect_error_containing({{"run", {{"protocol", bad}}}}, "run.protocol.to", "10");
+  bad = ramp;
+  bad["kind"] = "sine";
+  expect_error_containing({{"run", {{"protocol", bad}}}}, "run.protocol.kind", "ramp");
+}
+
 TEST(SceneDefaults, DefaultConstructedSceneEqualsParsedEmptyObject) {
   EXPECT_EQ(Scene{}, parse_scene(json::object()));
 }
@@ -689,7 +721,7 @@ TEST(SceneSchema, DefaultsMatchDefaultScene) {
     EXPECT_EQ(prop.at("default"), emitted.at(pointer(p)));
     ++compared;
   });
-  EXPECT_EQ(compared, 48);  // run.max_time and run.flow's two the 46th to 48th
+  EXPECT_EQ(compared, 53);  // run.max_time, run.flow's two and run.protocol's five the 46th to 53rd
 }
 
 TEST(SceneSchema, ClosedAndDocumentedEverywhere) {

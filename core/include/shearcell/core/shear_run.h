@@ -8,6 +8,7 @@
 
 #include <cstdint>
 #include <iosfwd>
+#include <limits>
 #include <memory>
 #include <optional>
 #include <string>
@@ -17,6 +18,7 @@
 #include "shearcell/core/observables.h"
 #include "shearcell/core/simulation.h"
 #include "shearcell/core/steady_state.h"
+#include "shearcell/core/stress_protocol.h"
 
 namespace shearcell {
 
@@ -42,6 +44,9 @@ struct ShearRunDef {
   /// (control.pressure). What ends a stress-controlled run whose wall jammed.
   double max_time = 0;
   FlowConditionDef flow;              ///< the Flowing / Jammed criterion (flow_condition.h)
+  /// A ramp or step of S/P over the shear phase (stress_protocol.h); kind none: the control
+  /// block's drive alone.
+  StressProtocolDef protocol;
 };
 
 /// The monitor's four series, in the order ShearRun feeds them.
@@ -89,6 +94,19 @@ struct RunSample {
   SteadyVerdict verdict = SteadyVerdict::unknown;
 };
 
+/// The flow threshold a protocol measured (NaN where it did not): mu_start, the applied S/P
+/// at the first Jammed -> Flowing transition once S/P rises, mu_stop at the first Flowing ->
+/// Jammed once it falls, with their shear times (sqrt(m/P)). The criterion sees a transition
+/// at most one window and one sample interval late, so on a ramp the threshold lies within
+/// `resolution` = rate * (window + sample_every_time) below mu_start (above mu_stop).
+struct FlowThresholds {
+  double mu_start = std::numeric_limits<double>::quiet_NaN();
+  double mu_start_time = std::numeric_limits<double>::quiet_NaN();
+  double mu_stop = std::numeric_limits<double>::quiet_NaN();
+  double mu_stop_time = std::numeric_limits<double>::quiet_NaN();
+  double resolution = std::numeric_limits<double>::quiet_NaN();
+};
+
 enum class StopReason : std::uint8_t { none, shear_strain, steady_strain, target_error, max_time };
 
 class ShearRun {
@@ -119,6 +137,14 @@ class ShearRun {
   const ObservablesRecorder& recorder() const { return recorder_; }
   const SteadyStateMonitor& monitor() const { return monitor_; }
   const FlowCondition& flow() const { return flow_; }
+  /// Whether the protocol drives S/P now (it has one and no live change ended it).
+  bool protocol_active() const { return def_.protocol.kind != ProtocolKind::none && !protocol_ended_; }
+  /// A live control change ends the protocol: the change's setpoints are in force from then.
+  void end_protocol() { protocol_ended_ = true; }
+  /// Time since shearing began, in sqrt(m/P) of the scene's P (the protocol's clock).
+  double shear_time() const;
+  /// mu_start and mu_stop of the protocol so far, from the flow condition's transitions.
+  FlowThresholds thresholds() const;
   const ShearRunDef& def() const { return def_; }
   /// The stop criteria may change between advances (a resumed run takes the new scene's).
   void set_targets(double shear_strain, double steady_strain,
@@ -132,8 +158,7 @@ class ShearRun {
  private:
   ShearRun(const ShearRunDef& def, std::unique_ptr<Simulation> sim);
   RunSample take_sample(bool strain_due);
-  /// Time since shearing began, in sqrt(m/P) of the scene's P.
-  double shear_time() const;
+  void apply_protocol();
   void update_precision();
 
   ShearRunDef def_;
@@ -141,6 +166,7 @@ class ShearRun {
   ObservablesRecorder recorder_;
   SteadyStateMonitor monitor_;
   FlowCondition flow_;
+  bool protocol_ended_ = false;
   double next_time_sample_ = 0, next_strain_sample_ = 0;
   StatisticsRestart restart_;
   Precision precision_;
@@ -151,6 +177,7 @@ template <typename OnSample>
 StopReason ShearRun::advance(std::uint64_t max_steps, OnSample&& on_sample) {
   for (std::uint64_t s = 0; s < max_steps; ++s) {
     if (const StopReason reason = stop_reason(); reason != StopReason::none) return reason;
+    if (protocol_active()) apply_protocol();
     sim_->step();
     if (sim_->phase() == Phase::shear) {
       // Under stress control on time as well: a jammed wall shears no strain.

@@ -31,6 +31,9 @@ nlohmann::json steady_state_json(const SteadyStateMonitor& monitor, double strai
 nlohmann::json precision_json(const Precision& precision);
 /// summary.json's flow: the Flowing/Jammed condition, its criterion, creep and transitions.
 nlohmann::json flow_json(const FlowCondition& flow);
+/// summary.json's protocol: the run's S/P ramp or step, where it stands, mu_start and mu_stop
+/// with the resolution the rate implies; null without one.
+nlohmann::json protocol_json(const ShearRun& run);
 
 /// How a run ended, for its summary.
 struct RunOutcome {

@@ -48,6 +48,9 @@ struct RunDef {
   /// The Flowing / Jammed criterion (core/flow_condition.h): window W in sqrt(m/P) and the
   /// wall inertial number below which the wall is jammed.
   FlowConditionDef flow;
+  /// A ramp or step of S/P over the shear phase (core/stress_protocol.h), in sqrt(m/P) of
+  /// control.pressure; the control block's drive is then stress_ratio = protocol.from.
+  StressProtocolDef protocol;
 
   bool operator==(const RunDef&) const = default;
 };

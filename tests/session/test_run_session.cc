@@ -129,6 +129,64 @@ TEST_F(RunSessionTest, EachEndingWritesItsFiles) {
 }
 
 // Nothing to resume is an error that says so, not a fresh run.
+// A run under an S/P ramp (run.protocol) resumed mid-ramp is the run never stopped: the
+// same time series (the stress_ratio column following the ramp), the same control history
+// (one generation: the moving setpoint is the protocol's, not a change) and summary.json's
+// protocol and flow alike. A live control change then ends the protocol.
+TEST_F(RunSessionTest, AResumeMidRampContinuesTheRampAndALiveChangeEndsIt) {
+  const auto scene = [] {
+    return proto::parse_scene(json{
+        {"grains", {{"count", 100}}},
+        {"cell", {{"length", 10}}},
+        {"preparation", {{"kind", "dense"}, {"window", 1}}},
+        {"numerics", {{"integrator", "velocity_verlet"}, {"time_step", 0.04}}},
+        {"run",
+         {{"max_time", 40},
+          {"flow", {{"window", 5}}},
+          {"protocol", {{"kind", "ramp"}, {"from", 0.1}, {"to", 0.5}, {"rate", 0.01}, {"hold", 5}}}}}});
+  };
+  const fs::path straight_dir = dir_ / "straight", resumed_dir = dir_ / "resumed";
+  DirectorySink straight_sink(straight_dir), resumed_sink(resumed_dir);
+  RunSession straight(scene(), straight_sink);
+  while (straight.advance(100000) == StopReason::none) {
+  }
+  const json straight_summary = straight.finish(straight.outcome("completed", "max_time"));
+  {
+    RunSession first(scene(), resumed_sink);
+    while (first.run().simulation().phase() != Phase::shear || first.run().shear_time() < 20)
+      ASSERT_EQ(first.advance(500), StopReason::none);
+    first.checkpoint();
+  }
+  RunSession resumed(scene(), resumed_sink, {.resume = true});
+  while (resumed.advance(100000) == StopReason::none) {
+  }
+  const json resumed_summary = resumed.finish(resumed.outcome("completed", "max_time"));
+  EXPECT_EQ(resumed.series(), straight.series());
+  EXPECT_EQ(resumed.control_history().size(), 1U);
+  EXPECT_EQ(resumed_summary["protocol"], straight_summary["protocol"]);
+  EXPECT_EQ(resumed_summary["flow"], straight_summary["flow"]);
+  EXPECT_EQ(straight_summary["protocol"]["kind"], "ramp");
+  EXPECT_TRUE(straight_summary["protocol"]["active"].get<bool>());
+  // max_time 40 ends within one step past t = 40: S/P = 0.1 + 0.01 * 35.
+  EXPECT_NEAR(straight_summary["protocol"]["stress_ratio"].get<double>(), 0.45, 1e-5);
+  // The last row, up to one sample interval before the end, has the ramp's S/P as set before
+  // its step (at t - dt), to the rounding of the times (P = 1: T is sqrt(m/P)).
+  const proto::SeriesRow last = straight.series_rows().back();
+  const Simulation& sim = straight.run().simulation();
+  const double row_time = last.time - sim.preparation().shear_start_time - sim.time_step();
+  EXPECT_NEAR(last.stress_ratio, 0.1 + 0.01 * (row_time - 5), 1e-9) << "the ramp's S/P in the series";
+  EXPECT_GT(last.stress_ratio, 0.44);
+  // A live change ends the protocol: S/P stays at the change's value.
+  proto::Control hold = straight.control();
+  hold.stress_ratio = 0.2;
+  straight.apply_control(hold, 2, {{"via", "set"}});
+  EXPECT_FALSE(straight.run().protocol_active());
+  straight.run().set_targets(1e6, 0, {}, 45);
+  while (straight.advance(100000) == StopReason::none) {
+  }
+  EXPECT_EQ(straight.run().simulation().setpoints().stress_ratio, 0.2);
+}
+
 TEST_F(RunSessionTest, ResumeWithoutACheckpointIsRefused) {
   DirectorySink sink(dir_);
   session::SessionOptions resume;

@@ -8,6 +8,7 @@
 #include <istream>
 #include <limits>
 #include <ostream>
+#include <sstream>
 
 namespace shearcell {
 
@@ -19,6 +20,8 @@ namespace {
 // flow condition: it starts afresh) is still read, an older runner part is not.
 constexpr char kRunnerMagic[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '4'};
 constexpr char kRunnerMagic3[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '3'};
+// The kinetic energy's relative tolerance in the steady-state onset (shear_monitor_config).
+constexpr double kKineticEnergyTolerance = 0.05;
 
 }  // namespace
 
@@ -33,7 +36,10 @@ SteadyStateConfig shear_monitor_config(double block_strain, double relative_tole
   // alarms per 100 strain against the designed 0.001 (bench/monitor_replay).
   for (const char* name : {"height", "friction", "solid_fraction"})
     c.series.push_back({name, relative_tolerance});
-  c.series.push_back({"kinetic_energy", relative_tolerance, /*detect_changes=*/false});
+  // In the onset its halves may differ by 5% (the 10-strain means wander by 8%), a relaxation
+  // by more: E_c must have relaxed, as Sec. IV.A asks, without waiting on its slow modes.
+  c.series.push_back({"kinetic_energy", std::max(relative_tolerance, kKineticEnergyTolerance),
+                      /*detect_changes=*/false});
   c.block_strain = block_strain;
   c.burn_in_strain = burn_in_strain;
   c.min_effective_samples = min_effective_samples;
@@ -175,6 +181,22 @@ RunSample ShearRun::take_sample(bool strain_due) {
         s.solid_fraction})
     if (!std::isfinite(v)) throw sim.blow_up_error("a measured value is no longer finite");
   const double inertial_time = 1.0 / std::sqrt(sim.setpoints().pressure);  // m = 1
+  if (s.phase == Phase::shear && sim.wall_integrated() && s.height > 0) {
+    const double wall_inertial_number = std::abs(s.wall_velocity) / s.height * inertial_time;
+    if (wall_inertial_number > kRunawayWallInertialNumber) {
+      const Setpoints& set = sim.setpoints();
+      std::ostringstream message;
+      message << "the moving wall runs away under stress control at step " << s.step
+              << " (t = " << s.time << "): its inertial number (V/H) sqrt(m/P) = "
+              << wall_inertial_number << " exceeds " << kRunawayWallInertialNumber
+              << ", past dense flow. The applied S/P = " << set.applied_shear_stress() / set.pressure
+              << " (" << (set.drive == WallDrive::stress_ratio ? "stress_ratio" : "shear_stress")
+              << (protocol_active() ? ", from run.protocol" : "")
+              << ") is more than the layer resists at any rate of a dense flow (its mu*(I) stays "
+                 "below about 0.6 for mu = 0.4): lower the S/P, not the time step.";
+      throw SimulationError(message.str());
+    }
+  }
   if (s.phase == Phase::shear) {
     // The S/P the transitions record: the applied one, or under velocity control the wall's.
     const double ratio = std::isfinite(s.stress_ratio) ? s.stress_ratio

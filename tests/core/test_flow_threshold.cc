@@ -210,3 +210,29 @@ TEST(FlowProtocol, ResumedMidRampIsBitIdentical) {
 
 }  // namespace
 }  // namespace shearcell
+
+namespace shearcell {
+namespace {
+
+// Far above the threshold (S/P = 1.5, more than mu* of a dense flow at any I) the wall only
+// accelerates: the run fails once the wall's inertial number passes 1, with a message that
+// names the S/P, not the time step, before the blow-up guard would fire.
+TEST(FlowThreshold, ARunawayWallFailsNamingTheStressRatio) {
+  ShearRun run(dense_stress_run(1.5, 200));
+  try {
+    while (run.advance(100000, [](const RunSample&) {}) == StopReason::none) {
+    }
+    FAIL() << "the run ended without failing";
+  } catch (const SimulationError& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("runs away"), std::string::npos) << what;
+    EXPECT_NE(what.find("S/P = 1.5"), std::string::npos) << what;
+    EXPECT_EQ(what.find("time step dt"), std::string::npos) << what;
+    RecordProperty("message", what);
+    const Simulation& sim = run.simulation();
+    RecordProperty("shear_time", std::to_string(sim.time() - sim.preparation().shear_start_time));
+  }
+}
+
+}  // namespace
+}  // namespace shearcell

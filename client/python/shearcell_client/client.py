@@ -524,11 +524,15 @@ class Client:
     def series(self, run_id: str):
         """timeseries.csv as a :class:`~shearcell_client.tables.Table`, one entry per row
         (preparation rows included, every ``run.sample_every_time``; shear rows every
-        ``run.sample_every_strain``): ``step``, ``time`` (T), ``phase`` (``compression`` or
+        ``run.sample_every_strain``, and under stress control every ``run.sample_every_time``
+        as well): ``step``, ``time`` (T), ``phase`` (``compression`` or
         ``shear``), ``shear_strain``, ``height`` (d), ``wall_pressure``, ``wall_shear_stress``
-        (m/T^2), ``kinetic_energy`` (m d^2/T^2), ``solid_fraction``, ``contacts``,
-        ``bulk_solid_fraction``, ``bulk_friction``, ``bulk_inertial_number``, ``coordination`` (nan while compressing)
-        and ``steady``. Live while the run goes on."""
+        (m/T^2), ``wall_velocity`` (d/T), ``kinetic_energy`` (m d^2/T^2), ``solid_fraction``,
+        ``contacts``, ``bulk_solid_fraction``, ``bulk_friction``, ``bulk_inertial_number``,
+        ``coordination`` (nan while compressing, and in the time samples of a stress-controlled
+        run), ``steady``, ``stress_ratio`` (the applied S/P, nan under velocity control),
+        ``wall_inertial_number`` and ``flow`` (``flowing``, ``jammed`` or ``unknown``:
+        proto/OUTPUTS.md). Live while the run goes on."""
         from .tables import parse_csv
         return parse_csv(self.file(run_id, "timeseries.csv").decode("utf-8"))
 

@@ -34,6 +34,9 @@ constexpr std::size_t kMinTail = 16;
 // A stationary series fails it 5% of the time, which only delays the verdict by a block.
 constexpr double kOnsetShift = 2.0;
 constexpr double kOnsetBlocks = 8;
+// The longest a series that detects no changes may hold the onset back for want of effective
+// samples, in strain (find_steady_start).
+constexpr double kSlowSeriesWindow = 10;
 
 // What a series' part after `start` is worth, from its statistical inefficiency; a verdict
 // needs `enough` samples, an error to print `reliable` ones (statistics.h).
@@ -305,7 +308,14 @@ void SteadyStateMonitor::find_steady_start() {
       describe(st, e, strain_[from], spacing, config_.min_effective_samples);
       st.shift = se > 0 ? shift / se : 0.0;
       st.stationary = std::abs(shift) <= std::max(kOnsetShift * se, accepted);
-      all = all && st.enough && st.stationary;
+      // A series that detects no changes holds the verdict back while the halves after the
+      // start differ (a relaxation), and while it has too few effective samples, but only
+      // for kSlowSeriesWindow strain: its slow variations belong to the steady flow, and
+      // knowing its error can take hundreds of strain (the kinetic energy at I_g = 0.3:
+      // docs/coverage.md, Slow modes). Over that window a relaxation shows in the halves.
+      const bool long_enough = last_strain_ - strain_[from] >= kSlowSeriesWindow;
+      all = all && st.stationary &&
+            (st.enough || (!config_.series[s].detect_changes && long_enough));
     }
     if (first.empty()) first = status;
     if (all) {

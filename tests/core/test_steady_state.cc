@@ -242,6 +242,24 @@ TEST(SteadyState, ASeriesThatDoesNotDetectChangesTakesPartInTheOnsetOnly) {
 // sequence of changes naming it: at least two over 50 strain, and no steady part longer than
 // 25 strain (the CUSUM of a drift against the mean before it needs 10 to 23 strain here to
 // gather h).
+// A series that detects no changes but varies slowly (E correlated over 20 strain, as a run's
+// kinetic energy at I_g = 0.3) holds the verdict for want of effective samples at most 10
+// strain after a start. Before this rule such runs stayed transient to their cap: 14 of 17
+// runs of the standard scene at I_g = 0.3 in docs/accuracy.md's map, 4 with the rule
+// replayed on the same series (bench/monitor_replay).
+TEST(SteadyState, ASlowSeriesThatDetectsNoChangesHoldsTheVerdictAtMostTenStrain) {
+  for (const std::uint32_t seed : {52u, 53u, 54u}) {
+    SteadyStateConfig config = config_for({"H", "E"});
+    config.series[1].detect_changes = false;
+    SteadyStateMonitor monitor(config);
+    Ar1 h(1.0, seed + 100), e(400.0, seed);
+    for (long i = 0; i < 25 * 20; ++i)  // 25 strain
+      monitor.add(static_cast<double>(i) * kStrainStep, std::array<double, 2>{h.next(), e.next()});
+    ASSERT_TRUE(monitor.steady()) << "seed " << seed;
+    EXPECT_LE(*monitor.steady_since(), 15.0) << "seed " << seed;
+  }
+}
+
 TEST(SteadyState, ALinearDriftIsReportedAsChangesOfThatSeries) {
   SteadyStateConfig config = config_for({"drifting", "H"});
   SteadyStateMonitor monitor(config);

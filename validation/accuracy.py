@@ -1,12 +1,14 @@
 #!/usr/bin/env python3
-"""The speed/accuracy map of the standard scene: CPU seconds to a steady-state result against
-the deviation of mu* and nu from the most accurate setting, for the time step, the integrator,
-kappa, the system size, the averaging strain and the diagnostics.
+"""The speed/accuracy map of the standard scene: CPU seconds to a trusted answer (mu* known to
++-0.005 by an honest error) against the deviation of mu* and nu from the most accurate
+setting, for the time step, the integrator, kappa, the system size, the averaging strain and
+the diagnostics.
 
   validation/accuracy.py [--jobs N] [--out DIR] [--cli PATH] [--analyze-only]
 
 Every point is the standard scene (mu = 0.4, e = 0.1, polydispersity 0.2, loose preparation)
-run with `shearcell simulate` until steady over `steady_strain` (or to `max_strain`). The
+run with `shearcell simulate` until mu* is known to TARGET_ERROR on the steady part
+(run.target_error; the reference to REFERENCE_TARGET_ERROR), or to the strain cap. The
 reference of each I_g is gear3 at dt = tau_c/200 with kappa = 1e4 and H ~ 26 d; each other
 point changes one setting. The averaging strain is read off the reference runs' time series
 (means over shorter steady windows against the whole steady mean), so it costs no run.
@@ -77,8 +79,13 @@ PLAN = [
     # to mean anything (the jackknife errors miss the slow excursions of a 26 d layer).
     (i, {"seed": k, **c}) for k in (2, 3) for i, c in ((0.01, {}), (0.1, {}),
                                                         (0.1, {"time_step": 0.01}), (0.3, {}))]
-STEADY_STRAIN = 10
-MAX_STRAIN = 30
+# The time to a trusted answer (issue 17): until mu* is known to +-0.005, the reference of
+# each I_g to +-0.0025 so that a deviation is mostly the setting's. The caps: a strain costs
+# 10 times the steps at I_g = 0.01 (gear3 at tau_c/200: about 15 CPU s a strain there).
+TARGET_ERROR = 0.005
+REFERENCE_TARGET_ERROR = 0.0025
+MAX_STRAIN = {0.01: 15, 0.1: 60, 0.3: 60}
+REFERENCE_MAX_STRAIN = {0.01: 30, 0.1: 120, 0.3: 120}
 WINDOWS = [1, 2.5, 5]  # averaging strains read off the reference runs
 
 
@@ -109,16 +116,20 @@ def scene(inertial_number, s, base_seed):
         "material": {"friction": 0.4, "restitution": 0.1, "kappa": s["kappa"]},
         "control": {"pressure": 1, "inertial_number": inertial_number},
         "preparation": {"kind": "loose"},
-        "run": {"shear_strain": MAX_STRAIN if inertial_number >= 0.05 else 12,
-                "sample_every_strain": 0.05},
+        "run": {"shear_strain": MAX_STRAIN[inertial_number], "sample_every_strain": 0.05},
     }
     if s["preset"]:  # the preset alone decides the numerics, the averaging and diagnostics
         point["accuracy"] = s["preset"]
         return point
     point["numerics"] = {"integrator": s["integrator"], "time_step": s["time_step"]}
-    # At small I_g the steady state needs as much strain but 10x the steps per strain: a
-    # shorter window there keeps the map affordable (its error bars say so).
-    point["run"]["steady_strain"] = STEADY_STRAIN if inertial_number >= 0.05 else 4
+    reference = s == REFERENCE
+    point["run"]["target_error"] = {"friction": REFERENCE_TARGET_ERROR if reference
+                                    else TARGET_ERROR}
+    if reference:
+        point["run"]["shear_strain"] = REFERENCE_MAX_STRAIN[inertial_number]
+    if not s["diagnostics"]:  # no profiles, no bulk mu*: the walls' is all there is
+        point["run"]["steady_strain"] = 10
+        del point["run"]["target_error"]
     point["observables"] = {"profiles": s["diagnostics"], "network": s["diagnostics"]}
     return point
 
@@ -182,15 +193,18 @@ def analyze(points, wall_seconds):
                    "setting": p["setting"], "reference": p is ref,
                    "cpu_seconds": p["summary"]["cpu_seconds"],
                    "verdict": p["summary"]["steady_state"]["verdict"],
+                   "stop_reason": p["summary"].get("stop_reason"),
                    "strain": p["summary"]["shear_strain"],
                    "friction": mu, "friction_error": mu_err,
                    "solid_fraction": nu, "solid_fraction_error": nu_err}
             if p is not ref and None not in (mu, mu_ref):
                 row["friction_deviation"] = mu - mu_ref
-                row["friction_deviation_error"] = math.hypot(mu_err or 0, mu_ref_err or 0)
+                row["friction_deviation_error"] = (math.hypot(mu_err, mu_ref_err) if None not in
+                                                   (mu_err, mu_ref_err) else None)
             if p is not ref and None not in (nu, nu_ref):
                 row["solid_fraction_deviation"] = nu - nu_ref
-                row["solid_fraction_deviation_error"] = math.hypot(nu_err or 0, nu_ref_err or 0)
+                row["solid_fraction_deviation_error"] = (math.hypot(nu_err, nu_ref_err) if None not
+                                                         in (nu_err, nu_ref_err) else None)
             rows.append(row)
         ref["windows"] = window_errors(ref["directory"])
     windows = {str(i): p["windows"] for i, group in by_i.items() for p in group if "windows" in p}
@@ -224,17 +238,25 @@ def write_doc(rows, windows, wall_seconds, figure, failures):
     def fmt(x, e, digits=4):
         if x is None:
             return "n/a"
-        return f"{x:.{digits}f} ± {e:.{digits}f}" if e is not None else f"{x:.{digits}f}"
+        return f"{x:.{digits}f} ± {e:.{digits}f}" if e is not None else f"{x:.{digits}f} ± ?"
 
     lines = ["# Speed and accuracy", "",
              "What each numerical setting costs and what it does to the bulk friction mu* and "
              "solid fraction nu of the standard scene (mu = 0.4, e = 0.1, polydispersity 0.2, "
-             "P = 1, loose preparation). Each point ran with `shearcell simulate` until steady "
-             f"over a strain of {STEADY_STRAIN} ({4} at I_g = 0.01); the cost is the run's CPU "
-             "seconds from the random deposit to its steady-state result (preparation included), "
-             "the deviation is from the reference of the same I_g (gear3, dt = tau_c/200, "
-             "kappa = 1e4, H ~ 26 d, 1000 grains), with the error bars of both (jackknife over "
-             "blocks of 0.5 strain) combined.", "",
+             "P = 1, loose preparation). Each point ran with `shearcell simulate` until its mu* "
+             f"was known to ±{TARGET_ERROR:g} on the steady part (`run.target_error`; the "
+             f"reference to ±{REFERENCE_TARGET_ERROR:g}), or to the strain cap "
+             f"({MAX_STRAIN[0.01]} at I_g = 0.01, {MAX_STRAIN[0.1]} above; *cap* after the "
+             "strain: the target was not reached); the presets with their own criteria, and "
+             "the points without diagnostics steady over 10 strain (their wall mu* has no "
+             "target). The cost is the run's CPU seconds from the random deposit to that answer "
+             "(preparation included): the time to a trusted answer. The deviation is from the "
+             "reference of the same I_g (gear3, dt = tau_c/200, kappa = 1e4, H ~ 26 d, 1000 "
+             "grains), with the errors of both combined. The errors are the steady part's "
+             "statistical inefficiency (core/statistics.h); `± ?` where the run is too short "
+             "to estimate one. The errors of nu can be too small by up to a third where slow "
+             "modes are longer than the run (docs/coverage.md, Slow modes): the seed scatter "
+             "below is the check.", "",
              "Regenerate: `make accuracy` (validation/accuracy.py; "
              f"this run took {wall_seconds / 60:.0f} min wall time on a shared 2-core machine, "
              "where CPU seconds are the robust measure).", ""]
@@ -249,7 +271,8 @@ def write_doc(rows, windows, wall_seconds, figure, failures):
             dev_mu = dev_nu = "—"
         lines.append(f"| {r['inertial_number']:g} | {changed(r['setting'])} | "
                      f"{r['cpu_seconds']:.0f} | {r['strain']:.1f}"
-                     f"{'' if r['verdict'] == 'steady' else ' (' + r['verdict'] + ')'} | "
+                     f"{'' if r['verdict'] == 'steady' else ' (' + r['verdict'] + ')'}"
+                     f"{' cap' if r.get('stop_reason') == 'shear_strain' else ''} | "
                      f"{fmt(r['friction'], r['friction_error'])} | {dev_mu} | "
                      f"{fmt(r['solid_fraction'], r['solid_fraction_error'])} | {dev_nu} |")
     for f in failures:
@@ -265,8 +288,9 @@ def write_doc(rows, windows, wall_seconds, figure, failures):
     if scatter:
         lines += ["", "## Seed scatter", "",
                   "The same setting from three random deposits (seeds 1-3): the spread a "
-                  "deviation above must exceed to mean anything. It is several times the "
-                  "jackknife error of one run, which misses the slow excursions of a 26 d layer.",
+                  "deviation above must exceed to mean anything, and the check of one run's "
+                  "error: it includes the sample-to-sample scatter, which no time average of "
+                  "one sample can see.",
                   "", "| I_g | setting | mu* (three seeds) | sd mu* | nu | sd nu |",
                   "|---|---|---|---|---|---|"]
         for (i, _), g in sorted(scatter):
@@ -307,12 +331,12 @@ def plot(rows, path):
             if r["reference"] or f"{key}_deviation" not in r:
                 continue
             ax.errorbar(r["cpu_seconds"], abs(r[f"{key}_deviation"]),
-                        yerr=r[f"{key}_deviation_error"], fmt="o",
+                        yerr=r[f"{key}_deviation_error"] or 0, fmt="o",
                         color={0.01: "C0", 0.1: "C1", 0.3: "C2"}.get(r["inertial_number"], "k"))
             ax.annotate(changed(r["setting"]), (r["cpu_seconds"], abs(r[f"{key}_deviation"])),
                         fontsize=6, xytext=(3, 3), textcoords="offset points")
         ax.set_xscale("log")
-        ax.set_xlabel("CPU seconds to a steady result")
+        ax.set_xlabel("CPU seconds to mu* +- 0.005")
         ax.set_ylabel(label)
     axes[0].set_title("I_g = 0.01 (blue), 0.1 (orange), 0.3 (green)", fontsize=8)
     fig.tight_layout()

@@ -236,15 +236,17 @@ def main():
         browser.screenshot(os.path.join(shots, "run-after-set.png"))
         # The wall's drive switched from I_g to a prescribed stress ratio: the patch's one key
         # replaces the other in the API, and the drive card says so once it is in effect.
+        # S/P = 0.3, below this layer's mu* (about 0.35 at I_g = 0.1): the wall slows down and
+        # the run goes on (well above mu* it would run away and fail the run).
         assert js("document.getElementById('set-drive').value") == "inertial_number"
         js("document.getElementById('set-drive').value = 'stress_ratio';"
-           "document.getElementById('set-drive-value').value = '0.45';"
+           "document.getElementById('set-drive-value').value = '0.3';"
            "document.getElementById('set-submit').click()")
         browser.wait(lambda: api(port, f"/v1/runs/{run_id}")["status"]["observed_generation"] == 3,
                      "the run taking generation 3 (stress control)")
         control = api(port, f"/v1/runs/{run_id}")["spec"]["control"]
-        assert control.get("stress_ratio") == 0.45 and "inertial_number" not in control, control
-        browser.wait(lambda: js("document.querySelector('[data-card=drive] .v').textContent") == "S/P = 0.45",
+        assert control.get("stress_ratio") == 0.3 and "inertial_number" not in control, control
+        browser.wait(lambda: js("document.querySelector('[data-card=drive] .v').textContent") == "S/P = 0.3",
                      "the drive card showing S/P")
 
         # 4. The runs list, then a bad scene.

@@ -19,7 +19,7 @@ import numpy as np
 _UNIT = re.compile(r"^(?P<name>[^\[]+)\[(?P<unit>[^\]]*)\]$")
 
 #: Word columns of the run files: kept as strings.
-WORD_COLUMNS = frozenset({"phase", "steady", "averaged_over"})
+WORD_COLUMNS = frozenset({"phase", "steady", "flow", "averaged_over"})
 #: Count columns: int64.
 COUNT_COLUMNS = frozenset({"step", "contacts"})
 

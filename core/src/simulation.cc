@@ -301,13 +301,7 @@ void Simulation::move_walls() {
   // Under stress control the predictor has moved the wall along x already.
   if (!wall_integrated()) walls_.offset = wrap(walls_.offset + walls_.velocity * dt_, length_);
   if (pressure_control_) walls_.height += walls_.height_rate * dt_;
-  for (std::size_t k = 0; k < top_reference_x_.size(); ++k) {
-    const std::size_t i = grains_.top_begin + k;
-    grains_.x[i] = wrap(top_reference_x_[k] + walls_.offset, length_);
-    grains_.y[i] = walls_.height;
-    grains_.vx[i] = walls_.velocity;
-    grains_.vy[i] = pressure_control_ ? walls_.height_rate : 0.0;
-  }
+  place_top_wall();
 }
 
 void Simulation::update_neighbors() {

@@ -7,6 +7,7 @@
 #include <sstream>
 #include <vector>
 
+#include "dense_stress_packing.h"
 #include "shearcell/core/shear_run.h"
 
 namespace shearcell {
@@ -16,16 +17,7 @@ namespace {
 // needs S/P above mu*_min of about 0.25, driven by S/P from the start of shear.
 ShearRunDef dense_stress_run(double stress_ratio, double max_time) {
   ShearRunDef def;
-  SimulationDef& sim = def.simulation;
-  sim.seed = 11;
-  sim.grains.count = 300;
-  sim.cell.length = 15;
-  sim.preparation.kind = PreparationKind::dense;
-  sim.preparation.window = 2.0;
-  sim.numerics.integrator = IntegratorKind::velocity_verlet;
-  sim.numerics.time_step = 0.04;
-  sim.control.inertial_number.reset();
-  sim.control.stress_ratio = stress_ratio;
+  def.simulation = testing::dense_stress_packing(stress_ratio);
   def.monitor = shear_monitor_config(0.25, 0.005, 0.25, 10, 1e-3);
   def.shear_strain = 1e6;  // the strain cap out of the way: max_time ends these runs
   def.max_time = max_time;

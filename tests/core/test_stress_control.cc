@@ -10,6 +10,7 @@
 #include <sstream>
 #include <vector>
 
+#include "dense_stress_packing.h"
 #include "shearcell/core/shear_run.h"
 #include "shearcell/core/simulation.h"
 
@@ -212,17 +213,7 @@ TEST(StressControlSwitch, VelocityToStressToVelocityHasNoJump) {
 // velocity over the last 50 sqrt(m/P) is below 1e-6 d sqrt(P/m), an inertial number
 // V / H sqrt(m/P) under 5e-8 (1e-8 measured).
 TEST(StressControlThreshold, BelowTheThresholdTheWallStops) {
-  SimulationDef def;
-  def.seed = 11;
-  def.grains.count = 300;
-  def.cell.length = 15;
-  def.preparation.kind = PreparationKind::dense;
-  def.preparation.window = 2.0;
-  def.numerics.integrator = IntegratorKind::velocity_verlet;
-  def.numerics.time_step = 0.04;
-  def.control.inertial_number.reset();
-  def.control.stress_ratio = 0.1;
-  Simulation sim(def);
+  Simulation sim(testing::dense_stress_packing(0.1));
   while (sim.phase() == Phase::compression) sim.step();
   ASSERT_TRUE(sim.preparation().converged);
   EXPECT_EQ(sim.walls().velocity, 0.0) << "a dense preparation leaves the wall at rest";

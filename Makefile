@@ -14,7 +14,7 @@ FUZZ_PACKAGES := clang libclang-rt-14-dev
 TEST_PACKAGES := python3-meshio python3-zmq python3-matplotlib python3-websocket chromium openssl prometheus $(FUZZ_PACKAGES)
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench worker-load vs-lammps accuracy stability coverage slow-modes bench-instructions finite-size all deps configure build tools run run-offline test clean validation validation-quick
+.PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench worker-load vs-lammps accuracy stability coverage slow-modes bench-instructions finite-size threshold all deps configure build tools run run-offline test clean validation validation-quick
 
 # $(call install-missing,PACKAGES): installs the Debian packages of the list that are missing.
 install-missing = missing=""; for p in $(1); do \
@@ -192,6 +192,13 @@ slow-modes: tools
 # (docs/finite-size.md; about 40 CPU minutes). Standard library only.
 finite-size: tools
 	$(VALIDATION_PYTHON) validation/finite_size.py --cli $(BUILD_DIR)/client/shearcell
+
+# The flow threshold under stress control (issue 18): mu_start and mu_stop of S/P ramps against
+# the rate, mu, e and the cell, the velocity-controlled mu*_min of the same cells, constant S/P
+# against that law, the creep rate (docs/threshold.md, docs/figures/threshold/; about 35 CPU
+# minutes, niced, 2 jobs). Needs numpy and matplotlib.
+threshold: tools
+	/usr/bin/python3 validation/threshold.py --cli $(BUILD_DIR)/client/shearcell
 
 # The headless Slurm sweep's throughput (bench/slurm_array.sh, docs/slurm-sweep.md): 8 short
 # standard runs as a job array on the localhost cluster against one after another. Root.

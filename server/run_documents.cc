@@ -88,78 +88,31 @@ json list_page_json(const ListPage& page) {
   return {{"runs", runs}, {"next_page_token", page.next_page_token}};
 }
 
-namespace {
-
-/// The columns of an observables page, each a time-series column under its obs/v1 name.
-constexpr std::pair<const char*, const char*> kObservableColumns[] = {
-    {"step", "step"},
-    {"time", "time"},
-    {"strain", "shear_strain"},
-    {"height", "height"},
-    {"kinetic_energy", "kinetic_energy"},
-    {"solid_fraction", "bulk_solid_fraction"},
-    {"friction", "bulk_friction"},
-    {"inertial_number", "bulk_inertial_number"},
-    {"coordination", "coordination"},
-    {"wall_pressure", "wall_pressure"},
-    {"wall_shear_stress", "wall_shear_stress"},
-    {"steady", "steady"},
-};
-
-/// The time-series column of each page column, in page order.
-const std::vector<const proto::Column<proto::SeriesRow>*>& page_columns() {
-  static const std::vector<const proto::Column<proto::SeriesRow>*> columns = [] {
-    std::vector<const proto::Column<proto::SeriesRow>*> out;
-    for (const auto& [name, series_name] : kObservableColumns) {
-      for (const auto& c : proto::series_columns())
-        if (std::string_view(c.name) == series_name) out.push_back(&c);
-    }
-    return out;
-  }();
-  return columns;
-}
-
-}  // namespace
-
 const std::vector<std::string>& ObservableSamples::column_names() {
   static const std::vector<std::string> names = [] {
     std::vector<std::string> out;
-    for (const auto& [name, series_name] : kObservableColumns) out.emplace_back(name);
+    for (const auto& c : proto::observable_columns()) out.emplace_back(c.name);
     return out;
   }();
   return names;
 }
 
 json ObservableSamples::to_json() const {
-  json columns = json::object();
-  const std::vector<std::string>& names = column_names();
-  for (std::size_t k = 0; k < names.size(); ++k) {
-    const proto::Column<proto::SeriesRow>& c = *page_columns()[k];
-    json values = json::array();
-    for (const proto::SeriesRow& row : rows) values.push_back(proto::cell_json(c.get(row), c.format));
-    columns[names[k]] = std::move(values);
-  }
   return {{"run", run},
           {"since_step", since_step},
           {"next_since_step", next_since_step},
-          {"columns", columns}};
+          {"columns", proto::columns_json(proto::observable_columns(), rows)}};
 }
 
 std::string ObservableSamples::to_csv() const {
+  // The page's names, without units: the header is the JSON document's keys.
   std::string out;
   for (const std::string& name : column_names()) {
     if (!out.empty()) out += ',';
     out += name;
   }
   out += '\n';
-  for (const proto::SeriesRow& row : rows) {
-    std::string line;
-    for (const auto* c : page_columns()) {
-      if (!line.empty()) line += ',';
-      line += proto::cell_text(c->get(row), c->format);
-    }
-    out += line + '\n';
-  }
+  for (const proto::SeriesRow& row : rows) out += proto::csv_line(proto::observable_columns(), row);
   return out;
 }
 

@@ -42,8 +42,6 @@ double seconds_since(Clock::time_point t) {
   return std::chrono::duration<double>(Clock::now() - t).count();
 }
 
-json finite_or_null(double v) { return std::isfinite(v) ? json(v) : json(); }
-
 std::string format_number(double v) {
   char text[32];
   std::snprintf(text, sizeof text, "%.4g", v);
@@ -587,12 +585,10 @@ class RunDriver::Impl {
   }
 
   void on_sample(const RunSample& s) {
-    if (s.phase != Phase::shear || !s.instant) return;
-    json body = proto::instant_to_json(*s.instant);
-    body["wall_pressure"] = finite_or_null(s.wall_pressure);
-    body["wall_shear_stress"] = finite_or_null(s.wall_shear_stress);
-    body["steady"] = proto::verdict_name(s.verdict);
-    publish(EventKind::obs, std::move(body), s.step, s.time);
+    // Every shear sample, the time samples of a stress-controlled wall too (their bulk
+    // columns null): the rows of the observables page, so a gap is filled from it.
+    if (s.phase != Phase::shear) return;
+    publish(EventKind::obs, proto::obs_json(proto::series_row(s)), s.step, s.time);
   }
 
   void apply_control(const proto::Control& c, std::uint64_t generation, json source,

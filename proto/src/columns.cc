@@ -3,6 +3,8 @@
 #include <charconv>
 #include <cmath>
 #include <cstdio>
+#include <string_view>
+#include <utility>
 
 #include "shearcell/proto/run_outputs.h"
 
@@ -140,6 +142,52 @@ const ColumnTable<AngularRow>& angular_columns() {
 }
 
 #undef SHEARCELL_NUMBER
+
+const ColumnTable<SeriesRow>& observable_columns() {
+  // Page name, then the series column it shows: the names obs/v1 has had since before the
+  // series grew its bulk_ prefixes, and the stress control's columns under their own names.
+  static constexpr std::pair<const char*, const char*> kPageNames[] = {
+      {"step", "step"},
+      {"time", "time"},
+      {"strain", "shear_strain"},
+      {"height", "height"},
+      {"kinetic_energy", "kinetic_energy"},
+      {"solid_fraction", "bulk_solid_fraction"},
+      {"friction", "bulk_friction"},
+      {"inertial_number", "bulk_inertial_number"},
+      {"coordination", "coordination"},
+      {"wall_pressure", "wall_pressure"},
+      {"wall_shear_stress", "wall_shear_stress"},
+      {"steady", "steady"},
+      {"wall_velocity", "wall_velocity"},
+      {"stress_ratio", "stress_ratio"},
+      {"wall_inertial_number", "wall_inertial_number"},
+      {"flow", "flow"},
+  };
+  static const ColumnTable<SeriesRow> table = [] {
+    ColumnTable<SeriesRow> out;
+    for (const auto& [page_name, series_name] : kPageNames) {
+      for (const Column<SeriesRow>& c : series_columns()) {
+        if (std::string_view(c.name) != series_name) continue;
+        Column<SeriesRow> column = c;
+        column.name = page_name;
+        out.push_back(column);
+      }
+    }
+    return out;
+  }();
+  return table;
+}
+
+nlohmann::json obs_json(const SeriesRow& row) {
+  nlohmann::json body = nlohmann::json::object();
+  for (const Column<SeriesRow>& c : observable_columns()) {
+    const std::string_view name = c.name;
+    if (name == "step" || name == "time") continue;
+    body[c.name] = cell_json(c.get(row), c.format);
+  }
+  return body;
+}
 
 std::string cell_text(const Cell& cell, CellFormat format) {
   char text[40];

@@ -65,16 +65,6 @@ nlohmann::json observables_to_json(const Observables& o) {
   return j;
 }
 
-nlohmann::json instant_to_json(const InstantObservables& now) {
-  return {{"strain", now.strain},
-          {"height", now.height},
-          {"kinetic_energy", now.kinetic_energy},
-          {"solid_fraction", number(now.solid_fraction)},
-          {"friction", number(now.friction)},
-          {"inertial_number", number(now.inertial_number)},
-          {"coordination", number(now.coordination)}};
-}
-
 std::string profiles_csv(const Observables& o) {
   return csv_text(profile_columns(), o.profile);
 }

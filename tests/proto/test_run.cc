@@ -22,6 +22,7 @@
 #include <tuple>
 #include <vector>
 
+#include "shearcell/proto/columns.h"
 #include "shearcell/proto/observables_output.h"
 #include "shearcell/proto/provenance.h"
 #include "shearcell/proto/run.h"
@@ -1258,19 +1259,44 @@ TEST(Messages, ControlAnnouncementCarriesGenerationAndSetpoints) {
             message_schema("state").root->at("x-topic"));
 }
 
-TEST(Messages, ObsBodyIsInstantObservablesPlusWallsAndVerdict) {
+TEST(Messages, ObsBodyIsTheObservableColumnsWithoutStepAndTime) {
+  // obs/v1 is made from the observables page's columns (columns.h), step and time in the
+  // envelope: its keys are the schema's, all required, stress control's included.
   const std::set<std::string> props = property_names(message_schema("obs"));
-  std::set<std::string> rest = props;
-  for (const std::string& k : keys_of(instant_to_json(InstantObservables{}))) {
+  EXPECT_EQ(keys_of(obs_json(SeriesRow{})), props);
+  EXPECT_EQ(required_names(message_schema("obs")), props);
+  for (const char* k : {"wall_velocity", "stress_ratio", "wall_inertial_number", "flow"})
     EXPECT_TRUE(props.count(k)) << k;
-    rest.erase(k);
-  }
-  EXPECT_EQ(rest, (std::set<std::string>{"wall_pressure", "wall_shear_stress", "steady"}));
+  std::set<std::string> page;
+  for (const auto& c : observable_columns()) page.insert(c.name);
+  page.erase("step");
+  page.erase("time");
+  EXPECT_EQ(page, props);
   std::set<std::string> verdicts;
   for (const auto& v : message_schema("obs").node->at("properties").at("steady").at("enum")) {
     verdicts.insert(v);
   }
   EXPECT_EQ(verdicts, (std::set<std::string>{"unknown", "transient", "steady"}));
+  std::set<std::string> conditions;
+  for (const auto& v : message_schema("obs").node->at("properties").at("flow").at("enum")) {
+    conditions.insert(v);
+  }
+  EXPECT_EQ(conditions, (std::set<std::string>{"unknown", "flowing", "jammed"}));
+  // A stress-controlled sample: its values, a word for the condition, null for what is not
+  // finite (a time sample's bulk columns).
+  SeriesRow row;
+  row.shearing = true;
+  row.wall_velocity = 0.25;
+  row.stress_ratio = 0.3;
+  row.wall_inertial_number = 1e-3;
+  row.flow = FlowState::jammed;
+  row.bulk_friction = std::nan("");
+  const json body = obs_json(row);
+  EXPECT_EQ(body.at("wall_velocity"), 0.25);
+  EXPECT_EQ(body.at("stress_ratio"), 0.3);
+  EXPECT_EQ(body.at("wall_inertial_number"), 1e-3);
+  EXPECT_EQ(body.at("flow"), "jammed");
+  EXPECT_TRUE(body.at("friction").is_null());
 }
 
 TEST(Messages, ProfileColumnsAreThoseOfProfilesCsv) {

@@ -3,7 +3,9 @@
 // sockets, stopped with SIGTERM (or killed with SIGKILL to stage a crash). The scenes are
 // tiny (100 grains, about a second to shear to a strain of 0.5) so the whole binary stays
 // well under a minute; the "long" runs are cancelled as soon as they have served their turn.
+#include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstring>
 #include <functional>
 #include <map>
@@ -146,7 +148,8 @@ TEST_F(DaemonTest, SubmittedRunSucceedsAndServesItsData) {
   std::getline(lines, header);
   EXPECT_EQ(header,
             "step,time,strain,height,kinetic_energy,solid_fraction,friction,inertial_number,coordination,"
-            "wall_pressure,wall_shear_stress,steady");
+            "wall_pressure,wall_shear_stress,steady,wall_velocity,stress_ratio,wall_inertial_number,"
+            "flow");
   std::vector<std::uint64_t> steps;
   while (std::getline(lines, line)) steps.push_back(std::stoull(line.substr(0, line.find(','))));
   ASSERT_GE(steps.size(), 5u);  // a sample every 0.05 of strain up to 0.5
@@ -228,6 +231,111 @@ TEST_F(DaemonTest, SubmittedRunSucceedsAndServesItsData) {
   EXPECT_EQ(last["items"][0], log["items"].back());
   expect_problem(c.Get(("/v1/runs/" + id + "/logs?tail=-1").c_str()), 400, "INVALID_ARGUMENT",
                  "tail");
+}
+
+/// The values of obs/v1 `body` and of the observables page's row `k` agree: the same column
+/// table made both (the page's rows may have been through timeseries.csv's 10 digits).
+void expect_sample_is_page_row(const json& body, const json& columns, std::size_t k) {
+  for (const auto& [key, value] : body.items()) {
+    SCOPED_TRACE(key);
+    ASSERT_TRUE(columns.contains(key));
+    const json& cell = columns[key][k];
+    if (value.is_number() && cell.is_number()) {
+      EXPECT_NEAR(value.get<double>(), cell.get<double>(),
+                  1e-9 * std::max(1.0, std::abs(value.get<double>())));
+    } else {
+      EXPECT_EQ(value, cell);
+    }
+  }
+}
+
+TEST_F(DaemonTest, StressControlledRunStreamsWallVelocityStressRatioAndFlow) {
+  // S/P = 0.3 on the tiny loose packing, sampled every 0.5 sqrt(m/P) (a strain sample only
+  // every 0.5 of strain) with a Flowing / Jammed window of 2: ends at max_time.
+  json scene = tiny_scene(5000);
+  scene["control"] = {{"stress_ratio", 0.3}};
+  scene["run"]["max_time"] = 8;
+  scene["run"]["sample_every_time"] = 0.5;
+  scene["run"]["sample_every_strain"] = 0.5;
+  scene["run"]["flow"] = {{"window", 2}};
+  zmq::context_t context;
+  zmq::socket_t sub(context, zmq::socket_type::sub);
+  sub.set(zmq::sockopt::subscribe, "r/");
+  sub.connect(daemon().zmq_endpoint("data"));
+  std::this_thread::sleep_for(300ms);
+  httplib::Client c = http();
+  const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
+  const std::vector<SseEvent> events = read_events(daemon(), id, std::nullopt);
+  const json done = wait_state(c, id, "SUCCEEDED");
+  const auto published = receive(sub, 30s, [&](const std::vector<Published>& got) {
+    for (const Published& p : got) {
+      if (p.topic == "r/" + id + "/state/" && p.header["type"] == "state/v1" &&
+          p.body["status"]["state"] == "SUCCEEDED")
+        return true;
+    }
+    return false;
+  });
+
+  const json page = body_of(c.Get(("/v1/runs/" + id + "/observables").c_str()));
+  const json& columns = page["columns"];
+  const std::size_t n = columns["step"].size();
+  ASSERT_GE(n, 10u);
+  for (const char* key : {"wall_velocity", "stress_ratio", "wall_inertial_number", "flow"}) {
+    ASSERT_EQ(columns[key].size(), n) << key;
+  }
+  // The page: the applied S/P, the wall's velocity, and the condition by the criterion.
+  std::size_t time_samples = 0, known = 0;
+  for (std::size_t k = 0; k < n; ++k) {
+    SCOPED_TRACE(k);
+    EXPECT_NEAR(columns["stress_ratio"][k].get<double>(), 0.3, 1e-12);
+    EXPECT_TRUE(columns["wall_velocity"][k].is_number());
+    const std::string flow = columns["flow"][k];
+    const json& wall_inertial = columns["wall_inertial_number"][k];
+    if (flow == "unknown") {
+      EXPECT_TRUE(wall_inertial.is_null());
+    } else {
+      ++known;
+      ASSERT_TRUE(wall_inertial.is_number());
+      EXPECT_EQ(flow, wall_inertial.get<double>() < 1e-5 ? "jammed" : "flowing");
+    }
+    if (columns["friction"][k].is_null()) ++time_samples;
+  }
+  EXPECT_EQ(columns["flow"][0], "unknown");  // before one window of shear
+  EXPECT_GT(known, n / 2);
+  EXPECT_GT(time_samples, 0u) << "the time samples of stress control are on the page";
+  // The summary's condition is the last sample's.
+  const json summary =
+      json::parse(c.Get(("/v1/runs/" + id + "/files/summary.json").c_str())->body);
+  EXPECT_EQ(summary["flow"]["condition"], columns["flow"][n - 1]);
+  const auto csv = c.Get(("/v1/runs/" + id + "/observables?format=csv").c_str());
+  ASSERT_TRUE(csv && csv->status == 200) << describe(csv);
+  EXPECT_NE(csv->body.find(",0.3,"), std::string::npos);
+
+  // obs/v1 on ZeroMQ and on the event stream: every sample of the page, time samples too,
+  // with the page's values.
+  const auto row_of = [&](std::uint64_t step) {
+    for (std::size_t k = 0; k < n; ++k)
+      if (columns["step"][k] == step) return k;
+    ADD_FAILURE() << "no page row at step " << step;
+    return std::size_t{0};
+  };
+  std::size_t zmq_obs = 0;
+  for (const Published& p : published) {
+    if (p.topic != "r/" + id + "/obs/") continue;
+    ++zmq_obs;
+    const std::size_t k = row_of(p.header["step"]);
+    EXPECT_NEAR(p.header["sim_time"].get<double>(), columns["time"][k].get<double>(), 1e-6);
+    expect_sample_is_page_row(p.body, columns, k);
+  }
+  EXPECT_EQ(zmq_obs, n);
+  std::size_t sse_obs = 0;
+  for (const SseEvent& e : events) {
+    if (e.event != "obs") continue;
+    ++sse_obs;
+    expect_sample_is_page_row(e.data["body"], columns, row_of(e.data["header"]["step"]));
+  }
+  EXPECT_EQ(sse_obs, n);
+  EXPECT_EQ(done["status"]["state"], "SUCCEEDED");
 }
 
 TEST_F(DaemonTest, SubmitWithAKnownRequestIdReturnsThatRun) {

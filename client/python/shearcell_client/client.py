@@ -447,7 +447,10 @@ class Client:
         ``generation``, ``step``, ``time`` in T, ``strain``, ``control``, ``source``), ``obs``
         (a sample: ``strain``, ``height`` d, ``kinetic_energy`` m d^2/T^2,
         ``solid_fraction``, ``friction`` mu* of the central layer, ``coordination``,
-        ``wall_pressure`` and ``wall_shear_stress`` m/T^2, ``steady``), ``profile`` (the
+        ``wall_pressure`` and ``wall_shear_stress`` m/T^2, ``steady``, ``wall_velocity`` d/T,
+        ``stress_ratio`` the applied S/P (None under velocity control),
+        ``wall_inertial_number`` and ``flow``: ``flowing``, ``jammed`` or ``unknown``;
+        under stress control time samples too, their bulk values None), ``profile`` (the
         profile/v1 arrays), ``log`` (``level``, ``source``, ``message``) or ``resync`` (the
         events after ``last_event_id`` were no longer buffered: the next state is current,
         samples in between are in :meth:`observables`). ``header`` is the ZeroMQ envelope
@@ -493,7 +496,9 @@ class Client:
         :class:`~shearcell_client.tables.Table`: ``step``, ``time`` (T), then obs/v1's keys
         (``strain``, ``height`` d, ``kinetic_energy`` m d^2/T^2, ``solid_fraction``,
         ``friction``, ``coordination``, ``wall_pressure`` m/T^2, ``wall_shear_stress``
-        m/T^2, ``steady``). ``meta["next_since_step"]`` continues it later."""
+        m/T^2, ``steady``, ``wall_velocity`` d/T, ``stress_ratio`` (the applied S/P, nan
+        under velocity control), ``wall_inertial_number``, ``flow`` (``flowing``,
+        ``jammed`` or ``unknown``)). ``meta["next_since_step"]`` continues it later."""
         from .tables import OBSERVABLE_UNITS, from_json_columns
         columns: Dict[str, list] = {}
         step = since_step

@@ -26,8 +26,10 @@ COUNT_COLUMNS = frozenset({"step", "contacts"})
 #: Units of the observables page columns (obs/v1, messages/obs.schema.json).
 OBSERVABLE_UNITS = {
     "step": "steps", "time": "T", "strain": "", "height": "d", "kinetic_energy": "m*d^2/T^2",
-    "solid_fraction": "", "friction": "", "coordination": "contacts per grain",
-    "wall_pressure": "m/T^2", "wall_shear_stress": "m/T^2", "steady": "",
+    "solid_fraction": "", "friction": "", "inertial_number": "",
+    "coordination": "contacts per grain", "wall_pressure": "m/T^2", "wall_shear_stress": "m/T^2",
+    "steady": "", "wall_velocity": "d/T", "stress_ratio": "", "wall_inertial_number": "",
+    "flow": "",
 }
 
 #: Units of the profile/v1 arrays: those of profiles.csv (proto/OUTPUTS.md).

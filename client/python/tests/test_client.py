@@ -374,6 +374,12 @@ class PythonClientTest(unittest.TestCase):
         self.assertEqual(obs.rows, shear.rows)
         np.testing.assert_array_equal(obs["step"], shear["step"])
         np.testing.assert_allclose(obs["strain"], shear["shear_strain"], rtol=1e-8)
+        # The stress control's columns too: the wall's velocity, S/P (nan under velocity
+        # control) and the Flowing / Jammed condition as words.
+        np.testing.assert_allclose(obs["wall_velocity"], shear["wall_velocity"], rtol=1e-8)
+        self.assertTrue(np.all(np.isnan(obs["stress_ratio"])))
+        self.assertEqual(obs["flow"].tolist(), shear["flow"].tolist())
+        self.assertEqual(obs.units["wall_velocity"], "d/T")
         # Every sample since the watch began came as an event, once, in order.
         # (The page holds timeseries.csv's 10 digits, the events full doubles.)
         np.testing.assert_allclose(obs["strain"][len(obs["strain"]) - len(strains):], strains,

@@ -67,6 +67,14 @@ const ColumnTable<SeriesRow>& series_columns();
 const ColumnTable<ProfileRow>& profile_columns();
 const ColumnTable<AngularRow>& angular_columns();
 
+/// The columns of the daemon's observables page (GET /v1/runs/{id}/observables,
+/// observables_reply/v1): step and time, then the keys of obs/v1, each a column of
+/// series_columns() under its page name (strain: shear_strain, friction: bulk_friction, ...).
+const ColumnTable<SeriesRow>& observable_columns();
+/// The obs/v1 body of a shear sample: every observable column but step and time (which the
+/// envelope carries), numbers null where not finite.
+nlohmann::json obs_json(const SeriesRow& row);
+
 /// "name[unit]" or "name".
 template <typename Row>
 std::string column_header(const Column<Row>& c) {

@@ -15,7 +15,6 @@ inline constexpr const char* kObservablesFormat = "shearcell/observables/v1";
 
 /// Every bulk value as {"value", "dispersion", "error"} (null where undefined).
 nlohmann::json observables_to_json(const Observables& o);
-nlohmann::json instant_to_json(const InstantObservables& now);
 
 /// One row per bin; the first line names the columns with their units.
 std::string profiles_csv(const Observables& o);

@@ -1,5 +1,8 @@
 # The scene schema file, built in: parse_scene validates every scene against it (valijson).
 file(READ ${CMAKE_CURRENT_SOURCE_DIR}/scene.schema.json SCENE_SCHEMA_TEXT)
+# (A change of the schema re-runs the configure step, so the built-in copy follows it.)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS
+  ${CMAKE_CURRENT_SOURCE_DIR}/scene.schema.json)
 configure_file(src/scene_schema.cc.in ${CMAKE_CURRENT_BINARY_DIR}/generated/scene_schema.cc @ONLY)
 
 add_library(shearcell_proto

@@ -183,17 +183,20 @@ RunSample ShearRun::take_sample(bool strain_due) {
   const double inertial_time = 1.0 / std::sqrt(sim.setpoints().pressure);  // m = 1
   if (s.phase == Phase::shear && sim.wall_integrated() && s.height > 0) {
     const double wall_inertial_number = std::abs(s.wall_velocity) / s.height * inertial_time;
-    if (wall_inertial_number > kRunawayWallInertialNumber) {
+    // flow_condition.h, FlowConditionDef::runaway_inertial_number: why the cap.
+    const double cap = def_.flow.runaway_inertial_number;
+    if (wall_inertial_number > cap) {
       const Setpoints& set = sim.setpoints();
       std::ostringstream message;
       message << "the moving wall runs away under stress control at step " << s.step
               << " (t = " << s.time << "): its inertial number (V/H) sqrt(m/P) = "
-              << wall_inertial_number << " exceeds " << kRunawayWallInertialNumber
-              << ", past dense flow. The applied S/P = " << set.applied_shear_stress() / set.pressure
+              << wall_inertial_number << " exceeds run.flow.runaway_inertial_number = " << cap
+              << (cap == 1.0 ? " (the default), past dense flow" : "")
+              << ". The applied S/P = " << set.applied_shear_stress() / set.pressure
               << " (" << (set.drive == WallDrive::stress_ratio ? "stress_ratio" : "shear_stress")
-              << (protocol_active() ? ", from run.protocol" : "")
-              << ") is more than the layer resists at any rate of a dense flow (its mu*(I) stays "
-                 "below about 0.6 for mu = 0.4): lower the S/P, not the time step.";
+              << (protocol_active() ? ", from its protocol" : "")
+              << ") is more than the layer resists at that rate (its mu*(I) stays below about "
+                 "0.6 for mu = 0.4 up to I = 1): lower the S/P, not the time step.";
       throw SimulationError(message.str());
     }
   }

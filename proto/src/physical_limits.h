@@ -37,6 +37,12 @@ inline const Range kWallMassRange = Range::open_closed(0, 1e4).because(
     "",
     "M in units of the wall's own grains (about L m): the wall follows a change of stress "
     "within a strain of about I H M / (b L m) (core/src/simulation.cc), some 1e4 at 1e4");
+/// run.flow.runaway_inertial_number: the moving wall's (V/H) sqrt(m/P) past which a
+/// stress-controlled run fails (core/flow_condition.h).
+inline const Range kRunawayInertialNumberRange = Range::open_closed(0, 10).because(
+    "",
+    "past an inertial number of 10 the layer is a dilute collisional gas, far outside the "
+    "dense-flow laws; a wall that fast only accelerates until the blow-up guard stops it");
 inline const Range kBinWidthRange = Range::closed(0.05, 5).because(
     "narrower bins hold almost no grain centre, and their number, H / bin_width, sizes every "
     "profile",

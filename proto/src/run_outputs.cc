@@ -105,7 +105,8 @@ nlohmann::json flow_json(const FlowCondition& flow) {
           {"jammed_time", flow.jammed_time()},
           {"criterion",
            {{"window", flow.def().window},
-            {"jammed_inertial_number", flow.def().jammed_inertial_number}}},
+            {"jammed_inertial_number", flow.def().jammed_inertial_number},
+            {"runaway_inertial_number", flow.def().runaway_inertial_number}}},
           {"transitions", transitions}};
 }
 

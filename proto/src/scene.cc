@@ -359,9 +359,20 @@ void read_run(const Reader& r, RunDef& run) {
   r.number("sample_every_time", run.sample_every_time, Range::above(0));
   r.number("max_wall_seconds", run.max_wall_seconds, Range::at_least(0));
   r.number("max_time", run.max_time, Range::at_least(0));
-  const Reader flow = r.section("flow", {"window", "jammed_inertial_number"});
+  const Reader flow =
+      r.section("flow", {"window", "jammed_inertial_number", "runaway_inertial_number"});
   flow.number("window", run.flow.window, Range::open_closed(0, 1e6));
   flow.number("jammed_inertial_number", run.flow.jammed_inertial_number, Range::open(0, 1));
+  flow.number("runaway_inertial_number", run.flow.runaway_inertial_number,
+              detail::kRunawayInertialNumberRange);
+  if (run.flow.runaway_inertial_number <= run.flow.jammed_inertial_number) {
+    throw SceneError(flow.path_of("runaway_inertial_number") +
+                         ": must exceed run.flow.jammed_inertial_number (" +
+                         format_number(run.flow.jammed_inertial_number) +
+                         "): a wall faster than the cap fails the run, one slower than the "
+                         "threshold is jammed",
+                     flow.path_of("runaway_inertial_number"));
+  }
   const Reader protocol = r.section("protocol", {"kind", "from", "to", "rate", "hold"});
   StressProtocolDef& p = run.protocol;
   protocol.enumeration("kind", p.kind, kProtocolKinds);
@@ -647,7 +658,8 @@ json scene_to_json(const Scene& s) {
            {"max_time", s.run.max_time},
            {"flow",
             {{"window", s.run.flow.window},
-             {"jammed_inertial_number", s.run.flow.jammed_inertial_number}}},
+             {"jammed_inertial_number", s.run.flow.jammed_inertial_number},
+             {"runaway_inertial_number", s.run.flow.runaway_inertial_number}}},
            {"protocol",
             {{"kind", enum_name(s.run.protocol.kind, kProtocolKinds)},
              {"from", s.run.protocol.from},

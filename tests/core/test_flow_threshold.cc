@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <sstream>
+#include <string>
 #include <vector>
 
 #include "dense_stress_packing.h"
@@ -223,6 +224,37 @@ TEST(FlowThreshold, ARunawayWallFailsNamingTheStressRatio) {
     RecordProperty("message", what);
     const Simulation& sim = run.simulation();
     RecordProperty("shear_time", std::to_string(sim.time() - sim.preparation().shear_start_time));
+  }
+}
+
+
+// The cap is run.flow.runaway_inertial_number: at S/P = 0.5, which flows at I_w of about 0.05
+// under the default cap of 1, a cap of 0.02 fails the run at the first sample whose wall
+// inertial number (V/H) sqrt(m/P) exceeds 0.02, the message naming the key and the value.
+TEST(FlowThreshold, ALowerRunawayCapFailsTheRunAtItNamingTheKey) {
+  ShearRunDef def = dense_stress_run(0.5, 60);
+  def.flow.runaway_inertial_number = 0.02;
+  ShearRun run(def);
+  std::vector<double> wall_inertial;  // (V/H) sqrt(m/P) of each shear sample that passed
+  try {
+    while (run.advance(100000, [&](const RunSample& s) {
+      if (s.phase == Phase::shear) wall_inertial.push_back(std::abs(s.wall_velocity) / s.height);
+    }) == StopReason::none) {
+    }
+    FAIL() << "the run ended without failing";
+  } catch (const SimulationError& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("runs away"), std::string::npos) << what;
+    EXPECT_NE(what.find("run.flow.runaway_inertial_number = 0.02"), std::string::npos) << what;
+    EXPECT_NE(what.find("S/P = 0.5"), std::string::npos) << what;
+    ASSERT_FALSE(wall_inertial.empty());
+    for (const double i : wall_inertial) EXPECT_LE(i, 0.02);  // P = 1: sqrt(m/P) = 1
+    const Simulation& sim = run.simulation();
+    const double v = std::abs(sim.walls().velocity) / sim.walls().height;
+    EXPECT_GT(v, 0.02) << "it failed at the cap";
+    EXPECT_LT(v, 0.05) << "at the cap, not after a runaway";
+    EXPECT_LT(sim.time() - sim.preparation().shear_start_time, 60.0);
+    RecordProperty("message", what);
   }
 }
 

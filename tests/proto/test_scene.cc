@@ -165,6 +165,26 @@ TEST(SceneErrors, TargetErrorsNameBulkValuesAndArePositive) {
                "run.target_error: expected an object");
 }
 
+// run.flow.runaway_inertial_number caps a stress-controlled wall's inertial number: default 1,
+// (0, 10], above run.flow.jammed_inertial_number; a bad value is refused naming the key.
+TEST(SceneErrors, TheRunawayCapIsAKeyWithARange) {
+  EXPECT_EQ(Scene{}.run.flow.runaway_inertial_number, 1.0);
+  EXPECT_EQ(parse_scene(json::object()).run.flow.runaway_inertial_number, 1.0);
+  const Scene s = parse_scene({{"run", {{"flow", {{"runaway_inertial_number", 0.3}}}}}});
+  EXPECT_EQ(s.run.flow.runaway_inertial_number, 0.3);
+  EXPECT_EQ(scene_to_json(s)["run"]["flow"]["runaway_inertial_number"], 0.3);
+  EXPECT_EQ(parse_scene(scene_to_json(s)), s);
+  expect_error_containing({{"run", {{"flow", {{"runaway_inertial_number", 0}}}}}},
+                          "run.flow.runaway_inertial_number", "(0, 10]");
+  expect_error_containing({{"run", {{"flow", {{"runaway_inertial_number", 11}}}}}},
+                          "run.flow.runaway_inertial_number", "dilute collisional gas");
+  expect_error_containing({{"run", {{"flow", {{"runaway_inertial_number", "fast"}}}}}},
+                          "run.flow.runaway_inertial_number", "expected a number");
+  expect_error_containing(
+      {{"run", {{"flow", {{"runaway_inertial_number", 1e-3}, {"jammed_inertial_number", 1e-2}}}}}},
+      "run.flow.runaway_inertial_number", "must exceed run.flow.jammed_inertial_number (0.01)");
+}
+
 // run.protocol prescribes S/P over the shear phase: the control block's drive becomes
 // stress_ratio = protocol.from; another drive, another S/P and bad values are refused naming
 // the key; the protocol round-trips.
@@ -293,6 +313,7 @@ Scene every_field_changed() {
   s.run.sample_every_time = 0.25;
   s.run.max_wall_seconds = 3600;
   s.run.max_time = 250;
+  s.run.flow.runaway_inertial_number = 0.5;
   s.steady_state = {0.25, 0.01, 2.0, 20, 0.002};
   return s;
 }
@@ -721,7 +742,8 @@ TEST(SceneSchema, DefaultsMatchDefaultScene) {
     EXPECT_EQ(prop.at("default"), emitted.at(pointer(p)));
     ++compared;
   });
-  EXPECT_EQ(compared, 53);  // run.max_time, run.flow's two and run.protocol's five the 46th to 53rd
+  // run.max_time, run.flow's two and run.protocol's five the 46th to 53rd, the runaway cap 54th
+  EXPECT_EQ(compared, 54);
 }
 
 TEST(SceneSchema, ClosedAndDocumentedEverywhere) {
@@ -762,7 +784,9 @@ bool out_of_range(const Path& path, const json& value) {
                               what.find("samples, more than") != std::string::npos ||
                               what.find("a block would hold no sample") != std::string::npos ||
                               what.find("would shear this layer") != std::string::npos ||
-                              what.find("before its first average") != std::string::npos;
+                              what.find("before its first average") != std::string::npos ||
+                              what.find("must exceed run.flow.jammed_inertial_number") !=
+                                  std::string::npos;
     EXPECT_TRUE(several_keys) << "unexpected error: " << what;
   }
   return false;

@@ -33,6 +33,13 @@ const char* flow_state_name(FlowState s);  ///< "unknown", "flowing", "jammed"
 struct FlowConditionDef {
   double window = 20;                    ///< W, in sqrt(m/P)
   double jammed_inertial_number = 1e-5;  ///< Jammed when I_w is below this
+  /// Under stress control a run fails (SimulationError naming this cap and the S/P) once the
+  /// moving wall's inertial number (V/H) sqrt(m/P) at a sample exceeds this. The default 1:
+  /// past I = 1 the layer is no longer a dense flow (the paper's collisional limit is I of
+  /// order 0.3; mu*(I) of mu = 0.4 grains stays below about 0.6 up to there), so the S/P is
+  /// more than the layer can resist and the wall would only accelerate until the blow-up
+  /// guard stopped it, blaming the time step. (Not part of the condition: ShearRun checks it.)
+  double runaway_inertial_number = 1.0;
   bool operator==(const FlowConditionDef&) const = default;
 };
 

@@ -107,13 +107,6 @@ struct FlowThresholds {
   double resolution = std::numeric_limits<double>::quiet_NaN();
 };
 
-/// Under stress control a run fails (SimulationError naming S/P) once the moving wall's
-/// inertial number (V/H) sqrt(m/P) at a sample exceeds this: past I = 1 the layer is no longer
-/// a dense flow (the paper's collisional limit is I of order 0.3; mu*(I) of mu = 0.4 grains
-/// stays below about 0.6 up to there), so the S/P is more than the layer can resist and the
-/// wall would only accelerate until the blow-up guard stopped it, blaming the time step.
-inline constexpr double kRunawayWallInertialNumber = 1.0;
-
 enum class StopReason : std::uint8_t { none, shear_strain, steady_strain, target_error, max_time };
 
 class ShearRun {

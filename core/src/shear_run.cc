@@ -15,10 +15,13 @@ namespace shearcell {
 namespace {
 
 // After the simulation's own checkpoint, so one file (one rename) keeps them consistent.
-// "SCRUNNR4": monitor v3, the statistics' restart, the flow condition and whether a live
-// change ended the S/P protocol; "SCRUNNR3" (no
-// flow condition: it starts afresh) is still read, an older runner part is not.
-constexpr char kRunnerMagic[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '4'};
+// "SCRUNNR5": monitor v3, the statistics' restart, the flow condition, whether a live change
+// ended the S/P protocol, and the protocol in force with its clock's start (a live change may
+// have started one); "SCRUNNR4" (the scene's protocol from the start of shear) and
+// "SCRUNNR3" (no flow condition: it starts afresh) are still read, an older runner part is
+// not.
+constexpr char kRunnerMagic[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '5'};
+constexpr char kRunnerMagic4[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '4'};
 constexpr char kRunnerMagic3[8] = {'S', 'C', 'R', 'U', 'N', 'N', 'R', '3'};
 // The kinetic energy's relative tolerance in the steady-state onset (shear_monitor_config).
 constexpr double kKineticEnergyTolerance = 0.05;
@@ -55,7 +58,8 @@ ShearRun::ShearRun(const ShearRunDef& def, std::unique_ptr<Simulation> sim)
       sim_(std::move(sim)),
       recorder_(def.observables),
       monitor_(def.monitor),
-      flow_(def.flow) {
+      flow_(def.flow),
+      protocol_(def.protocol) {
   next_time_sample_ = sim_->time();
   next_strain_sample_ = sim_->shear_strain();
   monitor_.reset(sim_->shear_strain());  // the recorder's block grid, from this strain
@@ -82,14 +86,14 @@ double ShearRun::shear_time() const {
 
 FlowThresholds ShearRun::thresholds() const {
   FlowThresholds out;
-  const StressProtocolDef& p = def_.protocol;
+  const StressProtocolDef& p = protocol_;
   if (p.kind == ProtocolKind::none) return out;
   const double inertial_time = 1.0 / std::sqrt(def_.simulation.control.pressure);  // m = 1
   const double shear_start = sim_->preparation().shear_start_time;
   const bool up = p.to > p.from, down = p.to < p.from;
   for (const FlowTransition& t : flow_.transitions()) {
     const double at = (t.time - shear_start) / inertial_time;
-    if (at < p.hold) continue;  // before S/P began to change
+    if (at < protocol_start_ + p.hold) continue;  // before S/P began to change
     if (up && std::isnan(out.mu_start) && t.from == FlowState::jammed && t.to == FlowState::flowing)
       out.mu_start = t.stress_ratio, out.mu_start_time = at;
     if (down && std::isnan(out.mu_stop) && t.from == FlowState::flowing && t.to == FlowState::jammed)
@@ -103,9 +107,15 @@ FlowThresholds ShearRun::thresholds() const {
 void ShearRun::apply_protocol() {
   // While shearing only; the preparation ends with the scene's control.stress_ratio (from).
   if (sim_->phase() != Phase::shear) return;
-  const double ratio = def_.protocol.stress_ratio(shear_time());
+  const double ratio = protocol_.stress_ratio(shear_time() - protocol_start_);
   const Setpoints& s = sim_->setpoints();
   if (s.drive != WallDrive::stress_ratio || s.stress_ratio != ratio) sim_->set_stress_ratio(ratio);
+}
+
+void ShearRun::start_protocol(const StressProtocolDef& p) {
+  protocol_ = p;
+  protocol_start_ = sim_->phase() == Phase::shear ? shear_time() : 0.0;
+  protocol_ended_ = false;
 }
 
 void ShearRun::set_targets(double shear_strain, double steady_strain,
@@ -258,6 +268,8 @@ void ShearRun::save(std::ostream& out) const {
   flow_.save(out);
   bytes::Writer protocol;
   protocol(protocol_ended_);
+  protocol(protocol_.kind), protocol(protocol_.from), protocol(protocol_.to),
+      protocol(protocol_.rate), protocol(protocol_.hold), protocol(protocol_start_);
   out.write(protocol.bytes().data(), static_cast<std::streamsize>(protocol.bytes().size()));
 }
 
@@ -267,7 +279,8 @@ std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& i
   char magic[8];
   const bool read = static_cast<bool>(in.read(magic, sizeof magic));
   const bool current = read && std::equal(magic, magic + 8, kRunnerMagic);
-  if (current || (read && std::equal(magic, magic + 8, kRunnerMagic3))) {
+  const bool version4 = read && std::equal(magic, magic + 8, kRunnerMagic4);
+  if (current || version4 || (read && std::equal(magic, magic + 8, kRunnerMagic3))) {
     bytes::Reader head(bytes::StreamSource(in), "runner checkpoint");
     head(run->next_time_sample_), head(run->next_strain_sample_);
     run->recorder_ = ObservablesRecorder::load(in);
@@ -276,10 +289,18 @@ std::unique_ptr<ShearRun> ShearRun::load(const ShearRunDef& def, std::istream& i
     bytes::Reader tail(bytes::StreamSource(in), "runner checkpoint");
     tail(r.step), tail(r.strain), tail(r.reason);
     if (r.reason.size() > 4096) throw CheckpointError("runner checkpoint is truncated or corrupt");
-    if (current) {
+    if (current || version4) {
       run->flow_ = FlowCondition::load(def.flow, in);
       bytes::Reader protocol(bytes::StreamSource(in), "runner checkpoint");
       protocol(run->protocol_ended_);
+      if (current) {
+        StressProtocolDef& p = run->protocol_;
+        protocol(p.kind), protocol(p.from), protocol(p.to), protocol(p.rate), protocol(p.hold);
+        protocol(run->protocol_start_);
+        if (p.kind != ProtocolKind::none && p.kind != ProtocolKind::ramp &&
+            p.kind != ProtocolKind::step)
+          throw CheckpointError("runner checkpoint is truncated or corrupt");
+      }
     }
   }
   // The precision of the loaded state, so that a resumed run stops where it would have.

@@ -11,9 +11,15 @@
 
 namespace shearcell::proto::detail {
 
-/// The keys of a control block (the stress control's two last: they came later).
+/// The keys of a control block (the stress control's two last: they came later), and
+/// `protocol`, a live S/P protocol, which only a control document or patch has (a scene's is
+/// run.protocol).
 inline const std::vector<std::string_view> kControlKeys = {
-    "pressure", "wall_velocity", "inertial_number", "gravity", "shear_stress", "stress_ratio"};
+    "pressure",     "wall_velocity", "inertial_number", "gravity",
+    "shear_stress", "stress_ratio",  "protocol"};
+/// The keys of an S/P protocol (core/stress_protocol.h): the scene's run.protocol and a
+/// control block's protocol.
+inline const std::vector<std::string_view> kProtocolKeys = {"kind", "from", "to", "rate", "hold"};
 
 /// The drives of the moving wall along x, of which a control block holds exactly one: two of
 /// velocity control, two of stress control (definition.h, WallDrive).
@@ -31,5 +37,12 @@ inline const Range kShearStressRange = Range::at_least(0);
 inline const Range kStressRatioRange = Range::closed(0, 10).because(
     "", "S/P is an applied friction coefficient: a dense layer resists at most about 1 (mu* "
         "at I = 1), so far above it the wall only accelerates without bound");
+
+/// A protocol's ramp rate |d(S/P)/dt|, per sqrt(m/P) of the scene's P.
+inline const Range kProtocolRateRange = Range::open_closed(0, 1).because(
+    "", "S/P is of order 1: a rate of 1 per sqrt(m/P) already crosses it within the grains' "
+        "own response time, so a faster ramp is a step (kind step)");
+/// A protocol's hold at `from`, in sqrt(m/P).
+inline const Range kProtocolHoldRange = Range::closed(0, 1e7);
 
 }  // namespace shearcell::proto::detail

@@ -45,6 +45,9 @@ using detail::Range;
 
 // The control keys and ranges are scene.cc's too: control_keys.h.
 using detail::kControlKeys;
+using detail::kProtocolHoldRange;
+using detail::kProtocolKeys;
+using detail::kProtocolRateRange;
 using detail::kGravityRange;
 using detail::kInertialNumberRange;
 using detail::kPressureRange;
@@ -288,6 +291,50 @@ auto& drive_value(C& c, std::string_view key) {
        "shear_stress and stress_ratio (stress control)");
 }
 
+// A control block's protocol (the keys and ranges of the scene's run.protocol; kind ramp or
+// step: null, not "none", removes one). Absent keys take run.protocol's defaults.
+StressProtocolDef read_protocol(const Object& control, const json& v) {
+  const Object o(v, control.path_of("protocol"), kProtocolKeys);
+  StressProtocolDef p;
+  const std::string kind = o.string("kind");
+  if (kind == "ramp") {
+    p.kind = ProtocolKind::ramp;
+  } else if (kind == "step") {
+    p.kind = ProtocolKind::step;
+  } else {
+    fail(o.path_of("kind"), "expected \"ramp\" or \"step\", got " + json_quoted(kind) +
+                                " (null in place of the protocol ends one)");
+  }
+  if (const json* x = o.find("from")) p.from = o.number("from", *x, kStressRatioRange);
+  if (const json* x = o.find("to")) p.to = o.number("to", *x, kStressRatioRange);
+  if (const json* x = o.find("rate")) p.rate = o.number("rate", *x, kProtocolRateRange);
+  if (const json* x = o.find("hold")) p.hold = o.number("hold", *x, kProtocolHoldRange);
+  return p;
+}
+
+json protocol_to_json(const StressProtocolDef& p) {
+  return {{"kind", p.kind == ProtocolKind::step ? "step" : "ramp"},
+          {"from", p.from},
+          {"to", p.to},
+          {"rate", p.rate},
+          {"hold", p.hold}};
+}
+
+// A protocol drives S/P from its `from`: the drive is stress_ratio = from, and a patch or
+// document that gives another drive, or another S/P, with it is refused naming both keys.
+void check_protocol_drive(const Object& o, const StressProtocolDef& p,
+                          const std::vector<std::string_view>& given, const Control& c) {
+  for (const std::string_view key : given) {
+    if (key == "stress_ratio" && c.stress_ratio && *c.stress_ratio == p.from) continue;
+    fail(o.path_of("protocol") + " and " + o.path_of(key),
+         key == "stress_ratio"
+             ? "the protocol starts from its own S/P: give stress_ratio = protocol.from (" +
+                   format_number(p.from) + ") or leave it out"
+             : "mutually exclusive: a protocol drives the wall by S/P (stress_ratio = "
+               "protocol.from); leave " + std::string(key) + " out");
+  }
+}
+
 Control read_control(const json& j, const std::string& path) {
   const Object o(j, path, kControlKeys);
   Control c;
@@ -297,6 +344,12 @@ Control read_control(const json& j, const std::string& path) {
   for (const std::string_view key : kDriveKeys) {
     drive_value(c, key) = o.optional_number(key, drive_range(key));
     if (drive_value(c, key)) given.push_back(key);
+  }
+  if (const json* v = o.find("protocol")) {
+    c.protocol = read_protocol(o, *v);
+    check_protocol_drive(o, *c.protocol, given, c);
+    c.stress_ratio = c.protocol->from;
+    return c;
   }
   if (given.size() > 1) fail_two_drives(o, given[0], given[1]);
   if (given.empty()) {
@@ -473,6 +526,7 @@ json control_to_json(const Control& c) {
   if (c.inertial_number) j["inertial_number"] = *c.inertial_number;
   if (c.shear_stress) j["shear_stress"] = *c.shear_stress;
   if (c.stress_ratio) j["stress_ratio"] = *c.stress_ratio;
+  if (c.protocol) j["protocol"] = protocol_to_json(*c.protocol);
   return j;
 }
 
@@ -501,6 +555,20 @@ Control merge_control(const Control& current, const json& patch) {
   std::vector<std::string_view> given;
   for (const std::string_view key : kDriveKeys)
     if (o.find(key)) given.push_back(key);
+  // A protocol: it replaces the drive with stress_ratio = its from; it goes on (the patch
+  // leaves it out, or gives it as it is) until a patch gives another drive or null.
+  if (const json* v = o.find("protocol")) {
+    const StressProtocolDef p = read_protocol(o, *v);
+    Control given_values;
+    for (const std::string_view key : given)
+      drive_value(given_values, key) = o.number(key, *o.find(key), drive_range(key));
+    check_protocol_drive(o, p, given, given_values);
+    for (const std::string_view other : kDriveKeys) drive_value(c, other).reset();
+    c.stress_ratio = p.from;
+    c.protocol = p;
+    return c;
+  }
+  if (!given.empty() || patch.contains("protocol")) c.protocol.reset();
   if (given.size() > 1) fail_two_drives(o, given[0], given[1]);
   for (const std::string_view key : kDriveKeys) {
     if (patch.contains(std::string(key)) && patch.at(std::string(key)).is_null())

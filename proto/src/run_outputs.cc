@@ -111,19 +111,22 @@ nlohmann::json flow_json(const FlowCondition& flow) {
 }
 
 nlohmann::json protocol_json(const ShearRun& run) {
-  const StressProtocolDef& p = run.def().protocol;
+  // The scene's run.protocol, or the one a live control change started last.
+  const StressProtocolDef& p = run.protocol();
   if (p.kind == ProtocolKind::none) return nullptr;
   const FlowThresholds found = run.thresholds();  // core/shear_run.h: the criterion's lag
   const bool active = run.protocol_active();
+  const double start = run.protocol_start();
   return {{"kind", p.kind == ProtocolKind::ramp ? "ramp" : "step"},
           {"from", p.from},
           {"to", p.to},
           {"rate", p.rate},
           {"hold", p.hold},
           {"active", active},
+          {"start_time", start},
           {"shear_time", run.shear_time()},
-          {"end_time", p.end_time()},
-          {"stress_ratio", active ? nlohmann::json(p.stress_ratio(run.shear_time()))
+          {"end_time", start + p.end_time()},
+          {"stress_ratio", active ? nlohmann::json(p.stress_ratio(run.shear_time() - start))
                                   : nlohmann::json()},
           {"mu_start", finite(found.mu_start)},
           {"mu_start_time", finite(found.mu_start_time)},

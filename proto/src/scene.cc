@@ -308,6 +308,12 @@ void read_material(const Reader& r, MaterialDef& m) {
 }
 
 void read_control(const Reader& r, ControlDef& c) {
+  if (r.has("protocol")) {
+    throw SceneError(r.path_of("protocol") +
+                         ": a live control key (a PATCH of the control block, patch/v1, "
+                         "shearcell set --protocol); a scene's S/P protocol is run.protocol",
+                     r.path_of("protocol"));
+  }
   r.number("pressure", c.pressure, detail::kPressureRange);
   // Exactly one drive of the moving wall; inertial_number when none is given.
   std::vector<std::string_view> given;
@@ -373,13 +379,13 @@ void read_run(const Reader& r, RunDef& run) {
                          "threshold is jammed",
                      flow.path_of("runaway_inertial_number"));
   }
-  const Reader protocol = r.section("protocol", {"kind", "from", "to", "rate", "hold"});
+  const Reader protocol = r.section("protocol", detail::kProtocolKeys);
   StressProtocolDef& p = run.protocol;
   protocol.enumeration("kind", p.kind, kProtocolKinds);
   protocol.number("from", p.from, detail::kStressRatioRange);
   protocol.number("to", p.to, detail::kStressRatioRange);
-  protocol.number("rate", p.rate, Range::open_closed(0, 1));
-  protocol.number("hold", p.hold, Range::closed(0, 1e7));
+  protocol.number("rate", p.rate, detail::kProtocolRateRange);
+  protocol.number("hold", p.hold, detail::kProtocolHoldRange);
 }
 
 void read_observables(const Reader& r, ObservablesDef& o) {

@@ -195,8 +195,17 @@ const proto::ControlChange& RunSession::apply_control(const proto::Control& c,
                                                       std::uint64_t generation,
                                                       nlohmann::json source, bool restart) {
   Simulation& sim = run_->simulation();
-  // A live change ends the run's S/P protocol: its document is in force from now on.
-  if (!history_.empty()) run_->end_protocol();
+  // A live change ends the run's S/P protocol (its document is in force from now on), unless
+  // it holds one: a new control.protocol starts at this step, the one in force (a patch that
+  // left it as it was) goes on on its clock.
+  if (!history_.empty()) {
+    const bool going_on = c.protocol && control_.protocol == c.protocol && run_->protocol_active();
+    if (c.protocol && !going_on) {
+      run_->start_protocol(*c.protocol);
+    } else if (!c.protocol) {
+      run_->end_protocol();
+    }
+  }
   sim.set_pressure(c.pressure);  // first: an inertial number's V and S = (S/P) P depend on P
   switch (drive_of(c)) {
     case WallDrive::stress_ratio:

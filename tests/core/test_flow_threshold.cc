@@ -201,6 +201,57 @@ TEST(FlowProtocol, ResumedMidRampIsBitIdentical) {
   EXPECT_GT(straight.simulation().setpoints().stress_ratio, 0.3) << "the ramp moved on";
 }
 
+// A protocol started live (ShearRun::start_protocol, a control change's control.protocol)
+// runs on a clock that starts there: S/P = its from until then plus the hold, then the ramp;
+// the runner checkpoint keeps it and its clock, so a run saved mid-ramp continues bit for bit.
+TEST(FlowProtocol, ALiveProtocolRunsOnItsOwnClockAndSurvivesACheckpoint) {
+  const ShearRunDef def = dense_stress_run(0.1, 30);
+  const StressProtocolDef ramp{ProtocolKind::ramp, 0.1, 0.4, 0.03, 2};
+  const auto start_at_ten = [&](ShearRun& run) {
+    while (run.simulation().phase() != Phase::shear || run.shear_time() < 10)
+      run.advance(100, [](const RunSample&) {});
+    run.start_protocol(ramp);
+  };
+  ShearRun straight(def);
+  EXPECT_FALSE(straight.protocol_active());
+  start_at_ten(straight);
+  ASSERT_TRUE(straight.protocol_active());
+  const double start = straight.protocol_start();
+  EXPECT_NEAR(start, 10, 0.1);
+  std::vector<RunSample> shear;
+  while (straight.advance(100000, [&](const RunSample& s) {
+    if (s.phase == Phase::shear) shear.push_back(s);
+  }) == StopReason::none) {
+  }
+  const Simulation& sim = straight.simulation();
+  const double shear_start = sim.preparation().shear_start_time;
+  std::size_t ramping = 0;
+  for (const RunSample& s : shear) {
+    const double t = s.time - shear_start - start;  // P = 1: T = sqrt(m/P)
+    // Set before the step that the sample follows: one time step behind the sample's time.
+    const double expected = ramp.stress_ratio(t - sim.time_step());
+    EXPECT_NEAR(s.stress_ratio, expected, 1e-12) << "t = " << t;
+    ramping += t > 2 && expected < 0.4 ? 1 : 0;
+  }
+  EXPECT_GE(ramping, 15U);
+  EXPECT_EQ(sim.setpoints().stress_ratio, 0.4);
+  EXPECT_EQ(straight.protocol().kind, ProtocolKind::ramp);
+
+  ShearRun first(def);
+  start_at_ten(first);
+  while (first.shear_time() < 15) first.advance(100, [](const RunSample&) {});
+  std::stringstream bytes;
+  first.save(bytes);
+  const auto resumed = ShearRun::load(def, bytes);
+  EXPECT_TRUE(resumed->protocol_active());
+  EXPECT_EQ(resumed->protocol(), ramp);
+  EXPECT_EQ(resumed->protocol_start(), first.protocol_start());
+  while (resumed->advance(100000, [](const RunSample&) {}) == StopReason::none) {
+  }
+  EXPECT_EQ(resumed->simulation().state_hash(), straight.simulation().state_hash());
+  EXPECT_EQ(resumed->simulation().setpoints().stress_ratio, 0.4);
+}
+
 }  // namespace
 }  // namespace shearcell
 

@@ -551,6 +551,56 @@ TEST(MergeControl, StressControlErrorsNameTheKey) {
   EXPECT_EQ(merge_control(Control{}, {{"shear_stress", 0}}).shear_stress, 0.0);
 }
 
+// control.protocol (a live S/P protocol): it replaces the drive with stress_ratio = from; a
+// patch that leaves it out, or gives it as it is, keeps it; another drive or null ends it;
+// it round-trips; conflicts and bad values are refused naming the key.
+TEST(MergeControl, AProtocolStartsAndEnds) {
+  const json ramp = {{"kind", "ramp"}, {"from", 0.1}, {"to", 0.6}, {"rate", 0.002}};
+  const Control on = merge_control(velocity_control(1.5), {{"protocol", ramp}});
+  ASSERT_TRUE(on.protocol);
+  EXPECT_EQ(*on.protocol, (StressProtocolDef{ProtocolKind::ramp, 0.1, 0.6, 0.002, 0}));
+  EXPECT_EQ(on.stress_ratio, 0.1);
+  EXPECT_FALSE(on.wall_velocity || on.inertial_number || on.shear_stress);
+  EXPECT_EQ(drive_of(on), WallDrive::stress_ratio);
+  EXPECT_EQ(control_to_json(on).at("protocol"),
+            (json{{"kind", "ramp"}, {"from", 0.1}, {"to", 0.6}, {"rate", 0.002}, {"hold", 0.0}}));
+  EXPECT_EQ(control_from_json(control_to_json(on)), on);
+  // A pressure change keeps it; so does stress_ratio = from alongside it.
+  EXPECT_EQ(merge_control(on, {{"pressure", 3.0}}).protocol, on.protocol);
+  EXPECT_EQ(merge_control(velocity_control(1.5), {{"protocol", ramp}, {"stress_ratio", 0.1}}), on);
+  // A step with the defaults of run.protocol (rate 1e-3, hold 0).
+  const Control step = merge_control(on, {{"protocol", {{"kind", "step"}, {"to", 0.5}, {"hold", 30}}}});
+  EXPECT_EQ(*step.protocol, (StressProtocolDef{ProtocolKind::step, 0, 0.5, 1e-3, 30}));
+  EXPECT_EQ(step.stress_ratio, 0.0);
+  // Another drive, or null, ends it.
+  const Control by_velocity = merge_control(on, {{"wall_velocity", 2.0}});
+  EXPECT_EQ(by_velocity, velocity_control(2.0));
+  const Control by_ratio = merge_control(on, {{"stress_ratio", 0.3}});
+  EXPECT_FALSE(by_ratio.protocol);
+  EXPECT_EQ(by_ratio.stress_ratio, 0.3);
+  const Control ended = merge_control(on, {{"protocol", nullptr}});
+  EXPECT_FALSE(ended.protocol);
+  EXPECT_EQ(ended.stress_ratio, 0.1);
+  EXPECT_FALSE(control_to_json(ended).contains("protocol"));
+  // Conflicts and bad values.
+  expect_invalid([&] { merge_control(Control{}, {{"protocol", ramp}, {"wall_velocity", 1.0}}); },
+                 "control.protocol and control.wall_velocity: mutually exclusive");
+  expect_invalid([&] { merge_control(Control{}, {{"protocol", ramp}, {"stress_ratio", 0.2}}); },
+                 "control.protocol and control.stress_ratio: the protocol starts from its own S/P");
+  expect_invalid([] { merge_control(Control{}, {{"protocol", {{"kind", "none"}}}}); },
+                 "control.protocol.kind: expected \"ramp\" or \"step\"");
+  expect_invalid([] { merge_control(Control{}, {{"protocol", {{"from", 0.1}}}}); },
+                 "control.protocol.kind: required key missing");
+  expect_invalid([] { merge_control(Control{}, {{"protocol", {{"kind", "ramp"}, {"rate", 2}}}}); },
+                 "control.protocol.rate: must be in (0, 1], got 2");
+  expect_invalid([] { merge_control(Control{}, {{"protocol", {{"kind", "ramp"}, {"to", 11}}}}); },
+                 "control.protocol.to: must be in [0, 10], got 11");
+  expect_invalid([] { merge_control(Control{}, {{"protocol", {{"kind", "ramp"}, {"speed", 1}}}}); },
+                 "control.protocol.speed: unknown key");
+  expect_invalid([] { merge_control(Control{}, {{"protocol", 0.4}}); },
+                 "control.protocol: expected an object");
+}
+
 TEST(MergeControl, PressureChangeKeepsWallVelocity) {
   const Control c = merge_control(velocity_control(1.5), {{"pressure", 3.0}});
   EXPECT_EQ(c.pressure, 3.0);
@@ -716,6 +766,9 @@ TEST(ControlSchema, IdentityAndKeys) {
   emitted.update(control_to_json(velocity_control(1)));
   emitted.update(control_to_json(stress_control(0.4, /*ratio=*/true)));
   emitted.update(control_to_json(stress_control(0.8, /*ratio=*/false)));
+  Control ramp = stress_control(0.1, /*ratio=*/true);
+  ramp.protocol = StressProtocolDef{ProtocolKind::ramp, 0.1, 0.6, 1e-3, 5};
+  emitted.update(control_to_json(ramp));
   EXPECT_EQ(property_names(control), keys_of(emitted));
   EXPECT_EQ(required_names(control), (std::set<std::string>{"pressure", "gravity"}));
   EXPECT_EQ(property_names(schemas().resolve(control, "#/$defs/patch")), keys_of(emitted));
@@ -726,6 +779,7 @@ TEST(ControlSchema, BoundsMatchMergeControl) {
   int probes = 0;
   for (const Located& schema : {control, schemas().resolve(control, "#/$defs/patch")}) {
     for (const auto& [key, prop] : schema.node->at("properties").items()) {
+      if (key == "protocol") continue;  // an object: MergeControl.AProtocolStartsAndEnds
       const auto accepted = [&, k = key](double v) {
         try {
           merge_control(Control{}, {{k, v}});
@@ -768,9 +822,16 @@ TEST(ControlSchema, AgreesWithSceneSchemaControl) {
   const Located scene_control =
       schemas().resolve(schemas().file("scene.schema.json"), "#/properties/control");
   ASSERT_TRUE(scene_control.node);
-  EXPECT_EQ(property_names(control), property_names(scene_control));
+  // protocol is a live key only: a scene's protocol is run.protocol, with the same keys.
+  std::set<std::string> live = property_names(scene_control);
+  live.insert("protocol");
+  EXPECT_EQ(property_names(control), live);
+  const Located scene_protocol =
+      schemas().resolve(schemas().file("scene.schema.json"), "#/properties/run/properties/protocol");
+  EXPECT_EQ(property_names(schemas().property(control, "protocol")), property_names(scene_protocol));
   for (const auto& [key, prop] : control.node->at("properties").items()) {
     SCOPED_TRACE(key);
+    if (key == "protocol") continue;
     const json& theirs = scene_control.node->at("properties").at(key);
     for (const char* k : {"type", "minimum", "exclusiveMinimum", "maximum", "exclusiveMaximum"}) {
       EXPECT_EQ(prop.value(k, json()), theirs.value(k, json())) << k;

@@ -338,6 +338,96 @@ TEST_F(DaemonTest, StressControlledRunStreamsWallVelocityStressRatioAndFlow) {
   EXPECT_EQ(done["status"]["state"], "SUCCEEDED");
 }
 
+// A live control change puts a running run on an S/P ramp (control.protocol): from the step
+// it takes effect the applied S/P follows the ramp on a clock started there, the control
+// history records it, and summary.json's protocol block reports it. Bad protocols are
+// refused naming the key, over REST and ZeroMQ.
+TEST_F(DaemonTest, ALiveControlChangeStartsAnSOverPRamp) {
+  json scene = tiny_scene(5000);
+  scene["control"] = {{"stress_ratio", 0.1}};
+  scene["run"]["max_time"] = 16;
+  scene["run"]["sample_every_time"] = 0.5;
+  scene["run"]["sample_every_strain"] = 0.5;
+  scene["run"]["flow"] = {{"window", 2}};
+  httplib::Client c = http();
+  const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
+  wait_shearing(c, id);
+  const std::string path = "/v1/runs/" + id;
+  expect_problem(c.Patch(path.c_str(), R"({"protocol": {"kind": "ramp", "rate": 5}})",
+                         "application/merge-patch+json"),
+                 400, "INVALID_ARGUMENT", "control.protocol.rate");
+  expect_problem(c.Patch(path.c_str(),
+                         R"({"protocol": {"kind": "ramp", "from": 0.1}, "inertial_number": 0.1})",
+                         "application/merge-patch+json"),
+                 400, "INVALID_ARGUMENT", "control.protocol and control.inertial_number");
+  zmq::context_t context;
+  ZmqClient zc(context, daemon().zmq_endpoint("control"));
+  const auto refused =
+      zc.request("patch/v1", {{"control", {{"protocol", {{"kind", "sweep"}}}}}}, id);
+  EXPECT_EQ(refused.code(), "INVALID_ARGUMENT");
+  EXPECT_NE(refused.body.dump().find("control.protocol.kind"), std::string::npos)
+      << refused.body.dump();
+
+  const json ramp = {{"kind", "ramp"}, {"from", 0.1}, {"to", 0.3}, {"rate", 0.05}, {"hold", 1.0}};
+  const auto patched = c.Patch(path.c_str(), {{"If-Match", "\"1\""}}, json{{"protocol", ramp}}.dump(),
+                               "application/merge-patch+json");
+  ASSERT_TRUE(patched && patched->status == 200) << describe(patched);
+  const json run = body_of(patched);
+  EXPECT_EQ(run["metadata"]["generation"], 2);
+  EXPECT_EQ(run["spec"]["control"]["protocol"], ramp);
+  EXPECT_EQ(run["spec"]["control"]["stress_ratio"], 0.1);
+
+  const json done = wait_state(c, id, "SUCCEEDED");
+  EXPECT_EQ(done["status"]["observed_generation"], 2);
+  const json summary = json::parse(c.Get((path + "/files/summary.json").c_str())->body);
+  // The history: the scene's, then the change that started the ramp.
+  const json& history = summary["control"]["history"];
+  ASSERT_EQ(history.size(), 2u) << history.dump();
+  const json& change = history[1];
+  EXPECT_EQ(change["generation"], 2);
+  EXPECT_EQ(change["control"]["protocol"], ramp);
+  EXPECT_EQ(change["source"]["via"], "rest");
+  EXPECT_EQ(summary["control"]["in_effect"]["protocol"], ramp);
+  // The protocol block: its clock started at the change (P = 1: sqrt(m/P) = T).
+  const double shear_start = summary["preparation"]["shear_start_time"];
+  const double start = change["time"].get<double>() - shear_start;
+  const json& p = summary["protocol"];
+  ASSERT_TRUE(p.is_object()) << summary.dump();
+  EXPECT_EQ(p["kind"], "ramp");
+  EXPECT_EQ(p["from"], 0.1);
+  EXPECT_EQ(p["to"], 0.3);
+  EXPECT_TRUE(p["active"].get<bool>());
+  EXPECT_NEAR(p["start_time"].get<double>(), start, 1e-9);
+  EXPECT_NEAR(p["end_time"].get<double>(), start + 1.0 + 0.2 / 0.05, 1e-9);
+  ASSERT_LT(start + 5.0, 16.0) << "the ramp ends before max_time";
+  EXPECT_NEAR(p["stress_ratio"].get<double>(), 0.3, 1e-12);
+  EXPECT_TRUE(p.contains("mu_start") && p.contains("mu_stop"));
+
+  // The applied S/P at each sample: 0.1 up to the change, then the ramp on its clock.
+  const json page = body_of(c.Get((path + "/observables").c_str()));
+  const json& columns = page["columns"];
+  const std::uint64_t change_step = change["step"];
+  std::size_t before = 0, ramping = 0, after = 0;
+  for (std::size_t k = 0; k < columns["step"].size(); ++k) {
+    SCOPED_TRACE(k);
+    const std::uint64_t step = columns["step"][k];
+    const double ratio = columns["stress_ratio"][k];
+    if (step <= change_step) {
+      EXPECT_NEAR(ratio, 0.1, 1e-12);
+      ++before;
+      continue;
+    }
+    const double t = columns["time"][k].get<double>() - shear_start - start;  // since the change
+    const double expected = t < 1.0 ? 0.1 : std::min(0.3, 0.1 + 0.05 * (t - 1.0));
+    EXPECT_NEAR(ratio, expected, 1e-3) << "t = " << t;
+    if (t > 1.0 && expected < 0.3) ++ramping;
+    if (expected == 0.3) ++after;
+  }
+  EXPECT_GT(before, 0u);
+  EXPECT_GE(ramping, 5u);
+  EXPECT_GE(after, 2u);
+}
+
 TEST_F(DaemonTest, SubmitWithAKnownRequestIdReturnsThatRun) {
   httplib::Client c = http();
   const json body = {{"scene", tiny_scene()}, {"request_id", "idem-" + std::to_string(::getpid())}};

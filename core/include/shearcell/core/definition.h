@@ -7,6 +7,8 @@
 #include <cstdint>
 #include <optional>
 
+#include "shearcell/core/stress_protocol.h"
+
 namespace shearcell {
 
 enum class IntegratorKind { gear3, velocity_verlet };
@@ -53,6 +55,10 @@ struct ControlDef {
   std::optional<double> shear_stress;
   /// Prescribed S/P, the applied friction coefficient: S follows P when P changes.
   std::optional<double> stress_ratio;
+  /// A live S/P protocol (a control change, not the scene: its is run.protocol), with
+  /// stress_ratio = its `from`: S/P follows it from the step the change takes effect
+  /// (ShearRun::start_protocol). The Simulation itself ignores it.
+  std::optional<StressProtocolDef> protocol;
   bool operator==(const ControlDef&) const = default;
 };
 

@@ -138,9 +138,18 @@ class ShearRun {
   const SteadyStateMonitor& monitor() const { return monitor_; }
   const FlowCondition& flow() const { return flow_; }
   /// Whether the protocol drives S/P now (it has one and no live change ended it).
-  bool protocol_active() const { return def_.protocol.kind != ProtocolKind::none && !protocol_ended_; }
+  bool protocol_active() const { return protocol_.kind != ProtocolKind::none && !protocol_ended_; }
   /// A live control change ends the protocol: the change's setpoints are in force from then.
   void end_protocol() { protocol_ended_ = true; }
+  /// A live control change starts `p` (in place of the scene's run.protocol or an earlier
+  /// one): its clock starts now (at the start of shear when given before it), so S/P =
+  /// p.stress_ratio(shear_time() - protocol_start()). Kept in the runner checkpoint.
+  void start_protocol(const StressProtocolDef& p);
+  /// The protocol of S/P last started (the scene's run.protocol until a live one), kind none
+  /// when there never was one; protocol_active() tells whether it still drives S/P.
+  const StressProtocolDef& protocol() const { return protocol_; }
+  /// The shear time at which its clock started (0: the start of shear), sqrt(m/P).
+  double protocol_start() const { return protocol_start_; }
   /// Time since shearing began, in sqrt(m/P) of the scene's P (the protocol's clock).
   double shear_time() const;
   /// mu_start and mu_stop of the protocol so far, from the flow condition's transitions.
@@ -166,6 +175,8 @@ class ShearRun {
   ObservablesRecorder recorder_;
   SteadyStateMonitor monitor_;
   FlowCondition flow_;
+  StressProtocolDef protocol_;  // the scene's run.protocol, or the one a live change started
+  double protocol_start_ = 0;   // its clock's start, shear time in sqrt(m/P)
   bool protocol_ended_ = false;
   double next_time_sample_ = 0, next_strain_sample_ = 0;
   StatisticsRestart restart_;

@@ -669,7 +669,8 @@ class RunDriver::Impl {
             ? json{{"steady_state", proto::steady_state_json(run().monitor(), sim.shear_strain(),
                                                              run().last_restart())},
                    {"precision", proto::precision_json(run().precision())},
-                   {"flow", proto::flow_json(run().flow())}}
+                   {"flow", proto::flow_json(run().flow())},
+                   {"protocol", proto::protocol_json(run())}}
             : json();
   }
 

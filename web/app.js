@@ -184,6 +184,14 @@ const SERIES = [['friction', 'μ* (central layer)', ''], ['solid_fraction', 'ν'
 // The monitor's series of each (status.statistics.steady_state.series), for the mean ± error band.
 const MONITORED = { friction: 'friction', solid_fraction: 'solid_fraction', height: 'height',
                     kinetic_energy: 'kinetic_energy' };
+// Stress control (issue 18), against the shear time in sqrt(m/P): a jammed wall shears no
+// strain, so these are not against strain. (name, label, unit, log scale)
+const STRESS = [['wall_velocity', 'wall velocity V', 'd/T', false],
+                ['stress_ratio', 'S/P applied and μ* measured at the wall', '', false],
+                ['wall_inertial_number', 'I_w of the Flowing / Jammed criterion', '', true]];
+// The condition's shading: jammed blue, flowing green (unknown: none).
+const FLOW_SHADE = { jammed: 'rgba(21,101,192,0.14)', flowing: 'rgba(46,125,50,0.10)' };
+const finite = (x) => (Number.isFinite(x) ? x : null);
 const PROFILES = [['solid_fraction', 'ν(y)'], ['velocity_x', 'v_x(y)  [d/T]'],
                   ['shear_rate', 'γ̇(y)  [1/T]'], ['rotation', 'ω(y)  [1/T]'], ['friction', 'μ*(y)'],
                   ['inertial_number', 'I(y)']];
@@ -196,17 +204,122 @@ function runView(id) {
   const profiles = el('div', { class: 'grid' });
   const canvas = el('canvas', { class: 'snapshot', width: 900, height: 420 });
   const logs = el('div', { class: 'logs' });
+  const stressHead = el('h3', { id: 'stress-head', hidden: '' },
+                        'Stress control against shear time [√(m/P)]');
+  const band = el('p', { id: 'flow-band', class: 'muted', hidden: '' });
+  const stress = el('div', { class: 'grid', id: 'stress-charts', hidden: '' });
   view().append(head, cards, controls.form, el('h3', {}, 'Time series against shear strain'), charts,
+                stressHead, band, stress,
                 el('h3', {}, 'Profiles (latest window)'), profiles,
                 el('h3', {}, 'Snapshot'), el('div', { class: 'panel' }, canvas, el('p', { id: 'snapshot-caption', class: 'muted' })),
                 el('h3', {}, 'Logs'), logs);
-  const data = { since: 0, rows: [], steady_since: null, monitor: {}, changes: [] };
+  const data = { since: 0, rows: [], steady_since: null, monitor: {}, changes: [], protocol: null,
+                 root_pressure: 1 };
   const graphs = {};
   for (const [key, label, unit] of SERIES) {
     const div = el('div', { class: 'chart', id: `chart-${key}` });
     charts.append(el('div', { class: 'panel' }, el('h3', {}, unit ? `${label} [${unit}]` : label), div));
     graphs[key] = { div, graph: null };
   }
+  const stressGraphs = {};
+  for (const [key, label, unit] of STRESS) {
+    const div = el('div', { class: 'chart', id: `chart-${key}` });
+    stress.append(el('div', { class: 'panel' }, el('h3', {}, unit ? `${label} [${unit}]` : label), div));
+    stressGraphs[key] = { div, graph: null };
+  }
+  // Shear time in sqrt(m/P) of the scene's P, from the first shear sample.
+  const shearTime = (r) => (r.time - data.rows[0].time) * data.root_pressure;
+  const flowShade = (key) => (ctx, area, g) => {
+    // Jammed and Flowing as bands; the protocol's mu_start and mu_stop as dashed lines.
+    let from = null;
+    for (let i = 0; i <= data.rows.length; i++) {
+      const r = data.rows[i];
+      if (from !== null && (!r || r.flow !== data.rows[from].flow)) {
+        const shade = FLOW_SHADE[data.rows[from].flow];
+        if (shade) {
+          const x0 = g.toDomXCoord(shearTime(data.rows[from]));
+          const x1 = g.toDomXCoord(shearTime(data.rows[Math.max(from, i - 1)]));
+          ctx.fillStyle = shade;
+          ctx.fillRect(x0, area.y, Math.max(1, x1 - x0), area.h);
+        }
+        from = null;
+      }
+      if (r && from === null) from = i;
+    }
+    const p = data.protocol;
+    if (key !== 'stress_ratio' || !p) return;
+    ctx.setLineDash([6, 4]);
+    for (const [value, colour] of [[p.mu_start, 'rgba(230,81,0,0.9)'], [p.mu_stop, 'rgba(106,27,154,0.9)']]) {
+      if (!Number.isFinite(value)) continue;
+      const y = g.toDomYCoord(value);
+      ctx.strokeStyle = colour;
+      ctx.beginPath(); ctx.moveTo(area.x, y); ctx.lineTo(area.x + area.w, y); ctx.stroke();
+    }
+    ctx.setLineDash([]);
+  };
+  // The condition's periods, in words, under the stress charts' heading.
+  const flowPeriods = () => {
+    const periods = [];
+    for (const r of data.rows) {
+      const last = periods[periods.length - 1];
+      if (last && last.flow === r.flow) last.to = shearTime(r);
+      else periods.push({ flow: r.flow, from: shearTime(r), to: shearTime(r) });
+    }
+    // The last six (near the threshold I_w flickers across it sample by sample).
+    const shown = periods.slice(-6).map((q) => `${q.flow} ${digits(q.from, 3)}–${digits(q.to, 3)}`);
+    return (periods.length > 6 ? `(${periods.length - 6} earlier) … ` : '') + shown.join(', ');
+  };
+  const drawStress = () => {
+    if (!data.rows.some((r) => Number.isFinite(r.stress_ratio))) return;  // velocity control only
+    for (const e of [stressHead, band, stress]) e.hidden = false;
+    band.textContent = `Flowing (green) / Jammed (blue) by the wall's I_w: ${flowPeriods()}` +
+      (data.protocol ? `; protocol ${data.protocol.kind} ${data.protocol.from} → ${data.protocol.to}: ` +
+        `μ_start ${digits(data.protocol.mu_start)} (orange), μ_stop ${digits(data.protocol.mu_stop)} (purple)` : '');
+    // From a little before the first stress-controlled sample (a run switched to it late
+    // would otherwise show mostly its velocity-controlled past).
+    const first = data.rows.find((r) => Number.isFinite(r.stress_ratio));
+    const t0 = shearTime(first), t1 = shearTime(data.rows[data.rows.length - 1]);
+    const span = [Math.max(0, t0 - 0.1 * (t1 - t0 || 1)), Math.max(t1, t0 + 1e-9)];
+    for (const [key, label, , log] of STRESS) {
+      let rows, labels, range = null, extra = {};
+      if (key === 'stress_ratio') {
+        // The wall's S_w/P_w, a running mean over 10 samples (one sample of a small cell is
+        // noise of order 1), against the applied S/P.
+        labels = ['t', 'S/P applied', 'μ* = S_w/P_w (wall, mean of 10 samples)'];
+        const wall = data.rows.map((r) => (r.wall_pressure ? finite(r.wall_shear_stress / r.wall_pressure) : null));
+        rows = data.rows.map((r, i) => {
+          const recent = wall.slice(Math.max(0, i - 9), i + 1).filter((x) => x !== null);
+          return [shearTime(r), finite(r.stress_ratio),
+                  recent.length ? recent.reduce((a, b) => a + b, 0) / recent.length : null];
+        });
+        extra = { colors: ['#e65100', '#00796b'], series: { 'S/P applied': { strokeWidth: 2.5 } } };
+        // The range of the applied and the wall's: the central layer's spikes would flatten them.
+        const v = rows.flatMap((r) => [r[1], r[2]]).filter((x) => x !== null)
+          .concat([data.protocol && data.protocol.mu_start, data.protocol && data.protocol.mu_stop]
+            .filter(Number.isFinite)).sort((a, b) => a - b);
+        if (v.length) {
+          const lo = v[Math.floor(0.01 * (v.length - 1))], hi = v[Math.ceil(0.99 * (v.length - 1))];
+          const pad = 0.2 * (hi - lo || Math.abs(hi) || 1);
+          range = [lo - pad, hi + pad];
+        }
+      } else {
+        labels = ['t', label];
+        if (log) extra = { axes: { y: { axisLabelWidth: 64, axisLabelFormatter: (x) => Number(x).toExponential(0) } } };
+        rows = data.rows.map((r) => [shearTime(r), log && !(r[key] > 0) ? null : finite(r[key])]);
+      }
+      if (!rows.some((r) => r.slice(1).some((x) => x !== null))) continue;
+      const g = stressGraphs[key];
+      if (!g.div.isConnected) return;
+      const options = { file: rows, valueRange: range, dateWindow: span };
+      if (!g.graph) {
+        g.graph = new Dygraph(g.div, rows, Object.assign({ labels, xlabel: 'shear time [√(m/P)]',
+          logscale: log, underlayCallback: flowShade(key), legend: 'follow', strokeWidth: 1,
+          valueRange: range, dateWindow: span }, extra));
+      } else {
+        g.graph.updateOptions(options);
+      }
+    }
+  };
   const shade = (key) => (canvasCtx, area, g) => {
     // The steady part, shaded; its mean ± error as a band; control changes as red lines.
     if (data.steady_since !== null) {
@@ -228,7 +341,8 @@ function runView(id) {
   };
   const draw = () => {
     for (const [key, label] of SERIES) {
-      const rows = data.rows.filter((r) => isFinite(r[key]) && r.strain > 0).map((r) => [r.strain, r[key]]);
+      // (Number.isFinite: a time sample of stress control has null bulk values.)
+      const rows = data.rows.filter((r) => Number.isFinite(r[key]) && r.strain > 0).map((r) => [r.strain, r[key]]);
       if (!rows.length) continue;
       const g = graphs[key];
       if (!g.div.isConnected) return;  // the page was left while a refresh was on its way
@@ -261,6 +375,12 @@ function runView(id) {
       data.steady_since = s.verdict === 'steady' && s.steady_since !== undefined ? s.steady_since : null;
       data.monitor = s.series || {};
       const precision = (run.status.statistics || {}).precision;
+      data.protocol = (run.status.statistics || {}).protocol || null;
+      data.root_pressure = Math.sqrt((((run.spec.scene || {}).control || {}).pressure) || 1);
+      const last = data.rows.length ? data.rows[data.rows.length - 1] : {};
+      const c = run.spec.control || {};
+      const stressed = c.stress_ratio !== undefined || c.shear_stress !== undefined ||
+        Number.isFinite(last.stress_ratio);
       cards.replaceChildren(
         card('strain', `${digits(run.status.strain, 4)} / ${target(run)}`, 'strain'),
         card('steady', `${s.verdict || '–'}${data.steady_since !== null ? ' since ' + digits(data.steady_since, 3) : ''}`, 'verdict'),
@@ -272,7 +392,11 @@ function runView(id) {
         card('drive', driveText(run.spec.control || {}), 'drive'),
         card('generation', `${run.metadata.generation} (in effect: ${run.status.observed_generation})`, 'generation'),
         ...(precision && precision.strain_needed !== undefined && precision.strain_needed !== null
-          ? [card('strain still needed', digits(precision.strain_needed, 3), 'needed')] : []));
+          ? [card('strain still needed', digits(precision.strain_needed, 3), 'needed')] : []),
+        ...(stressed ? [card('flow', flowText(run), 'flow'),
+                        card('V [d/T]', digits(last.wall_velocity), 'wall-velocity'),
+                        card('S/P applied', digits(last.stress_ratio), 'stress-ratio')] : []),
+        ...(data.protocol ? protocolCards(data.protocol) : []));
       const page = await get(`/v1/runs/${id}/observables?since_step=${data.since}`);
       const cols = page.columns || {};
       const n = (cols.step || []).length;
@@ -283,6 +407,7 @@ function runView(id) {
       }
       if (page.next_since_step !== undefined) data.since = page.next_since_step;
       draw();
+      drawStress();
       const logPage = await get(`/v1/runs/${id}/logs`);
       logs.replaceChildren(...(logPage.items || []).slice(-200).map((l) =>
         el('div', {}, `${l.wall_time || ''} ${l.level} step ${l.step}: ${l.message}`)));
@@ -330,6 +455,23 @@ function runView(id) {
   });
   every(1000, refresh);
   every(5000, refreshSlow);
+}
+
+// The Flowing condition of the run's status (DAEMON.md): Flowing, Jammed or unknown, with I_w.
+function flowText(run) {
+  const c = (run.status.conditions || []).find((x) => x.type === 'Flowing');
+  const flow = (run.status.statistics || {}).flow || {};
+  const word = !c ? '–' : c.status === 'True' ? 'Flowing' : c.status === 'False' ? 'Jammed' : 'unknown';
+  return Number.isFinite(flow.wall_inertial_number) ? `${word} (I_w ${digits(flow.wall_inertial_number, 2)})` : word;
+}
+
+// The S/P protocol (status.statistics.protocol, summary.json's): what it is, mu_start, mu_stop.
+function protocolCards(p) {
+  const threshold = (x) => (Number.isFinite(x)
+    ? `${digits(x)}${Number.isFinite(p.resolution) ? ` (resolution ${digits(p.resolution, 2)})` : ''}` : '–');
+  return [card('protocol', `${p.kind} ${p.from} → ${p.to}${p.active ? '' : ' (ended)'}`, 'protocol'),
+          card('μ_start', threshold(p.mu_start), 'mu-start'),
+          card('μ_stop', threshold(p.mu_stop), 'mu-stop')];
 }
 
 function card(k, v, name) {
@@ -393,7 +535,11 @@ function drawSnapshot(canvas, s) {
   if (p) p.textContent = caption;
 }
 
-const driveText = (c) => { const [k, , short] = driveOf(c); return `${short} = ${c[k]}`; };
+const driveText = (c) => {
+  if (c.protocol) return `S/P ${c.protocol.kind} ${c.protocol.from} → ${c.protocol.to}`;
+  const [k, , short] = driveOf(c);
+  return `${short} = ${c[k]}`;
+};
 
 // The drives of the moving wall (proto/control.schema.json): a control holds exactly one, and a
 // patch that sets one replaces the others.

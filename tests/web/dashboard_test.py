@@ -8,7 +8,10 @@ What must hold, in order:
     card shows live values that increase, and the mu* chart is drawn.
  3. The pressure set from the control form is announced (generation 2 in effect, or the
     control change with its step) and the run's control is 1.5 in the API; switching the
-    wall's drive to a stress ratio replaces I_g in the API and shows on the drive card.
+    wall's drive to a stress ratio replaces I_g in the API and shows on the drive card; the
+    stress control's charts (wall velocity, S/P applied against mu* measured, I_w) appear,
+    the Flowing / Jammed condition as a card and as shaded periods; an S/P ramp started by a
+    PATCH shows its protocol, mu_start and mu_stop cards.
  4. The runs list shows the run; a bad scene shows its error next to the key it names.
  5. With the read-scope token the control form and Submit are hidden.
  6. The sweep view draws the run's point.
@@ -194,7 +197,8 @@ def main():
 
         # 2. Submit from the form; live values.
         scene = {"name": "browser-test", "seed": 3, "grains": {"count": 100}, "cell": {"length": 10},
-                 "preparation": {"window": 1}, "run": {"shear_strain": 300}}
+                 "preparation": {"window": 1},
+                 "run": {"shear_strain": 300, "flow": {"window": 2}}}
         js("location.hash = '#/submit'")
         browser.wait(lambda: js("!!document.getElementById('scene-text')"), "the submit form")
         js(f"document.getElementById('scene-text').value = {json.dumps(json.dumps(scene))};"
@@ -248,6 +252,42 @@ def main():
         assert control.get("stress_ratio") == 0.3 and "inertial_number" not in control, control
         browser.wait(lambda: js("document.querySelector('[data-card=drive] .v').textContent") == "S/P = 0.3",
                      "the drive card showing S/P")
+        # Stress control on the page: against the shear time, the wall's velocity, the
+        # applied S/P with the measured mu*, and the condition (card, shaded periods).
+        card = "(document.querySelector('[data-card={}] .v') || {{}}).textContent || ''"
+        browser.wait(lambda: js("!!document.querySelector('#chart-wall_velocity canvas')"),
+                     "the wall velocity chart")
+        browser.wait(lambda: js("!!document.querySelector('#chart-stress_ratio canvas')"),
+                     "the S/P applied and mu* measured chart")
+        assert not js("document.getElementById('stress-head').hidden")
+        browser.wait(lambda: js(card.format("stress-ratio")) == "0.3000", "the applied S/P card")
+        browser.wait(lambda: js(card.format("flow")).split(" ")[0] in ("Flowing", "Jammed"),
+                     "the Flowing / Jammed card", 60)
+        browser.wait(lambda: re.search(r"(flowing|jammed) [0-9.]+–[0-9.]+",
+                                       js("document.getElementById('flow-band').textContent")),
+                     "the condition's periods")
+        assert js(card.format("wall-velocity")) not in ("", "–")
+        # A down-ramp of S/P started live (control.protocol): its cards, and its thresholds
+        # once measured.
+        ramp = {"protocol": {"kind": "ramp", "from": 0.3, "to": 0.1, "rate": 0.05}}
+        urllib.request.urlopen(urllib.request.Request(
+            f"http://127.0.0.1:{port}/v1/runs/{run_id}", data=json.dumps(ramp).encode(),
+            method="PATCH", headers={"Authorization": f"Bearer {ADMIN}",
+                                     "Content-Type": "application/merge-patch+json"}))
+        browser.wait(lambda: api(port, f"/v1/runs/{run_id}")["status"]["observed_generation"] == 4,
+                     "the run taking generation 4 (the ramp)")
+        browser.wait(lambda: js(card.format("protocol")) == "ramp 0.3 → 0.1", "the protocol card")
+        browser.wait(lambda: js(card.format("drive")) == "S/P ramp 0.3 → 0.1", "the drive card")
+        assert js("!!document.querySelector('[data-card=mu-start]')") and \
+            js("!!document.querySelector('[data-card=mu-stop]')")
+        browser.wait(lambda: "protocol ramp 0.3 → 0.1" in js(
+            "document.getElementById('flow-band').textContent"), "the protocol under the charts")
+        try:
+            browser.wait(lambda: js(card.format("mu-stop")) not in ("", "–"), "mu_stop", 20)
+            mu_stop = js(card.format("mu-stop"))
+        except Exception:  # a packing already jammed at S/P = 0.3 has no flowing -> jammed
+            mu_stop = "not measured"
+        browser.screenshot(os.path.join(shots, "run-stress-control.png"))
 
         # 4. The runs list, then a bad scene.
         js("location.hash = '#/'")
@@ -293,7 +333,8 @@ def main():
                or (k.startswith("log.error") and not k.endswith(".network"))]
         assert not own, f"console errors: {own}"
         network = [t for k, t in browser.console if k.startswith("log.error.network")]
-        print(f"PASS: run {run_id}; screenshots in {shots}; expected network errors: {network}")
+        print(f"PASS: run {run_id}; mu_stop {mu_stop}; screenshots in {shots}; "
+              f"expected network errors: {network}")
         return 0
     finally:
         if browser:

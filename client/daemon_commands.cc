@@ -8,12 +8,15 @@
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
+#include <charconv>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <set>
 #include <sstream>
+#include <system_error>
+#include <vector>
 #include <zmq.hpp>
 
 #include "interrupt.h"
@@ -287,6 +290,7 @@ struct DaemonCommands::Impl {
   struct Set {
     std::string id, output = "table";
     std::optional<double> pressure, velocity, inertial_number, shear_stress, stress_ratio, gravity;
+    std::optional<std::string> protocol;  // KIND:FROM:TO[:RATE[:HOLD]] or none
     std::optional<std::uint64_t> if_generation;
     bool no_wait = false;
   } set;
@@ -419,7 +423,13 @@ DaemonCommands::DaemonCommands(CLI::App& app) : impl_(std::make_unique<Impl>()) 
   CLI::Option* ratio = s.set_cmd->add_option(
       "--stress-ratio", s.set.stress_ratio,
       "Stress ratio S/P on the moving wall, in [0, 10]: stress control with S = (S/P) P");
-  const std::vector<CLI::Option*> drives = {velocity, inertial, stress, ratio};
+  CLI::Option* protocol = s.set_cmd->add_option(
+      "--protocol", s.set.protocol,
+      "Start an S/P protocol at the step the change takes effect: ramp:FROM:TO[:RATE[:HOLD]] "
+      "(S/P held at FROM for HOLD sqrt(m/P), default 0, then moved to TO at RATE per "
+      "sqrt(m/P), default 0.001) or step:FROM:TO[:RATE[:HOLD]] (to TO at once after the "
+      "hold); none ends the one in force (control.protocol, proto/DAEMON.md)");
+  const std::vector<CLI::Option*> drives = {velocity, inertial, stress, ratio, protocol};
   for (CLI::Option* a : drives)
     for (CLI::Option* b : drives)
       if (a != b) a->excludes(b);
@@ -660,6 +670,44 @@ int DaemonCommands::Impl::do_get(DaemonClient& c) {
   return kExitOk;
 }
 
+namespace {
+
+/// control.protocol of `shearcell set --protocol`: KIND:FROM:TO[:RATE[:HOLD]] as the object
+/// (its ranges are the daemon's to check), none as null.
+json protocol_patch(const std::string& text) {
+  if (text == "none") return nullptr;
+  std::vector<std::string> fields;
+  std::size_t start = 0;
+  while (true) {
+    const std::size_t colon = text.find(':', start);
+    fields.push_back(text.substr(start, colon == std::string::npos ? colon : colon - start));
+    if (colon == std::string::npos) break;
+    start = colon + 1;
+  }
+  const auto bad = [&](const std::string& why) {
+    return CommandError(kExitBadArguments,
+                        "--protocol " + text + ": " + why +
+                            "; expected ramp:FROM:TO[:RATE[:HOLD]], step:FROM:TO[:RATE[:HOLD]] "
+                            "or none");
+  };
+  if (fields[0] != "ramp" && fields[0] != "step") throw bad("the kind is ramp or step");
+  if (fields.size() < 3 || fields.size() > 5) throw bad("FROM and TO are needed");
+  json p = {{"kind", fields[0]}};
+  static const char* const kKeys[] = {"kind", "from", "to", "rate", "hold"};
+  for (std::size_t k = 1; k < fields.size(); ++k) {
+    double value = 0;
+    const char* begin = fields[k].data();
+    const char* end = begin + fields[k].size();
+    const auto [at, ec] = std::from_chars(begin, end, value);
+    if (ec != std::errc() || at != end || fields[k].empty())
+      throw bad(std::string(kKeys[k]) + " \"" + fields[k] + "\" is not a number");
+    p[kKeys[k]] = value;
+  }
+  return p;
+}
+
+}  // namespace
+
 int DaemonCommands::Impl::do_set(DaemonClient& c) {
   const std::string& id = checked_run_id(set.id);
   json patch = json::object();
@@ -669,10 +717,11 @@ int DaemonCommands::Impl::do_set(DaemonClient& c) {
   if (set.shear_stress) patch["shear_stress"] = *set.shear_stress;
   if (set.stress_ratio) patch["stress_ratio"] = *set.stress_ratio;
   if (set.gravity) patch["gravity"] = *set.gravity;
+  if (set.protocol) patch["protocol"] = protocol_patch(*set.protocol);
   if (patch.empty()) {
     throw CommandError(kExitBadArguments,
                        "set: give at least one of --pressure, --wall-velocity, --inertial-number, "
-                       "--shear-stress, --stress-ratio, --gravity");
+                       "--shear-stress, --stress-ratio, --protocol, --gravity");
   }
   install_interrupt_handler();
   // Follow first, so that the control/v1 message announcing the step cannot be missed.

@@ -365,6 +365,29 @@ TEST_F(DaemonCli, SetSwitchesBetweenVelocityAndStressControl) {
   EXPECT_EQ(daemon().cli("set " + id + " --stress-ratio 0.4 --wall-velocity 1").exit_code, 2);
   EXPECT_EQ(daemon().cli("set " + id + " --shear-stress 0.4 --inertial-number 0.1").exit_code, 2);
 
+  // An S/P ramp from the step it takes effect (control.protocol), then none ends it.
+  const CliResult ramp = daemon().cli("set " + id + " --protocol ramp:0.1:0.3:0.01:2 -o json");
+  ASSERT_EQ(ramp.exit_code, 0) << ramp.output;
+  const json ramped = json::parse(ramp.output)["control"];
+  EXPECT_EQ(ramped["protocol"],
+            (json{{"kind", "ramp"}, {"from", 0.1}, {"to", 0.3}, {"rate", 0.01}, {"hold", 2.0}}));
+  EXPECT_EQ(ramped["stress_ratio"], 0.1);
+  EXPECT_FALSE(ramped.contains("shear_stress"));
+  for (const auto& [arguments, key] : std::vector<std::pair<std::string, std::string>>{
+           {"--protocol sweep:0.1:0.3", "--protocol sweep:0.1:0.3: the kind is ramp or step"},
+           {"--protocol ramp:0.1", "FROM and TO are needed"},
+           {"--protocol ramp:0.1:x", "to \"x\" is not a number"},
+           {"--protocol ramp:0.1:0.3:5", "control.protocol.rate"},
+           {"--protocol ramp:0.1:0.3 --stress-ratio 0.2", "--protocol"}}) {
+    const CliResult bad = daemon().cli("set " + id + " " + arguments);
+    EXPECT_EQ(bad.exit_code, 2) << arguments << ": " << bad.output;
+    EXPECT_NE(bad.output.find(key), std::string::npos) << bad.output;
+  }
+  const CliResult ended = daemon().cli("set " + id + " --protocol none -o json");
+  ASSERT_EQ(ended.exit_code, 0) << ended.output;
+  EXPECT_FALSE(json::parse(ended.output)["control"].contains("protocol"));
+  EXPECT_EQ(json::parse(ended.output)["control"]["stress_ratio"], 0.1);
+
   const CliResult back = daemon().cli("set " + id + " --wall-velocity 1.5 -o json");
   ASSERT_EQ(back.exit_code, 0) << back.output;
   EXPECT_EQ(json::parse(back.output)["control"]["wall_velocity"], 1.5);

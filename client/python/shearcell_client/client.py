@@ -314,6 +314,7 @@ class Client:
             wall_velocity: Optional[float] = None, inertial_number: Optional[float] = None,
             gravity: Optional[float] = None, *, velocity: Optional[float] = None,
             shear_stress: Optional[float] = None, stress_ratio: Optional[float] = None,
+            protocol: Any = None,
             if_generation: Optional[int] = None, wait: bool = False,
             timeout: float = 60.0) -> Run:
         """Changes a run's setpoints (``PATCH /v1/runs/{id}``, a merge patch of
@@ -331,6 +332,11 @@ class Client:
                 M dV/dt = L (S - S_w); clears the other drives.
             stress_ratio: S/P on the moving wall, in [0, 10]: stress control with
                 S = (S/P) P; clears the other drives.
+            protocol: an S/P protocol from the step the change takes effect
+                (``control.protocol``): a dict as the scene's ``run.protocol``
+                (``{"kind": "ramp", "from": 0.1, "to": 0.6, "rate": 0.001, "hold": 0}``,
+                ``kind`` ramp or step), the drive then ``stress_ratio`` = its ``from``;
+                ``False`` ends the one in force. A later patch that leaves it out keeps it.
             if_generation: apply only while the run is at this generation (412
                 ``PreconditionFailed`` otherwise, not retried). Without it the patch carries
                 ``If-Match`` with the generation this client last saw of the run (fetched
@@ -350,19 +356,24 @@ class Client:
             wall_velocity = velocity
         drives = [k for k, v in (("wall_velocity", wall_velocity),
                                  ("inertial_number", inertial_number),
-                                 ("shear_stress", shear_stress), ("stress_ratio", stress_ratio))
+                                 ("shear_stress", shear_stress), ("stress_ratio", stress_ratio),
+                                 ("protocol", protocol or None))
                   if v is not None]
         if len(drives) > 1:
             raise ValueError(f"give one of wall_velocity, inertial_number, shear_stress, "
-                             f"stress_ratio, not {' and '.join(drives)}")
+                             f"stress_ratio, protocol, not {' and '.join(drives)}")
         patch = {k: v for k, v in (("pressure", pressure), ("wall_velocity", wall_velocity),
                                    ("inertial_number", inertial_number),
                                    ("shear_stress", shear_stress),
                                    ("stress_ratio", stress_ratio), ("gravity", gravity))
                  if v is not None}
+        if protocol is False:
+            patch["protocol"] = None
+        elif protocol is not None:
+            patch["protocol"] = dict(protocol)
         if not patch:
             raise ValueError("set: give at least one of pressure, wall_velocity, "
-                             "inertial_number, shear_stress, stress_ratio, gravity")
+                             "inertial_number, shear_stress, stress_ratio, protocol, gravity")
 
         def patch_at(generation: int) -> Run:
             return self._json("PATCH", f"/v1/runs/{run_id}", body=patch,

@@ -4,7 +4,8 @@ find_package(SQLite3 REQUIRED)  # Debian: libsqlite3-dev (CMake's FindSQLite3 mo
 find_package(Threads REQUIRED)
 find_package(spdlog CONFIG REQUIRED)
 
-add_library(shearcell_server_store STATIC run_store.cc trash_remover.cc)
+add_library(shearcell_server_store STATIC index_sql.cc run_store.cc run_store_samples.cc
+  trash_remover.cc)
 add_library(shearcell::server_store ALIAS shearcell_server_store)
 target_include_directories(shearcell_server_store PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(shearcell_server_store

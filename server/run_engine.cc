@@ -246,7 +246,7 @@ void RunEngine::worker_loop() {
       active = std::make_shared<Active>();
       active_[id] = active;
     }
-    run_one(id, *active);
+    keep_series_while(id, *active, [&] { run_one(id, *active); });
     clear_unsaved_status(id);  // the worker stored it, or let go without (remove, shutdown)
     bool removed;
     {
@@ -262,6 +262,31 @@ void RunEngine::worker_loop() {
       std::lock_guard states(states_mutex_);
       states_.erase(id);
     }
+  }
+}
+
+void RunEngine::keep_series_while(const std::string& id, Active& active,
+                                  const std::function<void()>& drive) {
+  // Taken up by a worker, the run's series is its worker's (live) until let go; the stored
+  // one is forgotten first, so that the index never serves a series older than the run's.
+  try {
+    store_.clear_series(id);
+  } catch (const StoreError& e) {
+    spdlog::warn("msg=\"cannot clear the stored series\" run={} error=\"{}\"", id, e.what());
+  }
+  drive();
+  std::shared_ptr<const LiveSeries> series;
+  {
+    std::lock_guard lock(active.mutex);
+    if (active.abandon) return;  // removed
+    series = active.series;
+  }
+  if (!series) return;  // never started (its files are those of before, read from them)
+  try {
+    store_.put_series(id, series->rows(0));
+  } catch (const StoreError& e) {
+    // Full or failing index: the pages fall back to timeseries.csv, which the run wrote.
+    spdlog::warn("msg=\"cannot store the series\" run={} error=\"{}\"", id, e.what());
   }
 }
 
@@ -784,9 +809,24 @@ std::vector<proto::SeriesRow> RunEngine::series_rows(const std::string& id,
     series = active->series;
   }
   if (series) return series->rows(since_step);
+  if (auto stored = store_.series(id, since_step)) return std::move(*stored);
+  // The index holds no series of this run: a run of an older build, one a crash or a kill -9
+  // cut off before its worker let it go, or an index rebuilt from the directories. Its file
+  // is then the truth: read once, and kept in the index unless a worker took the run up.
   std::vector<proto::SeriesRow> rows =
       session::read_series(store_.read_file(id, "timeseries.csv").value_or(""),
                            std::numeric_limits<std::uint64_t>::max());
+  {
+    std::lock_guard lock(mutex_);
+    if (!active_.count(id)) {
+      try {
+        store_.put_series(id, rows);
+      } catch (const StoreError& e) {  // served all the same; kept next time
+        spdlog::warn("msg=\"cannot keep the series in the index\" run={} error=\"{}\"", id,
+                     e.what());
+      }
+    }
+  }
   rows.erase(rows.begin(), std::find_if(rows.begin(), rows.end(), [&](const proto::SeriesRow& r) {
                return r.step >= since_step;
              }));

@@ -190,6 +190,9 @@ class RunEngine {
   /// snapshot(), and with `file` (snapshot.vtk or snapshot.vtu) that file's text as well.
   Snapshot latest_grains(const std::string& id, const std::string& file);
   void run_one(const std::string& id, Active& active);
+  /// Runs `drive` (a worker holding the run) between forgetting the run's stored series and
+  /// storing the series its worker let go with (RunStore::put_series), unless it was removed.
+  void keep_series_while(const std::string& id, Active& active, const std::function<void()>& drive);
   /// Read-modify-write of a stored run under doc_mutex_ (API and workers both change run.json:
   /// the API metadata and spec, the worker its status). Empty when the run is gone.
   std::optional<proto::Run> modify(const std::string& id,

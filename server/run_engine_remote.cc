@@ -41,9 +41,9 @@ double seconds_since(Clock::time_point t) {
 /// A remote run's series as the API reads it: the rows its worker sent.
 class RemoteSeries : public LiveSeries {
  public:
-  void take(const std::string& csv, bool reset) {
-    std::vector<proto::SeriesRow> rows =
-        session::read_series(csv, std::numeric_limits<std::uint64_t>::max());
+  /// The rows of a "rows" message (proto::rows_json's document).
+  void take(const json& series, bool reset) {
+    std::vector<proto::SeriesRow> rows = proto::rows_from_json(proto::series_columns(), series);
     std::lock_guard lock(mutex_);
     if (reset) rows_.clear();
     for (proto::SeriesRow& r : rows)
@@ -460,7 +460,7 @@ class RunEngine::RemoteLink {
         engine_.released_.notify_all();
       }
     } else if (m.type == "rows") {
-      series_->take(b.at("csv").get<std::string>(), b.value("reset", false));
+      series_->take(b.at("series"), b.value("reset", false));
     } else if (m.type == "progress") {
       std::lock_guard lock(active_.mutex);
       active_.strain = b.value("strain", 0.0);

@@ -4,7 +4,8 @@
 // rebuild_index_locked() when the store is opened. The index holds a copy of each run.json so
 // that get() and list() never touch the run directories.
 //
-// Index schema (version 1, meta.schema_version):
+// Index schema (version 2, meta.schema_version; a version-1 index gains the tables of the
+// typed series, run_store_samples.cc, when opened):
 //
 //   CREATE TABLE meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);
 //   CREATE TABLE runs(
@@ -31,6 +32,8 @@
 // then id: the original seq is not kept in the files.
 #include "run_store.h"
 
+#include "index_sql.h"
+
 #include <dirent.h>
 #include <fcntl.h>
 #include <sqlite3.h>
@@ -56,7 +59,14 @@ namespace fs = std::filesystem;
 
 namespace {
 
-constexpr int kSchemaVersion = 1;
+using sql::exec;
+using sql::IndexError;
+using sql::Statement;
+using sql::throw_index;
+using sql::Transaction;
+
+// 2 added the typed series (samples, series_runs); a version-1 index is upgraded in place.
+constexpr int kSchemaVersion = 2;
 constexpr int kBusyTimeoutMs = 5000;
 constexpr const char* kRunFile = "run.json";
 constexpr const char* kControlFile = "control.log";
@@ -171,111 +181,6 @@ bool is_plain_name(const std::string& name) {
 
 using proto::utc_now_rfc3339;
 
-// ---------------------------------------------------------------------------------------------
-// SQLite helpers
-
-/// An SQLite failure; code() tells corruption (the index is rebuilt) from other errors.
-class IndexError : public StoreError {
- public:
-  IndexError(int code, const std::string& message) : StoreError(message), code_(code) {}
-  int code() const noexcept { return code_; }
-
- private:
-  int code_;
-};
-
-[[noreturn]] void throw_index(sqlite3* db, const std::string& what) {
-  const char* file = db ? sqlite3_db_filename(db, "main") : nullptr;
-  const std::string path = file ? file : "?";
-  const std::string reason = db ? sqlite3_errmsg(db) : "out of memory";
-  const std::string message = "index " + path + ": " + what + ": " + reason;
-  const int code = db ? sqlite3_extended_errcode(db) : SQLITE_ERROR;
-  // SQLITE_FULL, or an I/O error whose cause was ENOSPC (a WAL or journal that cannot grow).
-  if ((code & 0xff) == SQLITE_FULL ||
-      ((code & 0xff) == SQLITE_IOERR && is_no_space(sqlite3_system_errno(db))))
-    throw StorageFullError(message, path,
-                           (code & 0xff) == SQLITE_FULL ? reason
-                                                        : std::strerror(sqlite3_system_errno(db)));
-  throw IndexError(code, message);
-}
-
-/// A prepared statement; values are only ever bound, never spliced into the SQL text.
-class Statement {
- public:
-  Statement(sqlite3* db, const std::string& sql) : db_(db) {
-    if (sqlite3_prepare_v2(db, sql.c_str(), static_cast<int>(sql.size()), &stmt_, nullptr) !=
-        SQLITE_OK)
-      throw_index(db, "cannot prepare \"" + sql + "\"");
-  }
-  ~Statement() { sqlite3_finalize(stmt_); }
-  Statement(const Statement&) = delete;
-  Statement& operator=(const Statement&) = delete;
-
-  Statement& bind(int index, std::string_view text) {
-    check(sqlite3_bind_text(stmt_, index, text.data(), static_cast<int>(text.size()),
-                            SQLITE_TRANSIENT));
-    return *this;
-  }
-  Statement& bind(int index, std::int64_t value) {
-    check(sqlite3_bind_int64(stmt_, index, value));
-    return *this;
-  }
-  Statement& bind_null(int index) {
-    check(sqlite3_bind_null(stmt_, index));
-    return *this;
-  }
-  /// True while there is a row.
-  bool step() {
-    const int rc = sqlite3_step(stmt_);
-    if (rc == SQLITE_ROW) return true;
-    if (rc == SQLITE_DONE) return false;
-    throw_index(db_, "cannot run \"" + std::string(sqlite3_sql(stmt_)) + "\"");
-  }
-  void run() {
-    while (step()) {
-    }
-  }
-  std::string text(int column) const {
-    const auto* p = sqlite3_column_text(stmt_, column);
-    return p ? std::string(reinterpret_cast<const char*>(p),
-                           static_cast<std::size_t>(sqlite3_column_bytes(stmt_, column)))
-             : std::string();
-  }
-  std::int64_t integer(int column) const { return sqlite3_column_int64(stmt_, column); }
-
- private:
-  void check(int rc) {
-    if (rc != SQLITE_OK) throw_index(db_, "cannot bind a parameter");
-  }
-  sqlite3* db_;
-  sqlite3_stmt* stmt_ = nullptr;
-};
-
-void exec(sqlite3* db, const char* sql) {
-  char* message = nullptr;
-  if (sqlite3_exec(db, sql, nullptr, nullptr, &message) != SQLITE_OK) {
-    sqlite3_free(message);
-    throw_index(db, std::string("cannot run \"") + sql + "\"");
-  }
-}
-
-/// BEGIN IMMEDIATE ... COMMIT; rolls back when left without commit().
-class Transaction {
- public:
-  explicit Transaction(sqlite3* db) : db_(db) { exec(db_, "BEGIN IMMEDIATE"); }
-  ~Transaction() {
-    if (!done_) sqlite3_exec(db_, "ROLLBACK", nullptr, nullptr, nullptr);
-  }
-  void commit() {
-    exec(db_, "COMMIT");
-    done_ = true;
-  }
-
- private:
-  sqlite3* db_;
-  bool done_ = false;
-};
-
 std::string labels_json(const proto::Run& run) {
   return nlohmann::json(run.metadata.labels).dump();
 }
@@ -333,9 +238,13 @@ void update_row(sqlite3* db, const proto::Run& run, const std::string& document)
   update.run();
 }
 
+/// The run's row and its typed series (run_store_samples.cc).
 void delete_row(sqlite3* db, const std::string& id) {
-  Statement erase(db, "DELETE FROM runs WHERE id = ?1");
-  erase.bind(1, id).run();
+  for (const char* sql : {"DELETE FROM samples WHERE run = ?1",
+                          "DELETE FROM series_runs WHERE run = ?1", "DELETE FROM runs WHERE id = ?1"}) {
+    Statement erase(db, sql);
+    erase.bind(1, id).run();
+  }
 }
 
 std::optional<std::string> row_document(sqlite3* db, const char* sql, const std::string& key) {
@@ -471,9 +380,13 @@ void RunStore::open_index() {
          "labels TEXT NOT NULL, "
          "document TEXT NOT NULL)");
     exec(db_, "CREATE INDEX IF NOT EXISTS runs_by_state ON runs(state, seq)");
+    create_samples_tables();
     const auto version =
         row_document(db_, "SELECT value FROM meta WHERE key = ?1", "schema_version");
-    if (!version) {
+    if (version == "1") {
+      Statement upgrade(db_, "UPDATE meta SET value = ?1 WHERE key = 'schema_version'");
+      upgrade.bind(1, std::to_string(kSchemaVersion)).run();
+    } else if (!version) {
       Statement insert(db_, "INSERT INTO meta(key, value) VALUES(?1, ?2)");
       insert.bind(1, std::string_view("schema_version"))
           .bind(2, std::to_string(kSchemaVersion))

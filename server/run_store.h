@@ -28,6 +28,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 #include <filesystem>
 #include <functional>
 #include <map>
@@ -40,6 +41,7 @@
 #include <utility>
 #include <vector>
 
+#include "shearcell/proto/columns.h"
 #include "shearcell/proto/run.h"
 #include "trash_remover.h"
 
@@ -162,6 +164,18 @@ class RunStore {
   /// nullopt when the file does not exist.
   std::optional<std::string> read_file(const std::string& id, const std::string& name) const;
 
+  /// Stores the run's time series as typed rows (the index's samples table, one SQL column
+  /// per column of timeseries.csv), replacing any stored before, in one transaction. The
+  /// engine stores a run's series when its worker lets it go, so that a run at rest is served
+  /// from here and the daemon never parses its own CSV. Throws StoreError for an unknown run.
+  void put_series(const std::string& id, const std::vector<proto::SeriesRow>& rows);
+  /// The stored rows from `since_step` on, oldest first; nullopt when the index holds no
+  /// series of the run (never stored, cleared, a run of an older build, an index rebuilt).
+  std::optional<std::vector<proto::SeriesRow>> series(const std::string& id,
+                                                      std::uint64_t since_step = 0) const;
+  /// Forgets the stored series (a run a worker takes up again: its series changes).
+  void clear_series(const std::string& id);
+
   /// A fresh, unused run id: "r-" + 12 lowercase hex digits.
   std::string new_id() const;
 
@@ -170,6 +184,8 @@ class RunStore {
 
  private:
   void open_index();
+  void create_samples_tables();  // run_store_samples.cc
+  void delete_series_locked(const std::string& id);
   void rebuild_index_locked();
   bool id_in_use_locked(const std::string& id) const;
   std::optional<proto::Run> get_locked(const std::string& id) const;

@@ -345,7 +345,7 @@ int worker_main(const Options& o) {
         const auto rows = series->rows(rows_reset ? 0 : last_row_step + 1);
         if (!rows.empty() || rows_reset) {
           wire::send(socket, "rows",
-                     {{"reset", rows_reset}, {"csv", proto::csv_text(proto::series_columns(), rows)}});
+                     {{"reset", rows_reset}, {"series", proto::rows_json(proto::series_columns(), rows)}});
           if (!rows.empty()) last_row_step = rows.back().step;
           rows_reset = false;
         }

@@ -11,7 +11,7 @@
 //   event     {seq, event}                  snapshot {request, file}
 //   log       {seq, level, message, run}    heartbeat {acked}
 //   space     {seq, waiting, status, path, os_error}
-//   rows      {reset, csv}                  refused  {reason}         the worker exits
+//   rows      {reset, series}               refused  {reason}         the worker exits
 //   progress  {strain, target_strain, steps_per_second, profile?}
 //   snapshot  {request, snapshot|null}
 //   released  {seq, stopped}                the driver let go; the worker exits after the ack

@@ -92,4 +92,50 @@ TEST(Columns, JsonColumnsAreTheCsvColumns) {
   EXPECT_EQ(cell_text(Cell{std::nan(""), {}}, CellFormat::digits8), "nan");
 }
 
+// The worker's rows message (proto::rows_json): a row read back through its JSON text has
+// every finite value bit for bit (no rounding as in the CSV), NaN where it was not finite; a
+// sender's column this build lacks is skipped, one it lacks keeps the row's default; a row of
+// another length is refused.
+TEST(Columns, RowsJsonReadBackBitForBitByColumnName) {
+  std::mt19937_64 rng(11);
+  std::uniform_real_distribution<double> value(-1e6, 1e6);
+  std::vector<SeriesRow> rows;
+  for (int i = 0; i < 50; ++i) {
+    SeriesRow r;
+    r.step = rng() % 1000000000000ULL;
+    r.time = std::abs(value(rng)) / 3;
+    r.shearing = i % 2 == 0;
+    r.height = value(rng) / 7;
+    r.bulk_friction = i % 5 == 0 ? std::nan("") : value(rng) / 11;
+    r.verdict = static_cast<SteadyVerdict>(i % 3);
+    r.flow = static_cast<FlowState>(i % 3);
+    rows.push_back(r);
+  }
+  const nlohmann::json sent = nlohmann::json::parse(rows_json(series_columns(), rows).dump());
+  const std::vector<SeriesRow> back = rows_from_json(series_columns(), sent);
+  ASSERT_EQ(back.size(), rows.size());
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    EXPECT_EQ(back[i].step, rows[i].step);
+    EXPECT_EQ(back[i].time, rows[i].time);
+    EXPECT_EQ(back[i].height, rows[i].height);
+    EXPECT_EQ(std::isnan(back[i].bulk_friction), std::isnan(rows[i].bulk_friction));
+    if (!std::isnan(rows[i].bulk_friction)) {
+      EXPECT_EQ(back[i].bulk_friction, rows[i].bulk_friction);
+    }
+    EXPECT_EQ(back[i].verdict, rows[i].verdict);
+    EXPECT_EQ(back[i].flow, rows[i].flow);
+    EXPECT_EQ(back[i].shearing, rows[i].shearing);
+  }
+
+  nlohmann::json other = sent;  // another build's message: one more column, one fewer
+  other["columns"][1] = "a_column_of_the_future";
+  const std::vector<SeriesRow> partial = rows_from_json(series_columns(), other);
+  EXPECT_EQ(partial[3].time, SeriesRow{}.time) << "time was not sent: the default";
+  EXPECT_EQ(partial[3].height, rows[3].height);
+
+  nlohmann::json torn = sent;
+  torn["rows"][2].erase(0);
+  EXPECT_THROW(rows_from_json(series_columns(), torn), std::invalid_argument);
+}
+
 }  // namespace

@@ -9,6 +9,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <functional>
+#include <limits>
 #include <sstream>
 #include <thread>
 
@@ -18,6 +19,7 @@
 #include "shearcell/core/shear_run.h"
 #include "shearcell/proto/run_outputs.h"
 #include "shearcell/proto/scene.h"
+#include "shearcell/session/run_session.h"
 
 namespace shearcell::server {
 namespace {
@@ -247,6 +249,45 @@ TEST_F(RunEngineTest, SubmitRunsToSucceededWithItsFilesAndEvents) {
   const auto profile = engine.latest_profile(id);
   ASSERT_TRUE(profile);
   EXPECT_EQ((*profile)["samples"], summary["observables"]["samples"]);
+}
+
+// A run at rest is served from the typed samples its worker left in the index, never by
+// parsing its own timeseries.csv: the pages stay right with the file replaced by garbage. A run
+// the index holds no series of (an older build's, one a crash cut off) is read from its file
+// once and then kept.
+TEST_F(RunEngineTest, ARunAtRestIsServedFromTheIndexNotFromItsCsv) {
+  EventBus bus;
+  RunEngine engine(*store_, bus, test_config());
+  engine.start();
+  const std::string id = engine.submit(tiny_scene(), {}, "").first.metadata.id;
+  ASSERT_TRUE(reaches(engine, id, RunState::succeeded));
+  ASSERT_TRUE(eventually([&] { return store_->series(id).has_value(); }))
+      << "the worker's series is stored when it lets the run go";
+  const std::string csv = *store_->read_file(id, "timeseries.csv");
+  const auto from_file = session::read_series(csv, std::numeric_limits<std::uint64_t>::max());
+  const auto served = engine.series_rows(id, 0);
+  ASSERT_EQ(served.size(), from_file.size());
+  ASSERT_GT(served.size(), 10u);
+  for (std::size_t i = 0; i < served.size(); ++i) {
+    EXPECT_EQ(served[i].step, from_file[i].step);
+    EXPECT_EQ(served[i].verdict, from_file[i].verdict);
+    EXPECT_NEAR(served[i].height, from_file[i].height, 1e-9 * served[i].height);  // %.10g
+  }
+  const std::uint64_t middle = served[served.size() / 2].step;
+  EXPECT_EQ(engine.series_rows(id, middle).front().step, middle);
+
+  store_->write_file(id, "timeseries.csv", "not,a,series\n1,2\n");
+  const auto after = engine.series_rows(id, 0);
+  ASSERT_EQ(after.size(), served.size()) << "served from the index, not from the file";
+  EXPECT_EQ(after.back().height, served.back().height);
+
+  store_->clear_series(id);
+  store_->write_file(id, "timeseries.csv", csv);
+  const auto recovered = engine.series_rows(id, 0);
+  ASSERT_EQ(recovered.size(), served.size()) << "no series in the index: read from the file";
+  EXPECT_EQ(recovered.back().step, served.back().step);
+  ASSERT_TRUE(store_->series(id)) << "and kept in the index";
+  EXPECT_EQ(store_->series(id)->size(), served.size());
 }
 
 TEST_F(RunEngineTest, SubmitIsIdempotentUnderARequestId) {

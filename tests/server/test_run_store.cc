@@ -8,6 +8,8 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cmath>
+#include <limits>
 #include <cerrno>
 #include <chrono>
 #include <cstdio>
@@ -383,6 +385,108 @@ TEST_F(RunStoreTest, LostIndexIsRebuiltFromDirectories) {
   odd.labels = {{"parity", "odd"}};
   EXPECT_EQ(store.list(odd).runs.size(), 3u);
   EXPECT_FALSE(store.create(make_run("r-0000000000ff", {}, {}, "req-4")).second);
+}
+
+/// Rows with every kind of cell: counts, numbers (NaN and infinities among them), words.
+std::vector<proto::SeriesRow> sample_rows() {
+  std::vector<proto::SeriesRow> rows;
+  for (std::uint64_t i = 0; i < 5; ++i) {
+    proto::SeriesRow r;
+    r.step = 100 * i;
+    r.time = 0.1 * static_cast<double>(i) + 1e-13;  // beyond the CSV's %.10g
+    r.shearing = i >= 2;
+    r.strain = 1.0 / 3.0 * static_cast<double>(i);
+    r.height = 26.123456789012345;
+    r.wall_velocity = i == 3 ? std::numeric_limits<double>::infinity() : 0.5;
+    r.contacts = 1000 + i;
+    r.bulk_friction = i < 2 ? std::nan("") : 0.3605 + 1e-12 * static_cast<double>(i);
+    r.verdict = i == 4 ? SteadyVerdict::steady : SteadyVerdict::transient;
+    r.stress_ratio = std::nan("");
+    r.flow = i == 4 ? FlowState::flowing : FlowState::unknown;
+    rows.push_back(r);
+  }
+  return rows;
+}
+
+/// Equal cell by cell (NaN equal to NaN), through every column of the table.
+void expect_same_rows(const std::vector<proto::SeriesRow>& got,
+                      const std::vector<proto::SeriesRow>& want) {
+  ASSERT_EQ(got.size(), want.size());
+  for (std::size_t i = 0; i < got.size(); ++i)
+    for (const auto& c : proto::series_columns()) {
+      const proto::Cell a = c.get(got[i]), b = c.get(want[i]);
+      if (c.format == proto::CellFormat::word)
+        EXPECT_EQ(a.word, b.word) << c.name << " row " << i;
+      else if (std::isnan(b.number))
+        EXPECT_TRUE(std::isnan(a.number)) << c.name << " row " << i;
+      else
+        EXPECT_EQ(a.number, b.number) << c.name << " row " << i;  // bit for bit: no rounding
+    }
+}
+
+TEST_F(RunStoreTest, TheTypedSeriesRoundTripsInFullPrecisionAndSurvivesAReopen) {
+  const std::vector<proto::SeriesRow> rows = sample_rows();
+  {
+    RunStore store(root_);
+    store.create(make_run("r-000000000001", RunState::succeeded));
+    store.create(make_run("r-000000000002", RunState::succeeded));
+    EXPECT_FALSE(store.series("r-000000000001")) << "no series stored yet";
+    store.put_series("r-000000000001", rows);
+    store.put_series("r-000000000002", {});
+    expect_same_rows(*store.series("r-000000000001"), rows);
+    ASSERT_TRUE(store.series("r-000000000002")) << "an empty series is a stored series";
+    EXPECT_TRUE(store.series("r-000000000002")->empty());
+    // From a step on, and a second put replaces the first (a shorter series: no old rows).
+    const auto tail = *store.series("r-000000000001", 250);
+    ASSERT_EQ(tail.size(), 2u);
+    EXPECT_EQ(tail.front().step, 300u);
+    store.put_series("r-000000000002", {rows.begin(), rows.begin() + 2});
+    EXPECT_EQ(store.series("r-000000000002")->size(), 2u);
+    store.put_series("r-000000000002", {rows.begin(), rows.begin() + 1});
+    EXPECT_EQ(store.series("r-000000000002")->size(), 1u);
+    EXPECT_THROW(store.put_series("r-0000000000ff", rows), StoreError) << "unknown run";
+  }
+  RunStore store(root_);
+  expect_same_rows(*store.series("r-000000000001"), rows);
+  store.clear_series("r-000000000001");
+  EXPECT_FALSE(store.series("r-000000000001")) << "cleared: the run's files are the truth";
+  EXPECT_TRUE(store.remove("r-000000000002"));
+  EXPECT_FALSE(store.series("r-000000000002"));
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open((root_ / "index.sqlite").c_str(), &db), SQLITE_OK);
+  sqlite3_stmt* count = nullptr;
+  ASSERT_EQ(sqlite3_prepare_v2(db, "SELECT COUNT(*) FROM samples", -1, &count, nullptr), SQLITE_OK);
+  ASSERT_EQ(sqlite3_step(count), SQLITE_ROW);
+  EXPECT_EQ(sqlite3_column_int64(count, 0), 0) << "clear and remove delete the rows";
+  sqlite3_finalize(count);
+  sqlite3_close(db);
+}
+
+TEST_F(RunStoreTest, AVersionOneIndexGainsTheSeriesTablesAndAColumnTheTableLacks) {
+  {
+    RunStore store(root_);
+    store.create(make_run("r-000000000001", RunState::succeeded));
+  }
+  // As a version-1 index: no series tables; then a samples table without its last column,
+  // as an index of a build whose column table was shorter.
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open((root_ / "index.sqlite").c_str(), &db), SQLITE_OK);
+  const std::string last = proto::series_columns().back().name;
+  std::string create = "CREATE TABLE samples(run TEXT NOT NULL";
+  for (const auto& c : proto::series_columns())
+    if (c.name != last) create += std::string(", \"") + c.name + "\"";
+  create += ", PRIMARY KEY(run, \"step\")) WITHOUT ROWID";
+  for (const std::string& sql :
+       {std::string("DROP TABLE samples"), std::string("DROP TABLE series_runs"), create,
+        std::string("UPDATE meta SET value = '1' WHERE key = 'schema_version'")})
+    ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr), SQLITE_OK) << sql;
+  sqlite3_close(db);
+
+  RunStore store(root_);
+  EXPECT_FALSE(store.recovery().index_recreated) << "upgraded in place, not rebuilt";
+  const std::vector<proto::SeriesRow> rows = sample_rows();
+  store.put_series("r-000000000001", rows);
+  expect_same_rows(*store.series("r-000000000001"), rows);
 }
 
 TEST_F(RunStoreTest, CorruptIndexIsSetAsideAndRebuilt) {

@@ -5,6 +5,8 @@
 #pragma once
 
 #include <cstdint>
+#include <limits>
+#include <stdexcept>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
@@ -131,6 +133,58 @@ std::optional<Row> parse_csv_line(const ColumnTable<Row>& table, std::string_vie
   }
   if (start != line.size() + 1) return std::nullopt;  // more fields than columns
   return row;
+}
+
+/// `rows` as JSON for a message between processes: {"columns": [names], "rows": [[cells]]},
+/// a row's cells in the table's order as cell_json writes them (null where not finite).
+template <typename Row, typename Rows>
+nlohmann::json rows_json(const ColumnTable<Row>& table, const Rows& rows) {
+  nlohmann::json names = nlohmann::json::array(), values = nlohmann::json::array();
+  for (const Column<Row>& c : table) names.push_back(c.name);
+  for (const Row& row : rows) {
+    nlohmann::json cells = nlohmann::json::array();
+    for (const Column<Row>& c : table) cells.push_back(cell_json(c.get(row), c.format));
+    values.push_back(std::move(cells));
+  }
+  return {{"columns", std::move(names)}, {"rows", std::move(values)}};
+}
+
+/// The rows of rows_json's document, read by column name (a column the sender lacks keeps
+/// the Row's default). Throws nlohmann::json::exception or std::invalid_argument, naming the
+/// column, for a document of another shape.
+template <typename Row>
+std::vector<Row> rows_from_json(const ColumnTable<Row>& table, const nlohmann::json& document) {
+  const nlohmann::json& names = document.at("columns");
+  std::vector<const Column<Row>*> columns;
+  for (const nlohmann::json& name : names) {
+    const Column<Row>* found = nullptr;
+    for (const Column<Row>& c : table)
+      if (name.get<std::string>() == c.name) found = &c;
+    columns.push_back(found);  // nullptr: a column this build does not know
+  }
+  std::vector<Row> out;
+  for (const nlohmann::json& cells : document.at("rows")) {
+    if (!cells.is_array() || cells.size() != columns.size())
+      throw std::invalid_argument("a row of " + std::to_string(cells.size()) + " cells for " +
+                                  std::to_string(columns.size()) + " columns");
+    Row row;
+    for (std::size_t i = 0; i < columns.size(); ++i) {
+      const Column<Row>* c = columns[i];
+      if (!c || !c->set) continue;
+      Cell cell;
+      if (c->format == CellFormat::word)
+        cell.word = cells[i].get<std::string>();
+      else if (cells[i].is_null())
+        cell.number = std::numeric_limits<double>::quiet_NaN();
+      else if (cells[i].is_number())
+        cell.number = cells[i].get<double>();
+      else
+        throw std::invalid_argument(std::string("column ") + c->name + ": not a number");
+      c->set(row, cell);
+    }
+    out.push_back(std::move(row));
+  }
+  return out;
 }
 
 /// The named columns of `rows` as JSON arrays ({name: [values]}), in the table's order.

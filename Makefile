@@ -6,7 +6,7 @@ SCENE ?= examples/standard.json
 OUT ?= out/standard
 
 # Build and test dependencies, all from Debian.
-PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libssl-dev libspdlog-dev libeigen3-dev libboost-dev libvalijson-dev prometheus-cpp-dev libjs-dygraphs
+PACKAGES := cmake make g++ pkg-config nlohmann-json3-dev libcli11-dev libgtest-dev libcairo2-dev libsqlite3-dev libzmq3-dev cppzmq-dev libcpp-httplib-dev libssl-dev libspdlog-dev libeigen3-dev libxxhash-dev libboost-dev libvalijson-dev prometheus-cpp-dev libjs-dygraphs
 # What only the tests need beyond that: meshio reads snapshot.vtu back; openssl makes the
 # TLS tests' throwaway CA; clang and its libFuzzer runtime (a recommendation of clang's, so
 # named) build the fuzz targets (fuzz/).

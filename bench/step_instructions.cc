@@ -3,9 +3,9 @@
 // numbers that do not move with the machine's load (bench/instructions.sh runs it and
 // prints the table of docs/performance.md, "Instructions per particle-step").
 //
-//   valgrind --tool=callgrind --collect-atstart=no --cache-sim=yes \
+//   valgrind --tool=callgrind --collect-atstart=no --cache-sim=yes
 //       build-instructions/bench/step_instructions [--grains 1000] [--steps 2500]
-//       [--integrator gear3] [--diagnostics off]
+//       [--integrator gear3] [--diagnostics off]    (one command line)
 //
 // The packing is bench/tiled_packing.h's (the cached prepared standard scene, tiled k x k),
 // warmed up by 500 steps outside the count. The steps are deterministic, so two runs of one

@@ -23,7 +23,10 @@ target_compile_features(shearcell_core PUBLIC cxx_std_20)
 find_package(Threads REQUIRED)
 # Eigen (Debian libeigen3-dev): the principal axes of the stress and fabric tensors.
 find_package(Eigen3 3.3 CONFIG REQUIRED)
-target_link_libraries(shearcell_core PRIVATE Threads::Threads Eigen3::Eigen)
+# xxHash (Debian libxxhash-dev): Simulation::state_hash, the trajectory's fingerprint.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(XXHASH REQUIRED IMPORTED_TARGET libxxhash)
+target_link_libraries(shearcell_core PRIVATE Threads::Threads Eigen3::Eigen PkgConfig::XXHASH)
 # GCC 12 warns inside Eigen's own headers (a false -Wmaybe-uninitialized, hundreds of lines)
 # in the two files that use it.
 set_source_files_properties(src/principal_axes.cc src/statistics.cc

@@ -6,25 +6,30 @@
 #include <cmath>
 #include <cstddef>
 #include <limits>
+#include <vector>
 
 #include "shearcell/core/observables.h"
+#include "shearcell/core/statistics.h"
 
 namespace shearcell {
 
 /// Mass-weighted least-squares slope of v_x against y over bins [begin, end): the shear rate
-/// gammadot of eq. (defI) (NaN when fewer than two bins hold mass at distinct heights).
+/// gammadot of eq. (defI) (NaN when fewer than two bins hold mass at distinct heights). The
+/// line v_x = c + gammadot y is fitted with weights m_k (sigma_k = 1 / sqrt(m_k)) by the one
+/// weighted least squares of the project (stats::weighted_least_squares, Eigen's QR).
 inline double velocity_slope(const double* bins, std::size_t begin, std::size_t end) {
-  double w = 0, wy = 0, wv = 0, wyy = 0, wyv = 0;
+  std::vector<std::vector<double>> design;
+  std::vector<double> velocity, sigma;
   for (std::size_t k = begin; k < end; ++k) {
     const double* bin = bins + k * kBinColumns;
     const double m = bin[kMass];
     if (m <= 0) continue;
-    const double y = bin[kMassY] / m, v = bin[kMomentumX] / m;
-    w += m, wy += m * y, wv += m * v, wyy += m * y * y, wyv += m * y * v;
+    design.push_back({1.0, bin[kMassY] / m});
+    velocity.push_back(bin[kMomentumX] / m);
+    sigma.push_back(1 / std::sqrt(m));
   }
-  const double denominator = w * wyy - wy * wy;
-  return denominator > 0 ? (w * wyv - wy * wv) / denominator
-                         : std::numeric_limits<double>::quiet_NaN();
+  const stats::LinearFit fit = stats::weighted_least_squares(design, velocity, sigma, false);
+  return fit.ok ? fit.parameters[1] : std::numeric_limits<double>::quiet_NaN();
 }
 
 }  // namespace shearcell

@@ -112,22 +112,21 @@ Scalars compute(const Block& b, double y0, double y1, double dy, const Observabl
     // 2 % and 90 % of V), over the whole layer but its walls' first diameter: a localised
     // flow lives next to the moving wall, outside the central layer.
     if (b.gravity > 0 && b.wall_velocity > 0) {
+      // Mass-weighted as the shear rate's fit (bin_fits.h).
       const BinRange layer = bins_inside(1.0, s[kHeight] - 1.0, dy, bin_count);
-      double w = 0, wy = 0, wl = 0, wyy = 0, wyl = 0;
+      std::vector<std::vector<double>> design;
+      std::vector<double> log_velocity, sigma;
       for (std::size_t k = layer.begin; k < layer.end; ++k) {
         const double* bin = b.bins.data() + k * kBinColumns;
         if (bin[kMass] <= 0) continue;
         const double v = bin[kMomentumX] / bin[kMass];
         if (v < 0.02 * b.wall_velocity || v > 0.9 * b.wall_velocity) continue;
-        const double y = bin[kMassY] / bin[kMass], l = std::log(v);
-        const double m = bin[kMass];
-        w += m, wy += m * y, wl += m * l, wyy += m * y * y, wyl += m * y * l;
+        design.push_back({1.0, bin[kMassY] / bin[kMass]});
+        log_velocity.push_back(std::log(v));
+        sigma.push_back(1 / std::sqrt(bin[kMass]));
       }
-      const double denominator = w * wyy - wy * wy;
-      if (denominator > 0) {
-        const double slope = (w * wyl - wy * wl) / denominator;
-        s[kLayerWidth] = slope > 0 ? 1.0 / slope : kNaN;
-      }
+      const stats::LinearFit fit = stats::weighted_least_squares(design, log_velocity, sigma, false);
+      if (fit.ok) s[kLayerWidth] = fit.parameters[1] > 0 ? 1.0 / fit.parameters[1] : kNaN;
     }
   }
 
@@ -141,14 +140,16 @@ Scalars compute(const Block& b, double y0, double y1, double dy, const Observabl
     s[kFabricTangential] = ratio(-b.tangential_cos2, b.normal_sum);
     s[kFabric] = s[kFabricNormal] + s[kFabricTangential];
     // Eq. (zetaT(I)): least-squares f_T in zeta_T = f_T zeta_N cos 2phi.
+    // Unweighted over the angle bins, through the origin.
     const std::size_t bins = b.angle_count.size();
-    double num = 0, den = 0;
+    std::vector<std::vector<double>> basis(bins);
+    const std::vector<double> unit(bins, 1.0);
     for (std::size_t k = 0; k < bins; ++k) {
       const double phi = (static_cast<double>(k) + 0.5) * std::numbers::pi / static_cast<double>(bins);
-      const double basis = b.angle_normal[k] * std::cos(2 * phi);
-      num += b.angle_tangential[k] * basis, den += basis * basis;
+      basis[k] = {b.angle_normal[k] * std::cos(2 * phi)};
     }
-    s[kAnisotropy] = den > 0 ? num / den : kNaN;
+    const stats::LinearFit f_t = stats::weighted_least_squares(basis, b.angle_tangential, unit, false);
+    s[kAnisotropy] = f_t.ok ? f_t.parameters[0] : kNaN;
     // Fabric tensor F = <n n> of the contacts (Sec. VIII.C), from the orientation histogram:
     // F = (1/2) [[1 + <cos 2phi>, <sin 2phi>], [<sin 2phi>, 1 - <cos 2phi>]]. Bin counts of a
     // distribution 1 + a cos 2(phi - theta) carry its harmonic times sin(D) / D (D = pi / bins,

@@ -3,9 +3,13 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <memory>
+#include <new>
 #include <numbers>
 #include <random>
 #include <sstream>
+
+#include <xxhash.h>
 
 #include "shearcell/core/plane_shear.h"
 #include "thread_team.h"
@@ -584,10 +588,13 @@ SimulationError Simulation::blow_up_error(const std::string& what) const {
 void Simulation::blow_up(const std::string& what) const { throw blow_up_error(what); }
 
 std::uint64_t Simulation::state_hash() const {
-  std::uint64_t hash = 1469598103934665603ull;
+  // XXH3 (Debian libxxhash-dev), streamed over the columns.
+  const std::unique_ptr<XXH3_state_t, decltype(&XXH3_freeState)> state(XXH3_createState(),
+                                                                        &XXH3_freeState);
+  if (!state) throw std::bad_alloc();
+  XXH3_64bits_reset(state.get());
   auto mix = [&](const void* data, std::size_t bytes) {
-    const auto* p = static_cast<const unsigned char*>(data);
-    for (std::size_t k = 0; k < bytes; ++k) hash = (hash ^ p[k]) * 1099511628211ull;
+    XXH3_64bits_update(state.get(), data, bytes);
   };
   for (const auto* column : grains_.columns()) mix(column->data(), column->size() * sizeof(double));
   mix(pairs_.first.data(), pairs_.first.size() * sizeof(std::uint32_t));
@@ -599,7 +606,7 @@ std::uint64_t Simulation::state_hash() const {
   mix(walls, sizeof walls);
   mix(&time_, sizeof time_);
   mix(&step_, sizeof step_);
-  return hash;
+  return XXH3_64bits_digest(state.get());
 }
 
 }  // namespace shearcell

@@ -187,7 +187,7 @@ class Simulation {
   /// The blow-up guard's error for `what` went wrong, with the step, time and likely cause;
   /// for checks made outside the step (a run's samples).
   SimulationError blow_up_error(const std::string& what) const;
-  /// FNV-1a hash of every state column, walls and clocks: equal hashes, equal trajectories.
+  /// XXH3 64 of every state column, walls and clocks: equal hashes, equal trajectories.
   std::uint64_t state_hash() const;
 
   /// Whole state to a versioned binary stream; load(save(s)) continues bit for bit.

@@ -485,6 +485,50 @@ class PythonClientTest(unittest.TestCase):
         c.delete(rid)
         self.assertNotIn(rid, [r["metadata"]["id"] for r in c.list()])
 
+    def test_set_starts_and_ends_an_s_over_p_protocol(self):
+        """set(protocol=...) puts a stress-controlled run on a live ramp (control.protocol, the
+        drive stress_ratio = from, the status's protocol block); set(protocol=False) ends it."""
+        c = self.client
+        scene = tiny_scene(5000, seed=5)
+        scene["control"] = {"stress_ratio": 0.1}
+        scene["run"].update({"max_time": 200, "sample_every_time": 0.5,
+                             "sample_every_strain": 0.5, "flow": {"window": 2}})
+        rid = c.submit(scene, labels={"suite": "python-client"})["metadata"]["id"]
+        self.addCleanup(lambda: c.cancel(rid) if c.state(rid) == "RUNNING" else None)
+        deadline = time.monotonic() + 60
+        while not (c.state(rid) == "RUNNING" and c.get(rid)["status"].get("phase") == "shear"):
+            self.assertLess(time.monotonic(), deadline, "never shearing")
+            time.sleep(0.1)
+        with self.assertRaises(ValueError):  # one drive at a time, refused before any request
+            c.set(rid, protocol={"kind": "ramp", "from": 0.1, "to": 0.3}, stress_ratio=0.2)
+        with self.assertRaises(sc.InvalidArgument) as bad:
+            c.set(rid, protocol={"kind": "ramp", "from": 0.1, "to": 0.3, "rate": 5})
+        self.assertIn("control.protocol.rate", bad.exception.message)
+
+        ramp = {"kind": "ramp", "from": 0.1, "to": 0.3, "rate": 0.01, "hold": 0.5}
+        started = c.set(rid, protocol=ramp, wait=True, timeout=30)
+        self.assertEqual(started["metadata"]["generation"], 2)
+        self.assertEqual(started["spec"]["control"]["protocol"], ramp)
+        self.assertEqual(started["spec"]["control"]["stress_ratio"], 0.1)
+        self.assertGreaterEqual(started["status"]["observed_generation"], 2)
+        # The status's protocol block (summary.json's) once a state message carries it.
+        deadline = time.monotonic() + 30
+        while True:
+            protocol = ((c.get(rid)["status"].get("statistics") or {}).get("protocol") or {})
+            if protocol.get("kind") == "ramp":
+                break
+            self.assertLess(time.monotonic(), deadline, f"no protocol in the status: {protocol}")
+            time.sleep(0.2)
+        self.assertEqual((protocol["from"], protocol["to"], protocol["rate"]), (0.1, 0.3, 0.01))
+        self.assertTrue(protocol["active"])
+
+        ended = c.set(rid, protocol=False, wait=True, timeout=30)
+        self.assertEqual(ended["metadata"]["generation"], 3)
+        self.assertNotIn("protocol", ended["spec"]["control"])
+        self.assertEqual(ended["spec"]["control"]["stress_ratio"], 0.1)  # the ramp's from
+        self.assertGreaterEqual(ended["status"]["observed_generation"], 3)
+        self.assertEqual(c.cancel(rid)["status"]["state"], "CANCELLED")
+
     def test_a_wrong_token_is_401(self):
         for token in ("not-the-token-0123456789", None):
             with self.subTest(token=token):

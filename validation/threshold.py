@@ -40,21 +40,24 @@ SLOW_RATE = 3e-5                      # the slowest, small cell of SLOW_MATERIAL
 SLOW_MATERIALS = [(0.4, 0.1)]
 SLOW_SEEDS = 2
 LARGE_SEEDS = 2
+# Seeds of the small cell's ramps: all of them (--seeds) for SEEDED_MATERIALS, else 2.
+SEEDED_MATERIALS = [(0.4, 0.1)]
+OTHER_SEEDS = 2
 # S/P ranges of the ramps per mu: (up from, up to), (down from, down to).
-RAMPS = {0.4: ((0.15, 0.50), (0.45, 0.10)), 0.0: ((0.02, 0.35), (0.30, 0.0))}
+RAMPS = {0.4: ((0.15, 0.50), (0.45, 0.10)), 0.0: ((0.02, 0.30), (0.30, 0.02))}
 HOLD_UP = 50.0                        # sqrt(m/P) at the low S/P before an up-ramp
 HOLD_DOWN = {"small": 300.0, "large": 1000.0}   # at the high S/P before a down-ramp
 AFTER = 40.0                          # run on past the ramp's end (a late transition)
 # Velocity-controlled points of the friction law (I_g and the strain run).
-VELOCITY = [(0.003, 4.0), (0.01, 8.0), (0.03, 10.0), (0.1, 15.0)]
+VELOCITY = [(0.003, 3.0), (0.01, 8.0), (0.03, 10.0), (0.1, 15.0)]
 VELOCITY_SEEDS = 2
 # Constant S/P, small cell, started flowing (loose preparation sheared at I = 0.05): offsets
 # from the material's mu*_min guess, and how long.
 MU_MIN_GUESS = {0.4: 0.25, 0.0: 0.14}
 CONSTANT_OFFSETS = {(0.4, 0.1): [-0.08, -0.04, 0.04, 0.10, 0.20]}
 CONSTANT_OFFSETS_OTHER = [-0.05, 0.10]
-CONSTANT_TIME = 1500.0
-CONSTANT_SEEDS = 2
+CONSTANT_TIME = 1000.0
+CONSTANT_SEEDS = {(0.4, 0.1): 2}  # 1 for the others
 FIGURES = "docs/figures/threshold"
 
 
@@ -74,19 +77,26 @@ def base_scene(name, material, cell, seed):
     }
 
 
-def ramp_scene(material, cell, direction, rate, seed):
+# A down-ramp whose packing held the high S/P through the hold (it never flowed, so it
+# measures no mu_stop: its mu_start lies above) is run again from this S/P (a retry, "_hi").
+RETRY_FROM = {0.4: 0.55, 0.0: 0.40}
+
+
+def ramp_scene(material, cell, direction, rate, seed, retry=False):
     (up_from, up_to), (down_from, down_to) = RAMPS[material[0]]
     frm, to, hold = ((up_from, up_to, HOLD_UP) if direction == "up"
                      else (down_from, down_to, HOLD_DOWN[cell]))
-    s = base_scene(f"ramp_{direction}_{material_tag(material)}_{cell}_r{rate:g}_s{seed}",
-                   material, cell, seed)
+    if retry:
+        frm = RETRY_FROM[material[0]]
+    s = base_scene(f"ramp_{direction}_{material_tag(material)}_{cell}_r{rate:g}_s{seed}"
+                   + ("_hi" if retry else ""), material, cell, seed)
     s["control"] = {"pressure": 1, "stress_ratio": frm}
     end = hold + abs(to - frm) / rate
     s["run"] = {"shear_strain": 10000, "sample_every_strain": 0.1, "max_time": end + AFTER,
                 "protocol": {"kind": "ramp", "from": frm, "to": to, "rate": rate,
                              "hold": hold}}
     s["study"] = {"kind": "ramp", "direction": direction, "rate": rate, "cell": cell,
-                  "material": list(material), "seed": seed}
+                  "material": list(material), "seed": seed, "retry": retry}
     return s
 
 
@@ -117,7 +127,8 @@ def points(seeds):
     for m in MATERIALS:
         cells = ["small"] + (["large"] if m in LARGE_MATERIALS else [])
         for cell in cells:
-            n = seeds if cell == "small" else min(seeds, LARGE_SEEDS)
+            n = (min(seeds, LARGE_SEEDS) if cell == "large" else
+                 seeds if m in SEEDED_MATERIALS else min(seeds, OTHER_SEEDS))
             rates = RATES + ([SLOW_RATE] if cell == "small" and m in SLOW_MATERIALS else [])
             for rate in rates:
                 n_rate = min(n, SLOW_SEEDS) if rate == SLOW_RATE else n
@@ -129,7 +140,7 @@ def points(seeds):
                     out.append(velocity_scene(m, cell, ig, strain, seed))
         offsets = CONSTANT_OFFSETS.get(m, CONSTANT_OFFSETS_OTHER)
         for off in offsets:
-            for seed in range(1, min(seeds, CONSTANT_SEEDS) + 1):
+            for seed in range(1, min(seeds, CONSTANT_SEEDS.get(m, 1)) + 1):
                 out.append(constant_scene(m, "small", round(MU_MIN_GUESS[m[0]] + off, 3), seed))
     return out
 
@@ -193,7 +204,11 @@ def extract(point, directory, summary):
     study = point["study"]
     out = {"name": point["name"], "study": study, "cpu_seconds": summary["cpu_seconds"],
            "stop_reason": summary["stop_reason"], "flow": summary["flow"],
-           "protocol": summary["protocol"], "height": None}
+           "protocol": summary["protocol"], "height": None,
+           # Absolute time at the start of shear (P = 1: sqrt(m/P) = 1) and the final strain.
+           "shear_start": (summary["time"] - summary["protocol"]["shear_time"]
+                           if summary["protocol"] else None),
+           "shear_strain": summary["shear_strain"]}
     if study["kind"] == "velocity":
         obs = summary["observables"]
         wall, bulk = obs["wall"], obs["bulk"]
@@ -219,8 +234,7 @@ def extract(point, directory, summary):
     return out
 
 
-def run_all(args):
-    pts = points(args.seeds)
+def run_all(args, pts):
     pts.sort(key=lambda p: -cost(p))
     started = time.time()
     results, failed = [], []
@@ -312,20 +326,85 @@ def velocity_law(results, material, cell):
 
 
 def ramp_runs(results, material, cell, rate, direction):
-    return [r for r in results if r["study"]["kind"] == "ramp" and
-            tuple(r["study"]["material"]) == material and r["study"]["cell"] == cell and
-            r["study"]["rate"] == rate and r["study"]["direction"] == direction]
+    """The ramps of a setting, a retry (from a higher S/P) in place of its original."""
+    rs = [r for r in results if r["study"]["kind"] == "ramp" and
+          tuple(r["study"]["material"]) == material and r["study"]["cell"] == cell and
+          r["study"]["rate"] == rate and r["study"]["direction"] == direction]
+    retried = {r["study"]["seed"] for r in rs if r["study"].get("retry")}
+    return [r for r in rs if r["study"].get("retry") or r["study"]["seed"] not in retried]
+
+
+def retries(results):
+    """Down-ramps to run again from RETRY_FROM: those whose layer was not flowing when the
+    ramp began."""
+    out = []
+    for r in results:
+        s = r["study"]
+        if s["kind"] == "ramp" and s["direction"] == "down" and not s.get("retry") and \
+                not flowed_at_ramp_start(r):
+            out.append(ramp_scene(tuple(s["material"]), s["cell"], "down", s["rate"], s["seed"],
+                                  retry=True))
+    return out
+
+
+# A flowing episode shears at least this strain to count as flow: the criterion's I_w of 1e-5
+# over W = 20 sqrt(m/P) is a strain of 2e-4, which a jammed packing's elastic give at the
+# start of shear (about 5e-3) and its creep events (slips of a few 1e-4, either way) cross
+# now and then: such flickers are Flowing for one window, then Jammed again.
+GENUINE_STRAIN = 0.05
+
+
+def episodes(r):
+    """The Flowing periods of a run from its transitions, in shear time: (start, S/P then,
+    end or None, S/P then, strain sheared, genuine)."""
+    t0 = r["shear_start"]
+    out, open_ = [], None
+    for t in r["flow"]["transitions"]:
+        if t["to"] == "flowing":
+            open_ = (t["time"] - t0, t["stress_ratio"], t["strain"])
+        elif open_ is not None:
+            sheared = abs(t["strain"] - open_[2])
+            out.append((open_[0], open_[1], t["time"] - t0, t["stress_ratio"], sheared,
+                        sheared >= GENUINE_STRAIN))
+            open_ = None
+    if open_ is not None:
+        sheared = abs(r["shear_strain"] - open_[2])
+        out.append((open_[0], open_[1], None, None, sheared, sheared >= GENUINE_STRAIN))
+    return out
+
+
+def flowed_at_ramp_start(r):
+    """Whether a genuine flowing episode covers the end of the hold (a down-ramp needs it)."""
+    hold = r["protocol"]["hold"]
+    return any(g and a <= hold and (b is None or b > hold) for a, _, b, _, _, g in episodes(r))
+
+
+def flickers(r):
+    return sum(not g for *_, g in episodes(r))
 
 
 def threshold_of(r):
-    """(value, censored): mu_start of an up-ramp, mu_stop of a down-ramp; censored when the
-    transition came only after the ramp had ended (the threshold is then beyond its range)."""
+    """(value, censored) from the genuine episodes: mu_start of an up-ramp, the S/P at the start
+    of its first genuine episode after the hold; mu_stop of a down-ramp, the S/P at the end of
+    the genuine episode running at the ramp's start (None when the layer was not flowing then:
+    its packing held the high S/P). Censored when the transition came only after the ramp had
+    ended, so that the threshold lies beyond the ramp's range. (summary.json's mu_start and
+    mu_stop take the first transition of either kind after the hold, flickers included.)"""
     p = r["protocol"]
-    key = "mu_start" if r["study"]["direction"] == "up" else "mu_stop"
-    v, at = p.get(key), p.get(key + "_time")
-    if v is None:
-        return None, True
-    return v, at is not None and at > p["end_time"] + 1e-9
+    hold, end = p["hold"], p["end_time"]
+    eps = [e for e in episodes(r) if e[5]]
+    if r["study"]["direction"] == "up":
+        after = [e for e in eps if e[0] >= hold]
+        if not after:
+            return None, True
+        return after[0][1], after[0][0] > end + 1e-9
+    running = [e for e in eps if e[0] <= hold and (e[2] is None or e[2] > hold)]
+    if not running:
+        return None, False
+    e = running[0]
+    if e[2] is None:
+        return p["to"], True  # still flowing at the end: below the ramp's range
+    return e[3], e[2] > end + 1e-9
 
 
 def settings(results):
@@ -354,8 +433,13 @@ def threshold_rows(results):
             res = next((r["protocol"]["resolution"] for r in up + down), float("nan"))
             creep = [r["flow"]["creep_inertial_number"] for r in down
                      if r["flow"]["condition"] == "jammed" and r["flow"]["creep_inertial_number"]]
-            rows.append({"material": m, "cell": cell, "rate": rate,
+            held = sum(not flowed_at_ramp_start(r) for r in down)
+            flick = sum(flickers(r) for r in up + down)
+            rows.append({"material": m, "cell": cell, "rate": rate, "held": held,
+                         "flickers": flick,
                          "mu_start": mean_err([v for v, c in start]),
+                         "summary_mu_start": mean_err([r["protocol"]["mu_start"] for r in up]),
+                         "summary_mu_stop": mean_err([r["protocol"]["mu_stop"] for r in down]),
                          "start_censored": sum(c for v, c in start), "n_up": len(up),
                          "mu_stop": mean_err([v for v, c in stop]),
                          "stop_censored": sum(c for v, c in stop), "n_down": len(down),
@@ -371,11 +455,9 @@ def quasi_static(results, m, cell, key):
     the intercept (rate -> 0) and the slope, with errors."""
     direction = "up" if key == "mu_start" else "down"
     xs, ys = [], []
-    for r in results:
+    rates = {r["study"]["rate"] for r in results if r["study"]["kind"] == "ramp"}
+    for r in [x for rate in rates for x in ramp_runs(results, m, cell, rate, direction)]:
         s = r["study"]
-        if s["kind"] != "ramp" or tuple(s["material"]) != m or s["cell"] != cell or \
-                s["direction"] != direction:
-            continue
         v, censored = threshold_of(r)
         if v is None or censored:
             continue
@@ -459,10 +541,12 @@ def figures(results, laws, rows, figdir):
                 ii = np.logspace(-6, 0, 100)
                 ax.plot(ii, a + b * ii, "k:", lw=1, label=f"mu*_min + b I = {a:.3f} + {b:.2f} I")
         ax.axvline(1e-5, color="grey", lw=0.8)
-        ax.text(1.1e-5, ax.get_ylim()[0] if False else 0.0, " jammed below", color="grey",
-                fontsize=7, va="bottom")
+        ax.text(1e-5, 0.01, "jammed ← I_w = 1e-5 ", color="grey", fontsize=7, ha="right",
+                va="bottom", transform=ax.get_xaxis_transform())
         ax.set_xscale("log")
         ax.set_xlim(1e-6, 1)
+        top = max(max(RAMPS[m[0]][0]), max(RAMPS[m[0]][1]), RETRY_FROM[m[0]])
+        ax.set_ylim(0, top + 0.05)
         ax.set_xlabel("wall inertial number I = (V/H) sqrt(m/P), 5 sqrt(m/P) or longer bins")
         ax.set_ylabel("applied S/P")
         grains, length = CELLS[cell]
@@ -562,11 +646,20 @@ def write_doc(path, document, figdir):
               "Per setting and rate: the seed means (runs in brackets; *cens.*: runs whose "
               "transition came only after the ramp had ended, so that the threshold lies "
               "beyond the ramp's range and its value is a bound), the hysteresis "
-              "mu_start − mu_stop per seed (the same packing), and mu*_min of the wall fit.",
+              "mu_start − mu_stop per seed, and mu*_min of the wall fit. The thresholds are "
+              f"read from the flowing episodes that shear at least {GENUINE_STRAIN:g} strain "
+              "(*flickers*: episodes of the criterion that shear less, a jammed packing's "
+              "creep events crossing I_w = 1e-5 for one window; summary.json's mu_start and "
+              "mu_stop take them too). *held*: down-ramps whose packing never flowed at the "
+              "high S/P of the hold (its mu_start lies above); each was run again from S/P = "
+              + ", ".join(f"{v:g} (mu = {k:g})" for k, v in RETRY_FROM.items()) +
+              " from the same packing, and that run is the one counted (held then counts the "
+              "retries that did not flow either).",
               "",
-              "| mu | e | cell | H [d] | rate | res. | mu_start | cens. | mu_stop | cens. | "
-              "mu_start − mu_stop | mu*_min (wall fit) | creep I after the stop |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| mu | e | cell | H [d] | rate | res. | mu_start | cens. | mu_stop | cens. | held | "
+              "flickers | mu_start − mu_stop | mu*_min (wall fit) | creep I after the stop | "
+              "summary's mu_start, mu_stop |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         law = laws.get((r["material"], r["cell"]))
         mm = fmt(law[1][0], law[1][2]) if law and law[1] else "-"
@@ -575,7 +668,9 @@ def write_doc(path, document, figdir):
             f"| {r['material'][0]:g} | {r['material'][1]:g} | {r['cell']} | {r['height']:.1f} | "
             f"{r['rate']:g} | {r['resolution']:.4f} | {fmt(*r['mu_start'][:2])} ({r['mu_start'][2]}) | "
             f"{r['start_censored']}/{r['n_up']} | {fmt(*r['mu_stop'][:2])} ({r['mu_stop'][2]}) | "
-            f"{r['stop_censored']}/{r['n_down']} | {fmt(*r['hysteresis'][:2])} | {mm} | {creep} |")
+            f"{r['stop_censored']}/{r['n_down']} | {r['held']} | {r['flickers']} | "
+            f"{fmt(*r['hysteresis'][:2])} | {mm} | {creep} | "
+            f"{fmt(*r['summary_mu_start'][:2])}, {fmt(*r['summary_mu_stop'][:2])} |")
     # Quasi-static extrapolation.
     lines += ["", "## As the ramp slows: straight lines in the rate", "",
               "A straight line through the uncensored runs' thresholds against the rate, "
@@ -603,7 +698,9 @@ def write_doc(path, document, figdir):
               "*I wall*: the wall's mean inertial number over the second half (error: the seed "
               "mean's, or 5 blocks' where larger); *law*: the I at which the wall fit gives "
               "mu*_w = S/P (error from the fit's); *jammed*: runs whose wall had stopped at "
-              "the end; creep: their mean I_w since they jammed.", "",
+              "the end; creep: their mean I_w since they jammed; *I bulk*: the central layer's "
+              "time-averaged I (summary.json; over strain samples, so not given for a wall that "
+              "stopped).", "",
               "| mu | e | S/P | runs | jammed | I wall | law's I | (I − law)/σ | I bulk | creep I |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for r in crow:
@@ -615,7 +712,7 @@ def write_doc(path, document, figdir):
         creep = ", ".join(f"{c:.1e}" for c in r["creep"] if c) or "-"
         lines.append(f"| {r['material'][0]:g} | {r['material'][1]:g} | {r['ratio']:.3f} | "
                      f"{r['runs']} | {r['jammed']} | {fmt(*r['I'], digits=4)} | {p} | {dev} | "
-                     f"{fmt(*r['bulk_I'][:2], digits=4)} | {creep} |")
+                     f"{'-' if r['jammed'] else fmt(*r['bulk_I'][:2], digits=4)} | {creep} |")
     lines += ["", "## Figures", ""]
     for w in written:
         lines.append(f"![{os.path.basename(w)}]({os.path.join(rel, os.path.basename(w))})")
@@ -624,7 +721,8 @@ def write_doc(path, document, figdir):
               "seed 1 (solid: up, dashed: down; after the hold), jammed stretches drawn at "
               "I = 1e-6; the black points and dotted line are the velocity-controlled law of "
               "the same cell. Thresholds: mu_start (filled) and mu_stop (open) against the "
-              "rate.", ""]
+              "rate; a mu_stop drawn at the ramp's end value (0.10 for mu = 0.4, 0.02 for "
+              "mu = 0) is a bound: the layer still flowed when the ramp ended.", ""]
     findings = os.path.join(os.path.dirname(os.path.abspath(__file__)), "threshold_findings.md")
     if os.path.exists(findings):
         with open(findings) as f:
@@ -648,6 +746,9 @@ def main():
     parser.add_argument("--figures", default=FIGURES)
     parser.add_argument("--analyze-only", action="store_true")
     parser.add_argument("--list", action="store_true", help="print the runs and their cost")
+    parser.add_argument("--add", action="store_true",
+                        help="keep the runs of OUT/results.json that are still in the study and "
+                             "run only the others (and the retries they call for)")
     args = parser.parse_args()
     if args.list:
         pts = points(args.seeds)
@@ -665,7 +766,51 @@ def main():
         if not os.access(args.cli, os.X_OK):
             sys.exit(f"error: {args.cli} is not an executable; build first (make tools)")
         os.nice(10)  # the machine is shared: the runs (children) inherit it
-        document = run_all(args)
+        pts = points(args.seeds)
+        kept, earlier_wall = [], 0.0
+        if args.add:
+            if os.path.exists(results_path):
+                with open(results_path) as f:
+                    earlier_wall = json.load(f)["wall_seconds"]
+            names = {p["name"]: p for p in pts}
+            # Every finished run of OUT whose scene is still one of the study's (or a retry),
+            # read again from its directory, so that what extract() keeps can grow.
+            for name in sorted(os.listdir(args.out)):
+                directory = os.path.join(args.out, name)
+                summary_path = os.path.join(directory, "summary.json")
+                if not os.path.exists(summary_path):
+                    continue
+                p = names.get(name)
+                if p is None and name.endswith("_hi"):
+                    with open(os.path.join(directory, "scene.json")) as f:
+                        sc = json.load(f)
+                    seed, rate = sc["seed"], sc["run"]["protocol"]["rate"]
+                    m = (sc["material"]["friction"], sc["material"]["restitution"])
+                    cell = next(c for c, (n, L) in CELLS.items() if n == sc["grains"]["count"])
+                    p = ramp_scene(m, cell, "down", rate, seed, retry=True)
+                    if p["name"] != name:
+                        p = None
+                if p is None:
+                    continue
+                sc = {k: v for k, v in p.items() if k != "study"}
+                with open(os.path.join(directory, "scene.json")) as f:
+                    if json.load(f) != sc:
+                        continue  # the scene changed: run it again
+                with open(summary_path) as f:
+                    kept.append(extract(p, directory, json.load(f)))
+            print(f"keeping {len(kept)} runs of {args.out}", flush=True)
+        done = {r["name"] for r in kept}
+        document = run_all(args, [p for p in pts if p["name"] not in done])
+        # The retries of down-ramps whose packing held the high S/P.
+        more = [p for p in retries(kept + document["results"]) if p["name"] not in done]
+        if more:
+            print(f"retrying {len(more)} down-ramps from a higher S/P", flush=True)
+            again = run_all(args, more)
+            document["results"] += again["results"]
+            document["failed"] += again["failed"]
+            document["wall_seconds"] += again["wall_seconds"]
+        document["results"] = kept + document["results"]
+        document["wall_seconds"] += earlier_wall
         with open(results_path, "w") as f:
             json.dump(document, f)
     write_doc(args.doc, document, args.figures)

@@ -162,7 +162,11 @@ TEST(FlowProtocol, AnUpRampStartsTheFlowBetweenStatedBounds) {
 
 // A down-ramp from a flowing state (60 sqrt(m/P) at S/P = 0.5, where the layer flows at
 // I_w of about 0.05) to 0.1 at 1e-3 per sqrt(m/P): the flow stops at mu_stop between 0.1 and
-// 0.45, and the wall is Jammed at the end.
+// 0.45, and the wall is Jammed at the end. (The layer is still accelerating after 60: it
+// relaxes to the friction law over T = (n/L) H / (2 b), about 200 sqrt(m/P) here. A ramp at
+// rate r stops the flow about r T below mu*_min, the layer's momentum carrying it on, so
+// this fast ramp's mu_stop, measured 0.121, lies far below mu*_min = 0.25; a ramp at 3e-5
+// stops within 0.01 of it: docs/threshold.md.)
 TEST(FlowProtocol, ADownRampFromAFlowingStateStops) {
   ShearRun run(ramp_run(0.5, 0.1, 1e-3, 60, 520));
   while (run.advance(100000, [](const RunSample&) {}) == StopReason::none) {

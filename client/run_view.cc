@@ -221,6 +221,60 @@ std::vector<std::string> run_table_row(const json& run, bool wide) {
   return row;
 }
 
+bool stress_controlled(const json& control) {
+  return number_at(control, "stress_ratio") || number_at(control, "shear_stress") ||
+         (control.is_object() && control.contains("protocol") && control["protocol"].is_object());
+}
+
+std::string flow_text(const json& status, const json& sample) {
+  const std::string flow = string_at(sample, "flow");
+  if (flow == "flowing" || flow == "jammed") {
+    std::string text = flow == "flowing" ? "Flowing" : "Jammed";
+    text += " (I_w " + number_text(number_at(sample, "wall_inertial_number"), "%.3g");
+    const auto creep = number_at(status, "statistics.flow.creep_inertial_number");
+    if (flow == "jammed" && creep) text += ", creep " + number_text(creep, "%.2g");
+    return text + ")";
+  }
+  const json* conditions = status.is_object() ? find_path(status, "conditions") : nullptr;
+  if (!conditions || !conditions->is_array()) return "-";
+  for (const json& c : *conditions) {
+    if (!c.is_object() || c.value("type", "") != "Flowing") continue;
+    const std::string s = c.value("status", "Unknown");
+    if (s == "Unknown") return "unknown (" + c.value("reason", std::string("-")) + ")";
+    std::string text = s == "True" ? "Flowing" : "Jammed";
+    const auto wall_inertial = number_at(status, "statistics.flow.wall_inertial_number");
+    if (wall_inertial) text += " (I_w " + number_text(wall_inertial, "%.3g") + ")";
+    return text;
+  }
+  return "-";
+}
+
+std::string protocol_text(const json& status, const json& control, bool unicode) {
+  const json* block = find_path(status, "statistics.protocol");
+  const bool measured = block && block->is_object();
+  if (!measured) block = find_path(control, "protocol");
+  if (!block || !block->is_object()) return "";
+  const json& p = *block;
+  const std::string kind = p.value("kind", std::string("?"));
+  std::string text = kind + " " + number_text(number_at(p, "from"), "%g") +
+                     (unicode ? " → " : " -> ") + number_text(number_at(p, "to"), "%g");
+  if (kind == "ramp") text += " at " + number_text(number_at(p, "rate"), "%g") + " per sqrt(m/P)";
+  if (const auto hold = number_at(p, "hold"); hold && *hold > 0)
+    text += ", hold " + number_text(hold, "%g");
+  if (measured && p.contains("active") && p["active"].is_boolean() && !p["active"].get<bool>())
+    text += " (ended)";
+  if (!measured) return text;
+  const auto resolution = number_at(p, "resolution");
+  const auto threshold = [&](const char* key) {
+    const auto value = number_at(p, key);
+    if (!value) return std::string("-");
+    std::string t = number_text(value, "%.4g");
+    if (resolution) t += std::string(unicode ? " (± " : " (+- ") + number_text(resolution, "%.2g") + ")";
+    return t;
+  };
+  return text + ": mu_start " + threshold("mu_start") + ", mu_stop " + threshold("mu_stop");
+}
+
 std::string precision_text(const json& status) {
   const json* precision = nullptr;
   if (status.is_object() && status.contains("statistics") && status["statistics"].is_object() &&

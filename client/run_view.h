@@ -43,6 +43,21 @@ std::string steady_since_text(const nlohmann::json& status);
 /// statistics.precision; empty without run.target_error.
 std::string precision_text(const nlohmann::json& status);
 
+/// Whether a control document drives the moving wall by its stress (stress_ratio, shear_stress
+/// or an S/P protocol) rather than by a velocity.
+bool stress_controlled(const nlohmann::json& control);
+/// The Flowing / Jammed condition of the moving wall (DAEMON.md, Conditions): "Flowing (I_w
+/// 0.012)", "Jammed (I_w 3.1e-07, creep 2e-07)" or "unknown (WindowFilling)"; from `sample`
+/// (an obs/v1 body or page row: flow, wall_inertial_number) when it knows the condition, else
+/// from the status's Flowing condition and statistics.flow; "-" with neither.
+std::string flow_text(const nlohmann::json& status, const nlohmann::json& sample);
+/// The S/P protocol: status.statistics.protocol (summary.json's, with mu_start and mu_stop once
+/// measured) or, before the status has one, the control's: "ramp 0.1 → 0.3 at 0.01 per
+/// sqrt(m/P), hold 0.5: mu_start 0.22 (± 0.0025), mu_stop -" (" (ended)" once over);
+/// "" without a protocol. ASCII "->" and "+-" without `unicode`.
+std::string protocol_text(const nlohmann::json& status, const nlohmann::json& control,
+                          bool unicode);
+
 /// Left-aligned columns separated by two spaces, the header first (kubectl's style).
 std::string render_table(const std::vector<std::string>& header,
                          const std::vector<std::vector<std::string>>& rows);

@@ -11,6 +11,15 @@
 //   history sparklines                                       the obs/v1 samples, the earlier
 //                                                            ones from observables/v1 at start
 //                                                            and after a gap on the obs topic
+// and under stress control (stress_ratio, shear_stress or an S/P protocol in the control):
+//   Flowing / Jammed with I_w, the wall's V, the applied S/P the latest obs/v1 sample (flow,
+//                                                            wall_inertial_number,
+//                                                            wall_velocity, stress_ratio); the
+//                                                            status's Flowing condition before
+//   the protocol, mu_start, mu_stop                          state/v1's status.statistics.protocol
+//                                                            (the control's protocol before it)
+// A velocity-controlled run's view is as it was. --output json prints the messages as they
+// come, so the same values are in its state/v1 and obs/v1 lines.
 // The frame is a fixed number of lines: each redraw moves the cursor up over the last one and
 // rewrites it, so that the scrollback above stays. Without a terminal (stdout piped) it
 // prints one line per sample instead; with --output json, one JSON line per message.
@@ -78,6 +87,7 @@ struct View {
   json last_obs;
   std::optional<double> inertial_now;
   Series friction, solid_fraction, height, inertial, wall_pressure;
+  Series wall_velocity, stress_ratio;  // under stress control
   std::uint64_t last_step = 0;  // of the last sample in the history
   std::optional<double> last_strain, last_time;
   std::string last_log, note;
@@ -96,7 +106,13 @@ struct View {
     return p && *p > 0 ? *p : 1.0;
   }
 
-  /// One obs sample: {step, time, strain, friction, solid_fraction, height, wall_pressure}.
+  /// Whether the moving wall is driven by its stress (the control's drive, as last published).
+  bool stress_controlled() const {
+    return client::stress_controlled(state.value("control", json::object()));
+  }
+
+  /// One obs sample: {step, time, strain, friction, solid_fraction, height, wall_pressure,
+  /// wall_velocity, stress_ratio, wall_inertial_number, flow}.
   void add_sample(std::uint64_t step, double time, const json& sample) {
     if (step != 0 && step <= last_step) return;
     last_step = step;
@@ -115,6 +131,8 @@ struct View {
     push(solid_fraction, "solid_fraction");
     push(height, "height");
     push(wall_pressure, "wall_pressure");
+    push(wall_velocity, "wall_velocity");
+    push(stress_ratio, "stress_ratio");
     last_obs = sample;
   }
 };
@@ -206,6 +224,18 @@ std::vector<std::string> frame_lines(const View& v, bool unicode) {
       if (const auto left = v.eta.seconds_to(strain + *needed)) line += " (" + duration_text(*left) + ")";
     lines.push_back(line);
   }
+  const json& control = v.state.value("control", json::object());
+  if (v.stress_controlled()) {
+    // The wall's state under stress control: the condition, its velocity and the S/P applied
+    // at the latest sample (a protocol's, not the control's `from`).
+    const auto applied = number_at(v.last_obs, "stress_ratio");
+    lines.push_back("flow: " + flow_text(status, v.last_obs) +
+                    "  wall V = " + number_text(number_at(v.last_obs, "wall_velocity"), "%.4g") +
+                    " d/T  S/P applied = " +
+                    number_text(applied ? applied : number_at(control, "stress_ratio"), "%.4g"));
+    if (const std::string p = protocol_text(status, control, unicode); !p.empty())
+      lines.push_back("protocol: " + p);
+  }
   lines.push_back("");
 
   std::string range = "history";
@@ -230,9 +260,12 @@ std::vector<std::string> frame_lines(const View& v, bool unicode) {
   row("H [d]", number_at(v.last_obs, "height"), observable_text(obs, "height"), v.height);
   row("P_w", number_at(v.last_obs, "wall_pressure"), observable_text(obs, "wall.pressure"),
       v.wall_pressure);
+  if (v.stress_controlled()) {
+    row("V [d/T]", number_at(v.last_obs, "wall_velocity"), "", v.wall_velocity);
+    row("S/P", number_at(v.last_obs, "stress_ratio"), "", v.stress_ratio);
+  }
   lines.push_back("");
 
-  const json& control = v.state.value("control", json::object());
   std::string setpoints = "control: P = " + number_text(number_at(control, "pressure"), "%g");
   if (number_at(control, "wall_velocity")) {
     setpoints += ", V = " + number_text(number_at(control, "wall_velocity"), "%g");
@@ -268,6 +301,7 @@ class Screen {
     std::string out;
     if (drawn_ > 0) out += "\x1b[" + std::to_string(drawn_) + "A";
     for (const std::string& line : lines) out += "\r\x1b[2K" + clip(line, width) + "\n";
+    out += "\x1b[J";  // a shorter frame than the last (stress control ended): clear what is left
     std::fputs(out.c_str(), stdout);
     std::fflush(stdout);
     drawn_ = static_cast<int>(lines.size());
@@ -292,7 +326,17 @@ std::string compact_line(const View& v) {
                     : (steady_since_text(status) == "transient"
                            ? "transient"
                            : ("steady since " + steady_since_text(status)).c_str()));
-  return buf;
+  std::string line = buf;
+  if (v.stress_controlled()) {
+    const json& control = v.state.value("control", json::object());
+    const auto applied = number_at(v.last_obs, "stress_ratio");
+    line += "  V " + number_text(number_at(v.last_obs, "wall_velocity"), "%.4g") + "  S/P " +
+            number_text(applied ? applied : number_at(control, "stress_ratio"), "%.4g") + "  " +
+            flow_text(status, v.last_obs);
+    if (const std::string p = protocol_text(status, control, false); !p.empty())
+      line += "  protocol " + p;
+  }
+  return line;
 }
 
 int watch_json(DaemonClient& client, RunFollower& follower, const Message& first) {

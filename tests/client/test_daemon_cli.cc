@@ -300,6 +300,92 @@ TEST_F(DaemonCli, WatchJsonPrintsParseableLinesInSequenceOrderUntilTheRunEnds) {
   EXPECT_EQ(last_state["status"]["state"], "SUCCEEDED");  // it exits when the run is terminal
 }
 
+// Under stress control watch shows the Flowing / Jammed condition with I_w, the wall's
+// velocity, the applied S/P and the protocol (issue 18): a tiny run on a scene ramp of S/P
+// 0.1 -> 0.35 (after a long hold), watched at once piped (one line per sample), on a terminal (script(1) gives it
+// a pty: the redrawn frame) and as JSON (the messages, which carry the same values).
+TEST_F(DaemonCli, WatchShowsTheFlowConditionWallVelocityAndProtocolUnderStressControl) {
+  json scene = tiny_scene(5000);
+  scene["control"] = {{"stress_ratio", 0.1}};
+  scene["run"]["protocol"] = {
+      {"kind", "ramp"}, {"from", 0.1}, {"to", 0.35}, {"rate", 0.05}, {"hold", 150}};
+  // The ramp ends at 155 sqrt(m/P): a few seconds, so that every watcher sees it shear.
+  scene["run"]["max_time"] = 160;
+  scene["run"]["sample_every_time"] = 0.5;
+  scene["run"]["sample_every_strain"] = 0.5;
+  scene["run"]["flow"] = {{"window", 2}};
+  const CliResult submitted = daemon().cli("submit " + scene_file(scene).string());
+  ASSERT_EQ(submitted.exit_code, 0) << submitted.output;
+  const std::string id = first_run_id(submitted.output);
+  ASSERT_FALSE(id.empty());
+  const std::string watch = std::string(SHEARCELL_CLI) + " watch " + id + " --server " +
+                            daemon().server();
+  const fs::path piped = scratch_ / "piped.txt", tty = scratch_ / "tty.txt",
+                 json_lines = scratch_ / "json.txt";
+  const CliResult all = shearcell::testing::run_shell(
+      "(" + watch + " > " + piped.string() + " 2>&1 & " + watch + " -o json > " +
+      json_lines.string() + " 2>&1 & script -qec 'stty cols 200; " + watch + "' /dev/null > " +
+      tty.string() + " 2>&1; wait) 2>&1");
+  ASSERT_EQ(all.exit_code, 0) << all.output << read_text(tty);
+
+  // Piped: every shear sample's line has V, S/P, the condition and the protocol; S/P follows
+  // the ramp from 0.1 to 0.35.
+  const std::string lines = read_text(piped);
+  static const std::regex sample(
+      R"(  V (-?[0-9.e+-]+)  S/P ([0-9.]+)  (Flowing \(I_w [^)]*\)|Jammed \(I_w [^)]*\)|unknown \(\w+\)|-)  protocol ramp 0.1 -> 0.35 at 0.05 per sqrt\(m/P\), hold 150: mu_start ([-0-9.]+)( \(\+- [0-9.e-]+\))?, mu_stop ([-0-9.]+))");
+  std::size_t samples = 0, known = 0;
+  double first_ratio = -1, last_ratio = -1;
+  std::istringstream in(lines);
+  for (std::string line; std::getline(in, line);) {
+    if (line.rfind(id + "  RUNNING  shear", 0) != 0) continue;
+    std::smatch m;
+    ASSERT_TRUE(std::regex_search(line, m, sample)) << line;
+    ++samples;
+    known += m[3].str() != "-" && m[3].str().rfind("unknown", 0) != 0;
+    last_ratio = std::stod(m[2]);
+    if (first_ratio < 0) first_ratio = last_ratio;
+  }
+  EXPECT_GE(samples, 8u) << lines;
+  EXPECT_GT(known, 0u) << lines;
+  EXPECT_NEAR(first_ratio, 0.1, 0.03) << lines;
+  EXPECT_NEAR(last_ratio, 0.35, 1e-6) << lines;
+  EXPECT_NE(lines.find(id + " (unnamed): "), std::string::npos) << lines;  // the result at the end
+
+  // The terminal's frame: the condition line, the protocol line and the V and S/P rows.
+  const std::string frame = read_text(tty);
+  EXPECT_TRUE(std::regex_search(frame, std::regex(R"(flow: (Flowing|Jammed) \(I_w [0-9.e+-]+)")))
+      << frame;
+  EXPECT_TRUE(std::regex_search(frame, std::regex(R"(wall V = -?[0-9.e+-]+ d/T  S/P applied = 0\.35)")))
+      << frame;
+  EXPECT_TRUE(std::regex_search(
+      frame, std::regex(R"(protocol: ramp 0.1 (→|->) 0.35 at 0.05 per sqrt\(m/P\), hold 150: mu_start )")))
+      << frame;
+  EXPECT_NE(frame.find("V [d/T]"), std::string::npos) << frame;
+
+  // JSON: the messages themselves, with the Flowing condition, the protocol block and the
+  // obs columns of stress control.
+  std::istringstream messages(read_text(json_lines));
+  bool flowing_condition = false, protocol_block = false, obs_columns = false;
+  for (std::string line; std::getline(messages, line);) {
+    const json m = json::parse(line, nullptr, false);
+    ASSERT_TRUE(m.is_object()) << line;
+    if (m["header"]["type"] == "state/v1") {
+      for (const json& c : m["body"]["status"].value("conditions", json::array()))
+        flowing_condition |= c["type"] == "Flowing" && c["status"] != "Unknown";
+      const json statistics = m["body"]["status"].value("statistics", json());
+      protocol_block |= statistics.is_object() && statistics["protocol"].is_object() &&
+                        statistics["protocol"]["kind"] == "ramp" &&
+                        statistics["protocol"].contains("mu_start");
+    } else if (m["header"]["type"] == "obs/v1") {
+      obs_columns |= m["body"]["wall_velocity"].is_number() &&
+                     m["body"]["stress_ratio"].is_number() && m["body"].contains("flow");
+    }
+  }
+  EXPECT_TRUE(flowing_condition);
+  EXPECT_TRUE(protocol_block);
+  EXPECT_TRUE(obs_columns);
+}
+
 // Ctrl-C on watch leaves it (the run goes on) with exit 130, in both output modes, as the
 // README says.
 TEST_F(DaemonCli, WatchExits130OnCtrlC) {

@@ -428,6 +428,85 @@ TEST_F(DaemonTest, ALiveControlChangeStartsAnSOverPRamp) {
   EXPECT_GE(after, 2u);
 }
 
+// A merge patch that leaves control.protocol out keeps a live protocol on its clock (DAEMON.md,
+// A live protocol): a pressure change mid-ramp neither restarts nor ends the ramp, and S/P at
+// every sample after it still follows the ramp started by the earlier change.
+TEST_F(DaemonTest, APressureOnlyPatchKeepsALiveRampOnItsClock) {
+  json scene = tiny_scene(5000);
+  scene["control"] = {{"stress_ratio", 0.1}};
+  scene["run"]["max_time"] = 450;
+  scene["run"]["sample_every_time"] = 0.5;
+  scene["run"]["sample_every_strain"] = 0.5;
+  scene["run"]["flow"] = {{"window", 2}};
+  httplib::Client c = http();
+  const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
+  wait_shearing(c, id);
+  const std::string path = "/v1/runs/" + id;
+  // A slow ramp (400 sqrt(m/P), a few seconds here), so that the pressure change lands on it.
+  const json ramp = {{"kind", "ramp"}, {"from", 0.1}, {"to", 0.3}, {"rate", 0.0005}, {"hold", 0.5}};
+  const auto started = c.Patch(path.c_str(), json{{"protocol", ramp}}.dump(),
+                               "application/merge-patch+json");
+  ASSERT_TRUE(started && started->status == 200) << describe(started);
+  wait_for(c, id, [](const json& r) { return r["status"].value("observed_generation", 0) >= 2; });
+  std::this_thread::sleep_for(400ms);
+  const auto pressed = c.Patch(path.c_str(), R"({"pressure": 1.2})", "application/merge-patch+json");
+  ASSERT_TRUE(pressed && pressed->status == 200) << describe(pressed);
+  const json patched = body_of(pressed);
+  EXPECT_EQ(patched["metadata"]["generation"], 3);
+  EXPECT_EQ(patched["spec"]["control"]["protocol"], ramp) << "the patch keeps the protocol";
+  EXPECT_EQ(patched["spec"]["control"]["pressure"], 1.2);
+
+  wait_state(c, id, "SUCCEEDED");
+  const json summary = json::parse(c.Get((path + "/files/summary.json").c_str())->body);
+  const json& history = summary["control"]["history"];
+  ASSERT_EQ(history.size(), 3u) << history.dump();
+  EXPECT_EQ(history[2]["control"]["protocol"], ramp);
+  EXPECT_EQ(history[2]["control"]["pressure"], 1.2);
+  const double shear_start = summary["preparation"]["shear_start_time"];
+  const double start = history[1]["time"].get<double>() - shear_start;  // the ramp's clock
+  const std::uint64_t ramp_step = history[1]["step"], pressure_step = history[2]["step"];
+  // The protocol block still reports the ramp started at generation 2, not at 3.
+  EXPECT_NEAR(summary["protocol"]["start_time"].get<double>(), start, 1e-9);
+  EXPECT_TRUE(summary["protocol"]["active"].get<bool>());
+
+  const json page = body_of(c.Get((path + "/observables").c_str()));
+  const json& columns = page["columns"];
+  std::size_t ramping_before = 0, ramping_after = 0;
+  for (std::size_t k = 0; k < columns["step"].size(); ++k) {
+    const std::uint64_t step = columns["step"][k];
+    if (step <= ramp_step) continue;
+    SCOPED_TRACE(k);
+    // Since the ramp's change, in sqrt(m/P) of the scene's pressure (1: T), whatever P now is.
+    const double t = columns["time"][k].get<double>() - shear_start - start;
+    const double expected = t < 0.5 ? 0.1 : std::min(0.3, 0.1 + 0.0005 * (t - 0.5));
+    EXPECT_NEAR(columns["stress_ratio"][k].get<double>(), expected, 1e-3) << "t = " << t;
+    if (expected > 0.1 && expected < 0.3) ++(step <= pressure_step ? ramping_before : ramping_after);
+  }
+  EXPECT_GE(ramping_before, 3u);
+  EXPECT_GE(ramping_after, 10u) << "the pressure change came after the ramp's end";
+}
+
+// A stress-controlled run whose wall passes run.flow.runaway_inertial_number fails, its
+// status.error naming the key, its value and the S/P (the runaway, not the blow-up guard's
+// time step).
+TEST_F(DaemonTest, AWallPastTheRunawayCapFailsTheRunNamingTheKey) {
+  json scene = tiny_scene(5000);
+  scene["control"] = {{"stress_ratio", 0.5}};
+  scene["run"]["max_time"] = 200;
+  scene["run"]["sample_every_time"] = 0.5;
+  scene["run"]["sample_every_strain"] = 0.5;
+  scene["run"]["flow"] = {{"window", 2}, {"runaway_inertial_number", 0.002}};
+  httplib::Client c = http();
+  const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
+  const json failed = wait_state(c, id, "FAILED");
+  const std::string error = failed["status"].value("error", "");
+  EXPECT_NE(error.find("run.flow.runaway_inertial_number = 0.002"), std::string::npos)
+      << failed["status"].dump();
+  EXPECT_NE(error.find("S/P = 0.5"), std::string::npos) << error;
+  EXPECT_NE(error.find("runs away under stress control"), std::string::npos) << error;
+  EXPECT_EQ(failed["spec"]["scene"]["run"]["flow"]["runaway_inertial_number"], 0.002);
+}
+
 TEST_F(DaemonTest, SubmitWithAKnownRequestIdReturnsThatRun) {
   httplib::Client c = http();
   const json body = {{"scene", tiny_scene()}, {"request_id", "idem-" + std::to_string(::getpid())}};

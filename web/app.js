@@ -547,14 +547,41 @@ const DRIVES = [['inertial_number', 'inertial number I_g', 'I_g'], ['wall_veloci
                 ['stress_ratio', 'stress ratio S/P', 'S/P'], ['shear_stress', 'shear stress S [m/T²]', 'S']];
 const driveOf = (c) => DRIVES.find(([k]) => c[k] !== undefined && c[k] !== null) || DRIVES[0];
 
-// The control form: pressure, the wall's drive (velocity, I_g, S/P or S), gravity; PATCH with
-// If-Match; pause, resume, cancel. Hidden for a read-only token.
+// The control form: pressure, the wall's drive (velocity, I_g, S/P or S), gravity, and a live
+// S/P protocol (control.protocol: kind ramp or step, from, to, rate, hold; "end" sends null);
+// PATCH with If-Match; pause, resume, cancel. A refusal is shown under the field of the key
+// its detail names (control.pressure, control.protocol.rate, ...), and in the notice. The
+// protocol goes into the patch only once one of its fields is edited, so that a later
+// pressure change leaves a ramp in force on its clock. Hidden for a read-only token.
+const PROTOCOL_KEYS = ['from', 'to', 'rate', 'hold'];
 function controlForm(id) {
   const pressure = el('input', { type: 'number', step: 'any', id: 'set-pressure' });
   const drive = el('select', { id: 'set-drive' }, ...DRIVES.map(([k, label]) => el('option', { value: k }, label)));
   const value = el('input', { type: 'number', step: 'any', id: 'set-drive-value' });
   const gravity = el('input', { type: 'number', step: 'any', id: 'set-gravity' });
-  let generation = 1, filled = false, current = DRIVES[0][0];
+  const kind = el('select', { id: 'set-protocol-kind' },
+    el('option', { value: '' }, '–'), el('option', { value: 'ramp' }, 'ramp'),
+    el('option', { value: 'step' }, 'step'), el('option', { value: 'end' }, 'end it'));
+  const protocolInputs = Object.fromEntries(PROTOCOL_KEYS.map((k) =>
+    [k, el('input', { type: 'number', step: 'any', id: `set-protocol-${k}`, size: 6 })]));
+  // Where each key's refusal shows: the drives under the drive's value, control.protocol
+  // alone (with another drive, or a bad document) under its kind.
+  const errors = {};
+  const field = (label, input, ...keys) => {
+    const error = el('span', { class: 'field-error', 'data-error-for': keys[0] });
+    for (const k of keys) errors[k] = error;
+    return el('label', {}, label, input, error);
+  };
+  let generation = 1, filled = false, current = DRIVES[0][0], protocolEdited = false;
+  const showErrors = (detail) => {
+    for (const e of Object.values(errors)) e.textContent = '';
+    const keys = (detail || '').match(/control\.[a-z_]+(\.[a-z_]+)?/g) || [];
+    const shown = new Set();
+    for (const key of keys) {
+      const target = errors[key] || errors[key.split('.').slice(0, 2).join('.')];
+      if (target && !shown.has(target)) { target.textContent = detail; shown.add(target); }
+    }
+  };
   const send = async (ev) => {
     ev.preventDefault();
     const patch = {};
@@ -562,24 +589,42 @@ function controlForm(id) {
     if (value.value !== '' && (value.dataset.changed === '1' || drive.value !== current))
       patch[drive.value] = Number(value.value);
     if (gravity.value !== '') patch.gravity = Number(gravity.value);
+    if (protocolEdited && kind.value === 'end') patch.protocol = null;
+    else if (protocolEdited && kind.value !== '') {
+      patch.protocol = { kind: kind.value };
+      for (const k of PROTOCOL_KEYS)
+        if (protocolInputs[k].value !== '') patch.protocol[k] = Number(protocolInputs[k].value);
+    }
+    showErrors('');
     try {
       const r = await call('PATCH', `/v1/runs/${id}`, patch,
                            { 'Content-Type': 'application/merge-patch+json', 'If-Match': `"${generation}"` });
       generation = r.json.metadata.generation;
+      protocolEdited = false;
       notice(`set ${JSON.stringify(patch)}: generation ${generation}, waiting for the run to take it`);
     } catch (e) {
-      notice(e.status === 412 ? 'someone changed the run first: the form shows the new values; send again'
-                              : e.message, true);
-      filled = false;
+      if (e.status === 412) {
+        notice('someone changed the run first: the form shows the new values; send again', true);
+        filled = false;
+      } else {  // the form keeps what was typed, to be corrected
+        showErrors(e.message);
+        notice(e.message, true);
+      }
     }
   };
   value.addEventListener('input', () => { value.dataset.changed = '1'; });
+  kind.addEventListener('change', () => { protocolEdited = true; });
+  for (const input of Object.values(protocolInputs))
+    input.addEventListener('input', () => { protocolEdited = true; });
   const action = (verb) => el('button', { type: 'button', id: `run-${verb}`, onclick: async () => {
     try { await call('POST', `/v1/runs/${id}:${verb}`, {}); notice(`${verb} asked`); } catch (e) { notice(e.message, true); }
   } }, verb);
   const form = el('form', { class: 'control needs-control panel', id: 'control', onsubmit: send },
-    el('label', {}, 'pressure P', pressure), el('label', {}, 'drive', drive), el('label', {}, 'value', value),
-    el('label', {}, 'gravity', gravity),
+    field('pressure P', pressure, 'control.pressure'), el('label', {}, 'drive', drive),
+    field('value', value, ...DRIVES.map(([k]) => `control.${k}`)),
+    field('gravity', gravity, 'control.gravity'),
+    field('S/P protocol', kind, 'control.protocol', 'control.protocol.kind'),
+    ...PROTOCOL_KEYS.map((k) => field(k, protocolInputs[k], `control.protocol.${k}`)),
     el('button', { type: 'submit', id: 'set-submit' }, 'Set'), action('pause'), action('resume'), action('cancel'));
   return {
     form,
@@ -594,12 +639,17 @@ function controlForm(id) {
           value.value = c[current] !== undefined ? c[current] : '';
           value.dataset.changed = '';
           gravity.value = c.gravity;
+          const p = c.protocol || {};
+          kind.value = p.kind || '';
+          for (const k of PROTOCOL_KEYS) protocolInputs[k].value = p[k] !== undefined ? p[k] : '';
+          protocolEdited = false;
           filled = true;
         }
       }
       if (run.status.observed_generation === generation && generation > 1 &&
           document.getElementById('notice').textContent.includes('waiting for the run'))
-        notice(`generation ${generation} in effect (pressure ${c.pressure})`);
+        notice(`generation ${generation} in effect (pressure ${c.pressure}` +
+               `${c.protocol ? `, ${driveText(c)} in force` : ''})`);
     },
   };
 }

@@ -10,8 +10,9 @@ What must hold, in order:
     control change with its step) and the run's control is 1.5 in the API; switching the
     wall's drive to a stress ratio replaces I_g in the API and shows on the drive card; the
     stress control's charts (wall velocity, S/P applied against mu* measured, I_w) appear,
-    the Flowing / Jammed condition as a card and as shaded periods; an S/P ramp started by a
-    PATCH shows its protocol, mu_start and mu_stop cards.
+    the Flowing / Jammed condition as a card and as shaded periods; an S/P ramp started from the
+    control form's protocol fields (a bad rate refused under its field first) is announced and
+    shows its protocol, mu_start and mu_stop cards.
  4. The runs list shows the run; a bad scene shows its error next to the key it names.
  5. With the read-scope token the control form and Submit are hidden.
  6. The sweep view draws the run's point.
@@ -267,15 +268,29 @@ def main():
                                        js("document.getElementById('flow-band').textContent")),
                      "the condition's periods")
         assert js(card.format("wall-velocity")) not in ("", "–")
-        # A down-ramp of S/P started live (control.protocol): its cards, and its thresholds
-        # once measured.
-        ramp = {"protocol": {"kind": "ramp", "from": 0.3, "to": 0.1, "rate": 0.05}}
-        urllib.request.urlopen(urllib.request.Request(
-            f"http://127.0.0.1:{port}/v1/runs/{run_id}", data=json.dumps(ramp).encode(),
-            method="PATCH", headers={"Authorization": f"Bearer {ADMIN}",
-                                     "Content-Type": "application/merge-patch+json"}))
+        # A down-ramp of S/P started live from the form's protocol fields (control.protocol):
+        # first a rate out of range, refused under its field; then the ramp, announced, with
+        # its cards and its thresholds once measured.
+        fill = ("document.getElementById('set-protocol-kind').value = 'ramp';"
+                "document.getElementById('set-protocol-kind').dispatchEvent(new Event('change'));"
+                "for (const [k, v] of Object.entries({from: '0.3', to: '0.1', rate: '%s'})) {"
+                "  const i = document.getElementById('set-protocol-' + k);"
+                "  i.value = v; i.dispatchEvent(new Event('input')); }"
+                "document.getElementById('set-submit').click()")
+        rate_error = "document.querySelector('[data-error-for=\"control.protocol.rate\"]').textContent"
+        js(fill % "5")
+        browser.wait(lambda: "control.protocol.rate" in js(rate_error), "the rate's refusal under it")
+        browser.screenshot(os.path.join(shots, "control-refused.png"))
+        assert api(port, f"/v1/runs/{run_id}")["metadata"]["generation"] == 3
+        js(fill % "0.05")
         browser.wait(lambda: api(port, f"/v1/runs/{run_id}")["status"]["observed_generation"] == 4,
                      "the run taking generation 4 (the ramp)")
+        control = api(port, f"/v1/runs/{run_id}")["spec"]["control"]
+        assert control["protocol"] == {"kind": "ramp", "from": 0.3, "to": 0.1, "rate": 0.05, "hold": 0}, control
+        assert js(rate_error) == "", "the refusal cleared by the next send"
+        browser.wait(lambda: "generation 4 in effect" in js("document.getElementById('notice').textContent")
+                     and "S/P ramp 0.3 → 0.1" in js("document.getElementById('notice').textContent"),
+                     "the ramp announced")
         browser.wait(lambda: js(card.format("protocol")) == "ramp 0.3 → 0.1", "the protocol card")
         browser.wait(lambda: js(card.format("drive")) == "S/P ramp 0.3 → 0.1", "the drive card")
         assert js("!!document.querySelector('[data-card=mu-start]')") and \

@@ -389,7 +389,8 @@ def threshold_of(r):
     the genuine episode running at the ramp's start (None when the layer was not flowing then:
     its packing held the high S/P). Censored when the transition came only after the ramp had
     ended, so that the threshold lies beyond the ramp's range. (summary.json's mu_start and
-    mu_stop take the first transition of either kind after the hold, flickers included.)"""
+    mu_stop follow the same rule since core/flow_condition.h's flow_episodes; the builds
+    before took the first transition of either kind after the hold, flickers included.)"""
     p = r["protocol"]
     hold, end = p["hold"], p["end_time"]
     eps = [e for e in episodes(r) if e[5]]

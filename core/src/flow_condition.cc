@@ -17,6 +17,18 @@ const char* flow_state_name(FlowState s) {
   }
 }
 
+std::vector<FlowEpisode> flow_episodes(const std::vector<FlowTransition>& transitions,
+                                       double strain_now, double min_strain) {
+  std::vector<FlowEpisode> out;
+  for (std::size_t i = 0; i < transitions.size(); ++i) {
+    if (transitions[i].to != FlowState::flowing) continue;
+    const FlowTransition* end = i + 1 < transitions.size() ? &transitions[i + 1] : nullptr;
+    const double strain = (end ? end->strain : strain_now) - transitions[i].strain;
+    if (std::abs(strain) >= min_strain) out.push_back({&transitions[i], end, std::abs(strain)});
+  }
+  return out;
+}
+
 void FlowCondition::add(std::uint64_t step, double time, double strain, double pressure,
                         double stress_ratio) {
   const double inertial_time = 1.0 / std::sqrt(pressure);  // sqrt(m/P), m = 1

@@ -91,13 +91,20 @@ FlowThresholds ShearRun::thresholds() const {
   const double inertial_time = 1.0 / std::sqrt(def_.simulation.control.pressure);  // m = 1
   const double shear_start = sim_->preparation().shear_start_time;
   const bool up = p.to > p.from, down = p.to < p.from;
-  for (const FlowTransition& t : flow_.transitions()) {
-    const double at = (t.time - shear_start) / inertial_time;
-    if (at < protocol_start_ + p.hold) continue;  // before S/P began to change
-    if (up && std::isnan(out.mu_start) && t.from == FlowState::jammed && t.to == FlowState::flowing)
-      out.mu_start = t.stress_ratio, out.mu_start_time = at;
-    if (down && std::isnan(out.mu_stop) && t.from == FlowState::flowing && t.to == FlowState::jammed)
-      out.mu_stop = t.stress_ratio, out.mu_stop_time = at;
+  const auto shear_time_of = [&](const FlowTransition& t) {
+    return (t.time - shear_start) / inertial_time;
+  };
+  const double changing = protocol_start_ + p.hold;  // S/P began to change
+  // Only flow that shears (kMinFlowEpisodeStrain): mu_start where the first such flow out of a
+  // jammed state after the hold began; mu_stop where the flow that ran as S/P began to fall
+  // ended (none when the packing held the hold's S/P). A flicker's start or end is neither.
+  for (const FlowEpisode& e : flow_episodes(flow_.transitions(), sim_->shear_strain())) {
+    const double began = shear_time_of(*e.start);
+    if (up && std::isnan(out.mu_start) && e.start->from == FlowState::jammed && began >= changing)
+      out.mu_start = e.start->stress_ratio, out.mu_start_time = began;
+    if (down && std::isnan(out.mu_stop) && e.end && began <= changing &&
+        shear_time_of(*e.end) >= changing)
+      out.mu_stop = e.end->stress_ratio, out.mu_stop_time = shear_time_of(*e.end);
   }
   if (p.kind == ProtocolKind::ramp)
     out.resolution = p.rate * (flow_.def().window + def_.sample_every_time);

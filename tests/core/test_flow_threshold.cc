@@ -315,3 +315,42 @@ TEST(FlowThreshold, ALowerRunawayCapFailsTheRunAtItNamingTheKey) {
 
 }  // namespace
 }  // namespace shearcell
+
+namespace shearcell {
+namespace {
+
+FlowTransition transition(FlowState from, FlowState to, double strain, double stress_ratio) {
+  FlowTransition t;
+  t.from = from, t.to = to, t.strain = strain, t.stress_ratio = stress_ratio;
+  return t;
+}
+
+// A threshold counts flow, not flickers: a jammed packing that slips past the criterion for a
+// window (here 0.001 strain, two flickers) neither starts the flow nor, when that ends, stops
+// it; the flow that takes 0.05 strain (kMinFlowEpisodeStrain) does, and one that goes on counts
+// once the run's strain has gone 0.05 past its start.
+TEST(FlowEpisodes, FlickersOfAJammedPackingAreNotFlow) {
+  using S = FlowState;
+  const std::vector<FlowTransition> t = {
+      transition(S::unknown, S::jammed, 0.0, 0.30),
+      transition(S::jammed, S::flowing, 0.010, 0.35),  // flicker
+      transition(S::flowing, S::jammed, 0.011, 0.36),
+      transition(S::jammed, S::flowing, 0.020, 0.40),  // flicker
+      transition(S::flowing, S::jammed, 0.021, 0.41),
+      transition(S::jammed, S::flowing, 0.030, 0.44),  // the flow
+      transition(S::flowing, S::jammed, 2.500, 0.20),
+      transition(S::jammed, S::flowing, 2.600, 0.30),  // goes on
+  };
+  const auto episodes = flow_episodes(t, 2.640);
+  ASSERT_EQ(episodes.size(), 1u) << "two flickers and a flow of 0.04 so far are not flow yet";
+  EXPECT_EQ(episodes[0].start->stress_ratio, 0.44);
+  EXPECT_EQ(episodes[0].end->stress_ratio, 0.20);
+  EXPECT_NEAR(episodes[0].strain, 2.47, 1e-12);
+  const auto later = flow_episodes(t, 2.700);
+  ASSERT_EQ(later.size(), 2u);
+  EXPECT_EQ(later[1].end, nullptr) << "the last flow goes on";
+  EXPECT_EQ(flow_episodes(t, 2.7, 0.0).size(), 4u) << "with no minimum every period counts";
+}
+
+}  // namespace
+}  // namespace shearcell

@@ -53,6 +53,27 @@ struct FlowTransition {
   bool operator==(const FlowTransition&) const = default;
 };
 
+/// A Flowing period of a run: from its transition into Flowing to the one out of it (nullptr
+/// while it goes on), and the shear strain it took.
+struct FlowEpisode {
+  const FlowTransition* start = nullptr;
+  const FlowTransition* end = nullptr;
+  double strain = 0;
+};
+
+/// The shear strain a Flowing period must take to count as flow in a threshold (mu_start,
+/// mu_stop): a jammed packing near its threshold slips now and then by enough to pass the
+/// criterion for one window (I_w > 1e-5 over W = 20 sqrt(m/P) is a strain of 2e-4), a flicker
+/// that is neither its failure nor, when it ends, the stop of a flow. docs/threshold.md counted
+/// 1-17 flickers per ramp at mu = 0.4 and up to 92 at mu = 0, none reaching 0.05 strain, while
+/// a flowing layer near mu*_min (I of 1e-3 to 1e-2) takes 0.05 within 5-50 sqrt(m/P).
+inline constexpr double kMinFlowEpisodeStrain = 0.05;
+
+/// The Flowing periods of `transitions` (FlowCondition::transitions()) that took at least
+/// `min_strain`, oldest first; `strain_now` is the run's shear strain, for a period that goes on.
+std::vector<FlowEpisode> flow_episodes(const std::vector<FlowTransition>& transitions,
+                                       double strain_now, double min_strain = kMinFlowEpisodeStrain);
+
 class FlowCondition {
  public:
   explicit FlowCondition(FlowConditionDef def = {}) : def_(def) {}

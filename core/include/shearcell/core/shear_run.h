@@ -95,8 +95,11 @@ struct RunSample {
 };
 
 /// The flow threshold a protocol measured (NaN where it did not): mu_start, the applied S/P
-/// at the first Jammed -> Flowing transition once S/P rises, mu_stop at the first Flowing ->
-/// Jammed once it falls, with their shear times (sqrt(m/P)). The criterion sees a transition
+/// at the first Jammed -> Flowing transition once S/P rises, mu_stop where the flow that ran as
+/// S/P began to fall turned Jammed (none when the packing held the hold's S/P), with their
+/// shear times (sqrt(m/P)); only a Flowing period that takes at least kMinFlowEpisodeStrain
+/// counts (flow_condition.h: a flicker is not a flow), so mu_start appears once its flow has
+/// sheared that much. The criterion sees a transition
 /// at most one window and one sample interval late, so on a ramp the threshold lies within
 /// `resolution` = rate * (window + sample_every_time) below mu_start (above mu_stop).
 struct FlowThresholds {

@@ -16,6 +16,7 @@ import argparse
 import concurrent.futures
 import json
 import os
+import re
 import statistics
 import sys
 import time
@@ -32,7 +33,7 @@ SHEAR_STRAIN = {0.01: 20.0, 0.1: 30.0, 0.3: 40.0}
 # I_g = 0.01, 0.1 and 0.3 (ratios read from a first run of the series above and from the
 # sweep's H = 100 d point); the small remaining mismatch is corrected with the local slope.
 MATCHED = {2000: {0.01: 0.0119, 0.1: 0.0886, 0.3: 0.2545},
-           4000: {0.1: 0.0828, 0.3: 0.241}}
+           4000: {0.01: 0.0116, 0.1: 0.0828, 0.3: 0.241}}
 REFERENCE_GRAINS = 1000             # the H ~ 26 d cell at L = 40 d whose I the others match
 
 
@@ -248,6 +249,9 @@ def main():
     parser.add_argument("--cli", default="build/client/shearcell")
     parser.add_argument("--doc", default="docs/finite-size.md")
     parser.add_argument("--analyze-only", action="store_true")
+    parser.add_argument("--only", metavar="REGEX",
+                        help="run only the scenes whose name matches (with --out elsewhere, "
+                             "a part of the study; the doc is then not written)")
     parser.add_argument("--add", action="store_true",
                         help="keep the runs of OUT/results.json whose scene is unchanged and "
                              "run only the others")
@@ -264,6 +268,8 @@ def main():
                   for s in range(1, args.seeds + 1)]
         points += [scene({"length": 40, "grains": grains}, ig, seed, nominal)
                    for grains, nominal, ig, seed in matched_points(args.seeds)]
+        if args.only:
+            points = [p for p in points if re.search(args.only, p["name"])]
         kept, earlier_wall = [], 0.0
         if args.add and os.path.exists(results_path):
             with open(results_path) as f:
@@ -297,6 +303,9 @@ def main():
                     "wall_seconds": earlier_wall + time.time() - started, "results": results, "failed": failed}
         with open(results_path, "w") as f:
             json.dump(document, f, indent=1)
+    if args.only:
+        print(f"--only: {len(document['results'])} runs in {results_path}; {args.doc} not written")
+        return
     write_doc(args.doc, document["results"], document)
     print(open(args.doc).read())
     return 1 if document["failed"] else 0

@@ -1,10 +1,11 @@
 // The run store's typed time series (RunStore::put_series, series, clear_series): every
 // sample of a run as one row of the index table `samples`, with one SQL column per column of
-// timeseries.csv's table (proto::series_columns(): counts INTEGER, numbers REAL, words TEXT),
+// timeseries.csv's table (proto::series_columns(): counts INTEGER, words TEXT, numbers untyped),
 // so that the daemon serves a stored run's observables without parsing its own CSV.
+// Numbers are stored bit for bit (columns without a declared type; NaN as NULL).
 //
 //   CREATE TABLE series_runs(run TEXT PRIMARY KEY, rows INTEGER NOT NULL);  -- stored series
-//   CREATE TABLE samples(run TEXT NOT NULL, "step" INTEGER NOT NULL, "time" REAL, ...,
+//   CREATE TABLE samples(run TEXT NOT NULL, "step" INTEGER, "time", ...,
 //                        PRIMARY KEY(run, "step")) WITHOUT ROWID;
 //
 // The column names come from the column table (code, never input). A column the table gained
@@ -29,7 +30,9 @@ const char* sql_type(CellFormat format) {
     case CellFormat::word:
       return "TEXT";
     default:
-      return "REAL";
+      // No declared type (BLOB affinity): a double keeps its 8 bytes. REAL affinity would
+      // store an integral value as an integer and give -0.0 back as 0.0.
+      return "";
   }
 }
 

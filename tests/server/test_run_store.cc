@@ -8,6 +8,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <limits>
 #include <cerrno>
@@ -397,6 +398,7 @@ std::vector<proto::SeriesRow> sample_rows() {
     r.shearing = i >= 2;
     r.strain = 1.0 / 3.0 * static_cast<double>(i);
     r.height = 26.123456789012345;
+    r.wall_shear_stress = i % 2 ? -0.0 : 2.0;  // -0.0 keeps its sign; 2.0 stays a double
     r.wall_velocity = i == 3 ? std::numeric_limits<double>::infinity() : 0.5;
     r.contacts = 1000 + i;
     r.bulk_friction = i < 2 ? std::nan("") : 0.3605 + 1e-12 * static_cast<double>(i);
@@ -419,8 +421,9 @@ void expect_same_rows(const std::vector<proto::SeriesRow>& got,
         EXPECT_EQ(a.word, b.word) << c.name << " row " << i;
       else if (std::isnan(b.number))
         EXPECT_TRUE(std::isnan(a.number)) << c.name << " row " << i;
-      else
-        EXPECT_EQ(a.number, b.number) << c.name << " row " << i;  // bit for bit: no rounding
+      else  // bit for bit: no rounding, and -0.0 is not 0.0
+        EXPECT_EQ(std::bit_cast<std::uint64_t>(a.number), std::bit_cast<std::uint64_t>(b.number))
+            << c.name << " row " << i << ": " << a.number << " for " << b.number;
     }
 }
 

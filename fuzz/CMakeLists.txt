@@ -49,8 +49,12 @@ add_library(fuzz_readers STATIC
 target_include_directories(fuzz_readers
   PUBLIC ${ROOT}/proto/include ${ROOT}/core/include ${ROOT}/server
   PRIVATE ${ROOT}/proto/src)
+# What the core library links privately (core/CMakeLists.txt), a static library's users link
+# after it: xxHash (Simulation::state_hash).
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(XXHASH REQUIRED IMPORTED_TARGET libxxhash)
 target_link_libraries(fuzz_readers PUBLIC nlohmann_json::nlohmann_json ${SHEARCELL_CORE_LIBRARY}
-                      Threads::Threads)
+                      PkgConfig::XXHASH Threads::Threads)
 
 foreach(target scene_reader control_patch zmq_envelope)
   add_executable(fuzz_${target} ${target}.cc)

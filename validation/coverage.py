@@ -25,6 +25,7 @@ import concurrent.futures
 import json
 import math
 import os
+import random
 import statistics
 import sys
 import time
@@ -82,6 +83,58 @@ def coverage(values, errors):
             "mean": mean, "with_error": len(pairs), "replicas": len(values)}
 
 
+COMBINED_K = 4  # replicas per combined claim (docs/coverage.md, "Replicas combined")
+
+
+def t_cdf_3(t):
+    """Student's t distribution's CDF with 3 degrees of freedom (closed form)."""
+    x = t / math.sqrt(3)
+    return 0.5 + (x / (1 + x * x) + math.atan(x)) / math.pi
+
+
+def t_quantile_3(p):
+    lo, hi = 0.0, 100.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if t_cdf_3(mid) < p else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def combined_coverage(values, k=COMBINED_K):
+    """How often the claim a sweep with "replicas": k prints (mean +- s / sqrt(k), k - 1 degrees
+    of freedom; client/sweep.cc, stats::combine_replicas) covers the truth, over every k-subset
+    of the replicas: the truth is the mean of the other n - k, whose own error widens the
+    interval by sqrt(1 + k / (n - k)). Fractions within the 68.3% and 95.4% t intervals; the
+    subsets overlap; on sets of 30 Gaussian values the fractions average 0.685 and 0.959 and
+    scatter by 0.018 from set to set. Beyond 30000 subsets, 30000 drawn at random (seed 1)."""
+    import itertools
+    assert k == 4, "t quantiles are those of 3 degrees of freedom"
+    n = len(values)
+    if n < 2 * k:
+        return None
+    t1, t2 = t_quantile_3(0.5 + 0.6827 / 2), t_quantile_3(0.5 + 0.9545 / 2)
+    total = sum(values)
+    one = two = count = 0
+    errors = []
+    if math.comb(n, k) <= 30000:
+        groups = itertools.combinations(range(n), k)
+    else:
+        rng = random.Random(1)
+        groups = (rng.sample(range(n), k) for _ in range(30000))
+    for group in groups:
+        g = [values[i] for i in group]
+        mean = sum(g) / k
+        error = statistics.stdev(g) / math.sqrt(k)
+        others = (total - sum(g)) / (n - k)
+        width = error * math.sqrt(1 + k / (n - k))
+        one += abs(mean - others) <= t1 * width
+        two += abs(mean - others) <= t2 * width
+        count += 1
+        errors.append(error)
+    return {"within_one": one / count, "within_two": two / count, "groups": count,
+            "median_error": statistics.median(errors), "k": k, "replicas": n}
+
+
 def analyze(results):
     table = {}
     for ig in INERTIAL_NUMBERS:
@@ -100,6 +153,7 @@ def analyze(results):
                 values.append(bulk["value"])
                 errors.append(bulk.get("error"))
             row[key] = coverage(values, errors) if len(values) >= 2 else None
+            row["combined_" + key] = combined_coverage(values)
         table[ig] = row
     return table
 
@@ -156,6 +210,28 @@ def write_doc(path, table, document):
                 f"{c['within_two']:.2f} | {c['median_error']:.2g} | {c['scatter']:.2g} | "
                 f"{c['scatter_all']:.2g} | "
                 f"{c['ratio']:.2f} | {('yes' if ok else 'no') if judged else '(diagnostic)'} |")
+    lines += ["", "### Replicas combined", "",
+              f"What a sweep with `\"replicas\": {COMBINED_K}` prints for a point (results.md "
+              "\"Replicas combined\", replicas.csv): the mean of its replicas ± their standard "
+              f"deviation over sqrt({COMBINED_K}), read with Student's t at "
+              f"{COMBINED_K - 1} degrees of freedom. Judged here over every group of "
+              f"{COMBINED_K} of the replicas above (every replica with a value, errors or not): "
+              "covered when the t interval of 68.3% (95.4%) holds the mean of the other "
+              "replicas, the interval widened by sqrt(1 + k / (n - k)) for that mean's own "
+              "error. For Gaussian replicas this gives 0.685 and 0.959, scattering by 0.018 "
+              "between sets of 30 (measured on synthetic sets). *median error*: of the "
+              "groups' combined errors, against the single runs' median error above.",
+              "", "| I_g | observable | groups | within the 68.3% interval | "
+              "within the 95.4% interval | median combined error |", "|---|---|---|---|---|---|"]
+    for ig in INERTIAL_NUMBERS:
+        for key, label in OBSERVABLES:
+            c = table[ig].get("combined_" + key)
+            if c is None:
+                lines.append(f"| {ig:g} | {label} | - | - | - | - |")
+                continue
+            lines.append(f"| {ig:g} | {label} | {c['groups']} of {c['replicas']} replicas | "
+                         f"{c['within_one']:.2f} | {c['within_two']:.2f} | "
+                         f"{c['median_error']:.2g} |")
     lines += ["", "| I_g | steady replicas | CPU s (all replicas) |", "|---|---|---|"]
     for ig in INERTIAL_NUMBERS:
         row = table[ig]

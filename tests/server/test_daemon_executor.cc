@@ -65,6 +65,7 @@ TEST(ProcessExecutor, GivesTheOutputsOfTheThreadsExecutor) {
   // The secret that admits the worker is readable by the daemon's user alone.
   const auto perms = fs::status(d.data_root() / "runs" / id / ".worker-secret").permissions();
   EXPECT_EQ(perms & (fs::perms::group_all | fs::perms::others_all), fs::perms::none);
+  EXPECT_EQ(d.terminate(), 0);  // a SIGKILL would leave the worker waiting for its last ack
 }
 
 TEST(ProcessExecutor, AKilledWorkerResumesFromItsCheckpointWithTheSameTrajectory) {
@@ -88,6 +89,7 @@ TEST(ProcessExecutor, AKilledWorkerResumesFromItsCheckpointWithTheSameTrajectory
       << "a resume from the checkpoint is the uninterrupted trajectory, byte for byte";
   const std::string log = read_text(d.log());
   EXPECT_NE(log.find("signal 9"), std::string::npos) << log;
+  EXPECT_EQ(d.terminate(), 0);  // a SIGKILL would leave the worker waiting for its last ack
 }
 
 TEST(ProcessExecutor, ASegfaultingRunLeavesTheOthersAndTheDaemonAliveAndFailsAfterItsAttempts) {

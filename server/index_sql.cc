@@ -89,4 +89,11 @@ void exec(sqlite3* db, const char* sql) {
   }
 }
 
+std::optional<std::string> row_document(sqlite3* db, const char* sql, const std::string& key) {
+  Statement select(db, sql);
+  select.bind(1, key);
+  if (!select.step()) return std::nullopt;
+  return select.text(0);
+}
+
 }  // namespace shearcell::server::sql

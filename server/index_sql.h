@@ -6,6 +6,7 @@
 #include <sqlite3.h>
 
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <string_view>
 
@@ -61,6 +62,9 @@ class Statement {
 };
 
 void exec(sqlite3* db, const char* sql);
+
+/// The first column of the first row `sql` selects with ?1 = `key`, nullopt when none.
+std::optional<std::string> row_document(sqlite3* db, const char* sql, const std::string& key);
 
 /// BEGIN IMMEDIATE ... COMMIT; rolls back when left without commit().
 class Transaction {

@@ -812,20 +812,17 @@ std::vector<proto::SeriesRow> RunEngine::series_rows(const std::string& id,
   if (auto stored = store_.series(id, since_step)) return std::move(*stored);
   // The index holds no series of this run: a run of an older build, one a crash or a kill -9
   // cut off before its worker let it go, or an index rebuilt from the directories. Its file
-  // is then the truth: read once, and kept in the index unless a worker took the run up.
+  // is then the truth: read once and kept in the index, unless a worker stored its series
+  // meanwhile (a worker that takes the run up serves its own, and stores it over this one
+  // when it lets go).
   std::vector<proto::SeriesRow> rows =
       session::read_series(store_.read_file(id, "timeseries.csv").value_or(""),
                            std::numeric_limits<std::uint64_t>::max());
-  {
-    std::lock_guard lock(mutex_);
-    if (!active_.count(id)) {
-      try {
-        store_.put_series(id, rows);
-      } catch (const StoreError& e) {  // served all the same; kept next time
-        spdlog::warn("msg=\"cannot keep the series in the index\" run={} error=\"{}\"", id,
-                     e.what());
-      }
-    }
+  try {
+    store_.put_series(id, rows, /*replace=*/false);
+  } catch (const StoreError& e) {  // served all the same; kept next time
+    spdlog::warn("msg=\"cannot keep the series in the index\" run={} error=\"{}\"", id,
+                 e.what());
   }
   rows.erase(rows.begin(), std::find_if(rows.begin(), rows.end(), [&](const proto::SeriesRow& r) {
                return r.step >= since_step;

@@ -61,6 +61,7 @@ namespace {
 
 using sql::exec;
 using sql::IndexError;
+using sql::row_document;
 using sql::Statement;
 using sql::throw_index;
 using sql::Transaction;
@@ -245,13 +246,6 @@ void delete_row(sqlite3* db, const std::string& id) {
     Statement erase(db, sql);
     erase.bind(1, id).run();
   }
-}
-
-std::optional<std::string> row_document(sqlite3* db, const char* sql, const std::string& key) {
-  Statement select(db, sql);
-  select.bind(1, key);
-  if (!select.step()) return std::nullopt;
-  return select.text(0);
 }
 
 /// seq after which the page starts; throws StoreArgumentError for anything but the base-10

@@ -167,8 +167,11 @@ class RunStore {
   /// Stores the run's time series as typed rows (the index's samples table, one SQL column
   /// per column of timeseries.csv), replacing any stored before, in one transaction. The
   /// engine stores a run's series when its worker lets it go, so that a run at rest is served
-  /// from here and the daemon never parses its own CSV. Throws StoreError for an unknown run.
-  void put_series(const std::string& id, const std::vector<proto::SeriesRow>& rows);
+  /// from here and the daemon never parses its own CSV. With `replace` false a series stored
+  /// already is kept (returns false): a series recovered from a run's file never overwrites
+  /// the one its worker stored meanwhile. Throws StoreError for an unknown run.
+  bool put_series(const std::string& id, const std::vector<proto::SeriesRow>& rows,
+                  bool replace = true);
   /// The stored rows from `since_step` on, oldest first; nullopt when the index holds no
   /// series of the run (never stored, cleared, a run of an older build, an index rebuilt).
   std::optional<std::vector<proto::SeriesRow>> series(const std::string& id,

@@ -36,12 +36,6 @@ const char* sql_type(CellFormat format) {
   }
 }
 
-bool has_row(sqlite3* db, const char* select, const std::string& id) {
-  sql::Statement statement(db, select);
-  statement.bind(1, id);
-  return statement.step();
-}
-
 std::string quoted(const char* name) { return std::string("\"") + name + "\""; }
 
 /// The table's columns, quoted, comma-separated, from `first` on (0: all).
@@ -84,7 +78,8 @@ void RunStore::delete_series_locked(const std::string& id) {
   marker.bind(1, id).run();
 }
 
-void RunStore::put_series(const std::string& id, const std::vector<proto::SeriesRow>& rows) {
+bool RunStore::put_series(const std::string& id, const std::vector<proto::SeriesRow>& rows,
+                          bool replace) {
   const auto& table = proto::series_columns();
   std::string insert = "INSERT OR REPLACE INTO samples(run, " + column_list() + ") VALUES(?1";
   for (std::size_t i = 0; i < table.size(); ++i) insert += ", ?" + std::to_string(i + 2);
@@ -92,9 +87,11 @@ void RunStore::put_series(const std::string& id, const std::vector<proto::Series
 
   std::lock_guard lock(mutex_);
   if (!is_valid_run_id(id) || removed_rows_.count(id) ||
-      !has_row(db_, "SELECT id FROM runs WHERE id = ?1", id))
+      !sql::row_document(db_, "SELECT id FROM runs WHERE id = ?1", id))
     throw StoreError("unknown run " + id);
   sql::Transaction transaction(db_);
+  if (!replace && sql::row_document(db_, "SELECT run FROM series_runs WHERE run = ?1", id))
+    return false;
   delete_series_locked(id);
   sql::Statement put(db_, insert);
   for (const proto::SeriesRow& row : rows) {
@@ -119,6 +116,7 @@ void RunStore::put_series(const std::string& id, const std::vector<proto::Series
   sql::Statement marker(db_, "INSERT INTO series_runs(run, rows) VALUES(?1, ?2)");
   marker.bind(1, id).bind(2, static_cast<std::int64_t>(rows.size())).run();
   transaction.commit();
+  return true;
 }
 
 std::optional<std::vector<proto::SeriesRow>> RunStore::series(const std::string& id,
@@ -127,7 +125,7 @@ std::optional<std::vector<proto::SeriesRow>> RunStore::series(const std::string&
   std::lock_guard lock(mutex_);
   if (!is_valid_run_id(id) || removed_rows_.count(id)) return std::nullopt;
   // The store's writes hold mutex_ too: the marker and the rows agree.
-  if (!has_row(db_, "SELECT run FROM series_runs WHERE run = ?1", id)) return std::nullopt;
+  if (!sql::row_document(db_, "SELECT run FROM series_runs WHERE run = ?1", id)) return std::nullopt;
   sql::Statement select(db_, "SELECT " + column_list() +
                                  " FROM samples WHERE run = ?1 AND \"step\" >= ?2 ORDER BY \"step\"");
   select.bind(1, id).bind(2, static_cast<std::int64_t>(since_step));

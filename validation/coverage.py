@@ -239,10 +239,7 @@ def write_doc(path, table, document):
     lines += ["", f"Overall: {'all cells pass' if all_pass else 'some cells fail (see above)'}.",
               "", f"Machine: {document['cpu']}, {document['jobs']} jobs, "
               f"{document['wall_seconds']:.0f} s wall.", ""]
-    findings = os.path.join(os.path.dirname(os.path.abspath(__file__)), "coverage_findings.md")
-    if os.path.exists(findings):
-        with open(findings) as f:
-            lines += ["## Findings", "", f.read().strip(), ""]
+    lines += runs.findings_section("coverage_findings.md")
     with open(path, "w") as f:
         f.write("\n".join(lines))
     return all_pass

@@ -230,10 +230,7 @@ def write_doc(path, results, document):
                     f"{fmt(nu['median_time_error'])} |")
         lines.append("")
     lines += same_inertial_number_table(results)
-    findings = os.path.join(os.path.dirname(os.path.abspath(__file__)), "finite_size_findings.md")
-    if os.path.exists(findings):
-        with open(findings) as f:
-            lines += ["## Findings", "", f.read().strip(), ""]
+    lines += runs.findings_section("finite_size_findings.md")
     lines += [f"Machine: {document['cpu']}, {document['jobs']} jobs, "
               f"{document['wall_seconds']:.0f} s wall, "
               f"{sum(r['summary']['cpu_seconds'] for r in results) / 60:.1f} CPU minutes.", ""]

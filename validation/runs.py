@@ -1,5 +1,6 @@
 """What the validation scripts share: one scene run by `shearcell simulate` into its own
-directory, and the machine's CPU model for their reports. Standard library only."""
+directory, the machine's CPU model for their reports, and the findings written by hand that
+a regenerated report keeps. Standard library only."""
 import json
 import os
 import platform
@@ -31,3 +32,14 @@ def cpu_model():
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def findings_section(name):
+    """The lines of a report's "## Findings" from validation/NAME (written by people from the
+    report's numbers, kept next to the scripts so that regenerating the report keeps them);
+    none when the file does not exist."""
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), name)
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return ["## Findings", "", f.read().strip(), ""]

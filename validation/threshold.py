@@ -724,10 +724,7 @@ def write_doc(path, document, figdir):
               "the same cell. Thresholds: mu_start (filled) and mu_stop (open) against the "
               "rate; a mu_stop drawn at the ramp's end value (0.10 for mu = 0.4, 0.02 for "
               "mu = 0) is a bound: the layer still flowed when the ramp ended.", ""]
-    findings = os.path.join(os.path.dirname(os.path.abspath(__file__)), "threshold_findings.md")
-    if os.path.exists(findings):
-        with open(findings) as f:
-            lines += ["## Findings", "", f.read().strip(), ""]
+    lines += runs.findings_section("threshold_findings.md")
     if document["failed"]:
         lines += ["Failed runs: " + ", ".join(document["failed"]), ""]
     lines += [f"Machine: {document['cpu']}, {document['jobs']} jobs, "

@@ -33,6 +33,18 @@ json tiny_scene(double strain = 0.5) {
 /// Runs for minutes unless cancelled.
 json long_scene() { return tiny_scene(5000); }
 
+/// The tiny packing under S/P = `stress_ratio` until `max_time` sqrt(m/P): sampled every
+/// 0.5 sqrt(m/P) (a strain sample only every 0.5 of strain), a Flowing / Jammed window of 2.
+json stress_scene(double stress_ratio, double max_time) {
+  json scene = tiny_scene(5000);
+  scene["control"] = {{"stress_ratio", stress_ratio}};
+  scene["run"]["max_time"] = max_time;
+  scene["run"]["sample_every_time"] = 0.5;
+  scene["run"]["sample_every_strain"] = 0.5;
+  scene["run"]["flow"] = {{"window", 2}};
+  return scene;
+}
+
 // ---------------------------------------------------------------------------------------------
 // A ZeroMQ-only client (the daemon and the request helpers: daemon_process.h)
 
@@ -250,14 +262,8 @@ void expect_sample_is_page_row(const json& body, const json& columns, std::size_
 }
 
 TEST_F(DaemonTest, StressControlledRunStreamsWallVelocityStressRatioAndFlow) {
-  // S/P = 0.3 on the tiny loose packing, sampled every 0.5 sqrt(m/P) (a strain sample only
-  // every 0.5 of strain) with a Flowing / Jammed window of 2: ends at max_time.
-  json scene = tiny_scene(5000);
-  scene["control"] = {{"stress_ratio", 0.3}};
-  scene["run"]["max_time"] = 8;
-  scene["run"]["sample_every_time"] = 0.5;
-  scene["run"]["sample_every_strain"] = 0.5;
-  scene["run"]["flow"] = {{"window", 2}};
+  // S/P = 0.3 on the tiny loose packing (stress_scene): ends at max_time.
+  json scene = stress_scene(0.3, 8);
   zmq::context_t context;
   zmq::socket_t sub(context, zmq::socket_type::sub);
   sub.set(zmq::sockopt::subscribe, "r/");
@@ -343,12 +349,7 @@ TEST_F(DaemonTest, StressControlledRunStreamsWallVelocityStressRatioAndFlow) {
 // history records it, and summary.json's protocol block reports it. Bad protocols are
 // refused naming the key, over REST and ZeroMQ.
 TEST_F(DaemonTest, ALiveControlChangeStartsAnSOverPRamp) {
-  json scene = tiny_scene(5000);
-  scene["control"] = {{"stress_ratio", 0.1}};
-  scene["run"]["max_time"] = 16;
-  scene["run"]["sample_every_time"] = 0.5;
-  scene["run"]["sample_every_strain"] = 0.5;
-  scene["run"]["flow"] = {{"window", 2}};
+  json scene = stress_scene(0.1, 16);
   httplib::Client c = http();
   const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
   wait_shearing(c, id);
@@ -432,12 +433,7 @@ TEST_F(DaemonTest, ALiveControlChangeStartsAnSOverPRamp) {
 // A live protocol): a pressure change mid-ramp neither restarts nor ends the ramp, and S/P at
 // every sample after it still follows the ramp started by the earlier change.
 TEST_F(DaemonTest, APressureOnlyPatchKeepsALiveRampOnItsClock) {
-  json scene = tiny_scene(5000);
-  scene["control"] = {{"stress_ratio", 0.1}};
-  scene["run"]["max_time"] = 450;
-  scene["run"]["sample_every_time"] = 0.5;
-  scene["run"]["sample_every_strain"] = 0.5;
-  scene["run"]["flow"] = {{"window", 2}};
+  json scene = stress_scene(0.1, 450);
   httplib::Client c = http();
   const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
   wait_shearing(c, id);
@@ -490,12 +486,8 @@ TEST_F(DaemonTest, APressureOnlyPatchKeepsALiveRampOnItsClock) {
 // status.error naming the key, its value and the S/P (the runaway, not the blow-up guard's
 // time step).
 TEST_F(DaemonTest, AWallPastTheRunawayCapFailsTheRunNamingTheKey) {
-  json scene = tiny_scene(5000);
-  scene["control"] = {{"stress_ratio", 0.5}};
-  scene["run"]["max_time"] = 200;
-  scene["run"]["sample_every_time"] = 0.5;
-  scene["run"]["sample_every_strain"] = 0.5;
-  scene["run"]["flow"] = {{"window", 2}, {"runaway_inertial_number", 0.002}};
+  json scene = stress_scene(0.5, 200);
+  scene["run"]["flow"]["runaway_inertial_number"] = 0.002;
   httplib::Client c = http();
   const std::string id = submit(c, {{"scene", scene}})["metadata"]["id"];
   const json failed = wait_state(c, id, "FAILED");

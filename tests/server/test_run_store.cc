@@ -448,6 +448,9 @@ TEST_F(RunStoreTest, TheTypedSeriesRoundTripsInFullPrecisionAndSurvivesAReopen) 
     store.put_series("r-000000000002", {rows.begin(), rows.begin() + 1});
     EXPECT_EQ(store.series("r-000000000002")->size(), 1u);
     EXPECT_THROW(store.put_series("r-0000000000ff", rows), StoreError) << "unknown run";
+    EXPECT_FALSE(store.put_series("r-000000000002", rows, /*replace=*/false))
+        << "a stored series is kept";
+    EXPECT_EQ(store.series("r-000000000002")->size(), 1u);
   }
   RunStore store(root_);
   expect_same_rows(*store.series("r-000000000001"), rows);

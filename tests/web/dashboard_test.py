@@ -335,6 +335,12 @@ def main():
         urllib.request.urlopen(urllib.request.Request(
             f"http://127.0.0.1:{port}/v1/runs/{run_id}:cancel", data=b"{}", method="POST",
             headers={"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"}))
+        # The view reads the runs once: open it after the cancelled run's final observables
+        # are stored (a loaded machine took longer than the wait below to get there).
+        deadline = time.time() + 60
+        while api(port, f"/v1/runs/{run_id}")["status"]["state"] != "CANCELLED":
+            assert time.time() < deadline, "the run never reached CANCELLED"
+            time.sleep(0.2)
         js("location.hash = '#/sweep'")
         browser.wait(lambda: js("(document.getElementById('sweep-fits') || {}).textContent || ''")
                      .startswith("1 runs"), "the sweep view counting the run")

@@ -105,6 +105,7 @@ TEST(DaemonAccess, EachScopeMayDoWhatItNamesAndNoMore) {
   const auto deleted = request(admin, request_header("delete/v1", 2, id), json::object());
   EXPECT_NE(header_of(deleted)["type"], "error/v1") << body_of_reply(deleted);
   expect_problem(c.Get(path.c_str(), bearer(kRead)), 404, "NOT_FOUND");
+  d.kill9();  // before removing its data: a run may still be writing it
   fs::remove_all(dir);
 }
 
@@ -131,6 +132,7 @@ TEST(DaemonAccess, ATokenRemovedFromTheFileIsRefusedWithoutARestart) {
   EXPECT_EQ(c.Get("/v1/runs", bearer(fresh))->status, 200);
   EXPECT_EQ(c.Get("/v1/runs", bearer(kAdmin))->status, 401);
   EXPECT_NE(read_text(d.log()).find("unknown scope"), std::string::npos);
+  d.kill9();  // before removing its data: a run may still be writing it
   fs::remove_all(dir);
 }
 
@@ -190,6 +192,7 @@ TEST(DaemonAccess, AnUnauthenticatedCallerLearnsNothingOfARun) {
   request(stranger, request_header("hello/v1", 2), hello_body("wrong-token-0123456789abcdef"));
   known = header_of(request(stranger, request_header("get_state/v1", 3, id), json::object()));
   EXPECT_TRUE(known["run"].is_null() && known["step"].is_null()) << known;
+  d.kill9();  // before removing its data: a run may still be writing it
   fs::remove_all(dir);
 }
 
@@ -212,6 +215,7 @@ TEST(DaemonAccess, AFullQueueRefusesWith503AndRetryAfter) {
   for (const std::string& id : {ids[0], ids[1]})
     c.Post(("/v1/runs/" + id + ":cancel").c_str(), "", "application/json");
   wait_state(c, last, "SUCCEEDED");
+  d.kill9();  // before removing its data: a run may still be writing it
   fs::remove_all(dir);
 }
 
@@ -232,6 +236,7 @@ TEST(DaemonAccess, RunFilesAreServedWithoutFollowingSymbolicLinks) {
   EXPECT_GE(r->status, 400) << r->body;
   EXPECT_EQ(r->body.find("the lab's secret"), std::string::npos);
   EXPECT_NE(r->body.find("symbolic link"), std::string::npos) << r->body;
+  d.kill9();  // before removing its data: a run may still be writing it
   fs::remove_all(dir);
 }
 

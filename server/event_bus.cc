@@ -103,6 +103,9 @@ std::size_t EventQueue::size() const {
 // ---------------------------------------------------------------------------------------------
 // EventBus
 
+// Far more deletions than can happen while one deleted run's worker finishes its slice.
+constexpr std::size_t kForgottenKept = 4096;
+
 EventBus::EventBus(std::size_t replay_per_run, std::size_t replay_runs)
     : replay_per_run_(replay_per_run), replay_runs_(std::max<std::size_t>(replay_runs, 1)) {}
 
@@ -115,6 +118,7 @@ std::shared_ptr<const PublishedEvent> EventBus::publish(StreamEvent event) {
   published->event = std::move(event);
 
   std::lock_guard lock(mutex_);
+  if (forgotten_.contains(run)) return nullptr;
   published->seq = ++topic_seq_[published->topic];
   published->event_id = ++run_event_id_[run];
   std::shared_ptr<const PublishedEvent> shared = std::move(published);
@@ -185,6 +189,11 @@ void EventBus::forget(const std::string& run) {
   replay_touched_.erase(run);
   run_event_id_.erase(run);
   std::erase_if(topic_seq_, [&](const auto& entry) { return entry.first.starts_with(prefix); });
+  if (forgotten_.insert(run).second) forgotten_order_.push_back(run);
+  while (forgotten_order_.size() > kForgottenKept) {
+    forgotten_.erase(forgotten_order_.front());
+    forgotten_order_.pop_front();
+  }
 }
 
 }  // namespace shearcell::server

@@ -16,6 +16,7 @@
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -83,7 +84,8 @@ class EventBus {
   /// up: the ring of the run quiet longest goes first; its counters stay).
   explicit EventBus(std::size_t replay_per_run = 2048, std::size_t replay_runs = 64);
 
-  /// Stamps and fans out; never blocks on subscribers. Returns the published event.
+  /// Stamps and fans out; never blocks on subscribers. Returns the published event, or null
+  /// for an event of a run forgotten (deleted) before it came: nothing of it is kept or sent.
   std::shared_ptr<const PublishedEvent> publish(StreamEvent event);
 
   /// A new subscriber queue of `capacity` events (0 counts as 1). `kinds` empty: every kind;
@@ -99,7 +101,8 @@ class EventBus {
   std::map<std::string, std::uint64_t> last_sequences() const;
   /// The last event id given to `run` (0 before its first event).
   std::uint64_t last_event_id(const std::string& run) const;
-  /// Forgets a deleted run's replay buffer and counters.
+  /// Forgets a deleted run's replay buffer and counters, and drops its later events (its
+  /// worker may publish until it lets go; run ids are random, never reused).
   void forget(const std::string& run);
 
  private:
@@ -116,6 +119,9 @@ class EventBus {
   std::map<std::string, std::uint64_t> replay_touched_;  // run -> publish_count_ at its last event
   std::uint64_t publish_count_ = 0;
   std::vector<Subscription> subscriptions_;
+  // The runs forgotten last, oldest first (bounded: a worker lets go within a slice).
+  std::set<std::string> forgotten_;
+  std::deque<std::string> forgotten_order_;
 };
 
 }  // namespace shearcell::server

@@ -951,7 +951,14 @@ TEST_F(DaemonTest, ServiceRoutes) {
   const auto ready = c.Get("/readyz");
   ASSERT_TRUE(ready && ready->status == 200);
 
-  const auto metrics = c.Get("/metrics");
+  // A request is counted by httplib's logger, after its response went out: the count of
+  // GET /v1 may come a moment after the client has its answer.
+  const std::string counted = "shearcell_http_requests_total{code=\"200\",route=\"GET /v1\"} ";
+  httplib::Result metrics = c.Get("/metrics");
+  for (const auto deadline = Clock::now() + 10s;
+       metrics && metrics->body.find(counted) == std::string::npos && Clock::now() < deadline;
+       metrics = c.Get("/metrics"))
+    std::this_thread::sleep_for(20ms);
   ASSERT_TRUE(metrics && metrics->status == 200) << describe(metrics);
   EXPECT_NE(metrics->get_header_value("Content-Type").find("text/plain"), std::string::npos);
   for (const char* line :

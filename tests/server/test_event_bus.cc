@@ -90,7 +90,14 @@ TEST(EventBus, ReplayAfterAnEventIdKeepsNoSnapshotsAndIsBounded) {
   EXPECT_EQ(last.count("r/r-a/state/"), 0u);
   EXPECT_EQ(last.count("r/r-a/obs/"), 0u);
   EXPECT_EQ(last.at("r/r-b/state/"), 1u) << "other runs are untouched";
-  EXPECT_EQ(bus.publish(event(EventKind::state, "r-a"))->seq, 1u) << "a forgotten run restarts";
+  // A deleted run's worker may still publish until it lets go: none of that is kept or sent.
+  const auto subscriber = bus.subscribe(8);
+  EXPECT_EQ(bus.publish(event(EventKind::state, "r-a")), nullptr);
+  EXPECT_TRUE(bus.replay("r-a", 0).empty());
+  EXPECT_EQ(bus.last_event_id("r-a"), 0u);
+  EXPECT_EQ(subscriber->size(), 0u);
+  EXPECT_EQ(bus.publish(event(EventKind::state, "r-b"))->seq, 2u);
+  EXPECT_EQ(subscriber->size(), 1u);
 }
 
 TEST(EventBus, ReplayRingsAreKeptForTheRunsThatPublishedLast) {

@@ -4,14 +4,15 @@ coverage scene (validation/coverage.py) give the ground truth. Cut into segments
 their segment means scatter as the means of independent runs of length T would (once T is
 past the correlations); beside that scatter, the errors that estimators of one segment give
 (Geyer's initial monotone sequence, as core/statistics.cc; Sokal's automatic window; batch
-means of 8 and 16 batches) show what no single run of that length can know. The blocking
+means of 8 and 16 batches; Jonsson's automated blocking, with whether its blocking levelled off)
+show what no single run of that length can know. The blocking
 curve (var of block means times the block strain, which levels off at 2 tau var for a
 correlation time tau) shows the time scales themselves.
 
   /usr/bin/python3 validation/slow_modes.py [--replicas 6] [--shear-strain 2000]
       [--inertial-number 0.3] [--jobs 2] [--out DIR] [--cli PATH] [--analyze-only]
 
-Needs numpy (Debian python3-numpy). Prints markdown tables (docs/coverage.md, "Slow modes")."""
+Needs numpy and scipy (Debian python3-numpy, python3-scipy). Prints markdown tables (docs/coverage.md, "Slow modes")."""
 import argparse
 import concurrent.futures
 import csv
@@ -73,9 +74,38 @@ def batch_error(x, batches):
     return y.std(ddof=1) / np.sqrt(batches)
 
 
+def automated_blocking(x, quantile=0.99):
+    """Jonsson, Phys. Rev. E 98, 043304 (2018): blocking levels j (means of 2^j samples) up to
+    the last with 2 blocks; the first level from which on the lag-one autocorrelations of the
+    blocked series are all consistent with zero (M_j = sum_k n_k (gamma_k / s_k)^2 below the
+    chi2 quantile with as many degrees of freedom as levels summed) gives the error. Returns
+    (error, plateau): plateau is False when only the last level passes, i.e. the blocking
+    never levelled off within the series."""
+    d = int(np.floor(np.log2(len(x))))
+    y = np.asarray(x[len(x) - 2 ** d:], dtype=float)
+    mean = y.mean()
+    variance, statistic, blocks = np.zeros(d), np.zeros(d), np.zeros(d)
+    for level in range(d):
+        n = len(y)
+        blocks[level] = n
+        variance[level] = y.var()
+        gamma = np.sum((y[:-1] - mean) * (y[1:] - mean)) / n
+        statistic[level] = n * (gamma / variance[level]) ** 2 if variance[level] > 0 else 0
+        y = 0.5 * (y[0::2] + y[1::2])
+    tail = np.cumsum(statistic[::-1])[::-1]
+    level = next((j for j in range(d) if tail[j] < chi2_quantile(quantile, d - j)), d - 1)
+    return np.sqrt(variance[level] / blocks[level]), level < d - 1
+
+
+def chi2_quantile(p, dof):
+    from scipy.stats import chi2
+    return chi2.ppf(p, dof)
+
+
 ESTIMATORS = [("Geyer (shearcell)", geyer_error), ("Sokal c=6", sokal_error),
               ("batch means 16", lambda x: batch_error(x, 16)),
-              ("batch means 8", lambda x: batch_error(x, 8))]
+              ("batch means 8", lambda x: batch_error(x, 8)),
+              ("automated blocking", lambda x: automated_blocking(x)[0])]
 
 
 def load(out):
@@ -99,8 +129,9 @@ def load(out):
 
 def analyze(data, lengths):
     lines = ["| observable | T (strain) | segments | true error | " +
-             " | ".join(f"{name} / true" for name, _ in ESTIMATORS) + " |",
-             "|---|---|---|---|" + "---|" * len(ESTIMATORS)]
+             " | ".join(f"{name} / true" for name, _ in ESTIMATORS) +
+             " | blocking levelled off |",
+             "|---|---|---|---|" + "---|" * (len(ESTIMATORS) + 1)]
     curve = ["| observable | " + " | ".join(f"{b:g}" for b in (0.5, 2, 8, 32, 128)) + " |",
              "|---|" + "---|" * 5]
     for name, label in SERIES:
@@ -122,9 +153,17 @@ def analyze(data, lengths):
                 continue
             true = np.std([s.mean() for s in segments], ddof=1)
             ratios = [np.median([f(s) for s in segments]) / true for _, f in ESTIMATORS]
+            plateau = np.mean([automated_blocking(s)[1] for s in segments])
             lines.append(f"| {label} | {length:g} | {len(segments)} | {true:.3g} | " +
-                         " | ".join(f"{r:.2f}" for r in ratios) + " |")
-    return curve, lines
+                         " | ".join(f"{r:.2f}" for r in ratios) + f" | {plateau:.2f} |")
+    whole = ["| observable | runs | sd of the run means | median own error (Geyer) | own / sd |",
+             "|---|---|---|---|---|"]
+    for name, label in SERIES:
+        means = [m[name].mean() for m in data]
+        own = float(np.median([geyer_error(m[name]) for m in data]))
+        spread = float(np.std(means, ddof=1)) if len(means) > 1 else float("nan")
+        whole.append(f"| {label} | {len(means)} | {spread:.3g} | {own:.3g} | {own / spread:.2f} |")
+    return curve, lines, whole
 
 
 def main():
@@ -155,7 +194,7 @@ def main():
     data = load(args.out)
     if not data:
         sys.exit(f"error: no timeseries.csv under {args.out}")
-    curve, table = analyze(data, [float(x) for x in args.lengths.split(",")])
+    curve, table, whole = analyze(data, [float(x) for x in args.lengths.split(",")])
     print(f"{len(data)} runs of I_g = {args.inertial_number:g} to strain {args.shear_strain:g} "
           f"(the coverage scene), from strain {WARM_UP:g}; {runs.cpu_model()}, "
           f"{time.time() - start:.0f} s wall\n")
@@ -165,6 +204,9 @@ def main():
     print("\nSingle-run estimators against the true error of a T-strain mean (their median "
           "over the segments):\n")
     print("\n".join(table))
+    print("\nWhole runs: the scatter of the runs' means (each over its whole length) against the "
+          "error each run gives itself (6 runs: the sd is uncertain by about 30%):\n")
+    print("\n".join(whole))
 
 
 if __name__ == "__main__":

@@ -34,10 +34,12 @@
 //     estimated change point (where the alarming CUSUM last left zero): what came before
 //     belongs to another state.
 //     Measured on AR(1) series (bench/monitor_rates): over long stationary runs the alarms are
-//     0.03-0.3 of the designed number; within the first 100 strain after the verdict, none of
-//     100 runs alarmed for correlation strains up to 0.25, but 2 did at 1 strain and 11 at
-//     2.5 (designed: 0.1): where the noise decorrelates slowly, the first steady stretch is
-//     too short to know it and the stated rate does not hold.
+//     0.03-0.3 of the designed number; within the first 100 strain of a run, none of 100
+//     runs alarmed for correlation strains up to 1, but 5 did at 2.5 and 7 at 5 (designed:
+//     0.1): where the noise decorrelates slowly, the first steady stretch is too short to
+//     know it (its g is estimated 3-7 times too small) and the stated rate does not hold.
+//     Holding the detector until the steady part spans 30 strain still left 2 and 3 and
+//     missed more steps; it was not kept.
 //     A series may take part in stage 1 only (SteadySeriesDef::detect_changes): one whose
 //     slow variations belong to the steady flow would otherwise alarm on them (a run's kinetic
 //     energy did, 0.23 times per 100 strain at I_g = 0.3: bench/monitor_replay).

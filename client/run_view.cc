@@ -335,6 +335,17 @@ std::string run_result_text(const json& run) {
     out << "\n";
   }
   if (const std::string line = precision_text(status); !line.empty()) out << "  " << line << "\n";
+  // Under stress control: the wall's condition, the S/P applied and the thresholds measured.
+  const json* control = find_path(run, "spec.control");
+  if (control && stress_controlled(*control)) {
+    out << "  flow: " << flow_text(status, json()) << ", shear time "
+        << number_text(number_at(status, "statistics.shear_time"), "%.0f");
+    if (const auto max_time = number_at(run, "spec.scene.run.max_time"); max_time && *max_time > 0)
+      out << " of " << format("%g", *max_time);
+    out << "\n";
+    if (const std::string p = protocol_text(status, *control, false); !p.empty())
+      out << "  protocol: " << p << "\n";
+  }
 
   const json& obs =
       status.is_object() && status.contains("observables") ? status["observables"] : json();

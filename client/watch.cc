@@ -2,6 +2,8 @@
 //
 // What it shows and where each number comes from:
 //   strain, state, phase, steps/s, the SteadyState verdict   state/v1 (r/<run>/state/)
+//   progress to run.shear_strain or run.max_time (the first  state/v1's status.strain and
+//   reached ends the run)                                    status.statistics.shear_time
 //   "now" mu*, nu, H, P_w                                    the latest obs/v1 sample
 //   "now" I                                                  gammadot d sqrt(m/P) with gammadot
 //                                                            the strain rate between the last
@@ -83,6 +85,7 @@ struct Series {
 struct View {
   std::string id, name;
   std::optional<double> target_strain, steady_target;
+  std::optional<double> max_time;  // run.max_time, when > 0: what ends a jammed wall's run
   json state;  // {status, control}
   json last_obs;
   std::optional<double> inertial_now;
@@ -91,8 +94,13 @@ struct View {
   std::uint64_t last_step = 0;  // of the last sample in the history
   std::optional<double> last_strain, last_time;
   std::string last_log, note;
-  EtaEstimator eta;
+  EtaEstimator eta, time_eta;  // strain, and the shear phase's time, against wall seconds
   std::uint64_t lost = 0;
+
+  /// Time since shearing began (status.statistics.shear_time), in sqrt(m/P).
+  std::optional<double> shear_time() const {
+    return number_at(state, "status.statistics.shear_time");
+  }
 
   /// The latest strain: obs/v1 samples come more often than state/v1 messages.
   double strain() const {
@@ -178,15 +186,26 @@ std::vector<std::string> frame_lines(const View& v, bool unicode) {
 
   const double strain = v.strain();
   if (status.value("phase", "") == "shear" && v.target_strain && *v.target_strain > 0) {
-    const double fraction = std::clamp(strain / *v.target_strain, 0.0, 1.0);
+    // The run ends at run.shear_strain or at run.max_time, whichever comes first: under stress
+    // control a jammed wall shears no strain, and the time is what advances.
+    const auto time = v.shear_time();
+    const bool timed = v.max_time && time;
+    const double fraction =
+        std::clamp(std::max(strain / *v.target_strain, timed ? *time / *v.max_time : 0.0), 0.0, 1.0);
     const int width = 24, filled = static_cast<int>(fraction * width);
     std::string bar;
     for (int i = 0; i < width; ++i)
       bar += i < filled ? (unicode ? "█" : "#") : (unicode ? "░" : "-");
-    std::snprintf(buf, sizeof buf, "strain %.2f / %g  %s %3.0f%%", strain, *v.target_strain,
-                  bar.c_str(), 100 * fraction);
+    std::string progress =
+        "strain " + number_text(strain, "%.2f") + " / " + number_text(v.target_strain, "%g");
+    if (timed) progress += ", time " + number_text(time, "%.0f") + " / " + number_text(v.max_time, "%g");
+    std::snprintf(buf, sizeof buf, "%s  %s %3.0f%%", progress.c_str(), bar.c_str(), 100 * fraction);
     std::string line = buf;
-    if (const auto left = v.eta.seconds_to(*v.target_strain)) {
+    std::optional<double> left = v.eta.seconds_to(*v.target_strain);
+    if (timed)
+      if (const auto by_time = v.time_eta.seconds_to(*v.max_time); by_time && (!left || *by_time < *left))
+        left = by_time;
+    if (left) {
       line += "  ETA " + duration_text(*left);
       if (v.steady_target)
         line += " (or sooner, once steady over " + number_text(v.steady_target, "%g") + ")";
@@ -386,6 +405,8 @@ int run_watch(DaemonClient& client, const WatchOptions& options) {
     const json run = client.request("get/v1", options.run, json::object()).body;
     view.name = string_at(run, "spec.scene.name");
     view.target_strain = number_at(run, "spec.scene.run.shear_strain");
+    if (const auto max_time = number_at(run, "spec.scene.run.max_time"); max_time && *max_time > 0)
+      view.max_time = max_time;
     const auto steady = number_at(run, "spec.scene.run.steady_strain");
     if (steady && *steady > 0) view.steady_target = steady;
   } catch (const DaemonError& e) {
@@ -402,7 +423,10 @@ int run_watch(DaemonClient& client, const WatchOptions& options) {
   std::uint64_t printed_step = 0;
   while (true) {
     const json& status = view.state.value("status", json::object());
-    if (status.value("phase", "") == "shear") view.eta.observe(view.strain(), seconds_since(start));
+    if (status.value("phase", "") == "shear") {
+      view.eta.observe(view.strain(), seconds_since(start));
+      if (const auto time = view.shear_time()) view.time_eta.observe(*time, seconds_since(start));
+    }
     const bool terminal = is_terminal_state(status.value("state", ""));
     if (interrupted() || terminal) view.note = "";
     if (tty && (dirty || terminal) &&

@@ -670,7 +670,8 @@ class RunDriver::Impl {
                                                              run().last_restart())},
                    {"precision", proto::precision_json(run().precision())},
                    {"flow", proto::flow_json(run().flow())},
-                   {"protocol", proto::protocol_json(run())}}
+                   {"protocol", proto::protocol_json(run())},
+                   {"shear_time", run().shear_time()}}
             : json();
   }
 

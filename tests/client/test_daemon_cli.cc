@@ -350,6 +350,13 @@ TEST_F(DaemonCli, WatchShowsTheFlowConditionWallVelocityAndProtocolUnderStressCo
   EXPECT_NEAR(first_ratio, 0.1, 0.03) << lines;
   EXPECT_NEAR(last_ratio, 0.35, 1e-6) << lines;
   EXPECT_NE(lines.find(id + " (unnamed): "), std::string::npos) << lines;  // the result at the end
+  // The result says how the wall ended, how long it sheared and what the ramp measured.
+  EXPECT_TRUE(std::regex_search(
+      lines, std::regex(R"(\n  flow: (Flowing|Jammed) \(I_w [0-9.e+-]+\), shear time 1[56][0-9] of 160\n)")))
+      << lines;
+  EXPECT_TRUE(std::regex_search(
+      lines, std::regex(R"(\n  protocol: ramp 0.1 -> 0.35 at 0.05 per sqrt\(m/P\), hold 150: mu_start )")))
+      << lines;
 
   // The terminal's frame: the condition line, the protocol line and the V and S/P rows.
   const std::string frame = read_text(tty);
@@ -361,6 +368,9 @@ TEST_F(DaemonCli, WatchShowsTheFlowConditionWallVelocityAndProtocolUnderStressCo
       frame, std::regex(R"(protocol: ramp 0.1 (→|->) 0.35 at 0.05 per sqrt\(m/P\), hold 150: mu_start )")))
       << frame;
   EXPECT_NE(frame.find("V [d/T]"), std::string::npos) << frame;
+  // The progress runs to run.max_time as well as to run.shear_strain: the first reached ends it.
+  EXPECT_TRUE(std::regex_search(frame, std::regex(R"(strain [0-9.]+ / 5000, time [0-9]+ / 160 )")))
+      << frame;
 
   // JSON: the messages themselves, with the Flowing condition, the protocol block and the
   // obs columns of stress control.

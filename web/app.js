@@ -119,6 +119,20 @@ function verdict(run) {
   return s ? s.verdict : '–';
 }
 const target = (run) => ((run.spec.scene || {}).run || {}).shear_strain;
+// A run ends at run.shear_strain or run.max_time, whichever comes first (a jammed wall under
+// stress control shears no strain): the progress and its label follow both.
+function progress(run) {
+  const cap = target(run) || 0;
+  const maxTime = ((run.spec.scene || {}).run || {}).max_time || 0;
+  const time = (run.status.statistics || {}).shear_time;
+  let done = cap > 0 ? run.status.strain / cap : 0;
+  let text = `${digits(run.status.strain, 3)} / ${cap}`;
+  if (maxTime > 0 && typeof time === 'number') {
+    done = Math.max(done, time / maxTime);
+    text += `, time ${time.toFixed(0)} / ${maxTime}`;
+  }
+  return { done: Math.min(1, Math.max(0, done)), text };
+}
 
 // --- login ------------------------------------------------------------------------------------
 
@@ -153,15 +167,14 @@ function runsView() {
     try {
       const list = await get(`/v1/runs${q}`);
       body.replaceChildren(...list.runs.map((r) => {
-        const cap = target(r) || 0;
-        const done = cap > 0 ? Math.min(1, r.status.strain / cap) : 0;
+        const { done, text } = progress(r);
         return el('tr', { 'data-run': r.metadata.id },
           el('td', {}, el('a', { href: `#/run/${r.metadata.id}` }, r.metadata.id)),
           el('td', {}, r.spec.scene.name || ''),
           el('td', { class: `state-${r.status.state}` }, r.status.state),
           el('td', {}, ...Object.entries(r.metadata.labels || {}).map(([k, v]) => el('span', { class: 'label' }, `${k}=${v}`))),
           el('td', {}, el('span', { class: 'bar' }, el('i', { style: `width:${(100 * done).toFixed(0)}%` })),
-             `${digits(r.status.strain, 3)} / ${cap}`),
+             text),
           el('td', {}, verdict(r)),
           el('td', { class: 'num mu' }, withError(bulk(r, 'friction'))),
           el('td', { class: 'num nu' }, withError(bulk(r, 'solid_fraction'))),

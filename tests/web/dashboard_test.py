@@ -199,7 +199,7 @@ def main():
         # 2. Submit from the form; live values.
         scene = {"name": "browser-test", "seed": 3, "grains": {"count": 100}, "cell": {"length": 10},
                  "preparation": {"window": 1},
-                 "run": {"shear_strain": 300, "flow": {"window": 2}}}
+                 "run": {"shear_strain": 300, "max_time": 100000, "flow": {"window": 2}}}
         js("location.hash = '#/submit'")
         browser.wait(lambda: js("!!document.getElementById('scene-text')"), "the submit form")
         js(f"document.getElementById('scene-text').value = {json.dumps(json.dumps(scene))};"
@@ -308,7 +308,10 @@ def main():
         js("location.hash = '#/'")
         browser.wait(lambda: js(f"!!document.querySelector('tr[data-run={json.dumps(run_id)}]')"),
                      "the run in the list")
-        assert "lab=browser" in js(f"document.querySelector('tr[data-run={json.dumps(run_id)}]').textContent")
+        row = js(f"document.querySelector('tr[data-run={json.dumps(run_id)}]').textContent")
+        assert "lab=browser" in row, row
+        # Its progress runs to run.max_time as well as to run.shear_strain.
+        assert re.search(r"/ 300, time [0-9]+ / 100000", row), row
         browser.screenshot(os.path.join(shots, "runs.png"))
         js("location.hash = '#/submit'")
         browser.wait(lambda: js("!!document.getElementById('scene-text')"), "the submit form")

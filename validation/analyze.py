@@ -39,6 +39,9 @@ MIN_POINTS_FREE_GAMMA = 5
 BOOTSTRAP_RESAMPLES = 1000
 INTERMITTENCY_I0 = 0.003          # paper Sec. VII.A, I_0
 SATURATION_I = 0.2                # paper Sec. V.B: mu* saturates above
+# Below this measured I the standard cell (H ~ 26 d) reads mu* 0.008-0.018 below taller cells;
+# from it on, within 0.003 of H ~ 52 and 100 d (docs/finite-size.md, "At the same measured I").
+SIZE_FREE_I = 0.05
 FT_PREFACTOR = math.sqrt(2) / math.pi
 
 # The paper's numbers (text and captions), by (mu, e). None: not stated.
@@ -807,6 +810,9 @@ def analyze(points):
         low = x <= SATURATION_I
         result["friction_low"][k] = fit_line(x[low], y[low], e[low], FLOOR["friction"],
                                              ("mu_min", "b"), +1)
+        sized = low & (x >= SIZE_FREE_I)
+        result.setdefault("friction_size_free", {})[k] = fit_line(
+            x[sized], y[sized], e[sized], FLOOR["friction"], ("mu_min", "b"), +1)
         x, y, d, e = arrays(ps, "bulk", "solid_fraction")
         result["dilatancy"][k] = fit_line(x, y, e, FLOOR["solid_fraction"], ("nu_max", "a"), -1)
         x, y, d, e = arrays(ps, "network", "coordination")
@@ -872,6 +878,13 @@ def summary_rows(r):
             low = r["friction_low"][k]
             add(f"μ*_min (I ≤ {SATURATION_I:g})", set_label(k), low, "mu_min", paper[0])
             add(f"b (I ≤ {SATURATION_I:g})", set_label(k), low, "b", paper[1])
+            # The cell's size bias below SIZE_FREE_I is larger than the errors: the same law
+            # from the points where the standard cell reads as taller ones do.
+            sized = r["friction_size_free"][k]
+            add(f"μ*_min ({SIZE_FREE_I:g} ≤ I ≤ {SATURATION_I:g}, size bias < 0.005)", set_label(k),
+                sized, "mu_min", paper[0])
+            add(f"b ({SIZE_FREE_I:g} ≤ I ≤ {SATURATION_I:g}, size bias < 0.005)", set_label(k), sized,
+                "b", paper[1])
     for k, fit in r["dilatancy"].items():
         paper = PAPER_DILATANCY.get(k, (None, None))
         add("ν_max", set_label(k), fit, "nu_max", paper[0],

@@ -30,7 +30,9 @@ namespace fs = std::filesystem;
 class Progress {
  public:
   explicit Progress(bool quiet) : quiet_(quiet), tty_(::isatty(STDERR_FILENO) != 0) {}
-  void update(const ShearRun& run, double target_strain, double elapsed) {
+  /// The run ends at `target_strain` or, when `max_time` > 0, at that shear time, whichever
+  /// comes first (a jammed wall under stress control shears no strain, its time goes on).
+  void update(const ShearRun& run, double target_strain, double max_time, double elapsed) {
     if (quiet_ || elapsed - last_ < 1.0) return;
     last_ = elapsed;
     const Simulation& sim = run.simulation();
@@ -39,14 +41,29 @@ class Progress {
       std::snprintf(line, sizeof line, "preparing: t = %.1f  H = %.2f d  P_w = %.3f  nu = %.3f",
                     sim.time(), sim.walls().height, sim.wall_pressure(), sim.solid_fraction());
     } else {
-      const double strain = sim.shear_strain();
-      if (strain > 0 && shear_started_at_ < 0) shear_started_at_ = elapsed;
-      const double rate = strain / std::max(1e-9, elapsed - std::max(0.0, shear_started_at_));
-      const double eta = rate > 0 ? (target_strain - strain) / rate : 0;
+      const double strain = sim.shear_strain(), time = run.shear_time();
+      if (shear_started_at_ < 0) shear_started_at_ = elapsed;
+      const double seconds = std::max(1e-9, elapsed - shear_started_at_);
+      const double rate = strain / seconds;
+      double eta = rate > 0 ? (target_strain - strain) / rate : 0;
+      double fraction = strain / target_strain;
+      std::string timed;
+      if (max_time > 0) {
+        timed = text_of(", time %.0f / %g", time, max_time);
+        fraction = std::max(fraction, time / max_time);
+        if (time > 0) {
+          const double by_time = (max_time - time) / (time / seconds);
+          eta = rate > 0 ? std::min(eta, by_time) : by_time;
+        }
+      }
+      std::string flow;
+      if (sim.setpoints().stress_controlled())
+        flow = std::string("  ") + flow_state_name(run.flow().state());
       std::snprintf(line, sizeof line,
-                    "shearing: strain %.2f / %.2f (%3.0f%%)  H = %.2f d  nu = %.3f  %s  ETA %.0f s",
-                    strain, target_strain, 100 * strain / target_strain, sim.walls().height,
-                    sim.solid_fraction(), proto::verdict_name(run.monitor().verdict()), eta);
+                    "shearing: strain %.2f / %.2f%s (%3.0f%%)  H = %.2f d  nu = %.3f  %s%s  ETA %.0f s",
+                    strain, target_strain, timed.c_str(), 100 * std::min(1.0, fraction),
+                    sim.walls().height, sim.solid_fraction(),
+                    proto::verdict_name(run.monitor().verdict()), flow.c_str(), eta);
     }
     std::fprintf(stderr, tty_ ? "\r%-90s" : "%s\n", line);
   }
@@ -103,6 +120,21 @@ void print_result(const proto::Scene& scene, const ShearRun& run, const char* st
     if (o.has_network)
       std::printf("  network: Z = %.3f, M = %.3f, fabric mu* = %.4f\n", o.coordination.value,
                   o.mobilization.value, o.fabric_friction.value);
+  }
+  if (sim.setpoints().stress_controlled()) {
+    // The wall's condition at the end, how long it sheared, and the thresholds of a protocol.
+    const auto known = [](double v) { return std::isfinite(v) ? std::optional(v) : std::nullopt; };
+    std::printf("  flow: %s (I_w %s), shear time %.0f", flow_state_name(run.flow().state()),
+                number_text(known(run.flow().wall_inertial_number()), "%.3g").c_str(),
+                run.shear_time());
+    if (scene.run.max_time > 0) std::printf(" of %g", scene.run.max_time);
+    std::printf("\n");
+    if (run.protocol().kind != ProtocolKind::none) {
+      const FlowThresholds t = run.thresholds();
+      std::printf("  protocol: mu_start %s, mu_stop %s\n",
+                  number_text(known(t.mu_start), "%.4g").c_str(),
+                  number_text(known(t.mu_stop), "%.4g").c_str());
+    }
   }
   std::printf(
       "  wrote %s/{summary.json,timeseries.csv,profiles.csv,angular.csv,snapshot.vtk,snapshot.vtu,"
@@ -170,7 +202,7 @@ int run_simulate(const SimulateOptions& options) {
     while (stop == StopReason::none) {
       stop = session->advance(1024);
       const double elapsed = session->elapsed_seconds();
-      progress.update(run, scene.run.shear_strain, elapsed);
+      progress.update(run, scene.run.shear_strain, scene.run.max_time, elapsed);
       if (stop != StopReason::none) break;
       if (interrupted()) {
         stopped_by_signal = true;

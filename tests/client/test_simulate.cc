@@ -7,6 +7,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <regex>
 #include <set>
 #include <cstdlib>
 #include <filesystem>
@@ -240,6 +241,36 @@ TEST(Simulate, SetOverridesTheSceneAndAResumedChangeIsInTheHistory) {
   EXPECT_EQ(bad.exit_code, 2);
   EXPECT_NE(bad.output.find("grains.colour"), std::string::npos) << bad.output;
   EXPECT_FALSE(fs::exists(dir / "bad" / "summary.json"));
+  fs::remove_all(dir);
+}
+
+// A stress-controlled run below the flow threshold: the wall jams, shears almost no strain,
+// and run.max_time ends the run. The result names the wall's condition and the shear time
+// against max_time, and under a protocol its thresholds.
+TEST(Simulate, AJammedStressControlledRunEndsAtMaxTimeAndSaysSo) {
+  const fs::path dir = scratch("jammed");
+  const fs::path scene = write_scene(dir, small_scene(1000));
+  const Result r = run("simulate " + scene.string() + " -q --out " + (dir / "out").string() +
+                       " --set control.stress_ratio=0.05 --set run.max_time=60" +
+                       " --set run.sample_every_time=1 --set run.flow.window=5");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json summary = read_json(dir / "out" / "summary.json");
+  EXPECT_EQ(summary["stop_reason"], "max_time");
+  EXPECT_LT(summary["shear_strain"].get<double>(), 1.0) << "jammed: far from the strain cap";
+  EXPECT_TRUE(std::regex_search(
+      r.output, std::regex(R"(\n  flow: jammed \(I_w [0-9.e+-]+\), shear time 6[0-9] of 60\n)")))
+      << r.output;
+  EXPECT_EQ(r.output.find("  protocol: "), std::string::npos) << "no protocol, no thresholds";
+
+  const Result ramp = run("simulate " + scene.string() + " -q --out " + (dir / "ramp").string() +
+                          " --set control.stress_ratio=0.05 --set run.max_time=60" +
+                          " --set run.sample_every_time=1 --set run.flow.window=5" +
+                          " --set run.protocol.kind=ramp --set run.protocol.from=0.05" +
+                          " --set run.protocol.to=0.1 --set run.protocol.rate=0.001");
+  ASSERT_EQ(ramp.exit_code, 0) << ramp.output;
+  EXPECT_TRUE(std::regex_search(ramp.output,
+                                std::regex(R"(\n  protocol: mu_start -, mu_stop -\n)")))
+      << "a ramp below the threshold measures neither: " << ramp.output;
   fs::remove_all(dir);
 }
 

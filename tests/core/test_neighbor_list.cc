@@ -6,10 +6,15 @@
 #include <map>
 #include <numbers>
 #include <random>
+#include <memory>
 #include <set>
+#include <tuple>
+#include <vector>
 
 #include "shearcell/core/neighbor_list.h"
 #include "shearcell/core/plane_shear.h"
+#include "shearcell/core/simulation.h"
+#include "sheared_packing.h"
 
 namespace shearcell {
 namespace {
@@ -154,6 +159,32 @@ TEST(NeighborList, NoPairLeftOutTouchesWhileTheShearedListHolds) {
                                       << pair.second << " touches but was left out";
   }
   EXPECT_GT(held, 50) << "enough trials where the list held";
+}
+
+
+// The skin changes the speed only: the list holds every touching pair whatever the skin, the
+// pairs it holds beyond them add nothing, and the touching ones are summed in the same (i, j)
+// order, so a thinner skin gives the same grains, bit for bit, through rebuilds, contacts
+// opening and closing and sliding. (The pair lists themselves differ, hence no state_hash.)
+TEST(NeighborList, TheSkinChangesNothingButTheNumberOfPairsListed) {
+  std::vector<std::unique_ptr<Simulation>> runs;
+  for (const double skin : {0.3, 0.05}) {
+    SystemSetup setup = testing::sheared_packing(0.4, 0.0);
+    setup.numerics.skin = skin;
+    runs.push_back(std::make_unique<Simulation>(setup));
+    runs.back()->advance(3000);
+  }
+  const Simulation &wide = *runs[0], &thin = *runs[1];
+  EXPECT_GT(thin.pairs().builds, 2 * wide.pairs().builds) << "the thin skin rebuilds more often";
+  EXPECT_LT(thin.pairs().size(), wide.pairs().size());
+  EXPECT_GT(thin.contact_count(), 100u);
+  const GrainState &a = wide.grains(), &b = thin.grains();
+  for (const auto& [name, column_a, column_b] :
+       {std::tuple{"x", &a.x, &b.x}, {"y", &a.y, &b.y}, {"vx", &a.vx, &b.vx}, {"vy", &a.vy, &b.vy},
+        {"omega", &a.omega, &b.omega}, {"fx", &a.fx, &b.fx}, {"torque", &a.torque, &b.torque}})
+    EXPECT_TRUE(*column_a == *column_b) << name;
+  EXPECT_EQ(wide.walls().height, thin.walls().height);
+  EXPECT_EQ(wide.contact_count(), thin.contact_count());
 }
 
 }  // namespace

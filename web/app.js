@@ -732,6 +732,7 @@ function sweepView() {
   view().append(el('h2', {}, 'Sweep: μ*(I) and ν(I)'), el('p', {}, filter, ' (runs with a value of I)'), fits,
                 el('div', { class: 'grid' }, el('div', { class: 'panel' }, el('h3', {}, 'μ*(I)'), mu),
                    el('div', { class: 'panel' }, el('h3', {}, 'ν(I)'), nu)));
+  const graphs = new Map();  // chart div -> its Dygraph, redrawn with new rows on each refresh
   const refresh = async () => {
     const q = filter.value ? `?label_selector=${encodeURIComponent(filter.value)}` : '';
     const runs = (await get(`/v1/runs${q}`)).runs.filter((r) => bulk(r, 'inertial_number') && isFinite(bulk(r, 'inertial_number').value));
@@ -747,9 +748,12 @@ function sweepView() {
         return [x, p ? [p[1], p[2] > 0 ? p[2] : 0] : [null, null], [law(x), 0],
                 f ? [f.a + f.b * x, 0] : [null, null]];
       });
-      if (pts.length && div.isConnected) new Dygraph(div, rows, { labels: ['I', name, 'paper', 'fit'], errorBars: true,
-        xlabel: 'I', connectSeparatedPoints: true, dateWindow: [0, xmax], legend: 'always',
-        series: { [name]: { strokeWidth: 0, drawPoints: true, pointSize: 4 } } });
+      if (pts.length && div.isConnected) {
+        if (graphs.has(div)) graphs.get(div).updateOptions({ file: rows, dateWindow: [0, xmax] });
+        else graphs.set(div, new Dygraph(div, rows, { labels: ['I', name, 'paper', 'fit'], errorBars: true,
+          xlabel: 'I', connectSeparatedPoints: true, dateWindow: [0, xmax], legend: 'always',
+          series: { [name]: { strokeWidth: 0, drawPoints: true, pointSize: 4 } } }));
+      }
       return f;
     };
     const fm = plot(mu, 'friction', (I) => 0.22 + 1.0 * I, 'mu*');
@@ -758,8 +762,10 @@ function sweepView() {
       (fm ? `fit μ* = ${digits(fm.a)} ± ${digits(fm.ea, 2)} + (${digits(fm.b)} ± ${digits(fm.eb, 2)}) I (paper: 0.22 + 1.0 I); ` : '') +
       (fn ? `fit ν = ${digits(fn.a)} ± ${digits(fn.ea, 2)} − (${digits(-fn.b)} ± ${digits(fn.eb, 2)}) I (paper: 0.81 − 0.3 I)` : '');
   };
-  filter.addEventListener('change', refresh);
-  refresh().catch((e) => notice(e.message, true));
+  // Every few seconds, as the runs list: runs of a sweep finish while the view is open.
+  const update = () => refresh().catch((e) => notice(e.message, true));
+  filter.addEventListener('change', update);
+  every(3000, update);
 }
 
 // --- routing ----------------------------------------------------------------------------------

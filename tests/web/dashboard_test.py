@@ -15,7 +15,7 @@ What must hold, in order:
     shows its protocol, mu_start and mu_stop cards.
  4. The runs list shows the run; a bad scene shows its error next to the key it names.
  5. With the read-scope token the control form and Submit are hidden.
- 6. The sweep view draws the run's point.
+ 6. The sweep view draws the run's point, and a run finished while it is open without a reload.
  7. The browser's console has no error of the page's own (exceptions, console.error, or log
     entries other than the HTTP error statuses the steps above provoke on purpose).
 Screenshots of each view go to SCREENSHOT_DIR (kept as test artifacts).
@@ -338,17 +338,18 @@ def main():
         urllib.request.urlopen(urllib.request.Request(
             f"http://127.0.0.1:{port}/v1/runs/{run_id}:cancel", data=b"{}", method="POST",
             headers={"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"}))
-        # The view reads the runs once: open it after the cancelled run's final observables
-        # are stored (a loaded machine took longer than the wait below to get there).
-        deadline = time.time() + 60
-        while api(port, f"/v1/runs/{run_id}")["status"]["state"] != "CANCELLED":
-            assert time.time() < deadline, "the run never reached CANCELLED"
-            time.sleep(0.2)
         js("location.hash = '#/sweep'")
-        browser.wait(lambda: js("(document.getElementById('sweep-fits') || {}).textContent || ''")
-                     .startswith("1 runs"), "the sweep view counting the run")
+        fits = "(document.getElementById('sweep-fits') || {}).textContent || ''"
+        browser.wait(lambda: js(fits).startswith("1 runs"), "the sweep view counting the run")
         browser.wait(lambda: js("!!document.querySelector('#sweep-mu canvas')"), "the mu*(I) chart")
         browser.screenshot(os.path.join(shots, "sweep.png"))
+        # A run that finishes while the view is open appears without a reload.
+        short = dict(scene, name="browser-test-2", run={"shear_strain": 2})
+        urllib.request.urlopen(urllib.request.Request(
+            f"http://127.0.0.1:{port}/v1/runs", method="POST",
+            data=json.dumps({"scene": short, "labels": {"lab": "browser"}}).encode(),
+            headers={"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"}))
+        browser.wait(lambda: js(fits).startswith("2 runs"), "the view refreshed with the new run", 90)
 
         # 7. The console: nothing of the page's own. The 400 of the bad scene and the 403-free
         #    read-only view provoke only network log entries.

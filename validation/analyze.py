@@ -40,7 +40,7 @@ BOOTSTRAP_RESAMPLES = 1000
 INTERMITTENCY_I0 = 0.003          # paper Sec. VII.A, I_0
 SATURATION_I = 0.2                # paper Sec. V.B: mu* saturates above
 # Below this measured I the standard cell (H ~ 26 d) reads mu* 0.008-0.018 below taller cells;
-# from it on, within 0.003 of H ~ 52 and 100 d (docs/finite-size.md, "At the same measured I").
+# from it on, within 0.0035 of H ~ 52 and 100 d (docs/finite-size.md, "At the same measured I").
 SIZE_FREE_I = 0.05
 FT_PREFACTOR = math.sqrt(2) / math.pi
 

@@ -60,7 +60,8 @@ class Progress {
       if (sim.setpoints().stress_controlled())
         flow = std::string("  ") + flow_state_name(run.flow().state());
       std::snprintf(line, sizeof line,
-                    "shearing: strain %.2f / %.2f%s (%3.0f%%)  H = %.2f d  nu = %.3f  %s%s  ETA %.0f s",
+                    "shearing: strain %.2f / %.2f%s (%3.0f%%)  H = %.2f d  nu = %.3f  %s%s  "
+                    "ETA %.0f s",
                     strain, target_strain, timed.c_str(), 100 * std::min(1.0, fraction),
                     sim.walls().height, sim.solid_fraction(),
                     proto::verdict_name(run.monitor().verdict()), flow.c_str(), eta);

@@ -190,21 +190,23 @@ std::vector<std::string> frame_lines(const View& v, bool unicode) {
     // control a jammed wall shears no strain, and the time is what advances.
     const auto time = v.shear_time();
     const bool timed = v.max_time && time;
-    const double fraction =
-        std::clamp(std::max(strain / *v.target_strain, timed ? *time / *v.max_time : 0.0), 0.0, 1.0);
+    const double by_strain = strain / *v.target_strain, by_time = timed ? *time / *v.max_time : 0;
+    const double fraction = std::clamp(std::max(by_strain, by_time), 0.0, 1.0);
     const int width = 24, filled = static_cast<int>(fraction * width);
     std::string bar;
     for (int i = 0; i < width; ++i)
       bar += i < filled ? (unicode ? "█" : "#") : (unicode ? "░" : "-");
     std::string progress =
         "strain " + number_text(strain, "%.2f") + " / " + number_text(v.target_strain, "%g");
-    if (timed) progress += ", time " + number_text(time, "%.0f") + " / " + number_text(v.max_time, "%g");
+    if (timed)
+      progress += ", time " + number_text(time, "%.0f") + " / " + number_text(v.max_time, "%g");
     std::snprintf(buf, sizeof buf, "%s  %s %3.0f%%", progress.c_str(), bar.c_str(), 100 * fraction);
     std::string line = buf;
     std::optional<double> left = v.eta.seconds_to(*v.target_strain);
-    if (timed)
-      if (const auto by_time = v.time_eta.seconds_to(*v.max_time); by_time && (!left || *by_time < *left))
-        left = by_time;
+    if (timed) {
+      const auto at_max_time = v.time_eta.seconds_to(*v.max_time);
+      if (at_max_time && (!left || *at_max_time < *left)) left = at_max_time;
+    }
     if (left) {
       line += "  ETA " + duration_text(*left);
       if (v.steady_target)

@@ -352,10 +352,12 @@ TEST_F(DaemonCli, WatchShowsTheFlowConditionWallVelocityAndProtocolUnderStressCo
   EXPECT_NE(lines.find(id + " (unnamed): "), std::string::npos) << lines;  // the result at the end
   // The result says how the wall ended, how long it sheared and what the ramp measured.
   EXPECT_TRUE(std::regex_search(
-      lines, std::regex(R"(\n  flow: (Flowing|Jammed) \(I_w [0-9.e+-]+\), shear time 1[56][0-9] of 160\n)")))
+      lines,
+      std::regex(R"(\n  flow: (Flowing|Jammed) \(I_w [0-9.e+-]+\), shear time 1[56][0-9] of 160\n)")))
       << lines;
   EXPECT_TRUE(std::regex_search(
-      lines, std::regex(R"(\n  protocol: ramp 0.1 -> 0.35 at 0.05 per sqrt\(m/P\), hold 150: mu_start )")))
+      lines,
+      std::regex(R"(\n  protocol: ramp 0.1 -> 0.35 at 0.05 per sqrt\(m/P\), hold 150: mu_start )")))
       << lines;
 
   // The terminal's frame: the condition line, the protocol line and the V and S/P rows.

@@ -112,6 +112,21 @@ std::vector<proto::SeriesRow> read_series(const std::string& text, std::uint64_t
   return rows;
 }
 
+namespace {
+
+/// "none", or "ramp from 0.55 to 0.1 at 0.0001 after a hold of 300" (for the refusal below).
+std::string protocol_text(const StressProtocolDef& p) {
+  if (p.kind == ProtocolKind::none) return "no S/P protocol";
+  std::ostringstream out;
+  out << (p.kind == ProtocolKind::ramp ? "a ramp" : "a step") << " of S/P from " << p.from
+      << " to " << p.to;
+  if (p.kind == ProtocolKind::ramp) out << " at " << p.rate;
+  out << " after a hold of " << p.hold;
+  return out.str();
+}
+
+}  // namespace
+
 RunSession::RunSession(proto::Scene scene, RunSink& sink, SessionOptions options)
     : scene_(std::move(scene)), sink_(sink), options_(std::move(options)) {
   const ShearRunDef def = proto::shear_run_def(scene_);
@@ -133,6 +148,19 @@ RunSession::RunSession(proto::Scene scene, RunSink& sink, SessionOptions options
     } catch (const proto::ProtoError& e) {
       throw SessionError(std::string("control history: ") + e.what());
     }
+    // The checkpoint keeps the run's S/P protocol: the scene's, or one that a live control
+    // change started (recorded in the history). A scene that now names another run.protocol
+    // would be ignored without a word, so it is refused.
+    const bool live_protocol = std::any_of(history_.begin(), history_.end(), [](const auto& c) {
+      return c.control.protocol.has_value();
+    });
+    if (!live_protocol && !(run_->protocol() == def.protocol))
+      throw SessionError(
+          "run.protocol: the run was started with " + protocol_text(run_->protocol()) +
+          " and a resumed run keeps it, but the scene now asks for " +
+          protocol_text(def.protocol) +
+          "; start another protocol on a running run with the daemon's live control "
+          "(shearcell set --protocol, PATCH control.protocol), or run the scene anew");
     if (start_time_.empty()) {
       if (const auto summary = sink_.read("summary.json")) {
         const auto doc = nlohmann::json::parse(*summary, nullptr, false);

@@ -274,6 +274,35 @@ TEST(Simulate, AJammedStressControlledRunEndsAtMaxTimeAndSaysSo) {
   fs::remove_all(dir);
 }
 
+// A resumed run keeps the S/P protocol it was started with (the checkpoint holds it, with
+// its clock): a scene that now names another run.protocol is refused, naming the key and
+// both protocols, and the run's files are left as they were. The same protocol resumes.
+TEST(Simulate, AResumeWithAnotherProtocolIsRefusedNamingRunProtocol) {
+  const fs::path dir = scratch("reprotocol");
+  const fs::path out = dir / "out";
+  const fs::path scene = write_scene(dir, small_scene(1000));
+  const std::string ramp = " --set control.stress_ratio=0.05 --set run.max_time=40" +
+                           std::string(" --set run.protocol.kind=ramp --set run.protocol.from=0.05"
+                                       " --set run.protocol.to=0.1 --set run.protocol.rate=0.001");
+  const Result first = run("simulate " + scene.string() + " -q --out " + out.string() + ramp);
+  ASSERT_EQ(first.exit_code, 0) << first.output;
+  const std::string before = read_text(out / "summary.json");
+  const Result other = run("simulate " + scene.string() + " -q --resume --out " + out.string() +
+                           ramp + " --set run.protocol.to=0.3 --set run.max_time=80");
+  EXPECT_EQ(other.exit_code, 2) << other.output;
+  EXPECT_NE(other.output.find("run.protocol: the run was started with a ramp of S/P from 0.05 to "
+                              "0.1 at 0.001 after a hold of 0 and a resumed run keeps it, but the "
+                              "scene now asks for a ramp of S/P from 0.05 to 0.3"),
+            std::string::npos)
+      << other.output;
+  EXPECT_EQ(read_text(out / "summary.json"), before) << "the refused resume wrote nothing";
+  const Result same = run("simulate " + scene.string() + " -q --resume --out " + out.string() +
+                          ramp + " --set run.max_time=60");
+  ASSERT_EQ(same.exit_code, 0) << same.output;
+  EXPECT_GE(read_json(out / "summary.json")["protocol"]["shear_time"].get<double>(), 60.0);
+  fs::remove_all(dir);
+}
+
 // Stress control end to end (issue 18): --set control.stress_ratio replaces the scene's
 // inertial number; the wall's integrated velocity is a column of the time series; a resumed
 // stress-controlled run continues exactly as one never stopped (the checkpoint keeps the

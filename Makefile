@@ -14,7 +14,7 @@ FUZZ_PACKAGES := clang libclang-rt-14-dev
 TEST_PACKAGES := python3-meshio python3-zmq python3-matplotlib python3-websocket chromium openssl prometheus $(FUZZ_PACKAGES)
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench worker-load vs-lammps accuracy stability coverage slow-modes bench-instructions finite-size threshold all deps configure build tools run run-offline test clean validation validation-quick
+.PHONY: fuzz fuzz-build fuzz-ci kill-campaign bench worker-load vs-lammps accuracy stability coverage slow-modes bench-instructions finite-size threshold threshold-reflow all deps configure build tools run run-offline test clean validation validation-quick
 
 # $(call install-missing,PACKAGES): installs the Debian packages of the list that are missing.
 install-missing = missing=""; for p in $(1); do \
@@ -199,6 +199,12 @@ finite-size: tools
 # minutes, niced, 2 jobs). Needs numpy and matplotlib.
 threshold: tools
 	/usr/bin/python3 validation/threshold.py --cli $(BUILD_DIR)/client/shearcell
+
+# The same cell ramped up again after it flowed and jammed, on one daemon run by a live
+# control change (docs/threshold.md, "After a flow"; about 6 CPU minutes on 2 cores).
+threshold-reflow: tools
+	/usr/bin/python3 validation/threshold_reflow.py --daemon $(BUILD_DIR)/server/shearcelld --seeds 1,2,3,4,5,6 --rate 1e-4
+	/usr/bin/python3 validation/threshold_reflow.py --daemon $(BUILD_DIR)/server/shearcelld --seeds 1,2,3,4,5,6 --rate 3e-4
 
 # The headless Slurm sweep's throughput (bench/slurm_array.sh, docs/slurm-sweep.md): 8 short
 # standard runs as a job array on the localhost cluster against one after another. Root.

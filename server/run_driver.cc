@@ -319,11 +319,12 @@ class RunDriver::Impl {
   void wait_for_space(const std::function<void()>& write, const NoSpace& full) {
     const RunState state_before = status_.state;
     const auto started = Clock::now();
-    show_waiting(full, state_before);
+    // The daemon's log line first: whoever sees the run PAUSED can find why in the log.
     spdlog::warn(
         "msg=\"no space left: run paused until its write succeeds\" run={} path={} error={} "
         "retry_seconds={}",
         id_, quoted(full.path), quoted(full.os_error), config_.storage_retry_seconds);
+    show_waiting(full, state_before);
     log("warning", "no space left: " + full.message + "; paused until the write succeeds");
     set_waiting(true);
     struct Leave {  // however the wait ends

@@ -194,24 +194,17 @@ class ProgressLine {
   double last_ = -1e9;
 };
 
-std::string progress_text(const std::string& id, const json& state, const json& last_obs,
-                          std::optional<double> target, const EtaEstimator& eta) {
+std::string progress_text(const std::string& id, const json& run, const json& state,
+                          const json& last_obs, const RunEta& eta) {
   const json& status = state.contains("status") ? state["status"] : json();
   std::string text = id + "  " + string_at(status, "state");
   const std::string phase = string_at(status, "phase");
   if (phase == "shear") {
-    double strain = number_at(status, "strain").value_or(0);
-    if (const auto sampled = number_at(last_obs, "strain"); sampled && *sampled > strain) {
-      strain = *sampled;  // obs/v1 samples come more often than state/v1 messages
-    }
-    char buf[128];
-    if (target && *target > 0) {
-      std::snprintf(buf, sizeof buf, "  strain %.2f/%g (%.0f%%)", strain, *target,
-                    100 * std::min(1.0, strain / *target));
-    } else {
-      std::snprintf(buf, sizeof buf, "  strain %.2f", strain);
-    }
-    text += buf;
+    // To run.shear_strain or run.max_time, whichever comes first (RunProgress).
+    const RunProgress progress = RunProgress::of(run, status, number_at(last_obs, "strain"));
+    text += "  " + progress.text();
+    if (progress.target_strain || progress.timed())
+      text += " (" + number_text(100 * progress.fraction(), "%.0f") + "%)";
     if (last_obs.is_object()) {
       text += "  mu* " + number_text(number_at(last_obs, "friction"), "%.3f");
       text += "  nu " + number_text(number_at(last_obs, "solid_fraction"), "%.3f");
@@ -219,9 +212,7 @@ std::string progress_text(const std::string& id, const json& state, const json& 
     const json steady = steady_condition(status);
     const std::string s = steady.is_null() ? "" : steady.value("status", "");
     text += s == "True" ? "  steady" : s == "False" ? "  transient" : "";
-    if (target) {
-      if (const auto left = eta.seconds_to(*target)) text += "  ETA " + duration_text(*left);
-    }
+    if (const auto left = eta.seconds_left(progress)) text += "  ETA " + duration_text(*left);
   } else if (!phase.empty()) {
     text += "  preparing (" + phase + "), step " + number_text(number_at(status, "step"), "%.0f");
   }
@@ -235,21 +226,19 @@ json wait_for_run(DaemonClient& client, const std::string& id, bool until_steady
   RunFollower follower(client, id);
   follower.start();
   const json run = get_run(client, id);
-  const std::optional<double> target = number_at(run, "spec.scene.run.shear_strain");
   ProgressLine progress(quiet);
-  EtaEstimator eta;
+  RunEta eta;
   const auto start = Clock::now();
   json last_obs;
   while (true) {
     const json& status = follower.state().contains("status") ? follower.state()["status"] : json();
     const std::string state = string_at(status, "state");
-    if (string_at(status, "phase") == "shear") {
-      if (const auto strain = number_at(status, "strain"))
-        eta.observe(*strain, seconds_since(start));
-    }
+    if (string_at(status, "phase") == "shear")
+      eta.observe(RunProgress::of(run, status, number_at(last_obs, "strain")),
+                  seconds_since(start));
     const bool done = is_terminal_state(state) ||
                       (until_steady && steady_condition(status).value("status", "") == "True");
-    progress.show(progress_text(id, follower.state(), last_obs, target, eta), done);
+    progress.show(progress_text(id, run, follower.state(), last_obs, eta), done);
     if (done) break;
     const Followed f = follower.next(250ms);
     if (interrupted()) {
@@ -257,11 +246,7 @@ json wait_for_run(DaemonClient& client, const std::string& id, bool until_steady
       throw CommandError(130, "interrupted: stopped waiting; " + id +
                                   " goes on (follow it with `shearcell watch " + id + "`)");
     }
-    if (f.event == FollowEvent::message && f.message.type() == "obs/v1") {
-      last_obs = f.message.body;
-      if (const auto strain = number_at(last_obs, "strain"))
-        eta.observe(*strain, seconds_since(start));
-    }
+    if (f.event == FollowEvent::message && f.message.type() == "obs/v1") last_obs = f.message.body;
   }
   progress.finish();
   return get_run(client, id);

@@ -397,4 +397,43 @@ std::optional<double> EtaEstimator::seconds_to(double target) const {
   return std::max(0.0, (target - last_strain_) / rate);
 }
 
+RunProgress RunProgress::of(const json& run, const json& status,
+                            std::optional<double> sampled_strain) {
+  RunProgress p;
+  p.strain = number_at(status, "strain").value_or(0);
+  if (sampled_strain && *sampled_strain > p.strain) p.strain = *sampled_strain;
+  const auto positive = [](std::optional<double> v) { return v && *v > 0 ? v : std::nullopt; };
+  p.target_strain = positive(number_at(run, "spec.scene.run.shear_strain"));
+  p.max_time = positive(number_at(run, "spec.scene.run.max_time"));
+  p.time = number_at(status, "statistics.shear_time");
+  return p;
+}
+
+double RunProgress::fraction() const {
+  double f = target_strain ? strain / *target_strain : 0.0;
+  if (timed()) f = std::max(f, *time / *max_time);
+  return std::clamp(f, 0.0, 1.0);
+}
+
+std::string RunProgress::text() const {
+  std::string t = "strain " + format("%.2f", strain);
+  if (target_strain) t += " / " + format("%g", *target_strain);
+  if (timed()) t += ", time " + format("%.0f", *time) + " / " + format("%g", *max_time);
+  return t;
+}
+
+void RunEta::observe(const RunProgress& p, double now_seconds) {
+  strain_.observe(p.strain, now_seconds);
+  if (p.time) time_.observe(*p.time, now_seconds);
+}
+
+std::optional<double> RunEta::seconds_left(const RunProgress& p) const {
+  std::optional<double> left;
+  if (p.target_strain) left = strain_.seconds_to(*p.target_strain);
+  if (p.timed())
+    if (const auto by_time = time_.seconds_to(*p.max_time); by_time && (!left || *by_time < *left))
+      left = by_time;
+  return left;
+}
+
 }  // namespace shearcell::client

@@ -90,4 +90,38 @@ class EtaEstimator {
   double last_strain_ = 0, last_time_ = 0;
 };
 
+/// Where a shearing run stands against its end: run.shear_strain or, with run.max_time > 0,
+/// that shear time (sqrt(m/P) since shearing began), whichever is reached first. Under stress
+/// control a jammed wall shears no strain while its time goes on.
+struct RunProgress {
+  double strain = 0;
+  std::optional<double> target_strain;  ///< run.shear_strain, when > 0
+  std::optional<double> time;           ///< shear time (status.statistics.shear_time)
+  std::optional<double> max_time;       ///< run.max_time, when > 0
+
+  /// From a run resource's spec (targets) and a status (strain, statistics.shear_time);
+  /// `sampled_strain`, an obs/v1 sample's, when it is ahead of the status.
+  static RunProgress of(const nlohmann::json& run, const nlohmann::json& status,
+                        std::optional<double> sampled_strain = std::nullopt);
+  bool timed() const { return time && max_time; }
+  /// Of the way to the first end, in [0, 1]; 0 without a target.
+  double fraction() const;
+  /// "strain 1.23 / 40, time 250 / 300" (the time part when timed; "strain 1.23" alone
+  /// without a target).
+  std::string text() const;
+};
+
+/// The wall seconds to a run's first end (RunProgress), from the rates of its strain and
+/// shear time seen so far.
+class RunEta {
+ public:
+  void observe(const RunProgress& p, double now_seconds);
+  std::optional<double> seconds_left(const RunProgress& p) const;
+  /// Seconds to reach `strain` (for the strain a target error still needs).
+  std::optional<double> seconds_to_strain(double strain) const { return strain_.seconds_to(strain); }
+
+ private:
+  EtaEstimator strain_, time_;
+};
+
 }  // namespace shearcell::client

@@ -41,30 +41,20 @@ class Progress {
       std::snprintf(line, sizeof line, "preparing: t = %.1f  H = %.2f d  P_w = %.3f  nu = %.3f",
                     sim.time(), sim.walls().height, sim.wall_pressure(), sim.solid_fraction());
     } else {
-      const double strain = sim.shear_strain(), time = run.shear_time();
-      if (shear_started_at_ < 0) shear_started_at_ = elapsed;
-      const double seconds = std::max(1e-9, elapsed - shear_started_at_);
-      const double rate = strain / seconds;
-      double eta = rate > 0 ? (target_strain - strain) / rate : 0;
-      double fraction = strain / target_strain;
-      std::string timed;
-      if (max_time > 0) {
-        timed = text_of(", time %.0f / %g", time, max_time);
-        fraction = std::max(fraction, time / max_time);
-        if (time > 0) {
-          const double by_time = (max_time - time) / (time / seconds);
-          eta = rate > 0 ? std::min(eta, by_time) : by_time;
-        }
-      }
+      RunProgress progress;
+      progress.strain = sim.shear_strain();
+      if (target_strain > 0) progress.target_strain = target_strain;
+      progress.time = run.shear_time();
+      if (max_time > 0) progress.max_time = max_time;
+      eta_.observe(progress, elapsed);
       std::string flow;
       if (sim.setpoints().stress_controlled())
         flow = std::string("  ") + flow_state_name(run.flow().state());
       std::snprintf(line, sizeof line,
-                    "shearing: strain %.2f / %.2f%s (%3.0f%%)  H = %.2f d  nu = %.3f  %s%s  "
-                    "ETA %.0f s",
-                    strain, target_strain, timed.c_str(), 100 * std::min(1.0, fraction),
-                    sim.walls().height, sim.solid_fraction(),
-                    proto::verdict_name(run.monitor().verdict()), flow.c_str(), eta);
+                    "shearing: %s (%3.0f%%)  H = %.2f d  nu = %.3f  %s%s  ETA %s",
+                    progress.text().c_str(), 100 * progress.fraction(), sim.walls().height,
+                    sim.solid_fraction(), proto::verdict_name(run.monitor().verdict()),
+                    flow.c_str(), duration_text(eta_.seconds_left(progress).value_or(-1)).c_str());
     }
     std::fprintf(stderr, tty_ ? "\r%-90s" : "%s\n", line);
   }
@@ -74,7 +64,8 @@ class Progress {
 
  private:
   bool quiet_, tty_;
-  double last_ = -1e9, shear_started_at_ = -1;
+  double last_ = -1e9;
+  RunEta eta_;
 };
 
 // "0.3605 ± 0.0051", or "0.3605 ± ?" where the error cannot be estimated (run_view's form).

@@ -84,8 +84,8 @@ struct Series {
 /// What the view knows about the run.
 struct View {
   std::string id, name;
-  std::optional<double> target_strain, steady_target;
-  std::optional<double> max_time;  // run.max_time, when > 0: what ends a jammed wall's run
+  json run;  // the resource as fetched at the start: its spec's targets
+  std::optional<double> steady_target;
   json state;  // {status, control}
   json last_obs;
   std::optional<double> inertial_now;
@@ -94,20 +94,17 @@ struct View {
   std::uint64_t last_step = 0;  // of the last sample in the history
   std::optional<double> last_strain, last_time;
   std::string last_log, note;
-  EtaEstimator eta, time_eta;  // strain, and the shear phase's time, against wall seconds
+  RunEta eta;
   std::uint64_t lost = 0;
 
-  /// Time since shearing began (status.statistics.shear_time), in sqrt(m/P).
-  std::optional<double> shear_time() const {
-    return number_at(state, "status.statistics.shear_time");
+  /// Against the run's end (run.shear_strain or run.max_time), at the latest strain.
+  RunProgress progress() const {
+    return RunProgress::of(run, state.value("status", json::object()),
+                           number_at(last_obs, "strain"));
   }
 
   /// The latest strain: obs/v1 samples come more often than state/v1 messages.
-  double strain() const {
-    const double from_state = number_at(state, "status.strain").value_or(0);
-    const auto from_sample = number_at(last_obs, "strain");
-    return from_sample && *from_sample > from_state ? *from_sample : from_state;
-  }
+  double strain() const { return progress().strain; }
 
   double pressure() const {
     const auto p = number_at(state, "control.pressure");
@@ -185,29 +182,17 @@ std::vector<std::string> frame_lines(const View& v, bool unicode) {
   lines.push_back(head);
 
   const double strain = v.strain();
-  if (status.value("phase", "") == "shear" && v.target_strain && *v.target_strain > 0) {
-    // The run ends at run.shear_strain or at run.max_time, whichever comes first: under stress
-    // control a jammed wall shears no strain, and the time is what advances.
-    const auto time = v.shear_time();
-    const bool timed = v.max_time && time;
-    const double by_strain = strain / *v.target_strain, by_time = timed ? *time / *v.max_time : 0;
-    const double fraction = std::clamp(std::max(by_strain, by_time), 0.0, 1.0);
+  const RunProgress progress = v.progress();
+  if (status.value("phase", "") == "shear" && progress.target_strain) {
+    const double fraction = progress.fraction();
     const int width = 24, filled = static_cast<int>(fraction * width);
     std::string bar;
     for (int i = 0; i < width; ++i)
       bar += i < filled ? (unicode ? "█" : "#") : (unicode ? "░" : "-");
-    std::string progress =
-        "strain " + number_text(strain, "%.2f") + " / " + number_text(v.target_strain, "%g");
-    if (timed)
-      progress += ", time " + number_text(time, "%.0f") + " / " + number_text(v.max_time, "%g");
-    std::snprintf(buf, sizeof buf, "%s  %s %3.0f%%", progress.c_str(), bar.c_str(), 100 * fraction);
+    std::snprintf(buf, sizeof buf, "%s  %s %3.0f%%", progress.text().c_str(), bar.c_str(),
+                  100 * fraction);
     std::string line = buf;
-    std::optional<double> left = v.eta.seconds_to(*v.target_strain);
-    if (timed) {
-      const auto at_max_time = v.time_eta.seconds_to(*v.max_time);
-      if (at_max_time && (!left || *at_max_time < *left)) left = at_max_time;
-    }
-    if (left) {
+    if (const auto left = v.eta.seconds_left(progress)) {
       line += "  ETA " + duration_text(*left);
       if (v.steady_target)
         line += " (or sooner, once steady over " + number_text(v.steady_target, "%g") + ")";
@@ -242,7 +227,8 @@ std::vector<std::string> frame_lines(const View& v, bool unicode) {
   if (std::string line = precision_text(status); !line.empty()) {
     const auto needed = number_at(status, "statistics.precision.strain_needed");
     if (needed && *needed > 0)
-      if (const auto left = v.eta.seconds_to(strain + *needed)) line += " (" + duration_text(*left) + ")";
+      if (const auto left = v.eta.seconds_to_strain(strain + *needed))
+        line += " (" + duration_text(*left) + ")";
     lines.push_back(line);
   }
   const json& control = v.state.value("control", json::object());
@@ -404,12 +390,9 @@ int run_watch(DaemonClient& client, const WatchOptions& options) {
   view.id = options.run;
   view.state = follower.state();
   try {
-    const json run = client.request("get/v1", options.run, json::object()).body;
-    view.name = string_at(run, "spec.scene.name");
-    view.target_strain = number_at(run, "spec.scene.run.shear_strain");
-    if (const auto max_time = number_at(run, "spec.scene.run.max_time"); max_time && *max_time > 0)
-      view.max_time = max_time;
-    const auto steady = number_at(run, "spec.scene.run.steady_strain");
+    view.run = client.request("get/v1", options.run, json::object()).body;
+    view.name = string_at(view.run, "spec.scene.name");
+    const auto steady = number_at(view.run, "spec.scene.run.steady_strain");
     if (steady && *steady > 0) view.steady_target = steady;
   } catch (const DaemonError& e) {
     if (e.code() == "NOT_FOUND") throw;
@@ -425,10 +408,7 @@ int run_watch(DaemonClient& client, const WatchOptions& options) {
   std::uint64_t printed_step = 0;
   while (true) {
     const json& status = view.state.value("status", json::object());
-    if (status.value("phase", "") == "shear") {
-      view.eta.observe(view.strain(), seconds_since(start));
-      if (const auto time = view.shear_time()) view.time_eta.observe(*time, seconds_since(start));
-    }
+    if (status.value("phase", "") == "shear") view.eta.observe(view.progress(), seconds_since(start));
     const bool terminal = is_terminal_state(status.value("state", ""));
     if (interrupted() || terminal) view.note = "";
     if (tty && (dirty || terminal) &&

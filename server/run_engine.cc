@@ -257,8 +257,8 @@ void RunEngine::worker_loop() {
     }
     released_.notify_all();
     if (removed) {
-      // Events it published after remove() forgot them.
-      bus_.forget(id);
+      // A state it noted after remove() dropped the run's (its events the bus drops itself:
+      // EventBus::forget).
       std::lock_guard states(states_mutex_);
       states_.erase(id);
     }

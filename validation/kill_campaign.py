@@ -20,14 +20,13 @@ import json
 import os
 import random
 import shutil
-import signal
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-import urllib.error
-import urllib.request
+
+import runs
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -52,66 +51,6 @@ def scene(seed, grains, strain):
         "preparation": {"window": 1},
         "run": {"shear_strain": strain},
     }
-
-
-class Daemon:
-    def __init__(self, binary, root, checkpoint_seconds, workers):
-        self.binary, self.root = binary, root
-        self.args = ["--checkpoint-seconds", str(checkpoint_seconds), "--workers", str(workers)]
-        self.process = None
-        self.port = None
-        self.starts = 0
-
-    def start(self):
-        """Starts shearcelld and waits until /readyz answers 200; seconds that took."""
-        ports = os.path.join(self.root, "ports.json")
-        if os.path.exists(ports):
-            os.remove(ports)
-        log = open(os.path.join(self.root, "shearcelld.log"), "ab")
-        began = time.monotonic()
-        self.process = subprocess.Popen(
-            [self.binary, "--data-root", os.path.join(self.root, "data"), "--bind", "127.0.0.1",
-             "--http-port", "0", "--zmq-control-port", "0", "--zmq-data-port", "0",
-             "--zmq-snapshot-port", "0", "--ports-file", ports] + self.args,
-            stdout=log, stderr=log)
-        log.close()
-        self.starts += 1
-        while True:
-            if self.process.poll() is not None:
-                raise RuntimeError("shearcelld exited with %d; see %s" %
-                                   (self.process.returncode, os.path.join(self.root, "shearcelld.log")))
-            if time.monotonic() - began > 60:
-                raise RuntimeError("shearcelld not ready after 60 s")
-            if os.path.exists(ports):
-                self.port = json.load(open(ports))["http"]
-                try:
-                    with urllib.request.urlopen(self.url("/readyz"), timeout=5) as r:
-                        if r.status == 200:
-                            return time.monotonic() - began
-                except (urllib.error.URLError, ConnectionError):
-                    pass
-            time.sleep(0.005)
-
-    def kill9(self):
-        self.process.send_signal(signal.SIGKILL)
-        self.process.wait()
-
-    def terminate(self):
-        self.process.send_signal(signal.SIGTERM)
-        return self.process.wait(timeout=120)
-
-    def url(self, path):
-        return "http://127.0.0.1:%d%s" % (self.port, path)
-
-    def request(self, method, path, body=None):
-        data = None if body is None else json.dumps(body).encode()
-        req = urllib.request.Request(self.url(path), data=data, method=method,
-                                     headers={"Content-Type": "application/json"})
-        try:
-            with urllib.request.urlopen(req, timeout=30) as r:
-                return r.status, json.loads(r.read() or b"null")
-        except urllib.error.HTTPError as e:
-            return e.code, json.loads(e.read() or b"null")
 
 
 def submit(daemon, body):
@@ -188,8 +127,9 @@ def main():
                                                   args.grains, args.strain), flush=True)
 
     scratch = tempfile.mkdtemp(prefix="shearcell-kill-campaign-")
-    daemon = Daemon(os.path.join(args.build, "server", "shearcelld"), scratch,
-                    args.checkpoint_seconds, args.workers)
+    daemon = runs.Daemon(os.path.join(args.build, "server", "shearcelld"), scratch,
+                         ["--checkpoint-seconds", str(args.checkpoint_seconds),
+                          "--workers", str(args.workers)])
     scenes = {}  # id -> scene
     ready_times = []
     lost_seen = set()

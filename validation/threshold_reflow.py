@@ -8,63 +8,27 @@ again at the same rate (mu_start of the second ramp). threshold.py's up-ramps st
 dense preparation instead; this is the same measurement after a flow.
 
   /usr/bin/python3 validation/threshold_reflow.py [--rate 1e-4] [--seeds 1,2,3]
-      [--daemon build/server/shearcelld] [--out DIR] [--jobs 2]
+      [--daemon build/server/shearcelld] [--jobs 2]
 
-Prints one line per seed and the seed mean ± its standard error. Standard library only."""
+The daemon runs on free loopback ports with a scratch data root; the script drives it with
+the Python client (client/python). Prints one line per seed and the seed mean ± its standard
+error. Needs numpy (threshold.py, whose scenes it runs)."""
 import argparse
-import json
 import os
-import shutil
 import statistics
-import subprocess
 import sys
+import tempfile
 import time
-import urllib.error
-import urllib.request
 
 import runs
 import threshold
 
+# The daemon's Python client (client/python), as a user would script this.
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "client", "python"))
+from shearcell_client import Client  # noqa: E402
+
 MATERIAL = (0.4, 0.1)
 CELL = "small"
-
-
-class Daemon:
-    """shearcelld on free loopback ports, stopped with SIGTERM at the end."""
-
-    def __init__(self, binary, root, jobs):
-        shutil.rmtree(root, ignore_errors=True)
-        os.makedirs(root)
-        ports = os.path.join(root, "ports.json")
-        here = os.path.dirname(os.path.abspath(__file__))
-        self.process = subprocess.Popen(
-            [binary, "--data-root", os.path.join(root, "data"), "--http-port", "0",
-             "--zmq-control-port", "0", "--zmq-data-port", "0", "--zmq-snapshot-port", "0",
-             "--ports-file", ports, "--workers", str(jobs),
-             "--proto-dir", os.path.join(here, "..", "proto")],
-            stdout=open(os.path.join(root, "daemon.log"), "w"), stderr=subprocess.STDOUT)
-        deadline = time.time() + 30
-        while not os.path.exists(ports):
-            if self.process.poll() is not None or time.time() > deadline:
-                sys.exit(f"error: shearcelld did not start (log: {root}/daemon.log)")
-            time.sleep(0.1)
-        time.sleep(0.2)  # the file is written whole, then renamed; the servers are up
-        self.port = json.load(open(ports))["http"]
-
-    def api(self, path, body=None, method="GET"):
-        request = urllib.request.Request(
-            f"http://127.0.0.1:{self.port}{path}", method=method,
-            data=None if body is None else json.dumps(body).encode(),
-            headers={"Content-Type": "application/json"})
-        try:
-            with urllib.request.urlopen(request) as response:
-                return json.loads(response.read() or b"null")
-        except urllib.error.HTTPError as e:
-            sys.exit(f"error: {method} {path}: {e.code} {e.read().decode()[:600]}")
-
-    def stop(self):
-        self.process.terminate()
-        self.process.wait(timeout=60)
 
 
 def main():
@@ -72,14 +36,16 @@ def main():
     parser.add_argument("--rate", type=float, default=1e-4, help="d(S/P)/dt of both ramps")
     parser.add_argument("--seeds", default="1,2,3")
     parser.add_argument("--daemon", default="build/server/shearcelld")
-    parser.add_argument("--out", default="validation/out/threshold_reflow")
     parser.add_argument("--jobs", type=int, default=max(1, os.cpu_count() or 2))
     args = parser.parse_args()
     if not os.access(args.daemon, os.X_OK):
         sys.exit(f"error: {args.daemon} is not an executable; build first (make tools)")
     (up_from, up_to), _ = threshold.RAMPS[MATERIAL[0]]
     start = time.time()
-    daemon = Daemon(args.daemon, args.out, args.jobs)
+    daemon = runs.Daemon(args.daemon, tempfile.mkdtemp(prefix="shearcell-reflow-"),
+                         ["--workers", str(args.jobs)])
+    daemon.start()
+    client = Client(daemon.url(""))
     pending = {}
     for seed in [int(s) for s in args.seeds.split(",")]:
         scene = threshold.ramp_scene(MATERIAL, CELL, "down", args.rate, seed, retry=True)
@@ -88,19 +54,18 @@ def main():
         jammed_by = scene["run"]["max_time"]  # the down-ramp's end, and AFTER past it
         scene["run"]["max_time"] = (jammed_by + threshold.HOLD_UP + (up_to - up_from) / args.rate
                                     + threshold.AFTER)
-        run = daemon.api("/v1/runs", {"scene": scene}, "POST")
+        run = client.submit(scene)
         pending[run["metadata"]["id"]] = {"seed": seed, "switch": jammed_by, "down": None}
     results = []
     while pending:
         for run_id, p in list(pending.items()):
-            status = daemon.api(f"/v1/runs/{run_id}")["status"]
+            status = client.get(run_id)["status"]
             statistics_ = status.get("statistics") or {}
             if p["down"] is None and statistics_.get("shear_time", 0) >= p["switch"]:
                 p["down"] = statistics_["protocol"]
                 p["condition"] = statistics_["flow"]["condition"]
-                daemon.api(f"/v1/runs/{run_id}", {"protocol": {
-                    "kind": "ramp", "from": up_from, "to": up_to, "rate": args.rate,
-                    "hold": threshold.HOLD_UP}}, "PATCH")
+                client.set(run_id, protocol={"kind": "ramp", "from": up_from, "to": up_to,
+                                             "rate": args.rate, "hold": threshold.HOLD_UP})
             if status["state"] in ("SUCCEEDED", "FAILED", "CANCELLED"):
                 if status["state"] != "SUCCEEDED":
                     sys.exit(f"error: {run_id} {status['state']}: {status.get('error', '')}")
@@ -109,7 +74,7 @@ def main():
                                 up["resolution"]))
                 del pending[run_id]
         time.sleep(1)
-    daemon.stop()
+    daemon.terminate()
     print(f"mu = {MATERIAL[0]:g}, e = {MATERIAL[1]:g}, {threshold.CELLS[CELL][0]} grains; "
           f"ramps at {args.rate:g} per sqrt(m/P); {runs.cpu_model()}, "
           f"{time.time() - start:.0f} s wall\n")

@@ -6,6 +6,12 @@ target_compile_definitions(test_client_simulate PRIVATE
 add_dependencies(test_client_simulate shearcell)
 gtest_discover_tests(test_client_simulate)
 
+# How runs are shown (client/run_view.cc, compiled in: it belongs to the CLI executable).
+add_executable(test_client_run_view test_run_view.cc ${PROJECT_SOURCE_DIR}/client/run_view.cc)
+target_include_directories(test_client_run_view PRIVATE ${PROJECT_SOURCE_DIR}/client)
+target_link_libraries(test_client_run_view PRIVATE nlohmann_json::nlohmann_json GTest::gtest_main)
+gtest_discover_tests(test_client_run_view)
+
 add_executable(test_client_render test_render.cc)
 target_link_libraries(test_client_render PRIVATE shearcell_client_files shearcell::proto PkgConfig::CAIRO
   GTest::gtest_main)

@@ -62,6 +62,24 @@ inline fs::path scratch(const std::string& name) {
   return dir;
 }
 
+/// A scratch() directory removed (recursively, errors ignored) when it goes out of scope.
+/// Declared before the Daemon that writes into it, it is destroyed after the daemon is
+/// killed, so no run is still writing while it is removed.
+class ScratchDir {
+ public:
+  explicit ScratchDir(const std::string& name) : path_(scratch(name)) {}
+  ~ScratchDir() {
+    std::error_code ec;
+    fs::remove_all(path_, ec);
+  }
+  ScratchDir(const ScratchDir&) = delete;
+  ScratchDir& operator=(const ScratchDir&) = delete;
+  const fs::path& path() const { return path_; }
+
+ private:
+  fs::path path_;
+};
+
 inline std::string read_text(const fs::path& path) {
   std::ifstream in(path);
   std::stringstream s;

@@ -1192,7 +1192,13 @@ TEST(DaemonDurability, RunsSurviveKillAndSigterm) {
   const std::string crashed = submit(*c, {{"scene", tiny_scene(16)}})["metadata"]["id"];
   const std::string long_run = submit(*c, {{"scene", long_scene()}})["metadata"]["id"];
   wait_shearing(*c, long_run, 0.5);
-  wait_shearing(*c, crashed, 1.5);  // a few checkpoints (every 0.5 s) are written by now
+  wait_shearing(*c, crashed, 1.5);
+  // Checkpoints come every 0.5 s of wall time, not of strain: on an idle machine the tiny
+  // scene passes strain 1.5 before its first one. Both runs have one before the crash.
+  for (const auto deadline = Clock::now() + 20s;
+       Clock::now() < deadline && !(fs::exists(data / "runs" / crashed / "checkpoint.bin") &&
+                                    fs::exists(data / "runs" / long_run / "checkpoint.bin"));)
+    std::this_thread::sleep_for(20ms);
 
   // kill -9 while both are RUNNING.
   d.kill9();

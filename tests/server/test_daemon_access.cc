@@ -46,7 +46,8 @@ json body_of_reply(const std::vector<zmq::message_t>& reply) {
 }
 
 TEST(DaemonAccess, EachScopeMayDoWhatItNamesAndNoMore) {
-  const fs::path dir = scratch("scopes");
+  const ScratchDir scratch_dir("scopes");
+  const fs::path& dir = scratch_dir.path();
   write_tokens(dir / "tokens", {"read " + kRead + " dashboard", "control " + kControl + " alice",
                                 "admin " + kAdmin + " ops"});
   Daemon d(dir, dir / "data", {"--tokens-file", (dir / "tokens").string()});
@@ -105,12 +106,11 @@ TEST(DaemonAccess, EachScopeMayDoWhatItNamesAndNoMore) {
   const auto deleted = request(admin, request_header("delete/v1", 2, id), json::object());
   EXPECT_NE(header_of(deleted)["type"], "error/v1") << body_of_reply(deleted);
   expect_problem(c.Get(path.c_str(), bearer(kRead)), 404, "NOT_FOUND");
-  d.kill9();  // before removing its data: a run may still be writing it
-  fs::remove_all(dir);
 }
 
 TEST(DaemonAccess, ATokenRemovedFromTheFileIsRefusedWithoutARestart) {
-  const fs::path dir = scratch("rotation");
+  const ScratchDir scratch_dir("rotation");
+  const fs::path& dir = scratch_dir.path();
   write_tokens(dir / "tokens", {"read " + kRead, "control " + kControl});
   Daemon d(dir, dir / "data", {"--tokens-file", (dir / "tokens").string()});
   d.start();
@@ -132,12 +132,11 @@ TEST(DaemonAccess, ATokenRemovedFromTheFileIsRefusedWithoutARestart) {
   EXPECT_EQ(c.Get("/v1/runs", bearer(fresh))->status, 200);
   EXPECT_EQ(c.Get("/v1/runs", bearer(kAdmin))->status, 401);
   EXPECT_NE(read_text(d.log()).find("unknown scope"), std::string::npos);
-  d.kill9();  // before removing its data: a run may still be writing it
-  fs::remove_all(dir);
 }
 
 TEST(DaemonAccess, AMalformedTokensFileStopsTheStartNamingTheLine) {
-  const fs::path dir = scratch("bad_tokens");
+  const ScratchDir scratch_dir("bad_tokens");
+  const fs::path& dir = scratch_dir.path();
   const fs::path tokens = dir / "tokens";
   const auto start_error = [&](const std::vector<std::string>& lines, mode_t mode) {
     write_tokens(tokens, lines);
@@ -162,11 +161,11 @@ TEST(DaemonAccess, AMalformedTokensFileStopsTheStartNamingTheLine) {
   std::tie(code, log) = start_error({"read " + kRead}, 0644);
   EXPECT_EQ(code, 2);
   EXPECT_NE(log.find("readable by every user"), std::string::npos) << log;
-  fs::remove_all(dir);
 }
 
 TEST(DaemonAccess, AnUnauthenticatedCallerLearnsNothingOfARun) {
-  const fs::path dir = scratch("no_leak");
+  const ScratchDir scratch_dir("no_leak");
+  const fs::path& dir = scratch_dir.path();
   write_tokens(dir / "tokens", {"control " + kControl});
   Daemon d(dir, dir / "data", {"--tokens-file", (dir / "tokens").string()});
   d.start();
@@ -192,12 +191,11 @@ TEST(DaemonAccess, AnUnauthenticatedCallerLearnsNothingOfARun) {
   request(stranger, request_header("hello/v1", 2), hello_body("wrong-token-0123456789abcdef"));
   known = header_of(request(stranger, request_header("get_state/v1", 3, id), json::object()));
   EXPECT_TRUE(known["run"].is_null() && known["step"].is_null()) << known;
-  d.kill9();  // before removing its data: a run may still be writing it
-  fs::remove_all(dir);
 }
 
 TEST(DaemonAccess, AFullQueueRefusesWith503AndRetryAfter) {
-  const fs::path dir = scratch("queue");
+  const ScratchDir scratch_dir("queue");
+  const fs::path& dir = scratch_dir.path();
   Daemon d(dir, dir / "data", {"--max-queued", "2"});
   d.set_workers(1);
   d.start();
@@ -215,12 +213,11 @@ TEST(DaemonAccess, AFullQueueRefusesWith503AndRetryAfter) {
   for (const std::string& id : {ids[0], ids[1]})
     c.Post(("/v1/runs/" + id + ":cancel").c_str(), "", "application/json");
   wait_state(c, last, "SUCCEEDED");
-  d.kill9();  // before removing its data: a run may still be writing it
-  fs::remove_all(dir);
 }
 
 TEST(DaemonAccess, RunFilesAreServedWithoutFollowingSymbolicLinks) {
-  const fs::path dir = scratch("symlink");
+  const ScratchDir scratch_dir("symlink");
+  const fs::path& dir = scratch_dir.path();
   Daemon d(dir, dir / "data");
   d.start();
   httplib::Client c = d.client();
@@ -236,8 +233,6 @@ TEST(DaemonAccess, RunFilesAreServedWithoutFollowingSymbolicLinks) {
   EXPECT_GE(r->status, 400) << r->body;
   EXPECT_EQ(r->body.find("the lab's secret"), std::string::npos);
   EXPECT_NE(r->body.find("symbolic link"), std::string::npos) << r->body;
-  d.kill9();  // before removing its data: a run may still be writing it
-  fs::remove_all(dir);
 }
 
 }  // namespace

@@ -128,7 +128,15 @@ class Browser:
             except RuntimeError:
                 pass
             time.sleep(0.25)
-        raise AssertionError(f"timed out waiting for: {what}; console: {self.console[-10:]}")
+        try:  # what the page showed then, for the failure's reader
+            shown = self.evaluate("location.hash + ' | notice: ' + "
+                                  "((document.getElementById('notice') || {}).textContent || '') + "
+                                  "' | ' + (document.getElementById('view') || document.body)"
+                                  ".innerText.slice(0, 400)")
+        except RuntimeError as e:
+            shown = f"(not readable: {e})"
+        raise AssertionError(f"timed out waiting for: {what}; page: {shown}; "
+                             f"console: {self.console[-10:]}")
 
     def screenshot(self, path):
         data = self.send("Page.captureScreenshot", format="png", captureBeyondViewport=True)["data"]

@@ -1,16 +1,18 @@
 // Whole-scene throughput: particle-steps per second of the standard scene's sheared packing
-// at n = 1000 k^2 grains (bench/tiled_packing.h), for each integrator, with and without the
+// at n = 1000 k^2 grains (bench/tiled_packing.h: the 1000-grain packing tiled k x k, or with
+// --packings prepared the scene prepared at that size), for each integrator, with and without the
 // optional diagnostics (profiles and contact network recorded every 0.05 of strain, as a
 // run does), on 1 or more threads. The cost per particle-step against n shows what the
 // memory hierarchy costs; threads on the same n give the scaling.
 //
 //   build/bench/bench_scene [--grains 1000,4000,16000,64000] [--threads 1,2]
 //       [--integrators gear3,velocity_verlet] [--diagnostics off,on] [--seconds 2]
-//       [--repeats 3] [--json FILE]
+//       [--repeats 3] [--packings tiled,prepared] [--json FILE]
 //
 // Each configuration: a warm-up of 500 steps (the tiling's seams relax, the caches fill),
-// then `repeats` timed runs of about `seconds` each; the median is printed. On a shared
-// machine compare within one invocation, never across invocations.
+// then `repeats` timed runs of about `seconds` each, the packings' runs taken in turn; the
+// median is printed. On a shared machine compare within one invocation, never across
+// invocations.
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
@@ -58,6 +60,7 @@ int main(int argc, char** argv) {
   CLI::App app{"Whole-scene throughput of the standard scene's packing"};
   std::vector<int> grains = {1000, 4000, 16000, 64000}, threads = {1};
   std::vector<std::string> integrators = {"gear3", "velocity_verlet"}, diagnostics = {"off", "on"};
+  std::vector<std::string> packings = {"tiled"};
   double seconds = 2;
   int repeats = 3;
   std::string json_path, scene = std::string(SHEARCELL_EXAMPLES_DIR) + "/standard.json";
@@ -70,50 +73,74 @@ int main(int argc, char** argv) {
   app.add_option("--repeats", repeats, "Timed runs per configuration (the median is kept)");
   app.add_option("--json", json_path, "Also write the results here");
   app.add_option("--scene", scene, "The scene whose sheared state is tiled");
+  app.add_option("--packings", packings,
+                 "tiled (the 1000-grain packing k x k), prepared (the scene at n grains, "
+                 "prepared and sheared to 0.5, cached)")
+      ->delimiter(',')
+      ->check(CLI::IsMember({"tiled", "prepared"}));
   app.add_option("--cache", cache, "Where the prepared scene is kept between invocations");
   CLI11_PARSE(app, argc, argv);
 
   const SimulationDef def = bench::standard_def(scene);
   const auto base = bench::prepared_standard(scene, cache);
   nlohmann::json results = nlohmann::json::array();
-  std::printf("%7s %-16s %-5s %7s %14s %12s %s\n", "grains", "integrator", "diag", "threads",
-              "particle-st/s", "ns/part-st", "runs");
+  std::printf("%7s %-8s %-16s %-5s %7s %14s %12s %s\n", "grains", "packing", "integrator",
+              "diag", "threads", "particle-st/s", "ns/part-st", "runs");
   for (const int n : grains) {
     const int k = static_cast<int>(std::lround(std::sqrt(n / 1000.0)));
     if (k < 1 || 1000 * k * k != n) {
       std::fprintf(stderr, "--grains: %d is not 1000 k^2\n", n);
       return 2;
     }
+    std::unique_ptr<Simulation> own;  // the prepared packing of this n, when asked for
+    if (k > 1 && std::find(packings.begin(), packings.end(), "prepared") != packings.end())
+      own = bench::prepared_standard(scene, cache, k);
     for (const std::string& name : integrators) {
       const IntegratorKind kind =
           name == "gear3" ? IntegratorKind::gear3 : IntegratorKind::velocity_verlet;
       for (const std::string& diag : diagnostics) {
         for (const int t : threads) {
-          auto sim = bench::tiled(*base, def, k, kind, t);
-          sim->advance(500);
-          ObservablesRecorder recorder(ObservablesDef{});
-          const double rate = sim->walls().velocity / sim->walls().height;  // shear rate
-          const auto sample_steps =
-              static_cast<std::uint64_t>(std::max(1.0, 0.05 / (rate * sim->time_step())));
-          std::vector<double> rates;
+          // One simulation per packing, stepped with this integrator and team (the prepared
+          // one as a 1 x 1 tiling of itself), timed in turn: their runs are interleaved.
+          std::vector<std::unique_ptr<Simulation>> sims;
+          std::vector<std::uint64_t> sample_steps;
+          for (const std::string& packing : packings) {
+            sims.push_back(packing == "tiled" ? bench::tiled(*base, def, k, kind, t)
+                                              : bench::tiled(own ? *own : *base, def, 1, kind, t));
+            sims.back()->advance(500);
+            const Simulation& sim = *sims.back();
+            const double rate = sim.walls().velocity / sim.walls().height;  // shear rate
+            sample_steps.push_back(
+                static_cast<std::uint64_t>(std::max(1.0, 0.05 / (rate * sim.time_step()))));
+          }
+          std::vector<ObservablesRecorder> recorders(sims.size(),
+                                                     ObservablesRecorder(ObservablesDef{}));
+          std::vector<std::vector<double>> rates(sims.size());
           for (int r = 0; r < repeats; ++r)
-            rates.push_back(
-                throughput(*sim, seconds, diag == "on" ? &recorder : nullptr, sample_steps));
-          const double m = median(rates);
-          std::string runs;
-          for (double x : rates)
-            runs += (runs.empty() ? "" : " ") + std::to_string(x / 1e6).substr(0, 5);
-          std::printf("%7zu %-16s %-5s %7d %14.4g %12.2f %s (M/s)\n", sim->grains().flowing,
-                      name.c_str(), diag.c_str(), t, m, 1e9 / m, runs.c_str());
-          std::fflush(stdout);
-          results.push_back({{"grains", sim->grains().flowing},
-                             {"integrator", name},
-                             {"diagnostics", diag == "on"},
-                             {"threads", t},
-                             {"particle_steps_per_second", m},
-                             {"runs", rates},
-                             {"pairs", sim->pairs().size()},
-                             {"contacts", sim->contact_count()}});
+            for (std::size_t q = 0; q < sims.size(); ++q)
+              rates[q].push_back(throughput(*sims[q], seconds,
+                                            diag == "on" ? &recorders[q] : nullptr,
+                                            sample_steps[q]));
+          for (std::size_t q = 0; q < sims.size(); ++q) {
+            const Simulation& sim = *sims[q];
+            const double m = median(rates[q]);
+            std::string runs;
+            for (double x : rates[q])
+              runs += (runs.empty() ? "" : " ") + std::to_string(x / 1e6).substr(0, 5);
+            std::printf("%7zu %-8s %-16s %-5s %7d %14.4g %12.2f %s (M/s)\n",
+                        sim.grains().flowing, packings[q].c_str(), name.c_str(), diag.c_str(), t,
+                        m, 1e9 / m, runs.c_str());
+            std::fflush(stdout);
+            results.push_back({{"grains", sim.grains().flowing},
+                               {"packing", packings[q]},
+                               {"integrator", name},
+                               {"diagnostics", diag == "on"},
+                               {"threads", t},
+                               {"particle_steps_per_second", m},
+                               {"runs", rates[q]},
+                               {"pairs", sim.pairs().size()},
+                               {"contacts", sim.contact_count()}});
+          }
         }
       }
     }

@@ -28,10 +28,16 @@ inline SimulationDef standard_def(const std::string& scene_path) {
 }
 
 /// The standard scene, prepared and sheared to a strain of 0.5: from `cache` when it holds
-/// it (a checkpoint written by an earlier run of this function), else made and cached.
+/// it (a checkpoint written by an earlier run of this function), else made and cached. With
+/// k > 1 the scene itself at 1000 k^2 grains in a cell k L long (the tiled packing's size and
+/// aspect), prepared from its own random deposit: a packing without seams, for comparing
+/// against the tiled one.
 inline std::unique_ptr<Simulation> prepared_standard(const std::string& scene_path,
-                                                     const std::filesystem::path& cache) {
-  const std::filesystem::path file = cache / "standard-sheared.ckpt";
+                                                     const std::filesystem::path& cache,
+                                                     int k = 1) {
+  const std::filesystem::path file =
+      cache / (k == 1 ? std::string("standard-sheared.ckpt")
+                      : "standard-sheared-k" + std::to_string(k) + ".ckpt");
   if (std::ifstream in(file, std::ios::binary); in) {
     try {
       return Simulation::load(in);
@@ -39,7 +45,10 @@ inline std::unique_ptr<Simulation> prepared_standard(const std::string& scene_pa
       // A checkpoint of another format version: made again below.
     }
   }
-  auto sim = std::make_unique<Simulation>(standard_def(scene_path));
+  SimulationDef def = standard_def(scene_path);
+  def.grains.count *= k * k;
+  def.cell.length *= k;
+  auto sim = std::make_unique<Simulation>(def);
   while (sim->phase() != Phase::shear || sim->shear_strain() < 0.5) sim->step();
   std::filesystem::create_directories(cache);
   std::ofstream out(file, std::ios::binary);

@@ -41,7 +41,9 @@ INTERMITTENCY_I0 = 0.003          # paper Sec. VII.A, I_0
 SATURATION_I = 0.2                # paper Sec. V.B: mu* saturates above
 # Below this measured I the standard cell (H ~ 26 d) reads mu* 0.008-0.018 below taller cells;
 # from it on, within 0.0035 of H ~ 52 and 100 d (docs/finite-size.md, "At the same measured I").
+# The full sweep runs its points there in a cell of H ~ 110 d (validation/sweep.py, "tall").
 SIZE_FREE_I = 0.05
+TALL_HEIGHT = 90.0  # d: a point in a cell this high carries no size bias beyond 0.005
 FT_PREFACTOR = math.sqrt(2) / math.pi
 
 # The paper's numbers (text and captions), by (mu, e). None: not stated.
@@ -97,6 +99,7 @@ class Point:
         self.cpu_seconds = summary.get("cpu_seconds") or 0.0
         self.status = summary.get("status")
         self.angular = result.get("angular")
+        self.role = result.get("role")  # "main" or "check" (validation/sweep.py)
         self.I, self.I_disp, self.I_err = entry(self.bulk, "inertial_number")
 
     def get(self, group, key):
@@ -810,7 +813,10 @@ def analyze(points):
         low = x <= SATURATION_I
         result["friction_low"][k] = fit_line(x[low], y[low], e[low], FLOOR["friction"],
                                              ("mu_min", "b"), +1)
-        sized = low & (x >= SIZE_FREE_I)
+        tall = np.array([p.height >= TALL_HEIGHT for p in ps  # arrays()' rows, in its order
+                         if np.isfinite(p.I) and np.isfinite(p.get("bulk", "friction")[0])],
+                        dtype=bool)
+        sized = low & ((x >= SIZE_FREE_I) | tall)
         result.setdefault("friction_size_free", {})[k] = fit_line(
             x[sized], y[sized], e[sized], FLOOR["friction"], ("mu_min", "b"), +1)
         x, y, d, e = arrays(ps, "bulk", "solid_fraction")
@@ -878,13 +884,14 @@ def summary_rows(r):
             low = r["friction_low"][k]
             add(f"μ*_min (I ≤ {SATURATION_I:g})", set_label(k), low, "mu_min", paper[0])
             add(f"b (I ≤ {SATURATION_I:g})", set_label(k), low, "b", paper[1])
-            # The cell's size bias below SIZE_FREE_I is larger than the errors: the same law
-            # from the points where the standard cell reads as taller ones do.
+            # The standard cell's size bias below SIZE_FREE_I is larger than the errors: the
+            # same law from the points of tall cells and those where the standard cell reads as
+            # taller ones do (the same points as above when the sweep ran tall cells there).
             sized = r["friction_size_free"][k]
-            add(f"μ*_min ({SIZE_FREE_I:g} ≤ I ≤ {SATURATION_I:g}, size bias < 0.005)", set_label(k),
-                sized, "mu_min", paper[0])
-            add(f"b ({SIZE_FREE_I:g} ≤ I ≤ {SATURATION_I:g}, size bias < 0.005)", set_label(k), sized,
-                "b", paper[1])
+            if not (sized.ok and low.ok and sized.n == low.n):
+                label = f"I ≤ {SATURATION_I:g} and I ≥ {SIZE_FREE_I:g} or H ≥ {TALL_HEIGHT:g} d"
+                add(f"μ*_min ({label})", set_label(k), sized, "mu_min", paper[0])
+                add(f"b ({label})", set_label(k), sized, "b", paper[1])
     for k, fit in r["dilatancy"].items():
         paper = PAPER_DILATANCY.get(k, (None, None))
         add("ν_max", set_label(k), fit, "nu_max", paper[0],
@@ -952,7 +959,7 @@ def table_text(rows):
 
 
 def point_table(points):
-    header = ["μ", "e", "I_g", "I ± err", "μ* ± err (disp.)", "ν ± err (disp.)", "Z", "M",
+    header = ["μ", "e", "I_g", "n", "I ± err", "μ* ± err (disp.)", "ν ± err (disp.)", "Z", "M",
               "δv/(γ̇d)", "δω/γ̇", "ω/γ̇", "Σxx/Σyy", "μ*_w", "fabric μ*", "ΔE_c/E_c",
               "steady (since)", "strain run (averaged)", "CPU s"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -965,7 +972,8 @@ def point_table(points):
             averaged = f" ({p.from_strain:.1f}–{p.to_strain:.1f}" + \
                 (", provisional" if p.averaged_over in ("provisional", "last_window") else "") + ")"
         ke = fmt(p.ke_fluctuation, 3) + (" (intermittent)" if p.intermittent else "")
-        cells = [f"{p.mu:g}", f"{p.e:g}", f"{p.inertial_target:g}", fmt_pm(p.I, p.I_err),
+        cells = [f"{p.mu:g}", f"{p.e:g}", f"{p.inertial_target:g}", f"{p.grains}",
+                 fmt_pm(p.I, p.I_err),
                  f"{fmt_pm(mu, mue)} ({fmt(mud, 2)})", f"{fmt_pm(nu, nue)} ({fmt(nud, 2)})",
                  fmt(p.get('network', 'coordination')[0], 4),
                  fmt(p.get('network', 'mobilization')[0], 3),
@@ -1033,12 +1041,25 @@ FIGURE_CAPTIONS = {
 }
 
 
+def cell_text(settings, points):
+    """The cells of the main series: the plan's, and the tall one below its boundary."""
+    def height(grains):
+        heights = [p.height for p in points if p.grains == grains and np.isfinite(p.height)]
+        return f", H ≈ {np.mean(heights):.1f} d" if heights else ""
+    grains, tall = settings.get("grains", "?"), settings.get("tall")
+    text = f"- Grains: {grains}{height(grains)}, cell length L = {settings.get('length', '?')} d"
+    if tall:
+        text += (f"; below I_g = {tall['below']:g}, {tall['grains']} grains"
+                 f"{height(tall['grains'])}: there the {grains}-grain cell reads μ* low by "
+                 "more than its errors (docs/finite-size.md, and the checks below)")
+    return text
+
+
 def write_doc(path, document, source, points, skipped, rows, figures, r):
     plan = document.get("plan", "?")
     settings = document.get("settings", {})
     command = "make validation" if plan == "full" else "make validation-quick"
     cpu = sum(p.cpu_seconds for p in points)
-    heights = [p.height for p in points if np.isfinite(p.height)]
     not_steady = [p for p in points if p.verdict != "steady"]
     not_steady_text = (f", {len(not_steady)} not steady (averaged from the monitor's best start, provisionally)"
                        if not_steady else "")
@@ -1048,8 +1069,7 @@ def write_doc(path, document, source, points, skipped, rows, figures, r):
         f"Generated by `validation/analyze.py` from `{source}`; reproduce with `{command}` "
         f"(runs `validation/sweep.py{'' if plan == 'full' else ' --quick'}`, then this script).",
         "",
-        f"- Grains: {settings.get('grains', '?')}, cell length L = {settings.get('length', '?')} d"
-        + (f", layer height H ≈ {np.mean(heights):.1f} d" if heights else ""),
+        cell_text(settings, points),
         ("- Each point runs until its steady part gives "
          + ", ".join(f"{k} to ±{v:g}" for k, v in settings["target_error"].items())
          + f" (at most strain {settings.get('max_strain', '?')}); "
@@ -1187,9 +1207,12 @@ def main():
     if not points:
         sys.exit("error: no usable point in " + args.results)
     os.makedirs(args.figures, exist_ok=True)
-    # The fits use the plan's system only; the other points check size and time step.
+    # The fits use the main series only; the other points check size and time step. Sweeps
+    # before the tall low-I cell carried no role: their checks were the points off the plan's.
     grains = document.get("settings", {}).get("grains")
-    checks = [p for p in points if (grains and p.grains != grains) or p.time_step != 0.01]
+    checks = [p for p in points
+              if p.role == "check" or (p.role is None and ((grains and p.grains != grains)
+                                                           or p.time_step != 0.01))]
     points = [p for p in points if p not in checks]
     r = analyze(points)
     r["checks"] = checks_section(checks, r)

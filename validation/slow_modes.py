@@ -10,7 +10,8 @@ curve (var of block means times the block strain, which levels off at 2 tau var 
 correlation time tau) shows the time scales themselves.
 
   /usr/bin/python3 validation/slow_modes.py [--replicas 6] [--shear-strain 2000]
-      [--inertial-number 0.3] [--jobs 2] [--out DIR] [--cli PATH] [--analyze-only]
+      [--inertial-number 0.3] [--grains 400] [--jobs 2] [--out DIR] [--cli PATH]
+      [--analyze-only]
 
 Needs numpy and scipy (Debian python3-numpy, python3-scipy). Prints markdown tables (docs/coverage.md, "Slow modes")."""
 import argparse
@@ -27,7 +28,12 @@ import coverage
 import runs
 
 SERIES = [("bulk_friction", "mu*"), ("bulk_solid_fraction", "nu"),
-          ("bulk_inertial_number", "I"), ("height", "H"), ("kinetic_energy", "E_k")]
+          ("bulk_inertial_number", "I"), ("height", "H"), ("kinetic_energy", "E_k"),
+          ("partition", "I / I_wall")]
+# The share of the wall's shear that the central layer takes: its I over the wall's
+# V / H sqrt(m / P) d, I_wall (1 for a linear velocity profile).
+PARTITION = ("bulk_inertial_number", "wall_inertial_number")
+SLOW_BLOCK = 50.0  # strain of the blocks whose means show the slow part
 BLOCK = 0.5      # strain of the finest blocks (as the recorder's first blocks)
 WARM_UP = 50.0   # strain left out at the start (steady from about 40 at I_g = 0.3)
 
@@ -120,7 +126,11 @@ def load(out):
         blocks = np.floor((strain - strain[0]) / BLOCK).astype(int)
         means = {}
         for name, _ in SERIES:
-            x = np.array([float(r[column[name]]) for r in body])
+            if name == "partition":
+                x = np.array([float(r[column[PARTITION[0]]]) / float(r[column[PARTITION[1]]])
+                              for r in body])
+            else:
+                x = np.array([float(r[column[name]]) for r in body])
             count = np.bincount(blocks)
             means[name] = (np.bincount(blocks, weights=x) / np.maximum(count, 1))[:-1]
         data.append(means)
@@ -166,17 +176,48 @@ def analyze(data, lengths):
     return curve, lines, whole
 
 
+def slow_part(data):
+    """What moves slowly together: the means of SLOW_BLOCK-strain blocks of each run, less the
+    run's mean, pooled; their standard deviation and their correlation with the partition."""
+    k = int(round(SLOW_BLOCK / BLOCK))
+    pooled = {name: [] for name, _ in SERIES}
+    for means in data:
+        for name, _ in SERIES:
+            x = means[name]
+            m = len(x) // k
+            if m < 2:
+                continue
+            y = x[:m * k].reshape(m, k).mean(axis=1)
+            pooled[name].extend(y - y.mean())
+    lines = [f"| observable | blocks | sd of {SLOW_BLOCK:g}-strain means | "
+             "correlation with I / I_wall |", "|---|---|---|---|"]
+    partition = np.array(pooled["partition"])
+    for name, label in SERIES:
+        y = np.array(pooled[name])
+        if len(y) < 3:
+            continue
+        r = np.corrcoef(y, partition)[0, 1]
+        lines.append(f"| {label} | {len(y)} | {y.std(ddof=1):.3g} | {r:+.2f} |")
+    return lines
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--replicas", type=int, default=6)
     parser.add_argument("--shear-strain", type=float, default=2000)
     parser.add_argument("--inertial-number", type=float, default=0.3)
+    parser.add_argument("--grains", type=int, default=None,
+                        help="grains of the cell at L = 20 d (default: the coverage scene's 400)")
     parser.add_argument("--lengths", default="60,120,600")
     parser.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2)))
-    parser.add_argument("--out", default="validation/out/slow_modes")
+    parser.add_argument("--out", default=None,
+                        help="default: validation/out/slow_modes/I<I_g>[_n<grains>]")
     parser.add_argument("--cli", default="build/client/shearcell")
     parser.add_argument("--analyze-only", action="store_true")
     args = parser.parse_args()
+    if args.out is None:
+        args.out = os.path.join("validation/out/slow_modes", f"I{args.inertial_number:g}" +
+                                (f"_n{args.grains}" if args.grains else ""))
     start = time.time()
     if not args.analyze_only:
         if not os.access(args.cli, os.X_OK):
@@ -185,6 +226,9 @@ def main():
         for r in range(1, args.replicas + 1):
             s = coverage.scene(args.inertial_number, r, False, strain=args.shear_strain)
             s["name"] = f"slow_I{args.inertial_number:g}_r{r}"
+            if args.grains:
+                s["grains"]["count"] = args.grains
+                s["name"] += f"_n{args.grains}"
             scenes.append(s)
         with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
             for directory, summary, output in pool.map(
@@ -205,8 +249,13 @@ def main():
           "over the segments):\n")
     print("\n".join(table))
     print("\nWhole runs: the scatter of the runs' means (each over its whole length) against the "
-          "error each run gives itself (6 runs: the sd is uncertain by about 30%):\n")
+          f"error each run gives itself ({len(data)} runs: the sd is uncertain by about "
+          f"{100 / np.sqrt(2 * (len(data) - 1)):.0f}%):\n")
     print("\n".join(whole))
+    print(f"\nThe slow part: {SLOW_BLOCK:g}-strain block means less their run's mean, pooled over "
+          "the runs, and their correlation with the central layer's share of the shear "
+          "(I / I_wall):\n")
+    print("\n".join(slow_part(data)))
 
 
 if __name__ == "__main__":

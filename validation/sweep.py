@@ -8,8 +8,11 @@ OUT/results.json, which validation/analyze.py turns into docs/validation.md and 
 
   validation/sweep.py [--quick] [--jobs N] [--out DIR] [--cli PATH]
 
-The full sweep: 1000 grains, L = 40 d (H ~ 26 d), 17 main points, plus a thicker layer
-(4000 grains, H ~ 100 d) at two I_g and a halved time step at one, as checks of size and dt.
+The full sweep: 17 main points in the standard cell (1000 grains, L = 40 d, H ~ 26 d), except
+below I_g = 0.08 (a measured I below about 0.06), where that cell reads mu* low by up to 0.018
+(docs/finite-size.md) and a cell of 4400 grains (H ~ 110 d) runs instead; plus, as checks of size and dt, the tall cell at
+the lowest I_g run in the standard one and the standard cell at the highest I_g run tall (each
+shows the size bias on its side of the boundary), and a halved time step at one point.
 --quick: 400 grains, L = 20 d (H ~ 21 d), steady strain 4 instead of 10, 11 points.
 Standard library only."""
 import argparse
@@ -23,17 +26,28 @@ import runs
 
 # The target errors: mu* to +-0.005 and nu to +-0.002 (the full sweep), twice those (quick);
 # a point stops at its target or at max_strain, whichever comes first.
+# Main points with I_g below "tall"["below"] run in a cell of "tall"["grains"] grains: at
+# L = 40 d, mu*(H) = mu*_inf - c / H with c = 0.53 at I ~ 0.007 puts a cell of H ~ 110 d within
+# 0.005 of the limit, the standard cell 0.018 low; from I ~ 0.075 on (I_g = 0.1) the standard
+# cell is within 0.0035 of taller ones (docs/finite-size.md, "At the same measured I").
 FULL = {
     "grains": 1000, "length": 40, "max_strain": 40,
+    "tall": {"below": 0.08, "grains": 4400},
     "target_error": {"friction": 0.005, "solid_fraction": 0.002},
     "series": [
         {"friction": 0.4, "restitution": 0.1,
          "inertial_numbers": [0.005, 0.01, 0.02, 0.04, 0.07, 0.1, 0.15, 0.2, 0.3]},
         {"friction": 0.0, "restitution": 0.1, "inertial_numbers": [0.01, 0.05, 0.1, 0.2]},
         {"friction": 0.4, "restitution": 0.9, "inertial_numbers": [0.01, 0.05, 0.1, 0.2]},
-        # Checks of the main series: a 4x thicker layer (H ~ 100 d) and a halved time step.
-        {"friction": 0.4, "restitution": 0.1, "inertial_numbers": [0.02, 0.1], "grains": 4000},
-        {"friction": 0.4, "restitution": 0.1, "inertial_numbers": [0.1], "time_step": 0.005},
+        # Checks of the main series, either side of the tall cell's boundary (the standard
+        # cell where the main series is tall, the tall one where it is standard), and a halved
+        # time step.
+        {"friction": 0.4, "restitution": 0.1, "inertial_numbers": [0.04], "grains": 1000,
+         "check": True},
+        {"friction": 0.4, "restitution": 0.1, "inertial_numbers": [0.1], "grains": 4400,
+         "check": True},
+        {"friction": 0.4, "restitution": 0.1, "inertial_numbers": [0.1], "time_step": 0.005,
+         "check": True},
     ],
 }
 QUICK = {
@@ -48,15 +62,21 @@ QUICK = {
 }
 
 
+def main_grains(plan, inertial_number):
+    """The main series' cell at I_g: the plan's, or the tall one below its boundary."""
+    tall = plan.get("tall")
+    return tall["grains"] if tall and inertial_number < tall["below"] else plan["grains"]
+
+
 def scene(plan, series, inertial_number, seed):
     """One point. A series may override the plan's grains, length and time_step (dt/tau_c);
-    points that differ from the plan's defaults say so in their name."""
+    points whose cell or step differs from the plan's defaults say so in their name."""
     friction, restitution = series["friction"], series["restitution"]
-    grains = series.get("grains", plan["grains"])
+    grains = series.get("grains", main_grains(plan, inertial_number))
     length = series.get("length", plan["length"])
     time_step = series.get("time_step", 0.01)
     name = f"mu{friction:g}_e{restitution:g}_I{inertial_number:g}"
-    if grains != plan["grains"]:
+    if grains != plan["grains"] or grains != main_grains(plan, inertial_number):
         name += f"_n{grains}"
     if length != plan["length"]:
         name += f"_L{length:g}"
@@ -106,7 +126,11 @@ def main():
     os.makedirs(out, exist_ok=True)
     if not os.access(args.cli, os.X_OK):
         sys.exit(f"error: {args.cli} is not an executable; build first (make build)")
-    points = [scene(plan, s, i, args.seed) for s in plan["series"] for i in s["inertial_numbers"]]
+    points, role = [], {}
+    for s in plan["series"]:
+        for i in s["inertial_numbers"]:
+            points.append(scene(plan, s, i, args.seed))
+            role[points[-1]["name"]] = "check" if s.get("check") else "main"
     # Costly points (many grains, small I) first, so the pool stays busy to the end.
     points.sort(key=lambda p: -p["grains"]["count"] / p["control"]["inertial_number"]
                 / p["numerics"]["time_step"])
@@ -120,6 +144,7 @@ def main():
                 failures.append(name)
                 print(f"FAILED {name}:\n{log}", file=sys.stderr)
                 continue
+            result["role"] = role[name]
             results[name] = result
             s = result["summary"]
             bulk = (s["observables"].get("bulk") or {})

@@ -74,10 +74,6 @@ double top_wall_grain_mass(const GrainState& g) {
   return mass;
 }
 
-namespace {
-
-}  // namespace
-
 Simulation::Simulation(const SimulationDef& def) {
   std::mt19937_64 rng(def.seed);
   init_from_setup(make_plane_shear_setup(def, rng));

@@ -97,6 +97,20 @@ function notice(text, error = false) {
   n.textContent = text;
   n.className = error ? 'error' : '';
 }
+// A control change in effect, announced from whichever comes first, the run's status taking
+// the generation (the control form's refresh, which knows the control) or the run's control
+// event (the stream, which knows the step), and completed by the other: one text, whatever
+// their order.
+const effect = { run: null, generation: 0, control: null, step: null, strain: null };
+function announceEffect(fields) {
+  if (fields.run !== effect.run || fields.generation !== effect.generation)
+    Object.assign(effect, { control: null, step: null, strain: null });
+  Object.assign(effect, fields);
+  const c = effect.control;
+  notice(`generation ${effect.generation} in effect` +
+         (effect.step != null ? ` at step ${effect.step} (strain ${digits(effect.strain, 4)})` : '') +
+         (c ? ` (pressure ${c.pressure}${c.protocol ? `, ${driveText(c)} in force` : ''})` : ''));
+}
 function every(ms, f) { f(); state.timers.push(setInterval(f, ms)); }
 function leave() {
   state.timers.forEach(clearInterval);
@@ -462,7 +476,7 @@ function runView(id) {
     if (strain !== null && strain !== undefined && (body.generation || 0) > 1) {
       if (!data.changes.some((c) => c.generation === body.generation))
         data.changes.push({ strain, generation: body.generation });
-      notice(`control change, generation ${body.generation}, in effect at step ${step} (strain ${digits(strain, 4)})`);
+      announceEffect({ run: id, generation: body.generation, step, strain });
       draw();
     }
   });
@@ -659,10 +673,11 @@ function controlForm(id) {
           filled = true;
         }
       }
+      const announced = effect.run === id && effect.generation === generation;
       if (run.status.observed_generation === generation && generation > 1 &&
-          document.getElementById('notice').textContent.includes('waiting for the run'))
-        notice(`generation ${generation} in effect (pressure ${c.pressure}` +
-               `${c.protocol ? `, ${driveText(c)} in force` : ''})`);
+          ((announced && !effect.control) ||
+           document.getElementById('notice').textContent.includes('waiting for the run')))
+        announceEffect({ run: id, generation, control: c });
     },
   };
 }

@@ -6,8 +6,8 @@ What must hold, in order:
  1. Without a token the page says that one is needed; with the admin token it shows the runs.
  2. A scene submitted from the page's form starts a run and the page moves to it; its strain
     card shows live values that increase, and the mu* chart is drawn.
- 3. The pressure set from the control form is announced (generation 2 in effect, or the
-    control change with its step) and the run's control is 1.5 in the API; switching the
+ 3. The pressure set from the control form is announced (generation 2 in effect) and the
+    run's control is 1.5 in the API; switching the
     wall's drive to a stress ratio replaces I_g in the API and shows on the drive card; the
     stress control's charts (wall velocity, S/P applied against mu* measured, I_w) appear,
     the Flowing / Jammed condition as a card and as shaded periods; an S/P ramp started from the
@@ -24,6 +24,7 @@ Screenshots of each view go to SCREENSHOT_DIR (kept as test artifacts).
 Exit 77 (skipped) when chromium or python3-websocket is missing, except under CI=true."""
 import base64
 import json
+import math
 import os
 import re
 import shutil
@@ -235,8 +236,9 @@ def main():
         # 3. Set the pressure from the form: announced, and in the API.
         js("document.getElementById('set-pressure').value = '1.5';"
            "document.getElementById('set-submit').click()")
-        browser.wait(lambda: any(s in js("document.getElementById('notice').textContent")
-                                 for s in ("generation 2 in effect", "control change, generation 2")),
+        # Announced whichever comes first, the status taking generation 2 or its control event.
+        browser.wait(lambda: "generation 2 in effect" in js("document.getElementById('notice').textContent")
+                     and "pressure 1.5" in js("document.getElementById('notice').textContent"),
                      "the pressure change announced")
         run = api(port, f"/v1/runs/{run_id}")
         assert run["spec"]["control"]["pressure"] == 1.5, run["spec"]["control"]
@@ -342,22 +344,39 @@ def main():
         browser.wait(lambda: js(f"{strain} > 0"), "live values for a reader")
         browser.screenshot(os.path.join(shots, "run-read-only.png"))
 
-        # 6. Sweep view with the run's point (cancel it first so it stops computing).
+        # 6. Sweep view (cancel the run first so it stops computing). It counts the runs with
+        #    a value of I, and whether the stress-controlled run has one depends on how far its
+        #    ramp got (cancelled once jammed, it may have none) and on when its final
+        #    observables are stored: the view is held to the API's count, read each time.
         urllib.request.urlopen(urllib.request.Request(
             f"http://127.0.0.1:{port}/v1/runs/{run_id}:cancel", data=b"{}", method="POST",
             headers={"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"}))
+
+        def with_value():
+            def value(r):
+                bulk = (r["status"].get("observables") or {}).get("bulk") or {}
+                return (bulk.get("inertial_number") or {}).get("value")
+            return [r["metadata"]["id"] for r in api(port, "/v1/runs")["runs"]
+                    if isinstance(value(r), (int, float)) and math.isfinite(value(r))]
+
         js("location.hash = '#/sweep'")
         fits = "(document.getElementById('sweep-fits') || {}).textContent || ''"
-        browser.wait(lambda: js(fits).startswith("1 runs"), "the sweep view counting the run")
-        browser.wait(lambda: js("!!document.querySelector('#sweep-mu canvas')"), "the mu*(I) chart")
-        browser.screenshot(os.path.join(shots, "sweep.png"))
+        browser.wait(lambda: js(fits).startswith(f"{len(with_value())} runs"),
+                     "the sweep view counting the runs with a value of I")
         # A run that finishes while the view is open appears without a reload.
         short = dict(scene, name="browser-test-2", run={"shear_strain": 2})
-        urllib.request.urlopen(urllib.request.Request(
+        created = json.load(urllib.request.urlopen(urllib.request.Request(
             f"http://127.0.0.1:{port}/v1/runs", method="POST",
             data=json.dumps({"scene": short, "labels": {"lab": "browser"}}).encode(),
-            headers={"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"}))
-        browser.wait(lambda: js(fits).startswith("2 runs"), "the view refreshed with the new run", 90)
+            headers={"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"})))
+        short_id = created["metadata"]["id"]
+
+        def counted():
+            names = with_value()
+            return short_id in names and js(fits).startswith(f"{len(names)} runs")
+        browser.wait(counted, "the view refreshed with the new run", 90)
+        browser.wait(lambda: js("!!document.querySelector('#sweep-mu canvas')"), "the mu*(I) chart")
+        browser.screenshot(os.path.join(shots, "sweep.png"))
 
         # 7. The console: nothing of the page's own. The 400 of the bad scene and the 403-free
         #    read-only view provoke only network log entries.

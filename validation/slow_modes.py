@@ -240,7 +240,8 @@ def main():
         sys.exit(f"error: no timeseries.csv under {args.out}")
     curve, table, whole = analyze(data, [float(x) for x in args.lengths.split(",")])
     print(f"{len(data)} runs of I_g = {args.inertial_number:g} to strain {args.shear_strain:g} "
-          f"(the coverage scene), from strain {WARM_UP:g}; {runs.cpu_model()}, "
+          f"(the coverage scene{f', {args.grains} grains' if args.grains else ''}), "
+          f"from strain {WARM_UP:g}; {runs.cpu_model()}, "
           f"{time.time() - start:.0f} s wall\n")
     print("Blocking curve: var(block means) x block strain, relative to blocks of 0.5 strain "
           "(a plateau at 2 tau var once the block outlasts the correlations):\n")

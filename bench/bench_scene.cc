@@ -1,13 +1,15 @@
 // Whole-scene throughput: particle-steps per second of the standard scene's sheared packing
-// at n = 1000 k^2 grains (bench/tiled_packing.h: the 1000-grain packing tiled k x k, or with
-// --packings prepared the scene prepared at that size), for each integrator, with and without the
-// optional diagnostics (profiles and contact network recorded every 0.05 of strain, as a
-// run does), on 1 or more threads. The cost per particle-step against n shows what the
-// memory hierarchy costs; threads on the same n give the scaling.
+// at n = 1000 k^2 grains (bench/tiled_packing.h: the 1000-grain packing tiled k x k, or,
+// with --packings prepared, the scene prepared at that size), for each integrator, with and
+// without the optional diagnostics (profiles and contact network recorded every 0.05 of
+// strain, as a run does), on 1 or more threads. The cost per particle-step against n shows
+// what the memory hierarchy costs; threads on the same n give the scaling. Printed beside
+// the rate: neighbour builds per 1000 steps and the median distance in memory between a
+// pair's two grains (docs/performance.md, "On packings prepared at their size").
 //
 //   build/bench/bench_scene [--grains 1000,4000,16000,64000] [--threads 1,2]
 //       [--integrators gear3,velocity_verlet] [--diagnostics off,on] [--seconds 2]
-//       [--repeats 3] [--packings tiled,prepared] [--json FILE]
+//       [--repeats 3] [--packings tiled,prepared] [--prepared-strain 0.5] [--json FILE]
 //
 // Each configuration: a warm-up of 500 steps (the tiling's seams relax, the caches fill),
 // then `repeats` timed runs of about `seconds` each, the packings' runs taken in turn; the
@@ -30,6 +32,19 @@ namespace {
 
 using namespace shearcell;
 using Clock = std::chrono::steady_clock;
+
+/// The median distance in memory, in grains, between the two grains of a listed pair: how
+/// far the force loop reaches from grain i for grain j's data (a packing numbered in space
+/// keeps it small).
+double median_pair_span(const Simulation& sim) {
+  const NeighborList& pairs = sim.pairs();
+  std::vector<double> span(pairs.size());
+  for (std::size_t p = 0; p < pairs.size(); ++p)
+    span[p] = static_cast<double>(pairs.second[p] - pairs.first[p]);
+  if (span.empty()) return 0;
+  std::nth_element(span.begin(), span.begin() + span.size() / 2, span.end());
+  return span[span.size() / 2];
+}
 
 double median(std::vector<double> v) {
   std::sort(v.begin(), v.end());
@@ -75,17 +90,22 @@ int main(int argc, char** argv) {
   app.add_option("--scene", scene, "The scene whose sheared state is tiled");
   app.add_option("--packings", packings,
                  "tiled (the 1000-grain packing k x k), prepared (the scene at n grains, "
-                 "prepared and sheared to 0.5, cached)")
+                 "prepared and sheared to --prepared-strain, cached)")
       ->delimiter(',')
       ->check(CLI::IsMember({"tiled", "prepared"}));
+  double prepared_strain = 0.5;
+  app.add_option("--prepared-strain", prepared_strain,
+                 "Shear strain the prepared packings are sheared to before they are timed")
+      ->check(CLI::PositiveNumber);
   app.add_option("--cache", cache, "Where the prepared scene is kept between invocations");
   CLI11_PARSE(app, argc, argv);
 
   const SimulationDef def = bench::standard_def(scene);
   const auto base = bench::prepared_standard(scene, cache);
   nlohmann::json results = nlohmann::json::array();
-  std::printf("%7s %-8s %-16s %-5s %7s %14s %12s %s\n", "grains", "packing", "integrator",
-              "diag", "threads", "particle-st/s", "ns/part-st", "runs");
+  std::printf("%7s %-8s %-16s %-5s %7s %14s %12s %8s %8s %s\n", "grains", "packing",
+              "integrator", "diag", "threads", "particle-st/s", "ns/part-st", "builds/k", "span",
+              "runs");
   for (const int n : grains) {
     const int k = static_cast<int>(std::lround(std::sqrt(n / 1000.0)));
     if (k < 1 || 1000 * k * k != n) {
@@ -93,8 +113,9 @@ int main(int argc, char** argv) {
       return 2;
     }
     std::unique_ptr<Simulation> own;  // the prepared packing of this n, when asked for
-    if (k > 1 && std::find(packings.begin(), packings.end(), "prepared") != packings.end())
-      own = bench::prepared_standard(scene, cache, k);
+    if ((k > 1 || prepared_strain != 0.5) &&
+        std::find(packings.begin(), packings.end(), "prepared") != packings.end())
+      own = bench::prepared_standard(scene, cache, k, prepared_strain);
     for (const std::string& name : integrators) {
       const IntegratorKind kind =
           name == "gear3" ? IntegratorKind::gear3 : IntegratorKind::velocity_verlet;
@@ -116,6 +137,9 @@ int main(int argc, char** argv) {
           std::vector<ObservablesRecorder> recorders(sims.size(),
                                                      ObservablesRecorder(ObservablesDef{}));
           std::vector<std::vector<double>> rates(sims.size());
+          std::vector<std::uint64_t> first_step, first_build;
+          for (const auto& sim : sims)
+            first_step.push_back(sim->step_index()), first_build.push_back(sim->pairs().builds);
           for (int r = 0; r < repeats; ++r)
             for (std::size_t q = 0; q < sims.size(); ++q)
               rates[q].push_back(throughput(*sims[q], seconds,
@@ -127,9 +151,13 @@ int main(int argc, char** argv) {
             std::string runs;
             for (double x : rates[q])
               runs += (runs.empty() ? "" : " ") + std::to_string(x / 1e6).substr(0, 5);
-            std::printf("%7zu %-8s %-16s %-5s %7d %14.4g %12.2f %s (M/s)\n",
+            // Neighbour builds per 1000 timed steps: a packing whose flow is far from the mean
+            // shear (the neighbour check's reference) rebuilds more often.
+            const double steps = static_cast<double>(sim.step_index() - first_step[q]);
+            const double builds = static_cast<double>(sim.pairs().builds - first_build[q]);
+            std::printf("%7zu %-8s %-16s %-5s %7d %14.4g %12.2f %8.2f %8.0f %s (M/s)\n",
                         sim.grains().flowing, packings[q].c_str(), name.c_str(), diag.c_str(), t,
-                        m, 1e9 / m, runs.c_str());
+                        m, 1e9 / m, 1000 * builds / steps, median_pair_span(sim), runs.c_str());
             std::fflush(stdout);
             results.push_back({{"grains", sim.grains().flowing},
                                {"packing", packings[q]},
@@ -139,6 +167,8 @@ int main(int argc, char** argv) {
                                {"particle_steps_per_second", m},
                                {"runs", rates[q]},
                                {"pairs", sim.pairs().size()},
+                               {"builds_per_1000_steps", 1000 * builds / steps},
+                               {"median_pair_span", median_pair_span(sim)},
                                {"contacts", sim.contact_count()}});
           }
         }

@@ -5,9 +5,10 @@
 //
 //   valgrind --tool=callgrind --collect-atstart=no --cache-sim=yes
 //       build-instructions/bench/step_instructions [--grains 1000] [--steps 2500]
-//       [--integrator gear3] [--diagnostics off]    (one command line)
+//       [--integrator gear3] [--diagnostics off] [--packing tiled] [--prepared-strain 0.5]
 //
-// The packing is bench/tiled_packing.h's (the cached prepared standard scene, tiled k x k),
+// The packing is bench/tiled_packing.h's (the cached prepared standard scene, tiled k x k,
+// or with --packing prepared the scene prepared at n grains),
 // warmed up by 500 steps outside the count. The steps are deterministic, so two runs of one
 // binary count the same; a change of the code changes the count by what it costs. The
 // window of 2500 steps at n = 1000 holds about two neighbour-list builds (one per 1250 steps
@@ -41,6 +42,15 @@ int main(int argc, char** argv) {
   app.add_option("--diagnostics", diagnostics, "off, or on: profiles and network every 0.05 strain")
       ->check(CLI::IsMember({"off", "on"}));
   app.add_option("--scene", scene, "The scene whose sheared state is tiled");
+  std::string packing = "tiled";
+  double prepared_strain = 0.5;
+  app.add_option("--packing", packing,
+                 "tiled (the 1000-grain packing k x k) or prepared (the scene at n grains, "
+                 "prepared from its own deposit; bench/tiled_packing.h)")
+      ->check(CLI::IsMember({"tiled", "prepared"}));
+  app.add_option("--prepared-strain", prepared_strain,
+                 "Shear strain the prepared packing is sheared to first")
+      ->check(CLI::PositiveNumber);
   app.add_option("--cache", cache, "Where the prepared scene is kept between invocations");
   CLI11_PARSE(app, argc, argv);
   const int k = static_cast<int>(std::lround(std::sqrt(grains / 1000.0)));
@@ -52,7 +62,10 @@ int main(int argc, char** argv) {
   const auto base = bench::prepared_standard(scene, cache);
   const IntegratorKind kind =
       integrator == "gear3" ? IntegratorKind::gear3 : IntegratorKind::velocity_verlet;
-  auto sim = bench::tiled(*base, def, k, kind, 1);
+  auto sim = packing == "tiled"
+                 ? bench::tiled(*base, def, k, kind, 1)
+                 : bench::tiled(*bench::prepared_standard(scene, cache, k, prepared_strain), def,
+                                1, kind, 1);
   sim->advance(500);
   ObservablesRecorder recorder(ObservablesDef{});
   const double rate = sim->walls().velocity / sim->walls().height;
@@ -67,9 +80,10 @@ int main(int argc, char** argv) {
   }
   CALLGRIND_TOGGLE_COLLECT;
 
-  std::printf("{\"grains\": %zu, \"steps\": %ld, \"integrator\": \"%s\", \"diagnostics\": %s, "
-              "\"pairs\": %zu, \"under_valgrind\": %s}\n",
-              sim->grains().flowing, steps, integrator.c_str(), record ? "true" : "false",
-              sim->pairs().size(), RUNNING_ON_VALGRIND ? "true" : "false");
+  std::printf("{\"grains\": %zu, \"packing\": \"%s\", \"steps\": %ld, \"integrator\": \"%s\", "
+              "\"diagnostics\": %s, \"pairs\": %zu, \"under_valgrind\": %s}\n",
+              sim->grains().flowing, packing.c_str(), steps, integrator.c_str(),
+              record ? "true" : "false", sim->pairs().size(),
+              RUNNING_ON_VALGRIND ? "true" : "false");
   return 0;
 }

@@ -31,13 +31,14 @@ inline SimulationDef standard_def(const std::string& scene_path) {
 /// it (a checkpoint written by an earlier run of this function), else made and cached. With
 /// k > 1 the scene itself at 1000 k^2 grains in a cell k L long (the tiled packing's size and
 /// aspect), prepared from its own random deposit: a packing without seams, for comparing
-/// against the tiled one.
+/// against the tiled one; sheared to `strain` instead of 0.5 when asked.
 inline std::unique_ptr<Simulation> prepared_standard(const std::string& scene_path,
                                                      const std::filesystem::path& cache,
-                                                     int k = 1) {
-  const std::filesystem::path file =
-      cache / (k == 1 ? std::string("standard-sheared.ckpt")
-                      : "standard-sheared-k" + std::to_string(k) + ".ckpt");
+                                                     int k = 1, double strain = 0.5) {
+  std::string name = "standard-sheared";
+  if (k != 1) name += "-k" + std::to_string(k);
+  if (strain != 0.5) name += "-strain" + std::to_string(strain);
+  const std::filesystem::path file = cache / (name + ".ckpt");
   if (std::ifstream in(file, std::ios::binary); in) {
     try {
       return Simulation::load(in);
@@ -49,7 +50,7 @@ inline std::unique_ptr<Simulation> prepared_standard(const std::string& scene_pa
   def.grains.count *= k * k;
   def.cell.length *= k;
   auto sim = std::make_unique<Simulation>(def);
-  while (sim->phase() != Phase::shear || sim->shear_strain() < 0.5) sim->step();
+  while (sim->phase() != Phase::shear || sim->shear_strain() < strain) sim->step();
   std::filesystem::create_directories(cache);
   std::ofstream out(file, std::ios::binary);
   sim->save(out);

@@ -73,14 +73,23 @@ inline void normal_force(const ContactConstants& c, double overlap, double overl
 inline void tangential_force(const ContactConstants& c, double tangential_velocity, double dt,
                              double& elastic_displacement, ContactForce& out) {
   elastic_displacement += tangential_velocity * dt;
-  double t = c.tangential_stiffness * elastic_displacement;
+  const double elastic = c.tangential_stiffness * elastic_displacement;
   const double limit = c.friction * out.normal_elastic;
-  out.sliding = std::abs(t) >= limit;
-  if (out.sliding) {
-    t = std::copysign(limit, t);
-    elastic_displacement = t / c.tangential_stiffness;
-  }
-  out.tangential = t;
+  out.sliding = std::abs(elastic) >= limit;
+  // Selects, not a branch: where contacts stick and slip at random from step to step (a
+  // dense packing that shears slowly in places) the branch is mispredicted, and the force
+  // loop of a freshly prepared 16 000-grain cell ran 1.8 times slower with it
+  // (docs/performance.md, "On packings prepared at their size"). Both values are computed
+  // and one is kept, the same bits as the branch. The empty asm hides the values from the
+  // optimiser, which otherwise sinks the division back behind a branch.
+  double limited = std::copysign(limit, elastic);
+  double held = limited / c.tangential_stiffness;
+  double kept = elastic_displacement, free = elastic;
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  asm("" : "+x"(held), "+x"(limited), "+x"(kept), "+x"(free));
+#endif
+  out.tangential = out.sliding ? limited : free;
+  elastic_displacement = out.sliding ? held : kept;
 }
 
 }  // namespace shearcell

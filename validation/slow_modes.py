@@ -239,7 +239,9 @@ def main():
     if not data:
         sys.exit(f"error: no timeseries.csv under {args.out}")
     curve, table, whole = analyze(data, [float(x) for x in args.lengths.split(",")])
-    print(f"{len(data)} runs of I_g = {args.inertial_number:g} to strain {args.shear_strain:g} "
+    # The runs' own length (a run of --analyze-only may not be of the default strain).
+    strain = WARM_UP + BLOCK * max(len(m[SERIES[0][0]]) for m in data)
+    print(f"{len(data)} runs of I_g = {args.inertial_number:g} to strain {strain:.0f} "
           f"(the coverage scene{f', {args.grains} grains' if args.grains else ''}), "
           f"from strain {WARM_UP:g}; {runs.cpu_model()}, "
           f"{time.time() - start:.0f} s wall\n")

@@ -13,7 +13,8 @@ below I_g = 0.08 (a measured I below about 0.06), where that cell reads mu* low 
 (docs/finite-size.md) and a cell of 4400 grains (H ~ 110 d) runs instead; plus, as checks of size and dt, the tall cell at
 the lowest I_g run in the standard one and the standard cell at the highest I_g run tall (each
 shows the size bias on its side of the boundary), and a halved time step at one point.
---quick: 400 grains, L = 20 d (H ~ 21 d), steady strain 4 instead of 10, 11 points.
+--quick: 400 grains, L = 20 d (H ~ 21 d), target errors twice the full sweep's, cap strain 14,
+11 points.
 Standard library only."""
 import argparse
 import concurrent.futures

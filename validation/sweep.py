@@ -10,9 +10,10 @@ OUT/results.json, which validation/analyze.py turns into docs/validation.md and 
 
 The full sweep: 17 main points in the standard cell (1000 grains, L = 40 d, H ~ 26 d), except
 below I_g = 0.08 (a measured I below about 0.06), where that cell reads mu* low by up to 0.018
-(docs/finite-size.md) and a cell of 4400 grains (H ~ 110 d) runs instead; plus, as checks of size and dt, the tall cell at
-the lowest I_g run in the standard one and the standard cell at the highest I_g run tall (each
-shows the size bias on its side of the boundary), and a halved time step at one point.
+(docs/finite-size.md) and a cell of 4400 grains (H ~ 110 d) runs instead. Three checks: the
+standard cell at I_g = 0.04 (where the main series is tall) and the tall cell at I_g = 0.1
+(where it is standard), each showing the size bias on its side of the boundary, and a halved
+time step at I_g = 0.1.
 --quick: 400 grains, L = 20 d (H ~ 21 d), target errors twice the full sweep's, cap strain 14,
 11 points.
 Standard library only."""

@@ -36,19 +36,18 @@ using Clock = std::chrono::steady_clock;
 /// The median distance in memory, in grains, between the two grains of a listed pair: how
 /// far the force loop reaches from grain i for grain j's data (a packing numbered in space
 /// keeps it small).
+double median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
+}
+
 double median_pair_span(const Simulation& sim) {
   const NeighborList& pairs = sim.pairs();
   std::vector<double> span(pairs.size());
   for (std::size_t p = 0; p < pairs.size(); ++p)
     span[p] = static_cast<double>(pairs.second[p] - pairs.first[p]);
-  if (span.empty()) return 0;
-  std::nth_element(span.begin(), span.begin() + span.size() / 2, span.end());
-  return span[span.size() / 2];
-}
-
-double median(std::vector<double> v) {
-  std::sort(v.begin(), v.end());
-  return v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]);
+  return median(std::move(span));
 }
 
 /// Particle-steps per second of `sim` over about `seconds`, recording diagnostics every
@@ -100,8 +99,6 @@ int main(int argc, char** argv) {
   app.add_option("--cache", cache, "Where the prepared scene is kept between invocations");
   CLI11_PARSE(app, argc, argv);
 
-  const SimulationDef def = bench::standard_def(scene);
-  const auto base = bench::prepared_standard(scene, cache);
   nlohmann::json results = nlohmann::json::array();
   std::printf("%7s %-8s %-16s %-5s %7s %14s %12s %8s %8s %s\n", "grains", "packing",
               "integrator", "diag", "threads", "particle-st/s", "ns/part-st", "builds/k", "span",
@@ -112,22 +109,17 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "--grains: %d is not 1000 k^2\n", n);
       return 2;
     }
-    std::unique_ptr<Simulation> own;  // the prepared packing of this n, when asked for
-    if ((k > 1 || prepared_strain != 0.5) &&
-        std::find(packings.begin(), packings.end(), "prepared") != packings.end())
-      own = bench::prepared_standard(scene, cache, k, prepared_strain);
     for (const std::string& name : integrators) {
       const IntegratorKind kind =
           name == "gear3" ? IntegratorKind::gear3 : IntegratorKind::velocity_verlet;
       for (const std::string& diag : diagnostics) {
         for (const int t : threads) {
-          // One simulation per packing, stepped with this integrator and team (the prepared
-          // one as a 1 x 1 tiling of itself), timed in turn: their runs are interleaved.
+          // One simulation per packing, timed in turn: their runs are interleaved.
           std::vector<std::unique_ptr<Simulation>> sims;
           std::vector<std::uint64_t> sample_steps;
           for (const std::string& packing : packings) {
-            sims.push_back(packing == "tiled" ? bench::tiled(*base, def, k, kind, t)
-                                              : bench::tiled(own ? *own : *base, def, 1, kind, t));
+            sims.push_back(
+                bench::timed_packing(packing, scene, cache, k, prepared_strain, kind, t));
             sims.back()->advance(500);
             const Simulation& sim = *sims.back();
             const double rate = sim.walls().velocity / sim.walls().height;  // shear rate
@@ -153,11 +145,13 @@ int main(int argc, char** argv) {
               runs += (runs.empty() ? "" : " ") + std::to_string(x / 1e6).substr(0, 5);
             // Neighbour builds per 1000 timed steps: a packing whose flow is far from the mean
             // shear (the neighbour check's reference) rebuilds more often.
-            const double steps = static_cast<double>(sim.step_index() - first_step[q]);
-            const double builds = static_cast<double>(sim.pairs().builds - first_build[q]);
+            const double builds_per_1000_steps =
+                1000.0 * static_cast<double>(sim.pairs().builds - first_build[q]) /
+                static_cast<double>(sim.step_index() - first_step[q]);
+            const double span = median_pair_span(sim);
             std::printf("%7zu %-8s %-16s %-5s %7d %14.4g %12.2f %8.2f %8.0f %s (M/s)\n",
                         sim.grains().flowing, packings[q].c_str(), name.c_str(), diag.c_str(), t,
-                        m, 1e9 / m, 1000 * builds / steps, median_pair_span(sim), runs.c_str());
+                        m, 1e9 / m, builds_per_1000_steps, span, runs.c_str());
             std::fflush(stdout);
             results.push_back({{"grains", sim.grains().flowing},
                                {"packing", packings[q]},
@@ -167,8 +161,8 @@ int main(int argc, char** argv) {
                                {"particle_steps_per_second", m},
                                {"runs", rates[q]},
                                {"pairs", sim.pairs().size()},
-                               {"builds_per_1000_steps", 1000 * builds / steps},
-                               {"median_pair_span", median_pair_span(sim)},
+                               {"builds_per_1000_steps", builds_per_1000_steps},
+                               {"median_pair_span", span},
                                {"contacts", sim.contact_count()}});
           }
         }

@@ -58,14 +58,9 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "--grains: %d is not 1000 k^2\n", grains);
     return 2;
   }
-  const SimulationDef def = bench::standard_def(scene);
-  const auto base = bench::prepared_standard(scene, cache);
   const IntegratorKind kind =
       integrator == "gear3" ? IntegratorKind::gear3 : IntegratorKind::velocity_verlet;
-  auto sim = packing == "tiled"
-                 ? bench::tiled(*base, def, k, kind, 1)
-                 : bench::tiled(*bench::prepared_standard(scene, cache, k, prepared_strain), def,
-                                1, kind, 1);
+  auto sim = bench::timed_packing(packing, scene, cache, k, prepared_strain, kind, 1);
   sim->advance(500);
   ObservablesRecorder recorder(ObservablesDef{});
   const double rate = sim->walls().velocity / sim->walls().height;

@@ -97,4 +97,18 @@ inline std::unique_ptr<Simulation> tiled(const Simulation& base, const Simulatio
   return std::make_unique<Simulation>(setup);
 }
 
+/// The packing a bench times, of n = 1000 k^2 grains: "tiled" (the prepared standard scene
+/// tiled k x k) or "prepared" (the scene prepared at that size and sheared to `strain`, a
+/// 1 x 1 tiling of itself), stepped with `integrator` on `threads`. Both come from the cache.
+inline std::unique_ptr<Simulation> timed_packing(const std::string& packing,
+                                                 const std::string& scene_path,
+                                                 const std::filesystem::path& cache, int k,
+                                                 double strain, IntegratorKind integrator,
+                                                 int threads) {
+  const SimulationDef def = standard_def(scene_path);
+  if (packing == "tiled")
+    return tiled(*prepared_standard(scene_path, cache), def, k, integrator, threads);
+  return tiled(*prepared_standard(scene_path, cache, k, strain), def, 1, integrator, threads);
+}
+
 }  // namespace shearcell::bench

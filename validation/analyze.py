@@ -140,10 +140,14 @@ def series(points):
     return dict(sorted(groups.items(), key=lambda kv: (kv[0] != (0.4, 0.1), -kv[0][0], kv[0][1])))
 
 
+def kept(points, group, key):
+    """The points with a finite measured I and group.key: the rows of arrays(), in order."""
+    return [p for p in points if np.isfinite(p.I) and np.isfinite(p.get(group, key)[0])]
+
+
 def arrays(points, group, key):
     """x = measured I, then value, dispersion, error of group.key, finite values only."""
-    rows = [(p.I,) + p.get(group, key) for p in points]
-    rows = [r for r in rows if np.isfinite(r[0]) and np.isfinite(r[1])]
+    rows = [(p.I,) + p.get(group, key) for p in kept(points, group, key)]
     if not rows:
         return (np.array([]),) * 4
     return tuple(np.array(c) for c in zip(*rows))
@@ -813,8 +817,7 @@ def analyze(points):
         low = x <= SATURATION_I
         result["friction_low"][k] = fit_line(x[low], y[low], e[low], FLOOR["friction"],
                                              ("mu_min", "b"), +1)
-        tall = np.array([p.height >= TALL_HEIGHT for p in ps  # arrays()' rows, in its order
-                         if np.isfinite(p.I) and np.isfinite(p.get("bulk", "friction")[0])],
+        tall = np.array([p.height >= TALL_HEIGHT for p in kept(ps, "bulk", "friction")],
                         dtype=bool)
         sized = low & ((x >= SIZE_FREE_I) | tall)
         result.setdefault("friction_size_free", {})[k] = fit_line(

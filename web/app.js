@@ -5,7 +5,9 @@
 'use strict';
 
 const state = { token: sessionStorage.getItem('shearcell-token') || '', scope: 'none',
-                timers: [], streams: [] };
+                timers: [], streams: [],
+                // the control change last announced (announceEffect)
+                effect: { run: null, generation: 0, control: null, step: null, strain: null } };
 
 // --- API --------------------------------------------------------------------------------------
 
@@ -101,8 +103,8 @@ function notice(text, error = false) {
 // the generation (the control form's refresh, which knows the control) or the run's control
 // event (the stream, which knows the step), and completed by the other: one text, whatever
 // their order.
-const effect = { run: null, generation: 0, control: null, step: null, strain: null };
 function announceEffect(fields) {
+  const effect = state.effect;
   if (fields.run !== effect.run || fields.generation !== effect.generation)
     Object.assign(effect, { control: null, step: null, strain: null });
   Object.assign(effect, fields);
@@ -673,9 +675,9 @@ function controlForm(id) {
           filled = true;
         }
       }
-      const announced = effect.run === id && effect.generation === generation;
+      const announced = state.effect.run === id && state.effect.generation === generation;
       if (run.status.observed_generation === generation && generation > 1 &&
-          ((announced && !effect.control) ||
+          ((announced && !state.effect.control) ||
            document.getElementById('notice').textContent.includes('waiting for the run')))
         announceEffect({ run: id, generation, control: c });
     },

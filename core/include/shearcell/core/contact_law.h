@@ -82,14 +82,15 @@ inline void tangential_force(const ContactConstants& c, double tangential_veloci
   // (docs/performance.md, "On packings prepared at their size"). Both values are computed
   // and one is kept, the same bits as the branch. The empty asm hides the values from the
   // optimiser, which otherwise sinks the division back behind a branch.
-  double limited = std::copysign(limit, elastic);
-  double held = limited / c.tangential_stiffness;
-  double kept = elastic_displacement, free = elastic;
+  double sliding_force = std::copysign(limit, elastic);
+  double sliding_displacement = sliding_force / c.tangential_stiffness;
+  double sticking_force = elastic, sticking_displacement = elastic_displacement;
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  asm("" : "+x"(held), "+x"(limited), "+x"(kept), "+x"(free));
+  asm("" : "+x"(sliding_force), "+x"(sliding_displacement), "+x"(sticking_force),
+      "+x"(sticking_displacement));
 #endif
-  out.tangential = out.sliding ? limited : free;
-  elastic_displacement = out.sliding ? held : kept;
+  out.tangential = out.sliding ? sliding_force : sticking_force;
+  elastic_displacement = out.sliding ? sliding_displacement : sticking_displacement;
 }
 
 }  // namespace shearcell

@@ -2,10 +2,13 @@
 // summed on the grains, then on the walls.
 //
 // One thread: a single pass over the pairs that adds each pair's force to both grains.
-// Several threads: the pairs are split among threads, each pair's force stored in its own
-// slot; then each grain gathers its pairs' forces in ascending pair order, the order in which
-// the single pass adds them. Floating-point sums in the same order give the same bits, so a
-// run's trajectory (and state_hash) does not depend on the number of threads.
+// Several threads: each owns a range of grains and the pairs whose first grain is its own
+// (Simulation::ThreadedPairs). The few pairs that reach another thread's grain or a wall are
+// computed first and kept; then each thread runs the single pass on its own pairs, its
+// grains starting from the kept forces on them, which come first in pair order. Every grain's
+// force is summed in the order of the single pass, and floating-point sums in the same order
+// give the same bits, so a run's trajectory (and state_hash) does not depend on the number
+// of threads.
 #include <algorithm>
 #include <cmath>
 
@@ -25,17 +28,45 @@ struct PairContribution {
   bool damps_wall;
 };
 
-/// The contact law on pair (i, j): false when the grains do not touch (an open contact
-/// forgets its tangential history).
-template <bool kFriction>
-[[gnu::always_inline]] inline bool pair_contribution(
+/// Grain j of a pair as the contact law reads it: from the grain columns, or from a thread's
+/// packed copy of another thread's grain (detail::HaloGrain).
+struct ColumnGrain {
+  const double* __restrict x_;
+  const double* __restrict y_;
+  const double* __restrict vx_;
+  const double* __restrict vy_;
+  const double* __restrict omega_;
+  const double* __restrict radius_;
+  std::uint32_t k;
+  double x() const { return x_[k]; }
+  double y() const { return y_[k]; }
+  double vx() const { return vx_[k]; }
+  double vy() const { return vy_[k]; }
+  double omega() const { return omega_[k]; }
+  double radius() const { return radius_[k]; }
+};
+
+struct CopiedGrain {
+  const detail::HaloGrain* g;
+  double x() const { return g->x; }
+  double y() const { return g->y; }
+  double vx() const { return g->vx; }
+  double vy() const { return g->vy; }
+  double omega() const { return g->omega; }
+  double radius() const { return g->radius; }
+};
+
+/// The contact law on pair (i, j), j read through `other`: false when the grains do not
+/// touch (an open contact forgets its tangential history).
+template <bool kFriction, typename Other>
+[[gnu::always_inline]] inline bool contribution_with(
     const double* __restrict x, const double* __restrict y, const double* __restrict vx,
     const double* __restrict vy, const double* __restrict omega, const double* __restrict radius,
-    std::uint32_t i, std::uint32_t j, double length, double dt, std::size_t top_begin,
+    std::uint32_t i, const Other& other, bool other_is_top_wall, double length, double dt,
     const ContactConstants& law, double damping, double& history, PairContribution& out) {
-  const double dx = periodic_dx(x[j] - x[i], length);
-  const double dy = y[j] - y[i];
-  const double contact_distance = radius[i] + radius[j];
+  const double dx = periodic_dx(other.x() - x[i], length);
+  const double dy = other.y() - y[i];
+  const double contact_distance = radius[i] + other.radius();
   const double distance2 = dx * dx + dy * dy;
   if (distance2 >= contact_distance * contact_distance) {
     if constexpr (kFriction) history = 0.0;
@@ -46,18 +77,18 @@ template <bool kFriction>
   const double tx = -ny, ty = nx;                       // (n, t) positively oriented
   const double overlap = contact_distance - distance;   // h_ij
   // Relative velocity at contact, V_ij = v_i - v_j + (d_i w_i + d_j w_j)/2 t_ij.
-  const double dvx = vx[i] - vx[j], dvy = vy[i] - vy[j];
+  const double dvx = vx[i] - other.vx(), dvy = vy[i] - other.vy();
   const double overlap_rate = nx * dvx + ny * dvy;  // dh/dt = V^N
   ContactForce force;                               // every field used below is set by the law
   normal_force_damped(law, overlap, overlap_rate, damping, force);  // eqs. (Ne), (Nv)
   // d(force on the top wall along y)/d(dH/dt), for the implicit pressure control.
-  out.damps_wall = j >= top_begin && force.normal != 0.0;
+  out.damps_wall = other_is_top_wall && force.normal != 0.0;
   out.wall_damping = out.damps_wall ? force.damping * ny * ny : 0.0;
   out.fx = force.normal * nx;
   out.fy = force.normal * ny;
   out.tangential = 0.0;
   if constexpr (kFriction) {
-    const double vt = tx * dvx + ty * dvy + radius[i] * omega[i] + radius[j] * omega[j];
+    const double vt = tx * dvx + ty * dvy + radius[i] * omega[i] + other.radius() * other.omega();
     tangential_force(law, vt, dt, history, force);  // eqs. (T1)-(T3)
     out.fx += force.tangential * tx;
     out.fy += force.tangential * ty;
@@ -66,6 +97,48 @@ template <bool kFriction>
   out.relative_overlap = overlap / contact_distance;
   return true;
 }
+
+/// The contact law on pair (i, j), both read from the grain columns.
+template <bool kFriction>
+[[gnu::always_inline]] inline bool pair_contribution(
+    const double* __restrict x, const double* __restrict y, const double* __restrict vx,
+    const double* __restrict vy, const double* __restrict omega, const double* __restrict radius,
+    std::uint32_t i, std::uint32_t j, double length, double dt, std::size_t top_begin,
+    const ContactConstants& law, double damping, double& history, PairContribution& out) {
+  return contribution_with<kFriction>(x, y, vx, vy, omega, radius, i,
+                                      ColumnGrain{x, y, vx, vy, omega, radius, j},
+                                      j >= top_begin, length, dt, law, damping, history, out);
+}
+
+/// Adds pair (i, j)'s contribution to both grains, as every path does.
+template <bool kFriction>
+[[gnu::always_inline]] inline void add_to_both(const PairContribution& c, std::uint32_t i,
+                                               std::uint32_t j, const double* __restrict radius,
+                                               double* __restrict fx, double* __restrict fy,
+                                               double* __restrict torque) {
+  if constexpr (kFriction) {
+    // Torque of F_ij = N n + T t on j (applied at -r_j n) and of -F_ij on i (at r_i n).
+    torque[i] -= radius[i] * c.tangential;
+    torque[j] -= radius[j] * c.tangential;
+  }
+  fx[j] += c.fx;
+  fy[j] += c.fy;
+  fx[i] -= c.fx;
+  fy[i] -= c.fy;
+}
+
+/// The contacts a pass has counted and their largest relative overlap; std::max drops a NaN,
+/// so a sum of the overlaps keeps it for the guard.
+struct OverlapTally {
+  std::size_t contacts = 0;
+  double largest = 0, sum = 0;
+  void add(const PairContribution& c) {
+    ++contacts;
+    largest = std::max(largest, c.relative_overlap);
+    sum += c.relative_overlap;
+  }
+  double max_overlap() const { return std::isnan(sum) ? sum : largest; }
+};
 
 }  // namespace
 
@@ -120,8 +193,8 @@ void contact_forces_single_pass(
     const double* __restrict damping, double* __restrict history, std::size_t pair_count,
     double length, double dt, std::size_t top_begin, const ContactConstants law,
     std::size_t& contacts_out, double& max_overlap_out, double& top_wall_damping_out) {
-  std::size_t contacts = 0;
-  double max_overlap = 0, top_wall_damping = 0, overlap_sum = 0;
+  OverlapTally tally;
+  double top_wall_damping = 0;
   PairContribution c;
   for (std::size_t p = 0; p < pair_count; ++p) {
     const std::uint32_t i = first[p], j = second[p];
@@ -129,21 +202,11 @@ void contact_forces_single_pass(
                                       law, damping[p], history[p], c))
       continue;
     if (c.damps_wall) top_wall_damping += c.wall_damping;
-    if constexpr (kFriction) {
-      // Torque of F_ij = N n + T t on j (applied at -r_j n) and of -F_ij on i (at r_i n).
-      torque[i] -= radius[i] * c.tangential;
-      torque[j] -= radius[j] * c.tangential;
-    }
-    fx[j] += c.fx;
-    fy[j] += c.fy;
-    fx[i] -= c.fx;
-    fy[i] -= c.fy;
-    ++contacts;
-    max_overlap = std::max(max_overlap, c.relative_overlap);
-    overlap_sum += c.relative_overlap;  // std::max drops a NaN, a sum keeps it for the guard
+    add_to_both<kFriction>(c, i, j, radius, fx, fy, torque);
+    tally.add(c);
   }
-  contacts_out = contacts;
-  max_overlap_out = std::isnan(overlap_sum) ? overlap_sum : max_overlap;
+  contacts_out = tally.contacts;
+  max_overlap_out = tally.max_overlap();
   top_wall_damping_out = top_wall_damping;
 }
 
@@ -162,106 +225,217 @@ void Simulation::compute_contact_forces() {
       g.top_begin, contact_, contacts_, max_overlap_, top_wall_damping_);
 }
 
-void Simulation::index_pairs_by_grain() {
-  PairForces& s = pair_forces_;
+void Simulation::plan_threaded_pairs() {
+  detail::ThreadedPairs& s = threaded_pairs_;
+  constexpr std::uint32_t kNone = detail::ThreadedPairs::kNone;
+  const int threads = team_->size();
   const std::size_t n = grains_.size(), m = pairs_.size();
-  // Each grain's slots, one per pair it belongs to, in ascending pair order (a counting sort
-  // of the pairs' ends filled in pair order): the order in which the single pass adds them.
-  s.start.assign(n + 1, 0);
-  for (std::size_t p = 0; p < m; ++p)
-    ++s.start[pairs_.first[p] + 1], ++s.start[pairs_.second[p] + 1];
-  for (std::size_t k = 0; k < n; ++k) s.start[k + 1] += s.start[k];
-  s.cursor.assign(s.start.begin(), s.start.end() - 1);
-  s.slot_first.resize(m), s.slot_second.resize(m);
-  s.top_pairs.clear();
-  for (std::size_t p = 0; p < m; ++p) {
-    s.slot_first[p] = s.cursor[pairs_.first[p]]++;
-    s.slot_second[p] = s.cursor[pairs_.second[p]]++;
-    if (pairs_.second[p] >= grains_.top_begin) s.top_pairs.push_back(static_cast<std::uint32_t>(p));
+  const auto flowing = static_cast<std::uint32_t>(grains_.flowing);
+  const std::uint32_t* first = pairs_.first.data();
+  const std::uint32_t* second = pairs_.second.data();
+  // Owned ranges with equal numbers of pairs, each grain's run of pairs (the list is sorted
+  // by first grain, and a first grain is always a flowing one) kept in one thread.
+  s.grain_begin.assign(threads + 1, flowing);
+  s.pair_begin.assign(threads + 1, static_cast<std::uint32_t>(m));
+  s.grain_begin[0] = s.pair_begin[0] = 0;
+  for (int t = 1; t < threads; ++t) {
+    const std::size_t target = m * t / threads;
+    const std::uint32_t grain = std::max(target < m ? first[target] : flowing, s.grain_begin[t - 1]);
+    s.grain_begin[t] = grain;
+    s.pair_begin[t] = static_cast<std::uint32_t>(std::lower_bound(first, first + m, grain) - first);
   }
-  s.fx.resize(2 * m), s.fy.resize(2 * m), s.torque.resize(2 * m), s.wall_damping.resize(m);
-  s.indexed_build = pairs_.builds;
+  s.cross.clear();
+  s.cross_begin.assign(threads + 1, 0);
+  for (int t = 0; t < threads; ++t) {
+    s.cross_begin[t] = static_cast<std::uint32_t>(s.cross.size());
+    for (std::uint32_t p = s.pair_begin[t]; p < s.pair_begin[t + 1]; ++p)
+      if (second[p] >= s.grain_begin[t + 1]) s.cross.push_back(p);
+  }
+  const auto cross_count = static_cast<std::uint32_t>(s.cross.size());
+  s.cross_begin[threads] = cross_count;
+  s.contribution.resize(cross_count);
+  // Each grain's incoming cross pairs in pair order: a counting sort by second grain.
+  s.incoming_start.assign(n + 1, 0);
+  for (const std::uint32_t p : s.cross) ++s.incoming_start[second[p] + 1];
+  for (std::size_t k = 0; k < n; ++k) s.incoming_start[k + 1] += s.incoming_start[k];
+  s.scratch.assign(s.incoming_start.begin(), s.incoming_start.end() - 1);
+  s.incoming.resize(cross_count);
+  s.top_cross.clear();
+  for (std::uint32_t c = 0; c < cross_count; ++c) {
+    const std::uint32_t j = second[s.cross[c]];
+    s.incoming[s.scratch[j]++] = c;
+    if (j >= grains_.top_begin) s.top_cross.push_back(c);
+  }
+  // The copies: one per flowing grain that another thread's cross pairs read, in grain
+  // order, hence grouped by owner.
+  s.halo_grain.clear();
+  for (std::uint32_t j = 0; j < flowing; ++j)
+    if (s.incoming_start[j + 1] != s.incoming_start[j]) s.halo_grain.push_back(j);
+  s.halo.resize(s.halo_grain.size());
+  s.scratch.assign(n, kNone);
+  for (std::uint32_t h = 0; h < s.halo_grain.size(); ++h) s.scratch[s.halo_grain[h]] = h;
+  s.cross_halo.resize(cross_count);
+  for (std::uint32_t c = 0; c < cross_count; ++c) s.cross_halo[c] = s.scratch[second[s.cross[c]]];
+  s.halo_begin.resize(threads + 1);
+  for (int t = 0; t <= threads; ++t)
+    s.halo_begin[t] = static_cast<std::uint32_t>(
+        std::lower_bound(s.halo_grain.begin(), s.halo_grain.end(), s.grain_begin[t]) -
+        s.halo_grain.begin());
+  s.chunk_contacts.assign(threads, 0);
+  s.chunk_max_overlap.assign(threads, 0.0);
+  s.planned_build = pairs_.builds;
+  s.planned_threads = threads;
+  ++s.plan;
+}
+
+void Simulation::copy_halo(int chunk) {
+  detail::ThreadedPairs& s = threaded_pairs_;
+  const GrainState& g = grains_;
+  for (std::uint32_t h = s.halo_begin[chunk]; h < s.halo_begin[chunk + 1]; ++h) {
+    const std::uint32_t k = s.halo_grain[h];
+    s.halo[h] = {g.x[k], g.y[k], g.vx[k], g.vy[k], g.omega[k], g.radius[k]};
+  }
 }
 
 namespace {
 
-/// Pass 1 of the threaded stage over pairs [begin, end): each pair writes what it adds to
-/// each of its two grains into that grain's slot, exactly as the single pass adds it
-/// (x - y is x + (-y) in IEEE arithmetic), and zeros when the grains do not touch: a sum that
-/// starts at +0 is unchanged by adding +0 or -0. A plain function with by-value constants
-/// (see gear_predict in simulation.cc for why).
+/// A grain's force from the cross pairs on it (`incoming` entries [begin, end)), summed in
+/// pair order as the single pass adds them, from +0.
 template <bool kFriction>
-void pair_forces_range(const GrainState& g, const std::uint32_t* __restrict first,
-                       const std::uint32_t* __restrict second, const double* __restrict damping,
-                       double* __restrict history, const std::uint32_t* __restrict slot_first,
-                       const std::uint32_t* __restrict slot_second, double* __restrict fx,
-                       double* __restrict fy, double* __restrict torque,
-                       double* __restrict wall_damping, std::size_t begin, std::size_t end,
-                       double length, double dt, std::size_t top_begin, const ContactConstants law,
-                       std::size_t& contacts, double& max_overlap) {
-  std::size_t count = 0;
-  double largest = 0, overlap_sum = 0;
-  PairContribution c;
-  for (std::size_t p = begin; p < end; ++p) {
-    const std::uint32_t i = first[p], j = second[p], si = slot_first[p], sj = slot_second[p];
-    if (!pair_contribution<kFriction>(g.x.data(), g.y.data(), g.vx.data(), g.vy.data(),
-                                      g.omega.data(), g.radius.data(), i, j, length, dt,
-                                      top_begin, law, damping[p], history[p], c)) {
-      fx[si] = fx[sj] = fy[si] = fy[sj] = torque[si] = torque[sj] = wall_damping[p] = 0.0;
-      continue;
-    }
-    fx[si] = -c.fx, fy[si] = -c.fy, fx[sj] = c.fx, fy[sj] = c.fy;
-    if constexpr (kFriction) {
-      torque[si] = -(g.radius[i] * c.tangential);
-      torque[sj] = -(g.radius[j] * c.tangential);
-    } else {
-      torque[si] = torque[sj] = 0.0;
-    }
-    wall_damping[p] = c.wall_damping;  // 0 unless damps_wall: adds nothing to the sum
-    ++count;
-    largest = std::max(largest, c.relative_overlap);
-    overlap_sum += c.relative_overlap;  // keeps a NaN for the guard
+[[gnu::always_inline]] inline void incoming_forces(
+    const std::uint32_t* __restrict incoming, std::uint32_t begin, std::uint32_t end,
+    const detail::CrossContribution* __restrict contribution, double radius, double& fx,
+    double& fy, double& torque) {
+  double sx = 0.0, sy = 0.0, st = 0.0;
+  for (std::uint32_t e = begin; e < end; ++e) {
+    const detail::CrossContribution& c = contribution[incoming[e]];
+    sx += c.fx;
+    sy += c.fy;
+    if constexpr (kFriction) st -= radius * c.tangential;
   }
-  contacts = count;
-  max_overlap = std::isnan(overlap_sum) ? overlap_sum : largest;
+  fx = sx, fy = sy, torque = st;
 }
 
-/// Pass 2 over grains [begin, end): each sums its slots, contiguous and in pair order.
+/// Phase 1 of the threaded stage: the contributions of one thread's cross pairs [begin, end),
+/// kept (zeros where the grains do not touch: a sum from +0 never holds -0, so adding a zero
+/// changes no bit). Another thread's grain is read from its copy, a wall's from the columns.
 template <bool kFriction>
-void gather_range(const std::uint32_t* __restrict start, const double* __restrict slot_fx,
-                  const double* __restrict slot_fy, const double* __restrict slot_torque,
-                  double* __restrict fx, double* __restrict fy, double* __restrict torque,
-                  std::size_t begin, std::size_t end) {
+void cross_pair_contributions(
+    const double* __restrict x, const double* __restrict y, const double* __restrict vx,
+    const double* __restrict vy, const double* __restrict omega, const double* __restrict radius,
+    const std::uint32_t* __restrict first, const std::uint32_t* __restrict second,
+    const double* __restrict damping, double* __restrict history,
+    const std::uint32_t* __restrict cross, const std::uint32_t* __restrict cross_halo,
+    const detail::HaloGrain* __restrict halo, std::size_t begin, std::size_t end,
+    detail::CrossContribution* __restrict contribution, double length, double dt,
+    std::size_t top_begin, const ContactConstants law, std::size_t& contacts,
+    double& max_overlap) {
+  constexpr std::uint32_t kNone = detail::ThreadedPairs::kNone;
+  OverlapTally tally;
+  PairContribution c;
   for (std::size_t k = begin; k < end; ++k) {
-    double sx = 0.0, sy = 0.0, st = 0.0;
-    for (std::uint32_t e = start[k]; e < start[k + 1]; ++e) {
-      sx += slot_fx[e];
-      sy += slot_fy[e];
-      if constexpr (kFriction) st += slot_torque[e];
+    const std::uint32_t p = cross[k], i = first[p], j = second[p], h = cross_halo[k];
+    const bool touching =
+        h != kNone
+            ? contribution_with<kFriction>(x, y, vx, vy, omega, radius, i, CopiedGrain{&halo[h]},
+                                           false, length, dt, law, damping[p], history[p], c)
+            : contribution_with<kFriction>(x, y, vx, vy, omega, radius, i,
+                                           ColumnGrain{x, y, vx, vy, omega, radius, j},
+                                           j >= top_begin, length, dt, law, damping[p],
+                                           history[p], c);
+    if (!touching) {
+      contribution[k] = {0.0, 0.0, 0.0, 0.0};
+      continue;
     }
-    fx[k] = sx, fy[k] = sy, torque[k] = st;
+    // wall_damping is 0 unless damps_wall: it adds nothing to the sum.
+    contribution[k] = {c.fx, c.fy, c.tangential, c.wall_damping};
+    tally.add(c);
   }
+  contacts = tally.contacts;
+  max_overlap = tally.max_overlap();
+}
+
+/// Phase 2: one thread's owned grains [grain_begin, grain_end) and their pairs [pair_begin,
+/// pair_end), whose cross pairs are [cross_begin, ...) of phase 1. A grain's incoming cross
+/// pairs have first grains numbered below the range, so they come first in pair order; then
+/// the single pass's loop, where a cross pair adds its kept contribution to its first grain
+/// only. Every column a plain __restrict parameter, as in contact_forces_single_pass: with
+/// the columns reached through structures the loop ran 26% slower.
+template <bool kFriction>
+void owned_pair_forces(
+    const double* __restrict x, const double* __restrict y, const double* __restrict vx,
+    const double* __restrict vy, const double* __restrict omega, const double* __restrict radius,
+    double* __restrict fx, double* __restrict fy, double* __restrict torque,
+    const std::uint32_t* __restrict first, const std::uint32_t* __restrict second,
+    const double* __restrict damping, double* __restrict history,
+    const std::uint32_t* __restrict incoming_start, const std::uint32_t* __restrict incoming,
+    const detail::CrossContribution* __restrict contribution, std::uint32_t grain_begin,
+    std::uint32_t grain_end, std::size_t pair_begin, std::size_t pair_end,
+    std::size_t cross_begin, double length, double dt, std::size_t top_begin,
+    const ContactConstants law, std::size_t& contacts, double& max_overlap) {
+  for (std::uint32_t k = grain_begin; k < grain_end; ++k)
+    incoming_forces<kFriction>(incoming, incoming_start[k], incoming_start[k + 1], contribution,
+                               radius[k], fx[k], fy[k], torque[k]);
+  std::size_t next_cross = cross_begin;
+  OverlapTally tally;
+  PairContribution c;
+  for (std::size_t p = pair_begin; p < pair_end; ++p) {
+    const std::uint32_t i = first[p], j = second[p];
+    if (j >= grain_end) {  // a cross pair, computed in phase 1
+      const detail::CrossContribution& kept = contribution[next_cross++];
+      if constexpr (kFriction) torque[i] -= radius[i] * kept.tangential;
+      fx[i] -= kept.fx;
+      fy[i] -= kept.fy;
+      continue;
+    }
+    if (!pair_contribution<kFriction>(x, y, vx, vy, omega, radius, i, j, length, dt, top_begin,
+                                      law, damping[p], history[p], c))
+      continue;
+    add_to_both<kFriction>(c, i, j, radius, fx, fy, torque);
+    tally.add(c);
+  }
+  contacts += tally.contacts;
+  const double largest = tally.max_overlap();
+  max_overlap = std::isnan(largest) || std::isnan(max_overlap) ? std::nan("")
+                                                               : std::max(max_overlap, largest);
 }
 
 }  // namespace
 
 template <bool kFriction>
 void Simulation::compute_contact_forces_threaded() {
-  if (pair_forces_.indexed_build != pairs_.builds ||
-      pair_forces_.slot_first.size() != pairs_.size())
-    index_pairs_by_grain();
-  PairForces& s = pair_forces_;
+  detail::ThreadedPairs& s = threaded_pairs_;
+  if (s.planned_build != pairs_.builds || s.planned_threads != team_->size()) plan_threaded_pairs();
+  // The predictor copies each thread's grains for the others; after a new plan (or with no
+  // predictor before, as for the initial accelerations), they are copied here.
+  if (s.halo_plan != s.plan || s.halo_step != step_) {
+    for (int t = 0; t < team_->size(); ++t) copy_halo(t);
+    s.halo_plan = s.plan, s.halo_step = step_;
+  }
   GrainState& g = grains_;
   const int chunks = team_->size();
-  s.chunk_contacts.assign(chunks, 0);
-  s.chunk_max_overlap.assign(chunks, 0.0);
-  team_->run(pairs_.size(), [&](int chunk, std::size_t begin, std::size_t end) {
-    pair_forces_range<kFriction>(g, pairs_.first.data(), pairs_.second.data(), pair_damping_.data(),
-                                 pairs_.tangential_displacement.data(), s.slot_first.data(),
-                                 s.slot_second.data(), s.fx.data(), s.fy.data(), s.torque.data(),
-                                 s.wall_damping.data(), begin, end, length_, dt_, g.top_begin,
-                                 contact_, s.chunk_contacts[chunk], s.chunk_max_overlap[chunk]);
+  team_->run(chunks, [&](int chunk, std::size_t, std::size_t) {
+    cross_pair_contributions<kFriction>(
+        g.x.data(), g.y.data(), g.vx.data(), g.vy.data(), g.omega.data(), g.radius.data(),
+        pairs_.first.data(), pairs_.second.data(), pair_damping_.data(),
+        pairs_.tangential_displacement.data(), s.cross.data(), s.cross_halo.data(),
+        s.halo.data(), s.cross_begin[chunk], s.cross_begin[chunk + 1], s.contribution.data(),
+        length_, dt_, g.top_begin, contact_, s.chunk_contacts[chunk], s.chunk_max_overlap[chunk]);
   });
+  team_->run(chunks, [&](int chunk, std::size_t, std::size_t) {
+    owned_pair_forces<kFriction>(
+        g.x.data(), g.y.data(), g.vx.data(), g.vy.data(), g.omega.data(), g.radius.data(),
+        g.fx.data(), g.fy.data(), g.torque.data(), pairs_.first.data(), pairs_.second.data(),
+        pair_damping_.data(), pairs_.tangential_displacement.data(), s.incoming_start.data(),
+        s.incoming.data(), s.contribution.data(), s.grain_begin[chunk], s.grain_begin[chunk + 1],
+        s.pair_begin[chunk], s.pair_begin[chunk + 1], s.cross_begin[chunk], length_, dt_,
+        g.top_begin, contact_, s.chunk_contacts[chunk], s.chunk_max_overlap[chunk]);
+  });
+  // The wall grains are nobody's: their pairs are all cross pairs.
+  for (std::size_t w = g.flowing; w < g.size(); ++w)
+    incoming_forces<kFriction>(s.incoming.data(), s.incoming_start[w], s.incoming_start[w + 1],
+                               s.contribution.data(), g.radius[w], g.fx[w], g.fy[w],
+                               g.torque[w]);
   // Integer sums and maxima do not depend on the order.
   std::size_t contacts = 0;
   double max_overlap = 0;
@@ -275,13 +449,9 @@ void Simulation::compute_contact_forces_threaded() {
       max_overlap = std::max(max_overlap, m);
   }
   if (nan_overlap) max_overlap = std::nan("");
-  team_->run(g.size(), [&](int, std::size_t begin, std::size_t end) {
-    gather_range<kFriction>(s.start.data(), s.fx.data(), s.fy.data(), s.torque.data(), g.fx.data(),
-                            g.fy.data(), g.torque.data(), begin, end);
-  });
-  // The top wall's damping, summed in pair order as well.
+  // The top wall's damping, summed in pair order as the single pass does.
   double top_wall_damping = 0;
-  for (const std::uint32_t p : s.top_pairs) top_wall_damping += s.wall_damping[p];
+  for (const std::uint32_t k : s.top_cross) top_wall_damping += s.contribution[k].wall_damping;
   contacts_ = contacts;
   max_overlap_ = max_overlap;
   top_wall_damping_ = top_wall_damping;

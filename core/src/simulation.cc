@@ -66,6 +66,13 @@ double wrap(double x, double length) {
   return x;
 }
 
+/// x put back into [0, L) over one range of grains: in the stage's parallel region, so that
+/// each thread wraps the grains it has just moved (a serial pass would pull every thread's
+/// cache lines of x to one core twice a step).
+void wrap_range(double* __restrict x, std::size_t begin, std::size_t end, double length) {
+  for (std::size_t i = begin; i < end; ++i) x[i] = wrap(x[i], length);
+}
+
 }  // namespace
 
 double top_wall_grain_mass(const GrainState& g) {
@@ -195,32 +202,59 @@ void Simulation::step() {
   guard();
 }
 
-void Simulation::predict() {
+template <typename Body>
+void Simulation::parallel_over_grains(Body&& body) {
   const std::size_t n = grains_.flowing;
-  const double dt = dt_, half_dt2 = 0.5 * dt * dt;
+  if (!team_) {
+    body(0, std::size_t{0}, n);
+    return;
+  }
+  // The ranges the force stage's plan gives each thread, so that each integrates the grains
+  // whose forces it sums: no cache line of the grains passes between cores but the copies.
+  const detail::ThreadedPairs& s = threaded_pairs_;
+  const int chunks = team_->size();
+  const bool planned = s.planned_threads == chunks;
+  team_->run(n, [&](int chunk, std::size_t begin, std::size_t end) {
+    if (planned)
+      body(chunk, std::size_t{s.grain_begin[chunk]}, std::size_t{s.grain_begin[chunk + 1]});
+    else
+      body(chunk, begin, end);
+  });
+}
+
+void Simulation::predict() {
+  const double dt = dt_, half_dt2 = 0.5 * dt * dt, length = length_;
   GrainState& g = grains_;
+  // With threads, each copies its grains that other threads' pairs read once they are
+  // predicted (contact_forces.cc); a new plan at this step's build copies them again.
+  detail::ThreadedPairs& s = threaded_pairs_;
+  const bool copies = team_ && s.planned_threads == team_->size();
   if (integrator_ == IntegratorKind::gear3) {
     // Taylor (Pascal triangle) predictor on x, v, a, da/dt.
     const double sixth_dt3 = dt * dt * dt / 6.0;
     // The three axes in one parallel region: one join of the team instead of three.
-    detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
+    parallel_over_grains([&](int chunk, std::size_t begin, std::size_t end) {
       gear_predict(g.x.data(), g.vx.data(), g.ax.data(), g.jerk_x.data(), begin, end, dt,
                    half_dt2, sixth_dt3);
       gear_predict(g.y.data(), g.vy.data(), g.ay.data(), g.jerk_y.data(), begin, end, dt,
                    half_dt2, sixth_dt3);
       gear_predict(g.theta.data(), g.omega.data(), g.alpha.data(), g.jerk_theta.data(), begin,
                    end, dt, half_dt2, sixth_dt3);
+      wrap_range(g.x.data(), begin, end, length);
+      if (copies) copy_halo(chunk);
     });
   } else {
     // Velocity Verlet: x(t+dt) = x + v dt + a dt^2/2; v is predicted to v + a dt for the
     // velocity-dependent forces and corrected with the new acceleration (see correct()).
-    detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
+    parallel_over_grains([&](int chunk, std::size_t begin, std::size_t end) {
       verlet_predict(g.x.data(), g.vx.data(), g.ax.data(), begin, end, dt, half_dt2);
       verlet_predict(g.y.data(), g.vy.data(), g.ay.data(), begin, end, dt, half_dt2);
       verlet_predict(g.theta.data(), g.omega.data(), g.alpha.data(), begin, end, dt, half_dt2);
+      wrap_range(g.x.data(), begin, end, length);
+      if (copies) copy_halo(chunk);
     });
   }
-  for (std::size_t i = 0; i < n; ++i) g.x[i] = wrap(g.x[i], length_);
+  if (copies) s.halo_plan = s.plan, s.halo_step = step_;
   if (wall_integrated()) predict_wall_velocity();
 }
 
@@ -329,15 +363,14 @@ int Simulation::threads() const { return team_ ? team_->size() : 1; }
 
 void Simulation::correct() {
   GrainState& g = grains_;
-  const std::size_t n = g.flowing;
-  const double dt = dt_, gravity = setpoints_.gravity;
+  const double dt = dt_, gravity = setpoints_.gravity, length = length_;
   const bool gear = integrator_ == IntegratorKind::gear3;
   // Corrector on Delta a = a(forces at predicted state) - a_predicted.
   const double c_position = gear ? kGearC0 * 0.5 * dt * dt : 0.0;
   const double c_velocity = gear ? kGearC1 * 0.5 * dt : 0.5 * dt;
   const double c_jerk = gear ? kGearC3 * 3.0 / dt : 0.0;
   // The three axes in one parallel region, as in predict().
-  detail::parallel_ranges(team_.get(), n, [&](std::size_t begin, std::size_t end) {
+  parallel_over_grains([&](int, std::size_t begin, std::size_t end) {
     correct_range(g.x.data(), g.vx.data(), g.ax.data(), g.jerk_x.data(), g.fx.data(),
                   g.inv_mass.data(), begin, end, 0.0, c_position, c_velocity, c_jerk);
     correct_range(g.y.data(), g.vy.data(), g.ay.data(), g.jerk_y.data(), g.fy.data(),
@@ -345,9 +378,8 @@ void Simulation::correct() {
     correct_range(g.theta.data(), g.omega.data(), g.alpha.data(), g.jerk_theta.data(),
                   g.torque.data(), g.inv_inertia.data(), begin, end, 0.0, c_position, c_velocity,
                   c_jerk);
+    if (gear) wrap_range(g.x.data(), begin, end, length);
   });
-  if (gear)
-    for (std::size_t i = 0; i < n; ++i) g.x[i] = wrap(g.x[i], length_);
   if (wall_integrated()) correct_wall_velocity();
 }
 
@@ -533,15 +565,36 @@ double Simulation::solid_fraction() const {
 // ---------------------------------------------------------------------------------------
 // Blow-up guard.
 
+namespace {
+
+/// The guard's scan of grains [begin, end): the sum of the squares of their positions and
+/// velocities (a finite sum of huge terms of both signs could otherwise hide an overflow),
+/// and the first grain outside the walls (`kNone` if none; no wall check where height < 0).
+constexpr std::size_t kNone = ~std::size_t{0};
+
+double guard_squares(const GrainState& g, std::size_t begin, std::size_t end) {
+  double squares = 0;
+  for (std::size_t i = begin; i < end; ++i)
+    squares += g.x[i] * g.x[i] + g.y[i] * g.y[i] + g.vx[i] * g.vx[i] + g.vy[i] * g.vy[i] +
+               g.omega[i] * g.omega[i];
+  return squares;
+}
+
+std::size_t first_escaped(const GrainState& g, std::size_t begin, std::size_t end,
+                          double height) {
+  if (height >= 0)
+    for (std::size_t i = begin; i < end; ++i)
+      if (g.y[i] < 0.0 || g.y[i] > height) return i;
+  return kNone;
+}
+
+}  // namespace
+
 bool Simulation::state_is_finite() const {
-  const GrainState& g = grains_;
-  double sum = walls_.height + walls_.height_rate + walls_.offset +
-               walls_.velocity * walls_.velocity + walls_.acceleration * walls_.acceleration;
-  // Squares: a finite sum of huge terms of both signs could otherwise hide an overflow.
-  for (std::size_t i = 0; i < g.flowing; ++i)
-    sum += g.x[i] * g.x[i] + g.y[i] * g.y[i] + g.vx[i] * g.vx[i] + g.vy[i] * g.vy[i] +
-           g.omega[i] * g.omega[i];
-  return std::isfinite(sum);
+  const double walls = walls_.height + walls_.height_rate + walls_.offset +
+                       walls_.velocity * walls_.velocity +
+                       walls_.acceleration * walls_.acceleration;
+  return std::isfinite(walls + guard_squares(grains_, 0, grains_.flowing));
 }
 
 void Simulation::guard() {
@@ -555,13 +608,27 @@ void Simulation::guard() {
     blow_up(what.str());
   }
   if (step_ % 16 != 0) return;
-  if (!state_is_finite()) blow_up("a position or velocity is no longer finite");
+  // Each thread scans the grains it integrates (one serial scan would pull every thread's
+  // cache lines to one core). The first escaped grain is the lowest of any chunk's, as in
+  // one scan; a chunk's sum of squares is finite exactly when its terms are, short of an
+  // overflow near 1e308.
   const GrainState& g = grains_;
-  if (walls_.has_top && walls_.has_bottom) {
-    for (std::size_t i = 0; i < g.flowing; ++i)
-      if (g.y[i] < 0.0 || g.y[i] > walls_.height)
-        blow_up("grain " + std::to_string(i) + " escaped through a wall");
-  }
+  const double height = walls_.has_top && walls_.has_bottom ? walls_.height : -1.0;
+  const int chunks = team_ ? team_->size() : 1;
+  guard_squares_.assign(chunks, 0.0);
+  guard_escaped_.assign(chunks, kNone);
+  parallel_over_grains([&](int chunk, std::size_t begin, std::size_t end) {
+    guard_squares_[chunk] = guard_squares(g, begin, end);
+    guard_escaped_[chunk] = first_escaped(g, begin, end, height);
+  });
+  double sum = walls_.height + walls_.height_rate + walls_.offset +
+               walls_.velocity * walls_.velocity + walls_.acceleration * walls_.acceleration;
+  bool finite = std::isfinite(sum);
+  for (const double squares : guard_squares_) finite = finite && std::isfinite(squares);
+  for (const double squares : guard_squares_) sum += squares;
+  if (!finite || !std::isfinite(sum)) blow_up("a position or velocity is no longer finite");
+  const std::size_t escaped = *std::min_element(guard_escaped_.begin(), guard_escaped_.end());
+  if (escaped != kNone) blow_up("grain " + std::to_string(escaped) + " escaped through a wall");
 }
 
 SimulationError Simulation::blow_up_error(const std::string& what) const {

@@ -27,7 +27,47 @@ namespace shearcell {
 
 namespace detail {
 class ThreadTeam;  // core/src/thread_team.h
-}
+
+// A grain as another thread's contact law reads it: packed by its owner after the
+// predictor, so that the reader pulls one or two cache lines per grain from the owner's core
+// instead of a line of each of six columns shared with the owner's writes.
+struct HaloGrain {
+  double x, y, vx, vy, omega, radius;
+};
+
+// What a cross pair adds (to its second grain; minus that to its first).
+struct CrossContribution {
+  double fx, fy, tangential, wall_damping;
+};
+
+// The threaded force stage's plan (contact_forces.cc), made again at each neighbour build:
+// each thread owns a range of flowing grains (and integrates them: the predictor and the
+// corrector use the same ranges) and the pairs whose first grain it owns. A pair whose
+// second grain it does not own (another thread's, or a wall's) is a cross pair: its
+// contribution is computed first, kept, and added by each grain's owner in pair order.
+struct ThreadedPairs {
+  static constexpr std::uint32_t kNone = ~std::uint32_t{0};
+  std::vector<std::uint32_t> grain_begin;  // per thread, + 1 (the last is `flowing`)
+  std::vector<std::uint32_t> pair_begin;   // per thread, + 1
+  std::vector<std::uint32_t> cross_begin;  // per thread, + 1: its cross pairs in `cross`
+  std::vector<std::uint32_t> cross;        // pair index of each cross pair, ascending
+  std::vector<std::uint32_t> cross_halo;   // per cross pair: its second grain's copy, or kNone
+  std::vector<CrossContribution> contribution;  // per cross pair
+  std::vector<std::uint32_t> incoming_start;    // per grain, + 1: its entries in `incoming`
+  std::vector<std::uint32_t> incoming;          // cross pairs on each second grain, in order
+  std::vector<std::uint32_t> top_cross;         // cross pairs with a top-wall grain, in order
+  std::vector<std::uint32_t> halo_grain;        // per copy: its grain, ascending
+  std::vector<std::uint32_t> halo_begin;        // per thread, + 1: the copies of its grains
+  std::vector<HaloGrain> halo;
+  std::vector<std::uint32_t> scratch;           // per grain, for the counting sort and copies
+  std::vector<std::size_t> chunk_contacts;      // per thread
+  std::vector<double> chunk_max_overlap;
+  std::uint64_t planned_build = ~std::uint64_t{0};
+  int planned_threads = 0;
+  std::uint64_t plan = 0;                         // counts the plans made
+  std::uint64_t halo_plan = 0, halo_step = ~std::uint64_t{0};  // what `halo` was copied for
+};
+}  // namespace detail
 
 /// Thrown by the blow-up guard; the message names the likely cause.
 class SimulationError : public std::runtime_error {
@@ -200,13 +240,16 @@ class Simulation {
   void predict();
   void move_walls();
   void update_neighbors();
-  // The force stage (contact_forces.cc): one pass, or the threaded two-pass form.
+  // The force stage (contact_forces.cc): one pass, or the threaded form over owned grains.
   void compute_forces();
   template <bool kFriction>
   void compute_contact_forces();
   template <bool kFriction>
   void compute_contact_forces_threaded();
-  void index_pairs_by_grain();
+  void plan_threaded_pairs();
+  void copy_halo(int chunk);
+  template <typename Body>
+  void parallel_over_grains(Body&& body);
   void refresh_pair_damping();
   void correct();
   void predict_wall_velocity();
@@ -250,16 +293,9 @@ class Simulation {
   std::vector<double> pair_damping_;          // zeta_ij of each listed pair (eq. restit)
   std::uint64_t damping_build_ = ~std::uint64_t{0};
   // Scratch of the threaded force stage, indexed again after each neighbour rebuild.
-  struct PairForces {
-    std::vector<std::uint32_t> start, cursor;  // per grain: its slots [start[k], start[k+1])
-    std::vector<std::uint32_t> slot_first, slot_second;  // per pair: its two grains' slots
-    std::vector<double> fx, fy, torque;       // per slot: what the pair adds to the grain
-    std::vector<double> wall_damping;         // per pair
-    std::vector<std::uint32_t> top_pairs;     // pairs with a top-wall grain, ascending
-    std::vector<std::size_t> chunk_contacts;  // per thread
-    std::vector<double> chunk_max_overlap;
-    std::uint64_t indexed_build = ~std::uint64_t{0};
-  } pair_forces_;
+  detail::ThreadedPairs threaded_pairs_;
+  std::vector<double> guard_squares_;        // per thread: the guard's scan (guard())
+  std::vector<std::size_t> guard_escaped_;
 
   friend struct CheckpointAccess;
   friend struct StageAccess;  // bench/bench_stages.cc times the stages one by one

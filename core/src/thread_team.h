@@ -11,6 +11,7 @@
 #pragma once
 
 #include <atomic>
+#include <chrono>
 #include <cstddef>
 #include <cstdint>
 #include <thread>
@@ -60,6 +61,10 @@ class ThreadTeam {
   std::atomic<std::uint32_t> generation_{0};  // bumped to start a round
   std::atomic<int> pending_{0};               // workers still busy in this round
   std::atomic<bool> stopping_{false};
+  // How long a thread spins before it yields (thread_team.cc): at most spin_longest_, and
+  // spin_ for the caller at a join.
+  const std::chrono::nanoseconds spin_longest_;
+  std::chrono::nanoseconds spin_;
 };
 
 /// body(begin, end) over chunks of [0, count): on `team` when there is one, else once over

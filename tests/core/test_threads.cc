@@ -75,6 +75,32 @@ TEST(Threads, PlaneShearSceneIsTheSameOnOneAndTwoThreads) {
   EXPECT_EQ(by_threads[0], by_threads[1]);
 }
 
+TEST(Threads, ManySmallRangesAreTheSameAsOneThread) {
+  // 24 threads on 255 grains: about ten grains each, so most pairs are cross pairs, some
+  // ranges hold no pair of their own and some none at all; every force must still be summed
+  // in pair order. A team larger than the CPUs, too: its waiting threads must yield.
+  const SystemSetup setup = sheared_packing(0.4, 0.0);
+  EXPECT_EQ(hashes(setup, 1, 2, 600), hashes(setup, 24, 2, 600));
+}
+
+TEST(Threads, MoreThreadsThanGrainsAreTheSameAsOne) {
+  // 40 threads on two rows of 17 grains: some threads own no grain, others grains whose
+  // pairs all reach another thread or a wall.
+  SystemSetup setup = sheared_packing(0.4, 0.0);
+  setup.grains.resize(34);
+  setup.top_wall_height = 2.8;
+  std::uint64_t by_threads[2];
+  for (const int threads : {1, 40}) {
+    setup.numerics.threads = threads;
+    Simulation sim(setup);
+    sim.advance(1200);
+    EXPECT_GT(sim.contact_count(), 20u) << "grains in contact with each other and the walls";
+    EXPECT_GT(sim.pairs().builds, 1u) << "the plan is made again";
+    by_threads[threads == 1 ? 0 : 1] = sim.state_hash();
+  }
+  EXPECT_EQ(by_threads[0], by_threads[1]);
+}
+
 TEST(Threads, ZeroThreadsIsRefused) {
   Simulation sim(sheared_packing(0.4, 0.0));
   EXPECT_THROW(sim.set_threads(0), std::invalid_argument);

@@ -143,7 +143,7 @@ double largest_displacement2(const double* __restrict x, const double* __restric
 }  // namespace
 
 bool NeighborList::needs_rebuild(const GrainState& grains, double length, double shear_offset,
-                                 detail::ThreadTeam* team) const {
+                                 detail::ThreadTeam* team, const std::uint32_t* owned) const {
   if (reference_x.size() != grains.size()) return true;
   // The affine shear since the build, u = gamma y along x.
   const double gamma = reference_height > 0
@@ -161,7 +161,9 @@ bool NeighborList::needs_rebuild(const GrainState& grains, double length, double
   if (team) {
     std::vector<double>& largest = chunk_largest_move2_;
     largest.assign(team->size(), 0.0);
+    const int last = team->size() - 1;
     team->run(n, [&](int chunk, std::size_t begin, std::size_t end) {
+      if (owned) begin = owned[chunk], end = chunk == last ? n : owned[chunk + 1];
       largest[chunk] = largest_move2(begin, end);
     });
     return *std::max_element(largest.begin(), largest.end()) > limit2;

@@ -342,7 +342,11 @@ void Simulation::update_neighbors() {
   // The mean shear flow moves neighbours together: measured from the top wall's offset.
   const bool sheared = walls_.has_top && walls_.has_bottom;
   const double offset = sheared ? walls_.offset : 0.0, height = sheared ? walls_.height : 0.0;
-  if (!pairs_.needs_rebuild(grains_, length_, offset, team_.get())) return;
+  // With threads, each checks the grains it owns (parallel_over_grains).
+  const bool planned = team_ && threaded_pairs_.planned_threads == team_->size();
+  if (!pairs_.needs_rebuild(grains_, length_, offset, team_.get(),
+                            planned ? threaded_pairs_.grain_begin.data() : nullptr))
+    return;
   try {
     pairs_.build(grains_, length_, numerics_.skin, offset, height);
   } catch (const std::range_error& e) {  // grains flung out of any sensible grid

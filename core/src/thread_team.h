@@ -1,13 +1,14 @@
 // A fork-join team for the stages of one simulation's step: `threads - 1` workers plus the
 // calling thread, each taking one contiguous chunk of [0, count). Chunk k of n items is the
-// same for any run, so work split this way is deterministic; results that must not depend
-// on the thread count are written per item (see contact_forces.cc).
+// same for any run, so work split this way is deterministic (the step uses its own ranges,
+// which may be any: the force stage sums every grain's force in pair order whatever the
+// split, see contact_forces.cc).
 //
 // Why not OpenMP: its workers spin between regions, which on a shared machine (a daemon
 // next to other runs, a loaded 2-core box) makes every region wait for a descheduled thread;
 // and its wait policy is read from the environment once per process. Here a worker spins
-// briefly (a step has several stages in quick succession), then sleeps on a futex
-// (std::atomic::wait), so an idle or starved team costs nothing.
+// while its waits stay short (a step has several stages in quick succession), then yields,
+// then sleeps on a futex (std::atomic::wait), so an idle or starved team costs nothing.
 #pragma once
 
 #include <atomic>
@@ -66,17 +67,5 @@ class ThreadTeam {
   const std::chrono::nanoseconds spin_longest_;
   std::chrono::nanoseconds spin_;
 };
-
-/// body(begin, end) over chunks of [0, count): on `team` when there is one, else once over
-/// the whole range (a single-threaded run enters no team at all). The body loops itself, so
-/// that its loop stays a plain, vectorisable one.
-template <typename Body>
-inline void parallel_ranges(ThreadTeam* team, std::size_t count, Body&& body) {
-  if (!team) {
-    body(std::size_t{0}, count);
-    return;
-  }
-  team->run(count, [&](int, std::size_t begin, std::size_t end) { body(begin, end); });
-}
 
 }  // namespace shearcell::detail

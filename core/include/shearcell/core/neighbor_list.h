@@ -36,9 +36,12 @@ class NeighborList {
   void build(const GrainState& grains, double length, double skin, double shear_offset = 0,
              double height = 0);
   /// True when a pair left out may have come into contact since the last build (see above);
-  /// `shear_offset` the top wall's offset now. The check runs on `team` when given.
+  /// `shear_offset` the top wall's offset now. The check runs on `team` when given: thread k
+  /// checks grains [owned[k], owned[k + 1]) when `owned` is given (the last thread the walls
+  /// too), else an even share of all rows.
   bool needs_rebuild(const GrainState& grains, double length, double shear_offset = 0,
-                     detail::ThreadTeam* team = nullptr) const;
+                     detail::ThreadTeam* team = nullptr,
+                     const std::uint32_t* owned = nullptr) const;
 
   std::size_t size() const { return first.size(); }
 

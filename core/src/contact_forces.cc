@@ -3,9 +3,11 @@
 //
 // One thread: a single pass over the pairs that adds each pair's force to both grains.
 // Several threads: each owns a range of grains and the pairs whose first grain is its own
-// (Simulation::ThreadedPairs). The few pairs that reach another thread's grain or a wall are
-// computed first and kept; then each thread runs the single pass on its own pairs, its
-// grains starting from the kept forces on them, which come first in pair order. Every grain's
+// (detail::ThreadedPairs, simulation.h). The few pairs that reach another thread's grain or a
+// wall are computed first (phase 1), reading other threads' grains from the copies their
+// owners made after the predictor, and kept; then each thread runs the single pass on its own
+// pairs (phase 2), its grains starting from the kept forces on them, which come first in
+// pair order. Every grain's
 // force is summed in the order of the single pass, and floating-point sums in the same order
 // give the same bits, so a run's trajectory (and state_hash) does not depend on the number
 // of threads.

@@ -129,18 +129,6 @@ template <bool kFriction>
   fy[i] -= c.fy;
 }
 
-/// The contacts a pass has counted and their largest relative overlap; std::max drops a NaN,
-/// so a sum of the overlaps keeps it for the guard.
-struct OverlapTally {
-  std::size_t contacts = 0;
-  double largest = 0, sum = 0;
-  void add(const PairContribution& c) {
-    ++contacts;
-    largest = std::max(largest, c.relative_overlap);
-    sum += c.relative_overlap;
-  }
-  double max_overlap() const { return std::isnan(sum) ? sum : largest; }
-};
 
 }  // namespace
 
@@ -195,7 +183,7 @@ void contact_forces_single_pass(
     const double* __restrict damping, double* __restrict history, std::size_t pair_count,
     double length, double dt, std::size_t top_begin, const ContactConstants law,
     std::size_t& contacts_out, double& max_overlap_out, double& top_wall_damping_out) {
-  OverlapTally tally;
+  detail::OverlapTally tally;
   double top_wall_damping = 0;
   PairContribution c;
   for (std::size_t p = 0; p < pair_count; ++p) {
@@ -205,7 +193,7 @@ void contact_forces_single_pass(
       continue;
     if (c.damps_wall) top_wall_damping += c.wall_damping;
     add_to_both<kFriction>(c, i, j, radius, fx, fy, torque);
-    tally.add(c);
+    tally.add(c.relative_overlap);
   }
   contacts_out = tally.contacts;
   max_overlap_out = tally.max_overlap();
@@ -283,11 +271,16 @@ void Simulation::plan_threaded_pairs() {
     s.halo_begin[t] = static_cast<std::uint32_t>(
         std::lower_bound(s.halo_grain.begin(), s.halo_grain.end(), s.grain_begin[t]) -
         s.halo_grain.begin());
-  s.chunk_contacts.assign(threads, 0);
-  s.chunk_max_overlap.assign(threads, 0.0);
+  s.tally.resize(threads);
   s.planned_build = pairs_.builds;
   s.planned_threads = threads;
-  ++s.plan;
+  s.halo_copied = false;
+}
+
+const std::uint32_t* Simulation::owned_ranges() const {
+  return team_ && threaded_pairs_.planned_threads == team_->size()
+             ? threaded_pairs_.grain_begin.data()
+             : nullptr;
 }
 
 void Simulation::copy_halo(int chunk) {
@@ -330,10 +323,9 @@ void cross_pair_contributions(
     const std::uint32_t* __restrict cross, const std::uint32_t* __restrict cross_halo,
     const detail::HaloGrain* __restrict halo, std::size_t begin, std::size_t end,
     detail::CrossContribution* __restrict contribution, double length, double dt,
-    std::size_t top_begin, const ContactConstants law, std::size_t& contacts,
-    double& max_overlap) {
+    std::size_t top_begin, const ContactConstants law, detail::OverlapTally& tally_out) {
   constexpr std::uint32_t kNone = detail::ThreadedPairs::kNone;
-  OverlapTally tally;
+  detail::OverlapTally tally;  // local: the threads' tallies share a cache line
   PairContribution c;
   for (std::size_t k = begin; k < end; ++k) {
     const std::uint32_t p = cross[k], i = first[p], j = second[p], h = cross_halo[k];
@@ -351,10 +343,9 @@ void cross_pair_contributions(
     }
     // wall_damping is 0 unless damps_wall: it adds nothing to the sum.
     contribution[k] = {c.fx, c.fy, c.tangential, c.wall_damping};
-    tally.add(c);
+    tally.add(c.relative_overlap);
   }
-  contacts = tally.contacts;
-  max_overlap = tally.max_overlap();
+  tally_out.merge(tally);
 }
 
 /// Phase 2: one thread's owned grains [grain_begin, grain_end) and their pairs [pair_begin,
@@ -374,12 +365,12 @@ void owned_pair_forces(
     const detail::CrossContribution* __restrict contribution, std::uint32_t grain_begin,
     std::uint32_t grain_end, std::size_t pair_begin, std::size_t pair_end,
     std::size_t cross_begin, double length, double dt, std::size_t top_begin,
-    const ContactConstants law, std::size_t& contacts, double& max_overlap) {
+    const ContactConstants law, detail::OverlapTally& tally_out) {
   for (std::uint32_t k = grain_begin; k < grain_end; ++k)
     incoming_forces<kFriction>(incoming, incoming_start[k], incoming_start[k + 1], contribution,
                                radius[k], fx[k], fy[k], torque[k]);
   std::size_t next_cross = cross_begin;
-  OverlapTally tally;
+  detail::OverlapTally tally;  // local: the threads' tallies share a cache line
   PairContribution c;
   for (std::size_t p = pair_begin; p < pair_end; ++p) {
     const std::uint32_t i = first[p], j = second[p];
@@ -394,12 +385,9 @@ void owned_pair_forces(
                                       law, damping[p], history[p], c))
       continue;
     add_to_both<kFriction>(c, i, j, radius, fx, fy, torque);
-    tally.add(c);
+    tally.add(c.relative_overlap);
   }
-  contacts += tally.contacts;
-  const double largest = tally.max_overlap();
-  max_overlap = std::isnan(largest) || std::isnan(max_overlap) ? std::nan("")
-                                                               : std::max(max_overlap, largest);
+  tally_out.merge(tally);
 }
 
 }  // namespace
@@ -410,19 +398,19 @@ void Simulation::compute_contact_forces_threaded() {
   if (s.planned_build != pairs_.builds || s.planned_threads != team_->size()) plan_threaded_pairs();
   // The predictor copies each thread's grains for the others; after a new plan (or with no
   // predictor before, as for the initial accelerations), they are copied here.
-  if (s.halo_plan != s.plan || s.halo_step != step_) {
+  if (!s.halo_copied)
     for (int t = 0; t < team_->size(); ++t) copy_halo(t);
-    s.halo_plan = s.plan, s.halo_step = step_;
-  }
+  s.halo_copied = false;  // the next step's predictor copies them again
   GrainState& g = grains_;
   const int chunks = team_->size();
   team_->run(chunks, [&](int chunk, std::size_t, std::size_t) {
+    s.tally[chunk] = {};
     cross_pair_contributions<kFriction>(
         g.x.data(), g.y.data(), g.vx.data(), g.vy.data(), g.omega.data(), g.radius.data(),
         pairs_.first.data(), pairs_.second.data(), pair_damping_.data(),
         pairs_.tangential_displacement.data(), s.cross.data(), s.cross_halo.data(),
         s.halo.data(), s.cross_begin[chunk], s.cross_begin[chunk + 1], s.contribution.data(),
-        length_, dt_, g.top_begin, contact_, s.chunk_contacts[chunk], s.chunk_max_overlap[chunk]);
+        length_, dt_, g.top_begin, contact_, s.tally[chunk]);
   });
   team_->run(chunks, [&](int chunk, std::size_t, std::size_t) {
     owned_pair_forces<kFriction>(
@@ -431,31 +419,21 @@ void Simulation::compute_contact_forces_threaded() {
         pair_damping_.data(), pairs_.tangential_displacement.data(), s.incoming_start.data(),
         s.incoming.data(), s.contribution.data(), s.grain_begin[chunk], s.grain_begin[chunk + 1],
         s.pair_begin[chunk], s.pair_begin[chunk + 1], s.cross_begin[chunk], length_, dt_,
-        g.top_begin, contact_, s.chunk_contacts[chunk], s.chunk_max_overlap[chunk]);
+        g.top_begin, contact_, s.tally[chunk]);
   });
   // The wall grains are nobody's: their pairs are all cross pairs.
   for (std::size_t w = g.flowing; w < g.size(); ++w)
     incoming_forces<kFriction>(s.incoming.data(), s.incoming_start[w], s.incoming_start[w + 1],
                                s.contribution.data(), g.radius[w], g.fx[w], g.fy[w],
                                g.torque[w]);
-  // Integer sums and maxima do not depend on the order.
-  std::size_t contacts = 0;
-  double max_overlap = 0;
-  bool nan_overlap = false;
-  for (int k = 0; k < chunks; ++k) {
-    contacts += s.chunk_contacts[k];
-    const double m = s.chunk_max_overlap[k];
-    if (std::isnan(m))
-      nan_overlap = true;
-    else
-      max_overlap = std::max(max_overlap, m);
-  }
-  if (nan_overlap) max_overlap = std::nan("");
+  // Counts and maxima do not depend on the order (nor whether the overlaps' sum is a NaN).
+  detail::OverlapTally total;
+  for (const detail::OverlapTally& tally : s.tally) total.merge(tally);
   // The top wall's damping, summed in pair order as the single pass does.
   double top_wall_damping = 0;
   for (const std::uint32_t k : s.top_cross) top_wall_damping += s.contribution[k].wall_damping;
-  contacts_ = contacts;
-  max_overlap_ = max_overlap;
+  contacts_ = total.contacts;
+  max_overlap_ = total.max_overlap();
   top_wall_damping_ = top_wall_damping;
 }
 

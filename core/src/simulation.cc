@@ -211,12 +211,10 @@ void Simulation::parallel_over_grains(Body&& body) {
   }
   // The ranges the force stage's plan gives each thread, so that each integrates the grains
   // whose forces it sums: no cache line of the grains passes between cores but the copies.
-  const detail::ThreadedPairs& s = threaded_pairs_;
-  const int chunks = team_->size();
-  const bool planned = s.planned_threads == chunks;
+  const std::uint32_t* owned = owned_ranges();
   team_->run(n, [&](int chunk, std::size_t begin, std::size_t end) {
-    if (planned)
-      body(chunk, std::size_t{s.grain_begin[chunk]}, std::size_t{s.grain_begin[chunk + 1]});
+    if (owned)
+      body(chunk, std::size_t{owned[chunk]}, std::size_t{owned[chunk + 1]});
     else
       body(chunk, begin, end);
   });
@@ -227,8 +225,7 @@ void Simulation::predict() {
   GrainState& g = grains_;
   // With threads, each copies its grains that other threads' pairs read once they are
   // predicted (contact_forces.cc); a new plan at this step's build copies them again.
-  detail::ThreadedPairs& s = threaded_pairs_;
-  const bool copies = team_ && s.planned_threads == team_->size();
+  const bool copies = owned_ranges() != nullptr;
   if (integrator_ == IntegratorKind::gear3) {
     // Taylor (Pascal triangle) predictor on x, v, a, da/dt.
     const double sixth_dt3 = dt * dt * dt / 6.0;
@@ -254,7 +251,7 @@ void Simulation::predict() {
       if (copies) copy_halo(chunk);
     });
   }
-  if (copies) s.halo_plan = s.plan, s.halo_step = step_;
+  threaded_pairs_.halo_copied = copies;
   if (wall_integrated()) predict_wall_velocity();
 }
 
@@ -343,10 +340,7 @@ void Simulation::update_neighbors() {
   const bool sheared = walls_.has_top && walls_.has_bottom;
   const double offset = sheared ? walls_.offset : 0.0, height = sheared ? walls_.height : 0.0;
   // With threads, each checks the grains it owns (parallel_over_grains).
-  const bool planned = team_ && threaded_pairs_.planned_threads == team_->size();
-  if (!pairs_.needs_rebuild(grains_, length_, offset, team_.get(),
-                            planned ? threaded_pairs_.grain_begin.data() : nullptr))
-    return;
+  if (!pairs_.needs_rebuild(grains_, length_, offset, team_.get(), owned_ranges())) return;
   try {
     pairs_.build(grains_, length_, numerics_.skin, offset, height);
   } catch (const std::range_error& e) {  // grains flung out of any sensible grid
@@ -628,8 +622,10 @@ void Simulation::guard() {
   double sum = walls_.height + walls_.height_rate + walls_.offset +
                walls_.velocity * walls_.velocity + walls_.acceleration * walls_.acceleration;
   bool finite = std::isfinite(sum);
-  for (const double squares : guard_squares_) finite = finite && std::isfinite(squares);
-  for (const double squares : guard_squares_) sum += squares;
+  for (const double squares : guard_squares_) {
+    finite = finite && std::isfinite(squares);
+    sum += squares;
+  }
   if (!finite || !std::isfinite(sum)) blow_up("a position or velocity is no longer finite");
   const std::size_t escaped = *std::min_element(guard_escaped_.begin(), guard_escaped_.end());
   if (escaped != kNone) blow_up("grain " + std::to_string(escaped) + " escaped through a wall");

@@ -11,6 +11,8 @@
 // does no I/O besides checkpoint streams the caller hands in.
 #pragma once
 
+#include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <iosfwd>
 #include <memory>
@@ -40,6 +42,24 @@ struct CrossContribution {
   double fx, fy, tangential, wall_damping;
 };
 
+// The contacts a pass over pairs has counted and their largest relative overlap. std::max
+// drops a NaN, so a sum of the overlaps keeps it for the guard.
+struct OverlapTally {
+  std::size_t contacts = 0;
+  double largest = 0, sum = 0;
+  void add(double relative_overlap) {
+    ++contacts;
+    largest = std::max(largest, relative_overlap);
+    sum += relative_overlap;
+  }
+  void merge(const OverlapTally& other) {
+    contacts += other.contacts;
+    largest = std::max(largest, other.largest);
+    sum += other.sum;
+  }
+  double max_overlap() const { return std::isnan(sum) ? sum : largest; }
+};
+
 // The threaded force stage's plan (contact_forces.cc), made again at each neighbour build:
 // each thread owns a range of flowing grains (and integrates them: the predictor and the
 // corrector use the same ranges) and the pairs whose first grain it owns. A pair whose
@@ -60,12 +80,10 @@ struct ThreadedPairs {
   std::vector<std::uint32_t> halo_begin;        // per thread, + 1: the copies of its grains
   std::vector<HaloGrain> halo;
   std::vector<std::uint32_t> scratch;           // per grain, for the counting sort and copies
-  std::vector<std::size_t> chunk_contacts;      // per thread
-  std::vector<double> chunk_max_overlap;
+  std::vector<OverlapTally> tally;              // per thread, over both phases
   std::uint64_t planned_build = ~std::uint64_t{0};
   int planned_threads = 0;
-  std::uint64_t plan = 0;                         // counts the plans made
-  std::uint64_t halo_plan = 0, halo_step = ~std::uint64_t{0};  // what `halo` was copied for
+  bool halo_copied = false;  // by this step's predictor, for this plan
 };
 }  // namespace detail
 
@@ -248,6 +266,7 @@ class Simulation {
   void compute_contact_forces_threaded();
   void plan_threaded_pairs();
   void copy_halo(int chunk);
+  const std::uint32_t* owned_ranges() const;
   template <typename Body>
   void parallel_over_grains(Body&& body);
   void refresh_pair_damping();

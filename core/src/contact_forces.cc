@@ -3,14 +3,17 @@
 //
 // One thread: a single pass over the pairs that adds each pair's force to both grains.
 // Several threads: each owns a range of grains and the pairs whose first grain is its own
-// (detail::ThreadedPairs, simulation.h). The few pairs that reach another thread's grain or a
-// wall are computed first (phase 1), reading other threads' grains from the copies their
-// owners made after the predictor, and kept; then each thread runs the single pass on its own
-// pairs (phase 2), its grains starting from the kept forces on them, which come first in
-// pair order. Every grain's
-// force is summed in the order of the single pass, and floating-point sums in the same order
-// give the same bits, so a run's trajectory (and state_hash) does not depend on the number
-// of threads.
+// (detail::ThreadedPairs, simulation.h), and sums its grains' forces in one pass of its own.
+// A pair that reaches another thread's grain (a cross pair) is computed by both owners, each
+// reading the other's grain from the copy its owner made after the predictor: the first
+// grain's owner adds it to the first grain among its own pairs, the second grain's owner to
+// the second grain before its own pairs (such pairs come first in pair order, their first
+// grains being numbered below its range). A pair with a wall grain is its flowing grain's;
+// its share on the wall grain is kept and summed in pair order after the threads. Every
+// grain's force is summed in the order of the single pass, and floating-point sums in the
+// same order give the same bits, so a run's trajectory (and state_hash) does not depend on
+// the number of threads. Computing a cross pair twice costs a few per cent of the pairs; it
+// saves passing its force from core to core, and a second wait of the threads.
 #include <algorithm>
 #include <cmath>
 
@@ -30,7 +33,7 @@ struct PairContribution {
   bool damps_wall;
 };
 
-/// Grain j of a pair as the contact law reads it: from the grain columns, or from a thread's
+/// A grain of a pair as the contact law reads it: from the grain columns, or from a thread's
 /// packed copy of another thread's grain (detail::HaloGrain).
 struct ColumnGrain {
   const double* __restrict x_;
@@ -58,17 +61,18 @@ struct CopiedGrain {
   double radius() const { return g->radius; }
 };
 
-/// The contact law on pair (i, j), j read through `other`: false when the grains do not
-/// touch (an open contact forgets its tangential history).
-template <bool kFriction, typename Other>
-[[gnu::always_inline]] inline bool contribution_with(
-    const double* __restrict x, const double* __restrict y, const double* __restrict vx,
-    const double* __restrict vy, const double* __restrict omega, const double* __restrict radius,
-    std::uint32_t i, const Other& other, bool other_is_top_wall, double length, double dt,
-    const ContactConstants& law, double damping, double& history, PairContribution& out) {
-  const double dx = periodic_dx(other.x() - x[i], length);
-  const double dy = other.y() - y[i];
-  const double contact_distance = radius[i] + other.radius();
+/// The contact law on pair (i, j), both read through accessors: false when the grains do
+/// not touch (an open contact forgets its tangential history). The same operations whatever
+/// the accessors, hence the same bits.
+template <bool kFriction, typename First, typename Other>
+[[gnu::always_inline]] inline bool contribution_with(const First& self, const Other& other,
+                                                     bool other_is_top_wall, double length,
+                                                     double dt, const ContactConstants& law,
+                                                     double damping, double& history,
+                                                     PairContribution& out) {
+  const double dx = periodic_dx(other.x() - self.x(), length);
+  const double dy = other.y() - self.y();
+  const double contact_distance = self.radius() + other.radius();
   const double distance2 = dx * dx + dy * dy;
   if (distance2 >= contact_distance * contact_distance) {
     if constexpr (kFriction) history = 0.0;
@@ -79,7 +83,7 @@ template <bool kFriction, typename Other>
   const double tx = -ny, ty = nx;                       // (n, t) positively oriented
   const double overlap = contact_distance - distance;   // h_ij
   // Relative velocity at contact, V_ij = v_i - v_j + (d_i w_i + d_j w_j)/2 t_ij.
-  const double dvx = vx[i] - other.vx(), dvy = vy[i] - other.vy();
+  const double dvx = self.vx() - other.vx(), dvy = self.vy() - other.vy();
   const double overlap_rate = nx * dvx + ny * dvy;  // dh/dt = V^N
   ContactForce force;                               // every field used below is set by the law
   normal_force_damped(law, overlap, overlap_rate, damping, force);  // eqs. (Ne), (Nv)
@@ -90,7 +94,7 @@ template <bool kFriction, typename Other>
   out.fy = force.normal * ny;
   out.tangential = 0.0;
   if constexpr (kFriction) {
-    const double vt = tx * dvx + ty * dvy + radius[i] * omega[i] + other.radius() * other.omega();
+    const double vt = tx * dvx + ty * dvy + self.radius() * self.omega() + other.radius() * other.omega();
     tangential_force(law, vt, dt, history, force);  // eqs. (T1)-(T3)
     out.fx += force.tangential * tx;
     out.fy += force.tangential * ty;
@@ -107,7 +111,7 @@ template <bool kFriction>
     const double* __restrict vy, const double* __restrict omega, const double* __restrict radius,
     std::uint32_t i, std::uint32_t j, double length, double dt, std::size_t top_begin,
     const ContactConstants& law, double damping, double& history, PairContribution& out) {
-  return contribution_with<kFriction>(x, y, vx, vy, omega, radius, i,
+  return contribution_with<kFriction>(ColumnGrain{x, y, vx, vy, omega, radius, i},
                                       ColumnGrain{x, y, vx, vy, omega, radius, j},
                                       j >= top_begin, length, dt, law, damping, history, out);
 }
@@ -244,33 +248,65 @@ void Simulation::plan_threaded_pairs() {
   const auto cross_count = static_cast<std::uint32_t>(s.cross.size());
   s.cross_begin[threads] = cross_count;
   s.contribution.resize(cross_count);
-  // Each grain's incoming cross pairs in pair order: a counting sort by second grain.
-  s.incoming_start.assign(n + 1, 0);
-  for (const std::uint32_t p : s.cross) ++s.incoming_start[second[p] + 1];
-  for (std::size_t k = 0; k < n; ++k) s.incoming_start[k + 1] += s.incoming_start[k];
-  s.scratch.assign(s.incoming_start.begin(), s.incoming_start.end() - 1);
-  s.incoming.resize(cross_count);
-  s.top_cross.clear();
-  for (std::uint32_t c = 0; c < cross_count; ++c) {
-    const std::uint32_t j = second[s.cross[c]];
-    s.incoming[s.scratch[j]++] = c;
-    if (j >= grains_.top_begin) s.top_cross.push_back(c);
+  // The owner of a flowing grain: the last range starting at or below it (empty ranges
+  // start where the next one does).
+  const auto owner = [&](std::uint32_t grain) {
+    return static_cast<int>(std::upper_bound(s.grain_begin.begin(), s.grain_begin.end(), grain) -
+                            s.grain_begin.begin()) - 1;
+  };
+  // Mirrored pairs by the second grain's owner, in pair order (a counting sort by thread);
+  // the copies: every flowing grain that another thread reads, in grain order, hence
+  // grouped by owner.
+  s.mirror_begin.assign(threads + 1, 0);
+  s.scratch.assign(n, 0);
+  for (const std::uint32_t p : s.cross) {
+    const std::uint32_t j = second[p];
+    if (j >= flowing) continue;
+    ++s.mirror_begin[owner(j) + 1];
+    s.scratch[j] = s.scratch[first[p]] = 1;
   }
-  // The copies: one per flowing grain that another thread's cross pairs read, in grain
-  // order, hence grouped by owner.
+  for (int t = 0; t < threads; ++t) s.mirror_begin[t + 1] += s.mirror_begin[t];
   s.halo_grain.clear();
-  for (std::uint32_t j = 0; j < flowing; ++j)
-    if (s.incoming_start[j + 1] != s.incoming_start[j]) s.halo_grain.push_back(j);
+  for (std::uint32_t k = 0; k < flowing; ++k)
+    if (s.scratch[k]) s.halo_grain.push_back(k);
   s.halo.resize(s.halo_grain.size());
   s.scratch.assign(n, kNone);
   for (std::uint32_t h = 0; h < s.halo_grain.size(); ++h) s.scratch[s.halo_grain[h]] = h;
+  const std::uint32_t mirrored = s.mirror_begin[threads];
+  s.mirror.resize(mirrored);
+  s.mirror_halo.resize(mirrored);
+  s.mirror_history.resize(mirrored);
   s.cross_halo.resize(cross_count);
-  for (std::uint32_t c = 0; c < cross_count; ++c) s.cross_halo[c] = s.scratch[second[s.cross[c]]];
+  std::vector<std::uint32_t> cursor(s.mirror_begin.begin(), s.mirror_begin.end() - 1);
+  for (std::uint32_t c = 0; c < cross_count; ++c) {
+    const std::uint32_t p = s.cross[c], j = second[p];
+    s.cross_halo[c] = j < flowing ? s.scratch[j] : kNone;
+    if (j >= flowing) continue;
+    const std::uint32_t k = cursor[owner(j)]++;
+    s.mirror[k] = c;
+    s.mirror_halo[k] = s.scratch[first[p]];
+    s.mirror_history[k] = pairs_.tangential_displacement[p];
+  }
   s.halo_begin.resize(threads + 1);
   for (int t = 0; t <= threads; ++t)
     s.halo_begin[t] = static_cast<std::uint32_t>(
         std::lower_bound(s.halo_grain.begin(), s.halo_grain.end(), s.grain_begin[t]) -
         s.halo_grain.begin());
+  // Each wall grain's cross pairs in pair order: a counting sort by wall grain.
+  const std::size_t walls = n - flowing;
+  s.wall_start.assign(walls + 1, 0);
+  for (const std::uint32_t p : s.cross)
+    if (second[p] >= flowing) ++s.wall_start[second[p] - flowing + 1];
+  for (std::size_t w = 0; w < walls; ++w) s.wall_start[w + 1] += s.wall_start[w];
+  cursor.assign(s.wall_start.begin(), s.wall_start.end() - 1);
+  s.wall_cross.resize(s.wall_start[walls]);
+  s.top_cross.clear();
+  for (std::uint32_t c = 0; c < cross_count; ++c) {
+    const std::uint32_t j = second[s.cross[c]];
+    if (j < flowing) continue;
+    s.wall_cross[cursor[j - flowing]++] = c;
+    if (j >= grains_.top_begin) s.top_cross.push_back(c);
+  }
   s.tally.resize(threads);
   s.planned_build = pairs_.builds;
   s.planned_threads = threads;
@@ -294,66 +330,39 @@ void Simulation::copy_halo(int chunk) {
 
 namespace {
 
-/// A grain's force from the cross pairs on it (`incoming` entries [begin, end)), summed in
-/// pair order as the single pass adds them, from +0.
+/// The mirrored pairs [begin, end) of one thread: each pair's share on its second grain, one
+/// of the thread's own, from the first grain's copy and the thread's copy of the history,
+/// added in pair order onto forces that start from +0. Not counted: the pair's owner counts
+/// it.
 template <bool kFriction>
-[[gnu::always_inline]] inline void incoming_forces(
-    const std::uint32_t* __restrict incoming, std::uint32_t begin, std::uint32_t end,
-    const detail::CrossContribution* __restrict contribution, double radius, double& fx,
-    double& fy, double& torque) {
-  double sx = 0.0, sy = 0.0, st = 0.0;
-  for (std::uint32_t e = begin; e < end; ++e) {
-    const detail::CrossContribution& c = contribution[incoming[e]];
-    sx += c.fx;
-    sy += c.fy;
-    if constexpr (kFriction) st -= radius * c.tangential;
-  }
-  fx = sx, fy = sy, torque = st;
-}
-
-/// Phase 1 of the threaded stage: the contributions of one thread's cross pairs [begin, end),
-/// kept (zeros where the grains do not touch: a sum from +0 never holds -0, so adding a zero
-/// changes no bit). Another thread's grain is read from its copy, a wall's from the columns.
-template <bool kFriction>
-void cross_pair_contributions(
+void mirrored_pair_forces(
     const double* __restrict x, const double* __restrict y, const double* __restrict vx,
     const double* __restrict vy, const double* __restrict omega, const double* __restrict radius,
-    const std::uint32_t* __restrict first, const std::uint32_t* __restrict second,
-    const double* __restrict damping, double* __restrict history,
-    const std::uint32_t* __restrict cross, const std::uint32_t* __restrict cross_halo,
+    double* __restrict fx, double* __restrict fy, double* __restrict torque,
+    const std::uint32_t* __restrict second, const double* __restrict damping,
+    const std::uint32_t* __restrict cross, const std::uint32_t* __restrict mirror,
+    const std::uint32_t* __restrict mirror_halo, double* __restrict mirror_history,
     const detail::HaloGrain* __restrict halo, std::size_t begin, std::size_t end,
-    detail::CrossContribution* __restrict contribution, double length, double dt,
-    std::size_t top_begin, const ContactConstants law, detail::OverlapTally& tally_out) {
-  constexpr std::uint32_t kNone = detail::ThreadedPairs::kNone;
-  detail::OverlapTally tally;  // local: the threads' tallies share a cache line
+    double length, double dt, const ContactConstants law) {
   PairContribution c;
   for (std::size_t k = begin; k < end; ++k) {
-    const std::uint32_t p = cross[k], i = first[p], j = second[p], h = cross_halo[k];
-    const bool touching =
-        h != kNone
-            ? contribution_with<kFriction>(x, y, vx, vy, omega, radius, i, CopiedGrain{&halo[h]},
-                                           false, length, dt, law, damping[p], history[p], c)
-            : contribution_with<kFriction>(x, y, vx, vy, omega, radius, i,
-                                           ColumnGrain{x, y, vx, vy, omega, radius, j},
-                                           j >= top_begin, length, dt, law, damping[p],
-                                           history[p], c);
-    if (!touching) {
-      contribution[k] = {0.0, 0.0, 0.0, 0.0};
+    const std::uint32_t p = cross[mirror[k]], j = second[p];
+    if (!contribution_with<kFriction>(CopiedGrain{&halo[mirror_halo[k]]},
+                                      ColumnGrain{x, y, vx, vy, omega, radius, j}, false, length,
+                                      dt, law, damping[p], mirror_history[k], c))
       continue;
-    }
-    // wall_damping is 0 unless damps_wall: it adds nothing to the sum.
-    contribution[k] = {c.fx, c.fy, c.tangential, c.wall_damping};
-    tally.add(c.relative_overlap);
+    if constexpr (kFriction) torque[j] -= radius[j] * c.tangential;
+    fx[j] += c.fx;
+    fy[j] += c.fy;
   }
-  tally_out.merge(tally);
 }
 
-/// Phase 2: one thread's owned grains [grain_begin, grain_end) and their pairs [pair_begin,
-/// pair_end), whose cross pairs are [cross_begin, ...) of phase 1. A grain's incoming cross
-/// pairs have first grains numbered below the range, so they come first in pair order; then
-/// the single pass's loop, where a cross pair adds its kept contribution to its first grain
-/// only. Every column a plain __restrict parameter, as in contact_forces_single_pass: with
-/// the columns reached through structures the loop ran 26% slower.
+/// One thread's owned grains [.., grain_end) and their pairs [pair_begin, pair_end), whose
+/// cross pairs are [cross_begin, ...): the single pass's loop, where a cross pair reads its
+/// second grain from the copy (or a wall grain from the columns, its share kept for the
+/// walls' sums) and adds to its first grain only. Every column a plain __restrict
+/// parameter, as in contact_forces_single_pass: with the columns reached through structures
+/// the loop ran 26% slower.
 template <bool kFriction>
 void owned_pair_forces(
     const double* __restrict x, const double* __restrict y, const double* __restrict vx,
@@ -361,24 +370,40 @@ void owned_pair_forces(
     double* __restrict fx, double* __restrict fy, double* __restrict torque,
     const std::uint32_t* __restrict first, const std::uint32_t* __restrict second,
     const double* __restrict damping, double* __restrict history,
-    const std::uint32_t* __restrict incoming_start, const std::uint32_t* __restrict incoming,
-    const detail::CrossContribution* __restrict contribution, std::uint32_t grain_begin,
-    std::uint32_t grain_end, std::size_t pair_begin, std::size_t pair_end,
-    std::size_t cross_begin, double length, double dt, std::size_t top_begin,
-    const ContactConstants law, detail::OverlapTally& tally_out) {
-  for (std::uint32_t k = grain_begin; k < grain_end; ++k)
-    incoming_forces<kFriction>(incoming, incoming_start[k], incoming_start[k + 1], contribution,
-                               radius[k], fx[k], fy[k], torque[k]);
+    const std::uint32_t* __restrict cross_halo, const detail::HaloGrain* __restrict halo,
+    detail::CrossContribution* __restrict contribution, std::uint32_t grain_end,
+    std::size_t pair_begin, std::size_t pair_end, std::size_t cross_begin, double length,
+    double dt, std::size_t top_begin, const ContactConstants law,
+    detail::OverlapTally& tally_out) {
+  constexpr std::uint32_t kNone = detail::ThreadedPairs::kNone;
   std::size_t next_cross = cross_begin;
   detail::OverlapTally tally;  // local: the threads' tallies share a cache line
   PairContribution c;
   for (std::size_t p = pair_begin; p < pair_end; ++p) {
     const std::uint32_t i = first[p], j = second[p];
-    if (j >= grain_end) {  // a cross pair, computed in phase 1
-      const detail::CrossContribution& kept = contribution[next_cross++];
-      if constexpr (kFriction) torque[i] -= radius[i] * kept.tangential;
-      fx[i] -= kept.fx;
-      fy[i] -= kept.fy;
+    if (j >= grain_end) {  // a cross pair
+      const std::size_t k = next_cross++;
+      const std::uint32_t h = cross_halo[k];
+      const ColumnGrain self{x, y, vx, vy, omega, radius, i};
+      bool touching;
+      if (h != kNone) {
+        touching = contribution_with<kFriction>(self, CopiedGrain{&halo[h]}, false, length, dt,
+                                                law, damping[p], history[p], c);
+      } else {
+        touching = contribution_with<kFriction>(self, ColumnGrain{x, y, vx, vy, omega, radius, j},
+                                                j >= top_begin, length, dt, law, damping[p],
+                                                history[p], c);
+        // Zeros where the grains do not touch: a sum from +0 never holds -0, so adding a
+        // zero changes no bit. wall_damping is 0 unless damps_wall.
+        contribution[k] = touching ? detail::CrossContribution{c.fx, c.fy, c.tangential,
+                                                               c.wall_damping}
+                                   : detail::CrossContribution{0.0, 0.0, 0.0, 0.0};
+      }
+      if (!touching) continue;
+      if constexpr (kFriction) torque[i] -= radius[i] * c.tangential;
+      fx[i] -= c.fx;
+      fy[i] -= c.fy;
+      tally.add(c.relative_overlap);
       continue;
     }
     if (!pair_contribution<kFriction>(x, y, vx, vy, omega, radius, i, j, length, dt, top_begin,
@@ -404,28 +429,35 @@ void Simulation::compute_contact_forces_threaded() {
   GrainState& g = grains_;
   const int chunks = team_->size();
   team_->run(chunks, [&](int chunk, std::size_t, std::size_t) {
-    s.tally[chunk] = {};
-    cross_pair_contributions<kFriction>(
+    const std::uint32_t begin = s.grain_begin[chunk], end = s.grain_begin[chunk + 1];
+    std::fill(g.fx.begin() + begin, g.fx.begin() + end, 0.0);
+    std::fill(g.fy.begin() + begin, g.fy.begin() + end, 0.0);
+    std::fill(g.torque.begin() + begin, g.torque.begin() + end, 0.0);
+    mirrored_pair_forces<kFriction>(
         g.x.data(), g.y.data(), g.vx.data(), g.vy.data(), g.omega.data(), g.radius.data(),
-        pairs_.first.data(), pairs_.second.data(), pair_damping_.data(),
-        pairs_.tangential_displacement.data(), s.cross.data(), s.cross_halo.data(),
-        s.halo.data(), s.cross_begin[chunk], s.cross_begin[chunk + 1], s.contribution.data(),
-        length_, dt_, g.top_begin, contact_, s.tally[chunk]);
-  });
-  team_->run(chunks, [&](int chunk, std::size_t, std::size_t) {
+        g.fx.data(), g.fy.data(), g.torque.data(), pairs_.second.data(), pair_damping_.data(),
+        s.cross.data(), s.mirror.data(), s.mirror_halo.data(), s.mirror_history.data(),
+        s.halo.data(), s.mirror_begin[chunk], s.mirror_begin[chunk + 1], length_, dt_, contact_);
+    s.tally[chunk] = {};
     owned_pair_forces<kFriction>(
         g.x.data(), g.y.data(), g.vx.data(), g.vy.data(), g.omega.data(), g.radius.data(),
         g.fx.data(), g.fy.data(), g.torque.data(), pairs_.first.data(), pairs_.second.data(),
-        pair_damping_.data(), pairs_.tangential_displacement.data(), s.incoming_start.data(),
-        s.incoming.data(), s.contribution.data(), s.grain_begin[chunk], s.grain_begin[chunk + 1],
-        s.pair_begin[chunk], s.pair_begin[chunk + 1], s.cross_begin[chunk], length_, dt_,
-        g.top_begin, contact_, s.tally[chunk]);
+        pair_damping_.data(), pairs_.tangential_displacement.data(), s.cross_halo.data(),
+        s.halo.data(), s.contribution.data(), end, s.pair_begin[chunk], s.pair_begin[chunk + 1],
+        s.cross_begin[chunk], length_, dt_, g.top_begin, contact_, s.tally[chunk]);
   });
-  // The wall grains are nobody's: their pairs are all cross pairs.
-  for (std::size_t w = g.flowing; w < g.size(); ++w)
-    incoming_forces<kFriction>(s.incoming.data(), s.incoming_start[w], s.incoming_start[w + 1],
-                               s.contribution.data(), g.radius[w], g.fx[w], g.fy[w],
-                               g.torque[w]);
+  // The wall grains are nobody's: their shares, summed in pair order from +0.
+  for (std::size_t w = g.flowing; w < g.size(); ++w) {
+    double sx = 0.0, sy = 0.0, st = 0.0;
+    for (std::uint32_t e = s.wall_start[w - g.flowing]; e < s.wall_start[w - g.flowing + 1];
+         ++e) {
+      const detail::CrossContribution& c = s.contribution[s.wall_cross[e]];
+      sx += c.fx;
+      sy += c.fy;
+      if constexpr (kFriction) st -= g.radius[w] * c.tangential;
+    }
+    g.fx[w] = sx, g.fy[w] = sy, g.torque[w] = st;
+  }
   // Counts and maxima do not depend on the order (nor whether the overlaps' sum is a NaN).
   detail::OverlapTally total;
   for (const detail::OverlapTally& tally : s.tally) total.merge(tally);

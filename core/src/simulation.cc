@@ -355,6 +355,8 @@ void Simulation::set_threads(int threads) {
   if (threads < 1) throw std::invalid_argument("numerics.threads: must be >= 1");
   if (threads == this->threads()) return;
   team_ = threads > 1 ? std::make_unique<detail::ThreadTeam>(threads) : nullptr;
+  // A plan's copies of the tangential history go stale while another count steps.
+  threaded_pairs_.planned_threads = 0;
 }
 
 int Simulation::threads() const { return team_ ? team_->size() : 1; }

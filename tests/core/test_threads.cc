@@ -59,6 +59,22 @@ TEST(Threads, SwitchingTheThreadCountMidRunChangesNothing) {
   EXPECT_EQ(one.state_hash(), switched.state_hash());
 }
 
+TEST(Threads, SwitchingBackAndForthBetweenBuildsChangesNothing) {
+  // Two threads keep their own copies of the history of the pairs that cross ranges; steps
+  // on one thread in between, with no neighbour build to make a new plan, must not leave
+  // those copies behind.
+  const SystemSetup setup = sheared_packing(0.4, 0.0);
+  Simulation one(setup), switched(setup);
+  one.advance(1200);
+  const std::uint64_t builds = switched.pairs().builds;
+  for (int s = 0; s < 24; ++s) {
+    switched.set_threads(s % 2 == 0 ? 2 : 1);
+    switched.advance(50);
+  }
+  EXPECT_GT(switched.pairs().builds, builds) << "the run must rebuild its neighbour list";
+  EXPECT_EQ(one.state_hash(), switched.state_hash());
+}
+
 TEST(Threads, PlaneShearSceneIsTheSameOnOneAndTwoThreads) {
   // The scene path too (numerics.threads of the scene; random deposit, loose preparation).
   SimulationDef def;

@@ -37,7 +37,8 @@ struct HaloGrain {
   double x, y, vx, vy, omega, radius;
 };
 
-// What a cross pair adds (to its second grain; minus that to its first).
+// What a pair with a wall grain adds to the wall grain (minus that to its flowing grain),
+// kept for the walls' sums.
 struct CrossContribution {
   double fx, fy, tangential, wall_damping;
 };
@@ -63,8 +64,10 @@ struct OverlapTally {
 // The threaded force stage's plan (contact_forces.cc), made again at each neighbour build:
 // each thread owns a range of flowing grains (and integrates them: the predictor and the
 // corrector use the same ranges) and the pairs whose first grain it owns. A pair whose
-// second grain it does not own (another thread's, or a wall's) is a cross pair: its
-// contribution is computed first, kept, and added by each grain's owner in pair order.
+// second grain it does not own (another thread's, or a wall's) is a cross pair. Its owner
+// adds it to the first grain; the second grain's owner computes it again from the copies
+// (a mirrored pair) and adds it to the second grain, before its own pairs as in pair order;
+// a wall's share is kept and summed after the threads.
 struct ThreadedPairs {
   static constexpr std::uint32_t kNone = ~std::uint32_t{0};
   std::vector<std::uint32_t> grain_begin;  // per thread, + 1 (the last is `flowing`)
@@ -72,17 +75,23 @@ struct ThreadedPairs {
   std::vector<std::uint32_t> cross_begin;  // per thread, + 1: its cross pairs in `cross`
   std::vector<std::uint32_t> cross;        // pair index of each cross pair, ascending
   std::vector<std::uint32_t> cross_halo;   // per cross pair: its second grain's copy, or kNone
-  std::vector<CrossContribution> contribution;  // per cross pair
-  std::vector<std::uint32_t> incoming_start;    // per grain, + 1: its entries in `incoming`
-  std::vector<std::uint32_t> incoming;          // cross pairs on each second grain, in order
+  std::vector<CrossContribution> contribution;  // per cross pair; set for a wall's only
+  std::vector<std::uint32_t> mirror_begin;      // per thread, + 1: its mirrored pairs
+  std::vector<std::uint32_t> mirror;            // cross pair of each mirrored pair, ascending
+  std::vector<std::uint32_t> mirror_halo;       // per mirrored pair: its first grain's copy
+  // Per mirrored pair, the second grain owner's own copy of the tangential history: updated
+  // as the pair's owner updates the pair's, so that no thread writes what another reads.
+  std::vector<double> mirror_history;
+  std::vector<std::uint32_t> wall_start;        // per wall grain, + 1: its entries in wall_cross
+  std::vector<std::uint32_t> wall_cross;        // cross pairs on each wall grain, in order
   std::vector<std::uint32_t> top_cross;         // cross pairs with a top-wall grain, in order
   std::vector<std::uint32_t> halo_grain;        // per copy: its grain, ascending
   std::vector<std::uint32_t> halo_begin;        // per thread, + 1: the copies of its grains
   std::vector<HaloGrain> halo;
   std::vector<std::uint32_t> scratch;           // per grain, for the counting sort and copies
-  std::vector<OverlapTally> tally;              // per thread, over both phases
+  std::vector<OverlapTally> tally;              // per thread
   std::uint64_t planned_build = ~std::uint64_t{0};
-  int planned_threads = 0;
+  int planned_threads = 0;  // 0: no plan (the history copies are stale after one thread)
   bool halo_copied = false;  // by this step's predictor, for this plan
 };
 }  // namespace detail

@@ -227,13 +227,31 @@ void Simulation::plan_threaded_pairs() {
   const auto flowing = static_cast<std::uint32_t>(grains_.flowing);
   const std::uint32_t* first = pairs_.first.data();
   const std::uint32_t* second = pairs_.second.data();
-  // Owned ranges with equal numbers of pairs, each grain's run of pairs (the list is sorted
-  // by first grain, and a first grain is always a flowing one) kept in one thread.
+  // Owned ranges with equal shares of the force stage's cost, each grain's run of pairs (the
+  // list is sorted by first grain, and a first grain is always a flowing one) kept in one
+  // thread. A pair whose grains touch costs kTouchingCost times one that does not (the
+  // contact law, and the velocities and forces of both grains): in the 64 000-grain cell
+  // sheared to strain 20, the upper half holds 1.5 times the contacts of the lower half, and
+  // equal numbers of pairs gave its thread a 1.33 times longer force stage.
+  constexpr double kTouchingCost = 10;
+  {
+    const GrainState& g = grains_;
+    s.cost.resize(m + 1);
+    s.cost[0] = 0;
+    for (std::size_t p = 0; p < m; ++p) {
+      const std::uint32_t i = first[p], j = second[p];
+      const double dx = periodic_dx(g.x[j] - g.x[i], length_), dy = g.y[j] - g.y[i];
+      const double reach = g.radius[i] + g.radius[j];
+      s.cost[p + 1] = s.cost[p] + (dx * dx + dy * dy < reach * reach ? kTouchingCost : 1.0);
+    }
+  }
   s.grain_begin.assign(threads + 1, flowing);
   s.pair_begin.assign(threads + 1, static_cast<std::uint32_t>(m));
   s.grain_begin[0] = s.pair_begin[0] = 0;
   for (int t = 1; t < threads; ++t) {
-    const std::size_t target = m * t / threads;
+    const double share = s.cost[m] * t / threads;
+    const auto target = static_cast<std::size_t>(
+        std::lower_bound(s.cost.begin() + 1, s.cost.end(), share) - (s.cost.begin() + 1));
     const std::uint32_t grain = std::max(target < m ? first[target] : flowing, s.grain_begin[t - 1]);
     s.grain_begin[t] = grain;
     s.pair_begin[t] = static_cast<std::uint32_t>(std::lower_bound(first, first + m, grain) - first);

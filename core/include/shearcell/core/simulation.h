@@ -89,6 +89,7 @@ struct ThreadedPairs {
   std::vector<std::uint32_t> halo_begin;        // per thread, + 1: the copies of its grains
   std::vector<HaloGrain> halo;
   std::vector<std::uint32_t> scratch;           // per grain, for the counting sort and copies
+  std::vector<double> cost;                     // per pair, + 1: the cost of the pairs before
   std::vector<OverlapTally> tally;              // per thread
   std::uint64_t planned_build = ~std::uint64_t{0};
   int planned_threads = 0;  // 0: no plan (the history copies are stale after one thread)

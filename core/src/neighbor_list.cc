@@ -11,7 +11,7 @@
 namespace shearcell {
 
 void NeighborList::build(const GrainState& grains, double length, double skin_width,
-                         double shear_offset, double height) {
+                         double shear_offset, double height, detail::ThreadTeam* team) {
   skin = skin_width;
   reference_offset = shear_offset;
   reference_height = height;
@@ -67,51 +67,102 @@ void NeighborList::build(const GrainState& grains, double length, double skin_wi
     old_keys_[p] = (std::uint64_t{first[p]} << 32) | second[p];
   old_history_.swap(tangential_displacement);
 
-  keys_.clear();
-  const std::size_t flowing = grains.flowing;
-  auto consider = [&](std::uint32_t i, std::uint32_t j) {
-    if (i >= flowing && j >= flowing) return;  // two wall grains never interact
-    const double dx = periodic_dx(grains.x[j] - grains.x[i], length);
-    const double dy = grains.y[j] - grains.y[i];
-    const double reach = grains.radius[i] + grains.radius[j] + skin;
-    if (dx * dx + dy * dy >= reach * reach) return;
-    const auto [a, b] = std::minmax(i, j);
-    keys_.push_back((std::uint64_t{a} << 32) | b);
-  };
-  // Half stencil: own cell (pairs once), then right, upper-left, up, upper-right.
-  static constexpr int kStencil[4][2] = {{1, 0}, {-1, 1}, {0, 1}, {1, 1}};
-  for (int cy = 0; cy < ny; ++cy) {
-    for (int cx = 0; cx < nx; ++cx) {
-      const std::size_t c = static_cast<std::size_t>(cy) * nx + cx;
-      for (std::uint32_t a = cell_start_[c]; a < cell_start_[c + 1]; ++a) {
-        const std::uint32_t i = cell_grains_[a];
-        for (std::uint32_t b = a + 1; b < cell_start_[c + 1]; ++b) consider(i, cell_grains_[b]);
-        for (const auto& s : kStencil) {
-          const int ox = (cx + s[0] + nx) % nx;
-          const int oy = cy + s[1];
-          if (oy >= ny) continue;
-          const std::size_t o = static_cast<std::size_t>(oy) * nx + ox;
-          for (std::uint32_t b = cell_start_[o]; b < cell_start_[o + 1]; ++b)
-            consider(i, cell_grains_[b]);
+  // Each flowing grain i's pairs (i, j > i), from the 3 x 3 cells around its own, sorted by
+  // j: grains in index order give the list in (first, second) order without sorting it. A
+  // pair whose first grain is a wall's would join two wall grains, which never interact.
+  // The candidates' positions and radii are read from copies in cell order (contiguous per
+  // cell), and kept without a branch: which candidates are numbered above i, and which are
+  // in reach, follow no pattern a branch predictor could learn (the branches took most of a
+  // build at 16 000 grains).
+  // With a team, each thread lists the pairs of one range of first grains, and merges them
+  // with the old list: the same list as one thread's.
+  cell_x_.resize(n), cell_y_.resize(n), cell_radius_.resize(n);
+  std::uint32_t fullest = 0;
+  for (std::size_t c = 0; c < cells; ++c)
+    fullest = std::max(fullest, cell_start_[c + 1] - cell_start_[c]);
+  for (std::size_t b = 0; b < n; ++b) {
+    const std::uint32_t k = cell_grains_[b];
+    cell_x_[b] = grains.x[k], cell_y_[b] = grains.y[k], cell_radius_[b] = grains.radius[k];
+  }
+  const int chunks = team ? team->size() : 1;
+  chunk_keys_.resize(chunks);
+  chunk_found_.resize(chunks);
+  const auto flowing = static_cast<std::uint32_t>(grains.flowing);
+  const double half_length = 0.5 * length;
+  const auto list_range = [&](int chunk, std::size_t range_begin, std::size_t range_end) {
+    // Local vectors: the threads' vectors lie side by side, and a push_back on each would
+    // bounce their shared cache line between cores.
+    std::vector<std::uint64_t> keys;
+    keys.swap(chunk_keys_[chunk]);
+    keys.clear();
+    std::vector<std::uint32_t>& found_buffer = chunk_found_[chunk];
+    found_buffer.resize(9 * std::size_t{fullest} + 1);
+    std::uint32_t* found = found_buffer.data();
+    for (auto i = static_cast<std::uint32_t>(range_begin); i < range_end; ++i) {
+      const std::uint32_t cell = grain_cell_[i];
+      const int cx = static_cast<int>(cell % nx), cy = static_cast<int>(cell / nx);
+      const double xi = grains.x[i], yi = grains.y[i], ri = grains.radius[i];
+      std::size_t count = 0;
+      const auto scan = [&](std::uint32_t begin, std::uint32_t end) {
+        for (std::uint32_t b = begin; b < end; ++b) {
+          const std::uint32_t j = cell_grains_[b];
+          double dx = cell_x_[b] - xi;  // periodic_dx as selects
+          dx = dx > half_length ? dx - length : dx;
+          dx = dx < -half_length ? dx + length : dx;
+          const double dy = cell_y_[b] - yi;
+          const double reach = ri + cell_radius_[b] + skin;
+          found[count] = j;
+          count += static_cast<std::size_t>((j > i) & (dx * dx + dy * dy < reach * reach));
+        }
+      };
+      // The three cells of a row are contiguous in cell order but where the row wraps.
+      for (int oy = std::max(cy - 1, 0); oy <= std::min(cy + 1, ny - 1); ++oy) {
+        const std::size_t row = static_cast<std::size_t>(oy) * nx;
+        if (cx == 0) {
+          scan(cell_start_[row], cell_start_[row + 2]);
+          scan(cell_start_[row + nx - 1], cell_start_[row + nx]);
+        } else if (cx == nx - 1) {
+          scan(cell_start_[row], cell_start_[row + 1]);
+          scan(cell_start_[row + nx - 2], cell_start_[row + nx]);
+        } else {
+          scan(cell_start_[row + cx - 1], cell_start_[row + cx + 2]);
         }
       }
+      std::sort(found, found + count);
+      for (std::size_t k = 0; k < count; ++k) keys.push_back((std::uint64_t{i} << 32) | found[k]);
     }
-  }
-  std::sort(keys_.begin(), keys_.end());
+    keys.swap(chunk_keys_[chunk]);
+  };
+  if (team)
+    team->run(flowing, list_range);
+  else
+    list_range(0, 0, flowing);
 
   // Merge: old and new keys are both sorted.
-  const std::size_t m = keys_.size();
+  chunk_offset_.assign(chunks + 1, 0);
+  for (int c = 0; c < chunks; ++c) chunk_offset_[c + 1] = chunk_offset_[c] + chunk_keys_[c].size();
+  const std::size_t m = chunk_offset_[chunks];
   first.resize(m);
   second.resize(m);
-  tangential_displacement.assign(m, 0.0);
-  std::size_t q = 0;
-  for (std::size_t p = 0; p < m; ++p) {
-    const std::uint64_t key = keys_[p];
-    first[p] = static_cast<std::uint32_t>(key >> 32);
-    second[p] = static_cast<std::uint32_t>(key & 0xffffffffu);
-    while (q < old_keys_.size() && old_keys_[q] < key) ++q;
-    if (q < old_keys_.size() && old_keys_[q] == key) tangential_displacement[p] = old_history_[q];
-  }
+  tangential_displacement.resize(m);
+  const auto merge_range = [&](int chunk, std::size_t, std::size_t) {
+    const std::vector<std::uint64_t>& keys = chunk_keys_[chunk];
+    if (keys.empty()) return;
+    std::size_t q = static_cast<std::size_t>(
+        std::lower_bound(old_keys_.begin(), old_keys_.end(), keys.front()) - old_keys_.begin());
+    for (std::size_t k = 0, p = chunk_offset_[chunk]; k < keys.size(); ++k, ++p) {
+      const std::uint64_t key = keys[k];
+      first[p] = static_cast<std::uint32_t>(key >> 32);
+      second[p] = static_cast<std::uint32_t>(key & 0xffffffffu);
+      while (q < old_keys_.size() && old_keys_[q] < key) ++q;
+      tangential_displacement[p] =
+          q < old_keys_.size() && old_keys_[q] == key ? old_history_[q] : 0.0;
+    }
+  };
+  if (team)
+    team->run(chunks, merge_range);
+  else
+    merge_range(0, 0, 1);
 
   reference_x.assign(grains.x.begin(), grains.x.end());
   reference_y.assign(grains.y.begin(), grains.y.end());

@@ -342,7 +342,7 @@ void Simulation::update_neighbors() {
   // With threads, each checks the grains it owns (parallel_over_grains).
   if (!pairs_.needs_rebuild(grains_, length_, offset, team_.get(), owned_ranges())) return;
   try {
-    pairs_.build(grains_, length_, numerics_.skin, offset, height);
+    pairs_.build(grains_, length_, numerics_.skin, offset, height, team_.get());
   } catch (const std::range_error& e) {  // grains flung out of any sensible grid
     blow_up(e.what());
   }

@@ -24,3 +24,5 @@ foreach(name IN LISTS SHEARCELL_CORE_TESTS)
   target_link_libraries(${name} PRIVATE shearcell::core GTest::gtest_main)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endforeach()
+# The threaded neighbour build is tested against the serial one on a team of its own.
+target_include_directories(test_neighbor_list PRIVATE ${PROJECT_SOURCE_DIR}/core/src)

@@ -1,5 +1,6 @@
 // The cell-list Verlet list finds exactly the pairs a brute-force search finds (periodic
-// along x, wall-wall pairs excluded), and a rebuild keeps the history of surviving pairs.
+// along x, wall-wall pairs excluded), in (first, second) order, whatever the threads that
+// build it, and a rebuild keeps the history of surviving pairs.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -15,6 +16,7 @@
 #include "shearcell/core/plane_shear.h"
 #include "shearcell/core/simulation.h"
 #include "sheared_packing.h"
+#include "thread_team.h"
 
 namespace shearcell {
 namespace {
@@ -56,6 +58,9 @@ TEST(NeighborList, MatchesBruteForce) {
     std::set<std::pair<std::uint32_t, std::uint32_t>> found;
     for (std::size_t p = 0; p < list.size(); ++p) {
       ASSERT_LT(list.first[p], list.second[p]);
+      if (p > 0)  // the force loop and the history merge need the (first, second) order
+        ASSERT_LT(std::make_pair(list.first[p - 1], list.second[p - 1]),
+                  std::make_pair(list.first[p], list.second[p]));
       found.insert({list.first[p], list.second[p]});
     }
     EXPECT_EQ(found.size(), list.size()) << "duplicate pairs";
@@ -91,6 +96,36 @@ TEST(NeighborList, RebuildCarriesHistoryOfSurvivingPairs) {
     }
   }
   EXPECT_GT(carried, list.size() / 2);
+}
+
+TEST(NeighborList, AnyTeamBuildsTheSameListWithTheSameHistory) {
+  // Each thread lists the pairs of a range of first grains and merges them with the old
+  // list; the concatenation must be one thread's list, pair for pair, history included.
+  // 40 threads on 400 grains: ranges of 10 grains, some of whose pairs all reach beyond.
+  const double length = 12.3;
+  std::vector<NeighborList> lists;
+  for (const int threads : {1, 2, 3, 40}) {
+    GrainState g = random_grains(400, 40, length, 20.0, 9);
+    std::unique_ptr<detail::ThreadTeam> team;
+    if (threads > 1) team = std::make_unique<detail::ThreadTeam>(threads);
+    NeighborList list;
+    list.build(g, length, 0.3, 0, 0, team.get());
+    for (std::size_t p = 0; p < list.size(); ++p)
+      list.tangential_displacement[p] = 1.0 + static_cast<double>(p);
+    std::mt19937_64 rng(4);
+    for (std::size_t i = 0; i < g.flowing; ++i) {
+      g.x[i] = std::fmod(g.x[i] + 0.5 * (draw_unit(rng) - 0.5) + length, length);
+      g.y[i] += 0.5 * (draw_unit(rng) - 0.5);
+    }
+    list.build(g, length, 0.3, 0, 0, team.get());
+    lists.push_back(std::move(list));
+  }
+  ASSERT_GT(lists[0].size(), 500u);
+  for (std::size_t k = 1; k < lists.size(); ++k) {
+    EXPECT_EQ(lists[k].first, lists[0].first) << "team " << k;
+    EXPECT_EQ(lists[k].second, lists[0].second) << "team " << k;
+    EXPECT_EQ(lists[k].tangential_displacement, lists[0].tangential_displacement) << "team " << k;
+  }
 }
 
 TEST(NeighborList, RebuildTriggeredByHalfSkinDisplacement) {

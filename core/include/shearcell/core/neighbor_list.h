@@ -32,9 +32,10 @@ class ThreadTeam;  // core/src/thread_team.h
 class NeighborList {
  public:
   /// Rebuilds the pair list. Pairs of two wall grains are never listed. `shear_offset` and
-  /// `height`: the top wall's x offset and H now (0 and 0 without shearing walls).
+  /// `height`: the top wall's x offset and H now (0 and 0 without shearing walls). On `team`
+  /// when given: the same list.
   void build(const GrainState& grains, double length, double skin, double shear_offset = 0,
-             double height = 0);
+             double height = 0, detail::ThreadTeam* team = nullptr);
   /// True when a pair left out may have come into contact since the last build (see above);
   /// `shear_offset` the top wall's offset now. The check runs on `team` when given: thread k
   /// checks grains [owned[k], owned[k + 1]) when `owned` is given (the last thread the walls
@@ -57,8 +58,12 @@ class NeighborList {
  private:
   // Scratch reused across builds (no allocation once warm).
   std::vector<std::uint32_t> cell_start_, cell_grains_, grain_cell_;
-  std::vector<std::uint64_t> keys_, old_keys_;
+  std::vector<std::uint64_t> old_keys_;
   std::vector<std::uint32_t> order_;
+  std::vector<double> cell_x_, cell_y_, cell_radius_;  // the grains' in cell order
+  std::vector<std::vector<std::uint64_t>> chunk_keys_;  // per thread: its grains' pairs
+  std::vector<std::vector<std::uint32_t>> chunk_found_;  // per thread: one grain's neighbours
+  std::vector<std::size_t> chunk_offset_;                // per thread, + 1: its pairs' start
   std::vector<double> old_history_;
   mutable std::vector<double> chunk_largest_move2_;  // needs_rebuild's per-thread maxima
 };

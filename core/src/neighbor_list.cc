@@ -70,10 +70,11 @@ void NeighborList::build(const GrainState& grains, double length, double skin_wi
   // Each flowing grain i's pairs (i, j > i), from the 3 x 3 cells around its own, sorted by
   // j: grains in index order give the list in (first, second) order without sorting it. A
   // pair whose first grain is a wall's would join two wall grains, which never interact.
-  // The candidates' positions and radii are read from copies in cell order (contiguous per
-  // cell), and kept without a branch: which candidates are numbered above i, and which are
-  // in reach, follow no pattern a branch predictor could learn (the branches took most of a
-  // build at 16 000 grains).
+  // The candidates' positions and radii are read from copies in cell order, one scan per row
+  // of three cells, and kept without a branch: which candidates are numbered above i, and
+  // which are in reach, follow no pattern a branch predictor could learn. At 16 000 grains
+  // (bench_stages): with branches, cell by cell, 2.8 ms a build; without, 2.2 ms; by rows,
+  // 1.2 ms (2.6 ms for the former half stencil and sort of all keys).
   // With a team, each thread lists the pairs of one range of first grains, and merges them
   // with the old list: the same list as one thread's.
   cell_x_.resize(n), cell_y_.resize(n), cell_radius_.resize(n);

@@ -86,16 +86,24 @@ void ThreadTeam::run_erased(std::size_t count, const void* body, Erased call) {
   call_ = call;
   count_ = count;
   pending_.store(static_cast<int>(workers_.size()), std::memory_order_relaxed);
-  generation_.fetch_add(1, std::memory_order_release);  // publishes body_ and count_
-  generation_.notify_all();
+  // Publishes body_ and count_. Sequentially consistent, as the sleepers' count read next
+  // and its increment before a sleep: either a worker about to sleep is counted here, or
+  // its wait sees the new generation and does not sleep.
+  generation_.fetch_add(1, std::memory_order_seq_cst);
+  if (sleeping_workers_.load(std::memory_order_seq_cst) > 0) {
+    wakeups_.fetch_add(1, std::memory_order_relaxed);
+    generation_.notify_all();
+  }
   const auto [begin, end] = chunk(count, size(), 0);
   call(body, 0, begin, end);
   if (spin_then_yield([&] { return pending_.load(std::memory_order_acquire) == 0; }, spin_,
                       spin_longest_))
     return;
-  for (int left = pending_.load(std::memory_order_acquire); left != 0;
-       left = pending_.load(std::memory_order_acquire))
+  caller_sleeping_.store(true, std::memory_order_seq_cst);
+  for (int left = pending_.load(std::memory_order_seq_cst); left != 0;
+       left = pending_.load(std::memory_order_seq_cst))
     pending_.wait(left, std::memory_order_acquire);
+  caller_sleeping_.store(false, std::memory_order_relaxed);
 }
 
 void ThreadTeam::work(int index) {
@@ -105,15 +113,21 @@ void ThreadTeam::work(int index) {
     std::uint32_t now = seen;
     spin_then_yield([&] { return (now = generation_.load(std::memory_order_acquire)) != seen; },
                     spin, spin_longest_);
-    while (now == seen) {
-      generation_.wait(seen, std::memory_order_acquire);
-      now = generation_.load(std::memory_order_acquire);
+    if (now == seen) {
+      sleeping_workers_.fetch_add(1, std::memory_order_seq_cst);
+      while ((now = generation_.load(std::memory_order_seq_cst)) == seen)
+        generation_.wait(seen, std::memory_order_acquire);
+      sleeping_workers_.fetch_sub(1, std::memory_order_relaxed);
     }
     seen = now;
     if (stopping_.load()) return;
     const auto [begin, end] = chunk(count_, size(), index);
     call_(body_, index, begin, end);
-    if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) pending_.notify_one();
+    if (pending_.fetch_sub(1, std::memory_order_seq_cst) == 1 &&
+        caller_sleeping_.load(std::memory_order_seq_cst)) {
+      wakeups_.fetch_add(1, std::memory_order_relaxed);
+      pending_.notify_one();
+    }
   }
 }
 

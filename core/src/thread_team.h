@@ -42,6 +42,10 @@ class ThreadTeam {
                });
   }
 
+  /// Wake-up calls (futex notifies) made so far, for tests: one only when a thread of this
+  /// team sleeps.
+  std::uint64_t wakeups() const { return wakeups_.load(std::memory_order_relaxed); }
+
   /// Chunk k of [0, count) split in `chunks` parts.
   static std::pair<std::size_t, std::size_t> chunk(std::size_t count, int chunks, int k) {
     const std::size_t base = count / chunks, extra = count % chunks;
@@ -62,6 +66,14 @@ class ThreadTeam {
   std::atomic<std::uint32_t> generation_{0};  // bumped to start a round
   std::atomic<int> pending_{0};               // workers still busy in this round
   std::atomic<bool> stopping_{false};
+  // Threads of this team asleep on generation_ (workers) or pending_ (the caller). A notify
+  // is a system call only when one is: libstdc++'s std::atomic::notify counts the sleepers of
+  // a table shared by every atomic of the process, so with another team asleep in the
+  // process it made a futex call at each start and join (41 907 calls instead of 87 in one
+  // benchmark, 2 threads 10-15% slower with the cores far apart).
+  std::atomic<int> sleeping_workers_{0};
+  std::atomic<bool> caller_sleeping_{false};
+  std::atomic<std::uint64_t> wakeups_{0};
   // How long a thread spins before it yields (thread_team.cc): at most spin_longest_, and
   // spin_ for the caller at a join.
   const std::chrono::nanoseconds spin_longest_;

@@ -24,5 +24,7 @@ foreach(name IN LISTS SHEARCELL_CORE_TESTS)
   target_link_libraries(${name} PRIVATE shearcell::core GTest::gtest_main)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endforeach()
-# The threaded neighbour build is tested against the serial one on a team of its own.
+# The threaded neighbour build is tested against the serial one on a team of its own, and the
+# team itself is tested beside the threaded step.
 target_include_directories(test_neighbor_list PRIVATE ${PROJECT_SOURCE_DIR}/core/src)
+target_include_directories(test_threads PRIVATE ${PROJECT_SOURCE_DIR}/core/src)

@@ -11,9 +11,11 @@
 #include <numbers>
 #include <random>
 #include <stdexcept>
+#include <thread>
 
 #include "shearcell/core/simulation.h"
 #include "sheared_packing.h"
+#include "thread_team.h"
 
 namespace shearcell {
 namespace {
@@ -115,6 +117,30 @@ TEST(Threads, MoreThreadsThanGrainsAreTheSameAsOne) {
     by_threads[threads == 1 ? 0 : 1] = sim.state_hash();
   }
   EXPECT_EQ(by_threads[0], by_threads[1]);
+}
+
+TEST(ThreadTeam, ABusyTeamMakesNoWakeUpCallsWhileAnotherSleeps) {
+  // libstdc++'s std::atomic::notify counts the sleepers of a table shared by the whole
+  // process, so with another team asleep a notify at each start and join was a futex call
+  // each time, whether or not this team's threads slept. A team must wake up only its own
+  // sleepers. Rounds follow each other within microseconds, so the busy team's worker
+  // spins and hardly ever sleeps (after 250 us without work): even on a loaded machine far
+  // fewer than one round in ten needs a wake-up, against two calls per round before.
+  detail::ThreadTeam asleep(2), busy(2);
+  std::this_thread::sleep_for(std::chrono::milliseconds(20));  // its worker is asleep now
+  asleep.run(2, [](int, std::size_t, std::size_t) {});
+  // Its sleeping worker woken for its one round (and the caller too, if it fell asleep
+  // waiting for that worker to wake).
+  EXPECT_GE(asleep.wakeups(), 1u);
+  EXPECT_LE(asleep.wakeups(), 2u);
+  std::this_thread::sleep_for(std::chrono::milliseconds(20));  // and asleep again
+  std::atomic<int> sum{0};
+  const std::uint64_t before = busy.wakeups();
+  constexpr int kRounds = 2000;
+  for (int k = 0; k < kRounds; ++k)
+    busy.run(2, [&](int chunk, std::size_t, std::size_t) { sum += chunk + 1; });
+  EXPECT_EQ(sum.load(), 3 * kRounds);
+  EXPECT_LT(busy.wakeups() - before, static_cast<std::uint64_t>(kRounds / 10));
 }
 
 TEST(Threads, ZeroThreadsIsRefused) {

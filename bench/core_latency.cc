@@ -13,6 +13,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstdio>
+#include <memory>
 #include <thread>
 #include <vector>
 
@@ -58,8 +59,15 @@ double one_way_latency_ns(int a, int b, int rounds, int repeats) {
   return samples[samples.size() / 2];
 }
 
-/// Median over `repeats` of one ThreadTeam::run of two threads on an empty stage.
-double team_join_ns(int rounds, int repeats) {
+/// Median over `repeats` of one ThreadTeam::run of two threads on an empty stage; with
+/// `asleep` other teams of two asleep in the process (as a daemon's other runs would be).
+double team_join_ns(int rounds, int repeats, int asleep = 0) {
+  std::vector<std::unique_ptr<shearcell::detail::ThreadTeam>> others;
+  for (int k = 0; k < asleep; ++k) {
+    others.push_back(std::make_unique<shearcell::detail::ThreadTeam>(2));
+    others.back()->run(2, [](int, std::size_t, std::size_t) {});
+  }
+  if (asleep > 0) std::this_thread::sleep_for(std::chrono::milliseconds(50));  // they sleep
   shearcell::detail::ThreadTeam team(2);
   std::vector<double> samples;
   std::atomic<std::size_t> sink{0};
@@ -95,6 +103,11 @@ int main(int argc, char** argv) {
   // measurement then pins.
   std::printf("thread team of 2, one fork-join of an empty stage: %.0f ns (median of %d)\n",
               team_join_ns(rounds / 10, repeats), repeats);
+  // libstdc++'s std::atomic::notify shares its count of sleepers among all the atomics of
+  // the process: a team that notified at every round made a system call each time another
+  // team slept (docs/performance.md, Threads). Eight others make a shared entry likely.
+  std::printf("the same with 8 other teams asleep in the process: %.0f ns (median of %d)\n",
+              team_join_ns(rounds / 10, repeats, 8), repeats);
   std::printf("one-way cache-line latency, core %d <-> core %d: %.0f ns (median of %d)\n",
               cores[0], cores[1], one_way_latency_ns(cores[0], cores[1], rounds, repeats),
               repeats);

@@ -60,12 +60,14 @@ class ThreadTeam {
   void work(int index);
 
   std::vector<std::thread> workers_;
-  const void* body_ = nullptr;
+  // What the caller and the workers touch at every round, on one cache line of its own: a
+  // round then moves one line from core to core each way (a line shared with the caller's
+  // own spin_ cost 300-400 ns more per round, bench/core_latency).
+  alignas(64) const void* body_ = nullptr;
   Erased call_ = nullptr;
   std::size_t count_ = 0;
   std::atomic<std::uint32_t> generation_{0};  // bumped to start a round
   std::atomic<int> pending_{0};               // workers still busy in this round
-  std::atomic<bool> stopping_{false};
   // Threads of this team asleep on generation_ (workers) or pending_ (the caller). A notify
   // is a system call only when one is: libstdc++'s std::atomic::notify counts the sleepers of
   // a table shared by every atomic of the process, so with another team asleep in the
@@ -73,11 +75,12 @@ class ThreadTeam {
   // benchmark, 2 threads 10-15% slower with the cores far apart).
   std::atomic<int> sleeping_workers_{0};
   std::atomic<bool> caller_sleeping_{false};
+  std::atomic<bool> stopping_{false};
+  // How long a thread spins before it yields (thread_team.cc): at most spin_longest_ (read
+  // by all, written never), and spin_ for the caller at a join (the caller's alone).
+  alignas(64) const std::chrono::nanoseconds spin_longest_;
   std::atomic<std::uint64_t> wakeups_{0};
-  // How long a thread spins before it yields (thread_team.cc): at most spin_longest_, and
-  // spin_ for the caller at a join.
-  const std::chrono::nanoseconds spin_longest_;
-  std::chrono::nanoseconds spin_;
+  alignas(64) std::chrono::nanoseconds spin_;
 };
 
 }  // namespace shearcell::detail

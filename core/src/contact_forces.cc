@@ -94,7 +94,8 @@ template <bool kFriction, typename First, typename Other>
   out.fy = force.normal * ny;
   out.tangential = 0.0;
   if constexpr (kFriction) {
-    const double vt = tx * dvx + ty * dvy + self.radius() * self.omega() + other.radius() * other.omega();
+    const double vt =
+        tx * dvx + ty * dvy + self.radius() * self.omega() + other.radius() * other.omega();
     tangential_force(law, vt, dt, history, force);  // eqs. (T1)-(T3)
     out.fx += force.tangential * tx;
     out.fy += force.tangential * ty;
@@ -116,23 +117,38 @@ template <bool kFriction>
                                       j >= top_begin, length, dt, law, damping, history, out);
 }
 
-/// Adds pair (i, j)'s contribution to both grains, as every path does.
+/// Adds pair (i, j)'s contribution to its first grain i: -F_ij, and the torque of -F_ij
+/// applied at r_i n. Every path adds a pair to its grains through these two.
+template <bool kFriction>
+[[gnu::always_inline]] inline void add_to_first(const PairContribution& c, std::uint32_t i,
+                                                const double* __restrict radius,
+                                                double* __restrict fx, double* __restrict fy,
+                                                double* __restrict torque) {
+  if constexpr (kFriction) torque[i] -= radius[i] * c.tangential;
+  fx[i] -= c.fx;
+  fy[i] -= c.fy;
+}
+
+/// Adds pair (i, j)'s contribution to its second grain j: F_ij = N n + T t, and its torque
+/// applied at -r_j n.
+template <bool kFriction>
+[[gnu::always_inline]] inline void add_to_second(const PairContribution& c, std::uint32_t j,
+                                                 const double* __restrict radius,
+                                                 double* __restrict fx, double* __restrict fy,
+                                                 double* __restrict torque) {
+  if constexpr (kFriction) torque[j] -= radius[j] * c.tangential;
+  fx[j] += c.fx;
+  fy[j] += c.fy;
+}
+
 template <bool kFriction>
 [[gnu::always_inline]] inline void add_to_both(const PairContribution& c, std::uint32_t i,
                                                std::uint32_t j, const double* __restrict radius,
                                                double* __restrict fx, double* __restrict fy,
                                                double* __restrict torque) {
-  if constexpr (kFriction) {
-    // Torque of F_ij = N n + T t on j (applied at -r_j n) and of -F_ij on i (at r_i n).
-    torque[i] -= radius[i] * c.tangential;
-    torque[j] -= radius[j] * c.tangential;
-  }
-  fx[j] += c.fx;
-  fy[j] += c.fy;
-  fx[i] -= c.fx;
-  fy[i] -= c.fy;
+  add_to_second<kFriction>(c, j, radius, fx, fy, torque);
+  add_to_first<kFriction>(c, i, radius, fx, fy, torque);
 }
-
 
 }  // namespace
 
@@ -369,9 +385,7 @@ void mirrored_pair_forces(
                                       ColumnGrain{x, y, vx, vy, omega, radius, j}, false, length,
                                       dt, law, damping[p], mirror_history[k], c))
       continue;
-    if constexpr (kFriction) torque[j] -= radius[j] * c.tangential;
-    fx[j] += c.fx;
-    fy[j] += c.fy;
+    add_to_second<kFriction>(c, j, radius, fx, fy, torque);
   }
 }
 
@@ -418,9 +432,7 @@ void owned_pair_forces(
                                    : detail::CrossContribution{0.0, 0.0, 0.0, 0.0};
       }
       if (!touching) continue;
-      if constexpr (kFriction) torque[i] -= radius[i] * c.tangential;
-      fx[i] -= c.fx;
-      fy[i] -= c.fy;
+      add_to_first<kFriction>(c, i, radius, fx, fy, torque);
       tally.add(c.relative_overlap);
       continue;
     }

@@ -107,9 +107,7 @@ void NeighborList::build(const GrainState& grains, double length, double skin_wi
       const auto scan = [&](std::uint32_t begin, std::uint32_t end) {
         for (std::uint32_t b = begin; b < end; ++b) {
           const std::uint32_t j = cell_grains_[b];
-          double dx = cell_x_[b] - xi;  // periodic_dx as selects
-          dx = dx > half_length ? dx - length : dx;
-          dx = dx < -half_length ? dx + length : dx;
+          const double dx = periodic_dx_selects(cell_x_[b] - xi, half_length, length);
           const double dy = cell_y_[b] - yi;
           const double reach = ri + cell_radius_[b] + skin;
           found[count] = j;
@@ -183,9 +181,7 @@ double largest_displacement2(const double* __restrict x, const double* __restric
   double largest = 0;
 #pragma omp simd reduction(max : largest)
   for (std::size_t i = begin; i < end; ++i) {
-    double dx = x[i] - x0[i] - gamma * y0[i];
-    dx = dx > half_length ? dx - length : dx;
-    dx = dx < -half_length ? dx + length : dx;
+    const double dx = periodic_dx_selects(x[i] - x0[i] - gamma * y0[i], half_length, length);
     const double dy = y[i] - y0[i];
     largest = std::max(largest, dx * dx + dy * dy);  // a NaN is left to the guard
   }

@@ -588,13 +588,16 @@ std::size_t first_escaped(const GrainState& g, std::size_t begin, std::size_t en
   return kNone;
 }
 
+/// The walls' share of the guard's sum.
+double wall_terms(const WallState& w) {
+  return w.height + w.height_rate + w.offset + w.velocity * w.velocity +
+         w.acceleration * w.acceleration;
+}
+
 }  // namespace
 
 bool Simulation::state_is_finite() const {
-  const double walls = walls_.height + walls_.height_rate + walls_.offset +
-                       walls_.velocity * walls_.velocity +
-                       walls_.acceleration * walls_.acceleration;
-  return std::isfinite(walls + guard_squares(grains_, 0, grains_.flowing));
+  return std::isfinite(wall_terms(walls_) + guard_squares(grains_, 0, grains_.flowing));
 }
 
 void Simulation::guard() {
@@ -610,8 +613,7 @@ void Simulation::guard() {
   if (step_ % 16 != 0) return;
   // Each thread scans the grains it integrates (one serial scan would pull every thread's
   // cache lines to one core). The first escaped grain is the lowest of any chunk's, as in
-  // one scan; a chunk's sum of squares is finite exactly when its terms are, short of an
-  // overflow near 1e308.
+  // one scan.
   const GrainState& g = grains_;
   const double height = walls_.has_top && walls_.has_bottom ? walls_.height : -1.0;
   const int chunks = team_ ? team_->size() : 1;
@@ -621,14 +623,10 @@ void Simulation::guard() {
     guard_squares_[chunk] = guard_squares(g, begin, end);
     guard_escaped_[chunk] = first_escaped(g, begin, end, height);
   });
-  double sum = walls_.height + walls_.height_rate + walls_.offset +
-               walls_.velocity * walls_.velocity + walls_.acceleration * walls_.acceleration;
-  bool finite = std::isfinite(sum);
-  for (const double squares : guard_squares_) {
-    finite = finite && std::isfinite(squares);
-    sum += squares;
-  }
-  if (!finite || !std::isfinite(sum)) blow_up("a position or velocity is no longer finite");
+  // The squares are >= 0 (or NaN), so the sum is finite exactly when every chunk's is.
+  double sum = wall_terms(walls_);
+  for (const double squares : guard_squares_) sum += squares;
+  if (!std::isfinite(sum)) blow_up("a position or velocity is no longer finite");
   const std::size_t escaped = *std::min_element(guard_escaped_.begin(), guard_escaped_.end());
   if (escaped != kNone) blow_up("grain " + std::to_string(escaped) + " escaped through a wall");
 }

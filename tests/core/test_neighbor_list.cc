@@ -58,9 +58,10 @@ TEST(NeighborList, MatchesBruteForce) {
     std::set<std::pair<std::uint32_t, std::uint32_t>> found;
     for (std::size_t p = 0; p < list.size(); ++p) {
       ASSERT_LT(list.first[p], list.second[p]);
-      if (p > 0)  // the force loop and the history merge need the (first, second) order
+      if (p > 0) {  // the force loop and the history merge need the (first, second) order
         ASSERT_LT(std::make_pair(list.first[p - 1], list.second[p - 1]),
                   std::make_pair(list.first[p], list.second[p]));
+      }
       found.insert({list.first[p], list.second[p]});
     }
     EXPECT_EQ(found.size(), list.size()) << "duplicate pairs";

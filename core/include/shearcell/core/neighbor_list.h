@@ -75,4 +75,11 @@ inline double periodic_dx(double dx, double length) {
   return dx;
 }
 
+/// The same value as selects, for loops that must not branch (and vectorise): the second
+/// select never undoes the first, since dx - length > -half_length when dx > half_length.
+inline double periodic_dx_selects(double dx, double half_length, double length) {
+  dx = dx > half_length ? dx - length : dx;
+  return dx < -half_length ? dx + length : dx;
+}
+
 }  // namespace shearcell
